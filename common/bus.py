@@ -1,0 +1,385 @@
+"""The Zenoh bus layer: the one way to open a session, typed publishers and
+subscribers over the topic registry, liveliness, and waiting for peers.
+
+Sessions
+    `BusConfig` says how to reach the network: mode (client | peer | router),
+    connect / listen endpoints, an optional Zenoh JSON5 config file, and
+    command-line overrides (`--connect`, `--listen`, `--zenoh-config`,
+    `--mode`, `--site`, `--host`). The default is a client of the host's
+    router on tcp/127.0.0.1:7447 (`tracker router` / `tracker up` host one),
+    multicast scouting off. A client whose router is not up yet keeps trying
+    (`open_session(..., stop=...)`), and once connected rejoins a restarted
+    router by itself (fast retry settings below).
+
+Delivery classes (see common/topics.py)
+    control: CongestionControl.DROP + express (latest wins)
+    data:    CongestionControl.BLOCK (reliable, for the logger and events)
+
+Decoding never raises into a service: a payload that fails validation is
+dropped and counted in `BusCounters.decode_errors`, with the last reason
+kept for the service's status.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import socket
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Callable
+
+import zenoh
+
+from common import topics as T
+from common.messages import DecodeError, Message
+
+log = logging.getLogger("bus")
+
+DEFAULT_ROUTER_PORT = 7447
+DEFAULT_CONNECT = f"tcp/127.0.0.1:{DEFAULT_ROUTER_PORT}"
+MODES = ("client", "peer", "router")
+# Reconnect quickly after a router restart or a link outage (platform-notes.md).
+FAST_RETRY = "{period_init_ms: 100, period_max_ms: 500, period_increase_factor: 1.5}"
+
+
+@dataclass
+class BusConfig:
+    """How this process joins the Zenoh network."""
+
+    site: str = "sim"
+    host: str = field(default_factory=lambda: socket.gethostname().split(".")[0] or "host")
+    mode: str = "client"
+    connect: list[str] = field(default_factory=lambda: [DEFAULT_CONNECT])
+    listen: list[str] = field(default_factory=list)
+    zenoh_config: str = ""          # path to a Zenoh JSON5 file, applied first
+    multicast: bool = False
+
+    def __post_init__(self) -> None:
+        T.check_name("bus.site", self.site)
+        self.host = self.host.replace("_", "-") if self.host else "host"
+        T.check_name("bus.host", self.host)
+        if self.mode not in MODES:
+            raise ValueError(f"bus.mode={self.mode!r}: allowed {MODES}")
+        for key in ("connect", "listen"):
+            eps = getattr(self, key)
+            if isinstance(eps, str):
+                eps = [e for e in eps.split(",") if e]
+                setattr(self, key, eps)
+            for ep in eps:
+                if "/" not in ep:
+                    raise ValueError(f"bus.{key} endpoint {ep!r}: expected <proto>/<address>, "
+                                     f"e.g. tcp/127.0.0.1:7447")
+        if self.zenoh_config and not os.path.isfile(self.zenoh_config):
+            raise ValueError(f"bus.zenoh_config={self.zenoh_config!r}: no such file")
+
+    def zenoh_config_obj(self) -> zenoh.Config:
+        conf = zenoh.Config.from_file(self.zenoh_config) if self.zenoh_config else zenoh.Config()
+        conf.insert_json5("mode", json.dumps(self.mode))
+        if self.connect:
+            conf.insert_json5("connect/endpoints", json.dumps(self.connect))
+        if self.listen:
+            conf.insert_json5("listen/endpoints", json.dumps(self.listen))
+        if not self.zenoh_config:
+            conf.insert_json5("scouting/multicast/enabled", json.dumps(self.multicast))
+            conf.insert_json5("connect/retry", FAST_RETRY)
+            conf.insert_json5("listen/retry", FAST_RETRY)
+        return conf
+
+
+def add_bus_arguments(p: argparse.ArgumentParser) -> None:
+    """The shared --connect/--listen/--zenoh-config/--mode/--site/--host options."""
+    g = p.add_argument_group("bus (Zenoh)")
+    g.add_argument("--site", help="site name: keys live under tracker/<site>/ (default: config or 'sim')")
+    g.add_argument("--host", help="this host's name in status keys (default: hostname)")
+    g.add_argument("--mode", choices=MODES, help="Zenoh mode (default client)")
+    g.add_argument("--connect", action="append", metavar="ENDPOINT",
+                   help=f"endpoint to connect to, repeatable (default {DEFAULT_CONNECT})")
+    g.add_argument("--listen", action="append", metavar="ENDPOINT", help="endpoint to listen on")
+    g.add_argument("--zenoh-config", metavar="FILE", help="Zenoh JSON5 config file")
+
+
+def bus_config_from_args(args: argparse.Namespace, base: dict | None = None) -> BusConfig:
+    """Merge a config-file [bus] table (`base`) with command-line overrides;
+    the environment variables TRACKER_SITE / TRACKER_CONNECT also apply."""
+    d = dict(base or {})
+    if os.environ.get("TRACKER_SITE"):
+        d["site"] = os.environ["TRACKER_SITE"]
+    if os.environ.get("TRACKER_CONNECT"):
+        d["connect"] = os.environ["TRACKER_CONNECT"].split(",")
+    for k in ("site", "host", "mode", "connect", "listen", "zenoh_config"):
+        v = getattr(args, k, None)
+        if v:
+            d[k] = v
+    return BusConfig(**d)
+
+
+def open_session(cfg: BusConfig, *, stop: threading.Event | None = None,
+                 retry_log_s: float = 5.0) -> zenoh.Session | None:
+    """Open a Zenoh session. A client that cannot reach its router keeps
+    retrying (logging once every `retry_log_s`) until `stop` is set, then
+    returns None. Without `stop`, one attempt; errors raise."""
+    conf = cfg.zenoh_config_obj()
+    if stop is None:
+        return zenoh.open(conf)
+    delay = 0.1
+    last_log = 0.0
+    while not stop.is_set():
+        try:
+            return zenoh.open(conf)
+        except zenoh.ZError as e:
+            now = time.monotonic()
+            if now - last_log >= retry_log_s:
+                log.warning("cannot reach Zenoh at %s (%s); retrying", ",".join(cfg.connect), e)
+                last_log = now
+            stop.wait(delay)
+            delay = min(delay * 1.5, 1.0)
+            conf = cfg.zenoh_config_obj()
+    return None
+
+
+@dataclass
+class BusCounters:
+    msgs_in: int = 0
+    msgs_out: int = 0
+    decode_errors: int = 0
+    seq_gaps: int = 0
+    publisher_restarts: int = 0
+    last_decode_error: str = ""
+
+
+class TypedPublisher:
+    """Publishes messages of one topic: sets seq and t_pub_ns, encodes, puts."""
+
+    def __init__(self, bus: "Bus", topic: T.Topic, key: str):
+        self.topic = topic
+        self.key = key
+        self._bus = bus
+        qos = topic.qos
+        self._pub = bus.session.declare_publisher(
+            key,
+            congestion_control=(zenoh.CongestionControl.DROP if qos == "control"
+                                else zenoh.CongestionControl.BLOCK),
+            express=(qos == "control"),
+            priority=(zenoh.Priority.REAL_TIME if qos == "control" else zenoh.Priority.DATA),
+        )
+        self.seq = 0
+        self._lock = threading.Lock()
+
+    def put(self, msg: Message) -> Message:
+        if not isinstance(msg, self.topic.msg):
+            raise TypeError(f"{self.key}: expected {self.topic.msg.__name__}, got {type(msg).__name__}")
+        with self._lock:
+            self.seq += 1
+            msg.seq = self.seq
+            msg.t_pub_ns = time.time_ns()
+            if msg.t_sample_ns == 0:
+                msg.t_sample_ns = msg.t_pub_ns
+            payload = msg.encode()
+            self._pub.put(payload)
+        self._bus.counters.msgs_out += 1
+        return msg
+
+    def put_raw(self, payload: bytes) -> None:
+        """Republish an already-encoded payload unchanged (replay)."""
+        self._pub.put(payload)
+        self._bus.counters.msgs_out += 1
+
+    @property
+    def has_subscribers(self) -> bool:
+        return bool(self._pub.matching_status.matching)
+
+    def wait_for_subscribers(self, timeout_s: float) -> bool:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if self.has_subscribers:
+                return True
+            time.sleep(0.02)
+        return self.has_subscribers
+
+    def undeclare(self) -> None:
+        try:
+            self._pub.undeclare()
+        except Exception:  # session already closed
+            pass
+
+
+class _SeqTracker:
+    __slots__ = ("last",)
+
+    def __init__(self):
+        self.last: dict[str, int] = {}
+
+
+class TypedSubscriber:
+    """Decodes one topic (or a wildcard of per-service topics), validates,
+    counts gaps per key, and hands messages to a callback or a bounded queue.
+
+    The callback runs on Zenoh's thread: keep it short (store, set a flag).
+    With `queue_len`, messages are kept (oldest dropped when full, counted)
+    for the service loop to `drain()`; `wake` (an Event) is set on arrival.
+    """
+
+    def __init__(self, bus: "Bus", topic: T.Topic, key: str,
+                 callback: Callable[[Message, str], None] | None = None,
+                 queue_len: int = 0, wake: threading.Event | None = None,
+                 raw: bool = False):
+        self.topic = topic
+        self.key = key
+        self._bus = bus
+        self._cb = callback
+        self._wake = wake
+        self._raw = raw
+        self.queue: deque | None = deque(maxlen=queue_len) if queue_len else None
+        self.dropped = 0
+        self.received = 0
+        self.latest: Message | None = None
+        self._last_seq: dict[str, int] = {}
+        self._sub = bus.session.declare_subscriber(key, self._on_sample)
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        bus = self._bus
+        payload = sample.payload.to_bytes()
+        key = str(sample.key_expr)
+        try:
+            msg = self.topic.msg.decode(payload)
+        except DecodeError as e:
+            bus.counters.decode_errors += 1
+            bus.counters.last_decode_error = f"{key}: {e}"
+            return
+        except Exception as e:  # never let a bad sample reach the service loop
+            bus.counters.decode_errors += 1
+            bus.counters.last_decode_error = f"{key}: {type(e).__name__}: {e}"
+            return
+        bus.counters.msgs_in += 1
+        self.received += 1
+        last = self._last_seq.get(key)
+        if last is not None:
+            if msg.seq > last + 1:
+                bus.counters.seq_gaps += msg.seq - last - 1
+            elif msg.seq <= last and msg.seq <= 1:
+                bus.counters.publisher_restarts += 1
+        self._last_seq[key] = msg.seq
+        self.latest = msg
+        if self.queue is not None:
+            if len(self.queue) == self.queue.maxlen:
+                self.dropped += 1
+            self.queue.append((msg, payload) if self._raw else msg)
+        if self._cb is not None:
+            try:
+                self._cb((msg, payload) if self._raw else msg, key)
+            except Exception:
+                log.exception("subscriber callback for %s failed", key)
+        if self._wake is not None:
+            self._wake.set()
+
+    def drain(self) -> list:
+        q = self.queue
+        if not q:
+            return []
+        out = []
+        pop = q.popleft
+        while q:
+            out.append(pop())
+        return out
+
+    def undeclare(self) -> None:
+        try:
+            self._sub.undeclare()
+        except Exception:
+            pass
+
+
+class Bus:
+    """A service's handle on the network: the session plus site, host and
+    instance, typed publishers/subscribers from the registry, its liveliness
+    token and shared counters."""
+
+    def __init__(self, session: zenoh.Session, cfg: BusConfig, instance: str = ""):
+        self.session = session
+        self.cfg = cfg
+        self.site = cfg.site
+        self.host = cfg.host
+        self.instance = T.check_name("instance", instance) if instance else ""
+        self.counters = BusCounters()
+        self._token = None
+        self._entities: list = []
+
+    # -- publish / subscribe -------------------------------------------------
+    def publisher(self, topic: T.Topic) -> TypedPublisher:
+        key = topic.key(self.site, host=self.host, instance=self.instance)
+        p = TypedPublisher(self, topic, key)
+        self._entities.append(p)
+        return p
+
+    def subscribe(self, topic: T.Topic, callback=None, *, queue_len: int = 0,
+                  wake: threading.Event | None = None, host: str | None = None,
+                  instance: str | None = None, raw: bool = False) -> TypedSubscriber:
+        key = topic.key(self.site, host=host, instance=instance)
+        s = TypedSubscriber(self, topic, key, callback, queue_len, wake, raw)
+        self._entities.append(s)
+        return s
+
+    # -- liveliness ---------------------------------------------------------------
+    def declare_alive(self) -> None:
+        """Declare this service's liveliness token (`tracker status` finds it)."""
+        if not self.instance:
+            raise ValueError("declare_alive needs an instance name")
+        self._token = self.session.liveliness().declare_token(
+            T.alive_key(self.site, self.host, self.instance))
+
+    def alive(self, timeout_s: float = 1.0) -> list[tuple[str, str]]:
+        """(host, instance) of every live service at this site."""
+        out = []
+        try:
+            replies = self.session.liveliness().get(T.alive_key(self.site), timeout=timeout_s)
+            for r in replies:
+                if r.ok is not None:
+                    parts = str(r.ok.key_expr).split("/")
+                    out.append((parts[-2], parts[-1]))
+        except zenoh.ZError as e:
+            log.debug("liveliness query failed: %s", e)
+        return sorted(set(out))
+
+    def wait_for_alive(self, instances: list[str], timeout_s: float) -> bool:
+        """Wait until every named service instance is alive (any host)."""
+        deadline = time.monotonic() + timeout_s
+        want = set(instances)
+        while True:
+            have = {inst for _, inst in self.alive(timeout_s=0.5)}
+            if want <= have:
+                return True
+            if time.monotonic() >= deadline:
+                return False
+            time.sleep(0.05)
+
+    def close(self) -> None:
+        for e in reversed(self._entities):
+            e.undeclare()
+        self._entities.clear()
+        if self._token is not None:
+            try:
+                self._token.undeclare()
+            except Exception:
+                pass
+            self._token = None
+
+
+def wait_until(pred: Callable[[], bool], timeout_s: float, poll_s: float = 0.02) -> bool:
+    """Poll `pred` until true or timeout; returns its last value."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if pred():
+            return True
+        time.sleep(poll_s)
+    return bool(pred())
+
+
+def router_config(listen: list[str], connect: list[str] | None = None,
+                  zenoh_config: str = "") -> BusConfig:
+    """Config for a router process (`tracker router`)."""
+    return BusConfig(mode="router", listen=listen, connect=connect or [], zenoh_config=zenoh_config)

@@ -1,0 +1,1 @@
+"""Wire codecs: beacon frames, gimbal link, VISCA (pure, no I/O)."""

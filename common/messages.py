@@ -1,0 +1,436 @@
+"""Typed bus messages (design.md section 3/5).
+
+Every message is a small slotted dataclass whose field names carry units and
+frames (ENU at the ground station, heights with their datum, radians), plus
+the common header:
+
+    seq          per-publisher sequence number (set by the publisher)
+    t_sample_ns  when the quantity was true (Unix ns)
+    t_pub_ns     when it was sent (Unix ns, set by the publisher)
+
+On the wire a message is a msgpack map keyed by field name with `_v`, the
+message's schema version. `decode()` validates: a payload that is not a
+map, has a different schema version, misses a field, has a wrong type or a
+non-finite value where one is not allowed raises `DecodeError`, which the
+bus layer counts and reports (it never reaches a service loop). Unknown
+extra fields are ignored (tolerant of additions within a version).
+
+Field kinds are declared with `typing.Annotated` markers:
+    F   finite float            FN  float, NaN allowed (NaN = unknown)
+    V3  3 finite floats         V3N 3 floats, NaN allowed
+    FL  list of floats (NaN allowed), any length
+    I   int                     B   bool      S  str     BY bytes
+    DI  dict str -> int         DS  dict str -> str|float|int
+    LS  list of str
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field, fields
+from typing import Annotated, Any, ClassVar, get_args, get_type_hints
+
+import msgpack
+
+NAN = math.nan
+
+
+class DecodeError(ValueError):
+    """A payload that is not a valid message of the expected type."""
+
+
+# ---- field kinds ---------------------------------------------------------
+class _Kind:
+    __slots__ = ("name",)
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+
+
+_F, _FN, _V3, _V3N, _FL, _I, _B, _S, _BY, _DI, _DS, _LS = (
+    _Kind(n) for n in ("F", "FN", "V3", "V3N", "FL", "I", "B", "S", "BY", "DI", "DS", "LS"))
+
+F = Annotated[float, _F]
+FN = Annotated[float, _FN]
+V3 = Annotated[tuple, _V3]
+V3N = Annotated[tuple, _V3N]
+FL = Annotated[list, _FL]
+I = Annotated[int, _I]  # noqa: E741
+B = Annotated[bool, _B]
+S = Annotated[str, _S]
+BY = Annotated[bytes, _BY]
+DI = Annotated[dict, _DI]
+DS = Annotated[dict, _DS]
+LS = Annotated[list, _LS]
+
+
+def _is_num(x) -> bool:
+    return (type(x) is float or type(x) is int)
+
+
+def _check(kind: str, name: str, x):
+    """Validate/normalise one field value; raise DecodeError on a bad one."""
+    if kind == "F":
+        if not _is_num(x) or not math.isfinite(x):
+            raise DecodeError(f"field {name!r}: expected finite float, got {x!r}")
+        return float(x)
+    if kind == "FN":
+        if not _is_num(x) or math.isinf(x):
+            raise DecodeError(f"field {name!r}: expected float or NaN, got {x!r}")
+        return float(x)
+    if kind in ("V3", "V3N"):
+        if not isinstance(x, (list, tuple)) or len(x) != 3:
+            raise DecodeError(f"field {name!r}: expected 3 floats, got {x!r}")
+        for v in x:
+            if not _is_num(v) or math.isinf(v) or (kind == "V3" and math.isnan(v)):
+                raise DecodeError(f"field {name!r}: bad component {v!r}")
+        return (float(x[0]), float(x[1]), float(x[2]))
+    if kind == "FL":
+        if not isinstance(x, (list, tuple)) or not all(_is_num(v) and not math.isinf(v) for v in x):
+            raise DecodeError(f"field {name!r}: expected list of floats")
+        return [float(v) for v in x]
+    if kind == "I":
+        if type(x) is not int:
+            raise DecodeError(f"field {name!r}: expected int, got {x!r}")
+        return x
+    if kind == "B":
+        if type(x) is not bool:
+            raise DecodeError(f"field {name!r}: expected bool, got {x!r}")
+        return x
+    if kind == "S":
+        if type(x) is not str:
+            raise DecodeError(f"field {name!r}: expected str, got {x!r}")
+        return x
+    if kind == "BY":
+        if type(x) is not bytes:
+            raise DecodeError(f"field {name!r}: expected bytes, got {type(x).__name__}")
+        return x
+    if kind == "DI":
+        if not isinstance(x, dict) or not all(type(k) is str and type(v) is int for k, v in x.items()):
+            raise DecodeError(f"field {name!r}: expected map str->int")
+        return x
+    if kind == "DS":
+        if not isinstance(x, dict) or not all(
+                type(k) is str and type(v) in (str, int, float, bool) for k, v in x.items()):
+            raise DecodeError(f"field {name!r}: expected map str->scalar")
+        return x
+    if kind == "LS":
+        if not isinstance(x, (list, tuple)) or not all(type(v) is str for v in x):
+            raise DecodeError(f"field {name!r}: expected list of str")
+        return list(x)
+    raise AssertionError(kind)
+
+
+MESSAGE_TYPES: dict[str, type["Message"]] = {}
+
+_packer = msgpack.Packer(use_bin_type=True)
+
+
+@dataclass(slots=True, kw_only=True)
+class Message:
+    """Base of every bus message. Subclasses set SCHEMA_VERSION."""
+
+    SCHEMA_VERSION: ClassVar[int] = 1
+    _SPEC: ClassVar[tuple] = ()
+
+    seq: I = 0
+    t_sample_ns: I = 0
+    t_pub_ns: I = 0
+
+    def to_dict(self) -> dict[str, Any]:
+        d = {name: getattr(self, name) for name, _ in self._SPEC}
+        d["_v"] = self.SCHEMA_VERSION
+        return d
+
+    def encode(self) -> bytes:
+        return _packer.pack(self.to_dict())
+
+    @classmethod
+    def from_dict(cls, d: Any):
+        if not isinstance(d, dict):
+            raise DecodeError(f"{cls.__name__}: payload is not a map")
+        v = d.get("_v")
+        if v != cls.SCHEMA_VERSION:
+            raise DecodeError(f"{cls.__name__}: schema version {v!r}, expected {cls.SCHEMA_VERSION}")
+        kw = {}
+        for name, kind in cls._SPEC:
+            try:
+                x = d[name]
+            except KeyError:
+                raise DecodeError(f"{cls.__name__}: missing field {name!r}") from None
+            kw[name] = _check(kind, name, x)
+        return cls(**kw)
+
+    @classmethod
+    def decode(cls, payload: bytes):
+        try:
+            d = msgpack.unpackb(payload, raw=False, strict_map_key=True)
+        except Exception as e:  # msgpack raises several types
+            raise DecodeError(f"{cls.__name__}: not msgpack ({type(e).__name__})") from None
+        return cls.from_dict(d)
+
+
+def message(cls):
+    """Class decorator: make `cls` a slotted kw-only dataclass message and
+    register its field spec."""
+    cls = dataclass(slots=True, kw_only=True)(cls)
+    hints = get_type_hints(cls, include_extras=True)
+    spec = []
+    for f in fields(cls):
+        args = get_args(hints[f.name])
+        kinds = [a for a in args if isinstance(a, _Kind)]
+        if not kinds:
+            raise TypeError(f"{cls.__name__}.{f.name}: annotate with a field kind (F, FN, I, ...)")
+        spec.append((f.name, kinds[0].name))
+    cls._SPEC = tuple(spec)
+    MESSAGE_TYPES[cls.__name__] = cls
+    return cls
+
+
+def now_ns() -> int:
+    return time.time_ns()
+
+
+# ---- radio ----------------------------------------------------------------
+@message
+class RawFrame(Message):
+    """The exact bytes of one intact radio frame (for raw replay).
+    t_sample_ns = receive time of the frame's last byte."""
+
+    frame: BY = b""
+    frame_version: I = 1
+
+
+@message
+class BeaconFix(Message):
+    """A fresh GPS fix from the beacon, converted at the wire boundary.
+
+    t_sample_ns: GPS time of the fix (v2, time_source "gps") or the arrival
+    time (v1, time_source "arrival": the estimator subtracts its configured
+    link latency). Velocity is ENU (from the frame's NED)."""
+
+    beacon_id: I = -1
+    frame_id: I = 0
+    frame_version: I = 1
+    time_source: S = "arrival"
+    t_rx_ns: I = 0
+    t_gps_ns: I = -1          # ns since the GPS epoch 1980-01-06 (-1 unknown)
+    timestamp_ms: I = 0       # beacon millis()
+    lat_deg: F = 0.0
+    lon_deg: F = 0.0
+    alt_msl_m: FN = NAN       # NaN when unknown or saturated (v1 above 327 m)
+    alt_hae_m: FN = NAN       # NaN when the frame does not carry it (v1)
+    alt_saturated: B = False
+    vel_enu_mps: V3 = (0.0, 0.0, 0.0)
+    fix_type: I = 0
+    fix_valid: B = False
+    hdop: F = 99.0
+    h_acc_m: FN = NAN
+    v_acc_m: FN = NAN
+    s_acc_mps: FN = NAN
+    num_sv: I = -1
+
+
+@message
+class BeaconAttitude(Message):
+    """Beacon attitude quaternion (body -> NED, w >= 0) of every frame."""
+
+    beacon_id: I = -1
+    frame_id: I = 0
+    quat_wxyz: FL = field(default_factory=lambda: [1.0, 0.0, 0.0, 0.0])
+
+
+@message
+class LinkStats(Message):
+    """Radio link statistics, once a second (counters since start; rates
+    over the last window)."""
+
+    port: S = ""
+    port_open: B = False
+    window_s: F = 1.0
+    frame_rate_hz: F = 0.0
+    fix_rate_hz: F = 0.0
+    loss_ratio: FN = NAN      # lost / (received + lost) over the window
+    frames_ok: I = 0
+    crc_errors: I = 0
+    bytes_discarded: I = 0
+    lost_frames: I = 0
+    duplicates: I = 0
+    late_frames: I = 0
+    reboots: I = 0
+    frames_other_beacon: I = 0
+    age_last_frame_s: FN = NAN
+
+
+# ---- track ------------------------------------------------------------------
+@message
+class TrackState(Message):
+    """EKF track of the target, ENU at the ground station.
+    cov_m: 6x6 covariance of (pos, vel), row-major, m^2 / m^2/s / m^2/s^2."""
+
+    status: S = "initialising"      # initialising | tracking | coasting | lost
+    pos_enu_m: V3 = (0.0, 0.0, 0.0)
+    vel_enu_mps: V3 = (0.0, 0.0, 0.0)
+    cov_m: FL = field(default_factory=list)
+    updated: B = False              # True when this sample is the result of a fused fix
+    fix_seq: I = -1                 # seq of the BeaconFix last fused
+    fix_frame_id: I = -1
+    fix_t_sample_ns: I = 0
+    fix_age_s: FN = NAN             # t_sample - last fused fix time
+    fix_t_rx_ns: I = 0              # arrival time of the frame of the fix last fused (provenance)
+
+
+@message
+class TrackEvent(Message):
+    """Fix accepted/rejected (with the gate) and status transitions."""
+
+    kind: S = ""        # fix_accepted | fix_rejected | status | fix_stale | fix_repeated | fix_late
+    gate: S = ""        # mahalanobis | acceleration | range | invalid | beacon_id | ""
+    value: FN = NAN
+    threshold: FN = NAN
+    status: S = ""
+    prev_status: S = ""
+    fix_frame_id: I = -1
+    fix_seq: I = -1
+    pos_enu_m: V3N = (NAN, NAN, NAN)
+    detail: S = ""
+
+
+# ---- pointing / gimbal -------------------------------------------------------
+@message
+class GimbalSetpoint(Message):
+    """Filtered pointing setpoint in unwrapped shaft angles (after the mount
+    model). t_sample_ns: the time the setpoint is for."""
+
+    el_shaft_rad: F = 0.0
+    az_shaft_rad: F = 0.0
+    el_rate_rad_s: F = 0.0
+    az_rate_rad_s: F = 0.0
+    lead_enu_m: V3N = (NAN, NAN, NAN)
+    slant_range_m: FN = NAN
+    mode: S = "hold"       # track | coast | hold | manual | scan
+    reason: S = ""
+    latency_s: F = 0.0
+    track_seq: I = -1
+    track_t_sample_ns: I = 0
+    fix_t_rx_ns: I = 0     # provenance: arrival of the frame behind the track sample
+
+
+@message
+class GimbalCommand(Message):
+    """What the gimbal service actually wrote to the port."""
+
+    el_shaft_rad: F = 0.0
+    az_shaft_rad: F = 0.0
+    line: S = ""
+    state: S = ""          # following | soft_start | holding | disarmed
+    reason: S = ""
+    setpoint_seq: I = -1
+    setpoint_t_pub_ns: I = 0
+    track_seq: I = -1
+    fix_t_rx_ns: I = 0
+
+
+@message
+class GimbalFeedback(Message):
+    """A feedback frame from the gimbal controller (measured shaft angles)."""
+
+    el_shaft_rad: F = 0.0
+    az_shaft_rad: F = 0.0
+    vq_el_v: F = 0.0
+    vq_az_v: F = 0.0
+    timestamp_us: I = 0
+    frame_version: I = 1
+    fault_el: S = ""
+    fault_az: S = ""
+
+
+@message
+class GimbalEvent(Message):
+    """Firmware text lines, safety-gate refusals and state changes."""
+
+    kind: S = ""          # firmware_text | refused | state | port
+    text: S = ""
+    axis: S = ""
+
+
+@message
+class ZoomState(Message):
+    zoom_cmd_pos: I = -1
+    zoom_reported_pos: I = -1
+    fov_h_rad: FN = NAN
+    slant_range_m: FN = NAN
+    mode: S = "auto"      # auto | manual
+    camera_ok: B = False
+    detail: S = ""
+
+
+# ---- simulation truth -----------------------------------------------------------
+@message
+class TruthState(Message):
+    pos_enu_m: V3 = (0.0, 0.0, 0.0)
+    vel_enu_mps: V3 = (0.0, 0.0, 0.0)
+    acc_enu_mps2: V3 = (0.0, 0.0, 0.0)
+    lat_deg: F = 0.0
+    lon_deg: F = 0.0
+    alt_hae_m: F = 0.0
+    gps_bias_enu_m: V3N = (NAN, NAN, NAN)
+    scenario: S = ""
+
+
+@message
+class SimGimbal(Message):
+    el_shaft_rad: F = 0.0
+    az_shaft_rad: F = 0.0
+    el_rate_rad_s: F = 0.0
+    az_rate_rad_s: F = 0.0
+    state_el: S = ""
+    state_az: S = ""
+
+
+@message
+class SimCamera(Message):
+    zoom_pos: I = 0
+    fov_h_rad: F = 1.0
+
+
+# ---- services --------------------------------------------------------------------
+@message
+class ServiceStatus(Message):
+    """Once a second from every service. counters: messages in/out, seq gaps,
+    drops, decode errors, loop overruns, ... info: service-specific values.
+    problems: human-readable current problems (empty when healthy)."""
+
+    service: S = ""
+    instance: S = ""
+    host: S = ""
+    pid: I = 0
+    state: S = "running"   # starting | running | degraded | stopping
+    uptime_s: F = 0.0
+    counters: DI = field(default_factory=dict)
+    info: DS = field(default_factory=dict)
+    problems: LS = field(default_factory=list)
+
+
+@message
+class ParamState(Message):
+    """The current live parameters of a service (published on change)."""
+
+    service: S = ""
+    instance: S = ""
+    params: DS = field(default_factory=dict)
+    changed: LS = field(default_factory=list)
+    by: S = ""
+
+
+@message
+class ManualRequest(Message):
+    """Operator request to the pointing service: take over (az/el or jog) or hand back."""
+
+    action: S = "release"     # point | jog | release
+    az_rad: FN = NAN
+    el_rad: FN = NAN
+    d_az_rad: F = 0.0
+    d_el_rad: F = 0.0
+    by: S = ""

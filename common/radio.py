@@ -1,0 +1,128 @@
+"""Radio ingest core (pure): bytes with their receive time in, bus messages out.
+
+Used by the ingest service (serial port -> bus), by raw log replay (logged
+frames -> the same path) and by the benchmarks. No I/O here.
+
+Conversions happen once, at this boundary:
+- NED velocity from the frame -> ENU;
+- v2 frames: iTOW + the week from a reference clock -> t_gps_ns and the
+  Unix sample time (time_source "gps"); v1 frames: sample time = arrival
+  time (time_source "arrival"; the estimator subtracts its configured link
+  latency);
+- v1 saturated altitude -> NaN + alt_saturated.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+from common import gpstime
+from common.codec.beacon import NO_BEACON_ID, BeaconFrame, FrameDecoder
+from common.messages import BeaconAttitude, BeaconFix, LinkStats, RawFrame
+
+
+@dataclass
+class RadioOutput:
+    raw: list[RawFrame]
+    fixes: list[BeaconFix]
+    attitudes: list[BeaconAttitude]
+
+
+def frame_to_fix(f: BeaconFrame, t_rx_ns: int, t_ref_unix_ns: int,
+                 leap_s: int = gpstime.LEAP_SECONDS_DEFAULT) -> BeaconFix:
+    """Convert a decoded fresh frame to a BeaconFix message."""
+    vn, ve, vd = f.vel_ned_mps
+    if f.version >= 2:
+        t_gps_ns = gpstime.itow_to_gps_ns(f.itow_ms, t_ref_unix_ns, leap_s)
+        t_sample_ns = gpstime.gps_ns_to_unix_ns(t_gps_ns, leap_s)
+        source = "gps"
+    else:
+        t_gps_ns = -1
+        t_sample_ns = t_rx_ns
+        source = "arrival"
+    return BeaconFix(
+        t_sample_ns=t_sample_ns, beacon_id=f.beacon_id, frame_id=f.frame_id,
+        frame_version=f.version, time_source=source, t_rx_ns=t_rx_ns, t_gps_ns=t_gps_ns,
+        timestamp_ms=f.timestamp_ms, lat_deg=f.lat_deg, lon_deg=f.lon_deg,
+        alt_msl_m=f.alt_msl_m, alt_hae_m=f.alt_hae_m, alt_saturated=f.alt_saturated,
+        vel_enu_mps=(ve, vn, -vd), fix_type=f.fix_type, fix_valid=f.fix_valid, hdop=f.hdop,
+        h_acc_m=f.h_acc_m, v_acc_m=f.v_acc_m, s_acc_mps=f.s_acc_mps, num_sv=f.num_sv,
+    )
+
+
+class RadioIngestCore:
+    """Decoder + message conversion + link statistics for one radio stream.
+
+    beacon_id: only frames of this id are turned into fixes/attitude
+    (-1: every beacon; v1 frames, which carry no id, always pass)."""
+
+    def __init__(self, beacon_id: int = NO_BEACON_ID, leap_s: int = gpstime.LEAP_SECONDS_DEFAULT):
+        self.decoder = FrameDecoder()
+        self.beacon_id = beacon_id
+        self.leap_s = leap_s
+        self.frames_other_beacon = 0
+        self.fixes_out = 0
+        self.duplicates_dropped = 0
+        self.t_last_frame_ns = 0
+        # window for rates
+        self._w_t0_ns = 0
+        self._w_frames = 0
+        self._w_fixes = 0
+        self._w_lost0 = 0
+
+    def feed(self, t_rx_ns: int, chunk: bytes, t_ref_unix_ns: int | None = None) -> RadioOutput:
+        """Decode `chunk` received at `t_rx_ns`. `t_ref_unix_ns` is the clock
+        that resolves the GPS week (default: t_rx_ns; on replay, log time)."""
+        frames = self.decoder.feed(chunk)
+        out = RadioOutput([], [], [])
+        if not frames:
+            return out
+        ref = t_rx_ns if t_ref_unix_ns is None else t_ref_unix_ns
+        self.t_last_frame_ns = t_rx_ns
+        want = self.beacon_id
+        for f in frames:
+            out.raw.append(RawFrame(t_sample_ns=t_rx_ns, frame=f.raw, frame_version=f.version))
+            self._w_frames += 1
+            if want != NO_BEACON_ID and f.beacon_id != NO_BEACON_ID and f.beacon_id != want:
+                self.frames_other_beacon += 1
+                continue
+            if f.duplicate:
+                self.duplicates_dropped += 1
+                continue
+            out.attitudes.append(BeaconAttitude(t_sample_ns=t_rx_ns, beacon_id=f.beacon_id,
+                                                frame_id=f.frame_id, quat_wxyz=list(f.quat_wxyz)))
+            if f.gps_fresh:
+                out.fixes.append(frame_to_fix(f, t_rx_ns, ref, self.leap_s))
+                self.fixes_out += 1
+                self._w_fixes += 1
+        return out
+
+    def link_stats(self, t_now_ns: int, port: str = "", port_open: bool = True) -> LinkStats:
+        """Statistics since the previous call (rates) and since start (counters)."""
+        d = self.decoder
+        tot = d.totals()
+        window_s = (t_now_ns - self._w_t0_ns) * 1e-9 if self._w_t0_ns else 0.0
+        lost_w = tot.lost_frames - self._w_lost0
+        denom = self._w_frames + lost_w
+        stats = LinkStats(
+            t_sample_ns=t_now_ns, port=port, port_open=port_open,
+            window_s=max(window_s, 1e-9) if window_s else 1.0,
+            frame_rate_hz=self._w_frames / window_s if window_s > 0 else 0.0,
+            fix_rate_hz=self._w_fixes / window_s if window_s > 0 else 0.0,
+            loss_ratio=(lost_w / denom) if denom > 0 else float("nan"),
+            frames_ok=d.frames_ok, crc_errors=d.crc_errors, bytes_discarded=d.bytes_discarded,
+            lost_frames=tot.lost_frames, duplicates=tot.duplicates, late_frames=tot.late_frames,
+            reboots=tot.reboots, frames_other_beacon=self.frames_other_beacon,
+            age_last_frame_s=((t_now_ns - self.t_last_frame_ns) * 1e-9
+                              if self.t_last_frame_ns else float("nan")),
+        )
+        self._w_t0_ns = t_now_ns
+        self._w_frames = 0
+        self._w_fixes = 0
+        self._w_lost0 = tot.lost_frames
+        return stats
+
+
+def now_ns() -> int:
+    return time.time_ns()

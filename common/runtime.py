@@ -1,0 +1,473 @@
+"""The service runtime: one way to run a service process.
+
+    run_service(spec, argv)
+        parse the shared arguments (config file, --set overrides, bus
+        options), build the service's typed config, install SIGINT/SIGTERM
+        handlers, open the Zenoh session (retrying until the router is up),
+        declare the liveliness token, start the 1 Hz status publisher and the
+        live-parameter queryable, call `spec.run(cfg, bus, stop=stop, ctx=ctx)`,
+        and close everything cleanly.
+
+    PacedLoop(rate_hz, wake=event)
+        the one paced loop: fixed rate from a monotonic clock, optionally
+        woken early by an arriving message; counts overruns and keeps the
+        tick jitter for status.
+
+    Status(bus, service)
+        counters and info a service sets; published once a second as
+        ServiceStatus with the bus counters (messages in/out, sequence gaps,
+        decode errors) and the loop's (overruns, jitter).
+
+    LiveParams
+        named, range-checked parameters settable from any host through
+        `tracker param get|set <instance>.<name> <value>`; applied at once,
+        published on svc/<host>/<instance>/params, logged, and kept in a
+        state file across restarts.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import os
+import signal
+import threading
+import time
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any, Callable
+
+from common import config as C
+from common import messages as M
+from common import topics as T
+from common.bus import Bus, BusConfig, add_bus_arguments, bus_config_from_args, open_session
+
+log = logging.getLogger("runtime")
+
+
+def setup_logging(name: str, level: str | None = None) -> None:
+    lvl = (level or os.environ.get("TRACKER_LOG", "INFO")).upper()
+    logging.basicConfig(
+        level=getattr(logging, lvl, logging.INFO),
+        format=f"%(asctime)s %(levelname)-7s {name}: %(message)s",
+        datefmt="%H:%M:%S",
+    )
+
+
+def install_stop_handlers(stop: threading.Event) -> None:
+    """SIGINT/SIGTERM set `stop` (the service loop then winds down)."""
+
+    def handler(signum, _frame):
+        if not stop.is_set():
+            log.info("received %s, stopping", signal.Signals(signum).name)
+        stop.set()
+
+    signal.signal(signal.SIGINT, handler)
+    signal.signal(signal.SIGTERM, handler)
+
+
+class PacedLoop:
+    """Fixed-rate loop on the monotonic clock that can wake early.
+
+    `wait()` blocks until the next tick or until `wake` is set (an arriving
+    message); it returns True for a tick and False for a wake. A tick later
+    than one period counts as an overrun (the schedule then re-anchors
+    instead of bursting to catch up).
+    """
+
+    def __init__(self, rate_hz: float, wake: threading.Event | None = None,
+                 stop: threading.Event | None = None):
+        if not math.isfinite(rate_hz) or rate_hz <= 0:
+            raise ValueError(f"rate_hz={rate_hz!r}: must be > 0")
+        self.period_s = 1.0 / rate_hz
+        self.wake = wake or threading.Event()
+        self.stop = stop
+        self._next = time.monotonic() + self.period_s
+        self.ticks = 0
+        self.wakes = 0
+        self.overruns = 0
+        self.jitter_max_s = 0.0
+        self._jitter_sum_s = 0.0
+
+    def wait(self) -> bool:
+        while True:
+            now = time.monotonic()
+            remaining = self._next - now
+            if remaining <= 0:
+                late = -remaining
+                self.ticks += 1
+                self._jitter_sum_s += late
+                if late > self.jitter_max_s:
+                    self.jitter_max_s = late
+                if late > self.period_s:
+                    self.overruns += 1
+                    self._next = now + self.period_s
+                else:
+                    self._next += self.period_s
+                return True
+            if self.wake.wait(remaining):
+                self.wake.clear()
+                self.wakes += 1
+                return False
+            if self.stop is not None and self.stop.is_set():
+                return True
+
+    @property
+    def jitter_mean_s(self) -> float:
+        return self._jitter_sum_s / self.ticks if self.ticks else 0.0
+
+    def reset_jitter(self) -> None:
+        self.jitter_max_s = 0.0
+        self._jitter_sum_s = 0.0
+        self.ticks = 0
+
+
+class Status:
+    """A service's health: counters and info, published once a second."""
+
+    def __init__(self, bus: Bus, service: str):
+        self.bus = bus
+        self.service = service
+        self.counters: dict[str, int] = {}
+        self.info: dict[str, Any] = {}
+        self.problems: dict[str, str] = {}
+        self.loops: list[PacedLoop] = []
+        self.state = "starting"
+        self._t0 = time.monotonic()
+        self._pub = bus.publisher(T.SVC_STATUS)
+
+    def count(self, name: str, n: int = 1) -> None:
+        self.counters[name] = self.counters.get(name, 0) + n
+
+    def problem(self, key: str, text: str | None) -> None:
+        """Set (or clear with None) a current problem, logged on change."""
+        old = self.problems.get(key)
+        if text is None:
+            if old is not None:
+                del self.problems[key]
+                log.info("%s: resolved: %s", self.service, old)
+        elif old != text:
+            self.problems[key] = text
+            log.warning("%s: %s", self.service, text)
+
+    def snapshot(self) -> M.ServiceStatus:
+        c = self.bus.counters
+        counters = dict(self.counters)
+        counters.update(msgs_in=c.msgs_in, msgs_out=c.msgs_out, decode_errors=c.decode_errors,
+                        seq_gaps=c.seq_gaps)
+        info = {k: v for k, v in self.info.items() if isinstance(v, (str, int, float, bool))}
+        for i, lp in enumerate(self.loops):
+            sfx = "" if i == 0 else str(i)
+            counters[f"loop_overruns{sfx}"] = lp.overruns
+            info[f"loop_jitter_mean_ms{sfx}"] = round(lp.jitter_mean_s * 1e3, 3)
+            info[f"loop_jitter_max_ms{sfx}"] = round(lp.jitter_max_s * 1e3, 3)
+            lp.reset_jitter()
+        if c.last_decode_error:
+            info["last_decode_error"] = c.last_decode_error[:200]
+        state = self.state
+        if state == "running" and self.problems:
+            state = "degraded"
+        return M.ServiceStatus(
+            service=self.service, instance=self.bus.instance, host=self.bus.host, pid=os.getpid(),
+            state=state, uptime_s=time.monotonic() - self._t0, counters=counters, info=info,
+            problems=list(self.problems.values()))
+
+    def publish(self) -> None:
+        self._pub.put(self.snapshot())
+
+    def run_publisher(self, stop: threading.Event, period_s: float = 1.0) -> threading.Thread:
+        def loop():
+            while not stop.wait(period_s):
+                try:
+                    self.publish()
+                except Exception as e:  # the session may be closing
+                    log.debug("status publish failed: %s", e)
+
+        th = threading.Thread(target=loop, name=f"{self.service}-status", daemon=True)
+        th.start()
+        return th
+
+
+# ---- live parameters ----------------------------------------------------------
+@dataclass
+class Param:
+    name: str
+    get: Callable[[], Any]
+    set: Callable[[Any], None]
+    lo: float | None = None
+    hi: float | None = None
+    choices: tuple | None = None
+    kind: type = float
+    doc: str = ""
+
+    def validate(self, value):
+        kind = self.kind
+        if kind is bool:
+            if isinstance(value, str):
+                if value.lower() in ("1", "true", "yes", "on"):
+                    value = True
+                elif value.lower() in ("0", "false", "no", "off"):
+                    value = False
+            if type(value) is not bool:
+                raise ValueError(f"{self.name}={value!r}: expected true or false")
+            return value
+        if kind in (int, float):
+            try:
+                v = float(value)
+            except (TypeError, ValueError):
+                raise ValueError(f"{self.name}={value!r}: expected a number"
+                                 + self._allowed()) from None
+            if not math.isfinite(v):
+                raise ValueError(f"{self.name}={value!r}: must be finite" + self._allowed())
+            if (self.lo is not None and v < self.lo) or (self.hi is not None and v > self.hi):
+                raise ValueError(f"{self.name}={value!r}: out of range" + self._allowed())
+            if kind is int:
+                if v != int(v):
+                    raise ValueError(f"{self.name}={value!r}: expected an integer")
+                return int(v)
+            return v
+        if self.choices is not None and value not in self.choices:
+            raise ValueError(f"{self.name}={value!r}: allowed {', '.join(map(str, self.choices))}")
+        return str(value)
+
+    def _allowed(self) -> str:
+        if self.lo is not None or self.hi is not None:
+            return f"; allowed {self.lo}..{self.hi}"
+        return ""
+
+
+class LiveParams:
+    """A service's live-tunable parameters, served on a Zenoh queryable.
+
+    Query `tracker/<site>/svc/<host>/<instance>/param?op=get` or
+    `?op=set&name=<n>&value=<v>`; replies are JSON {ok, params | error}.
+    Accepted sets are applied at once (the setter runs under `lock`, which
+    the service loop also holds while it steps its core), published as
+    ParamState, logged and saved to the state file, which is read back at the
+    next start.
+    """
+
+    def __init__(self, bus: Bus, service: str, state_dir: str | None = None):
+        self.bus = bus
+        self.service = service
+        self.params: dict[str, Param] = {}
+        self.lock = threading.RLock()
+        sd = state_dir or os.environ.get("TRACKER_STATE_DIR") or str(
+            Path.home() / ".local" / "state" / "tracker")
+        self.state_path = Path(sd) / bus.site / f"{bus.instance or service}.params.json"
+        self._pub = bus.publisher(T.SVC_PARAMS)
+        self._queryable = None
+
+    def add(self, name: str, get, set_, *, lo=None, hi=None, kind=float, choices=None, doc=""):
+        self.params[name] = Param(name, get, set_, lo, hi, choices, kind, doc)
+
+    def values(self) -> dict[str, Any]:
+        return {n: p.get() for n, p in self.params.items()}
+
+    def set(self, name: str, value, by: str = "") -> Any:
+        p = self.params.get(name)
+        if p is None:
+            raise ValueError(f"unknown parameter {name!r}; known: {', '.join(sorted(self.params))}")
+        v = p.validate(value)
+        with self.lock:
+            p.set(v)
+        log.info("%s: parameter %s = %r (by %s)", self.service, name, v, by or "?")
+        self._save()
+        self.publish([name], by)
+        return v
+
+    def publish(self, changed=(), by: str = "") -> None:
+        vals = {k: v for k, v in self.values().items() if isinstance(v, (int, float, str, bool))}
+        self._pub.put(M.ParamState(service=self.service, instance=self.bus.instance, params=vals,
+                                   changed=list(changed), by=by))
+
+    def load_saved(self) -> None:
+        """Apply parameters saved by a previous run (invalid ones are skipped, logged)."""
+        try:
+            saved = json.loads(self.state_path.read_text())
+        except FileNotFoundError:
+            return
+        except (OSError, ValueError) as e:
+            log.warning("%s: cannot read saved parameters %s: %s", self.service, self.state_path, e)
+            return
+        for name, v in saved.items():
+            p = self.params.get(name)
+            if p is None:
+                continue
+            try:
+                with self.lock:
+                    p.set(p.validate(v))
+                log.info("%s: restored parameter %s = %r", self.service, name, v)
+            except ValueError as e:
+                log.warning("%s: saved parameter ignored: %s", self.service, e)
+
+    def _save(self) -> None:
+        try:
+            self.state_path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = self.state_path.with_suffix(".tmp")
+            tmp.write_text(json.dumps(self.values(), indent=1, default=str))
+            os.replace(tmp, self.state_path)
+        except OSError as e:
+            log.error("%s: cannot save parameters to %s: %s", self.service, self.state_path, e)
+
+    def serve(self) -> None:
+        key = T.param_query_key(self.bus.site, self.bus.host, self.bus.instance)
+        self._queryable = self.bus.session.declare_queryable(key, self._on_query)
+        self.publish([], "startup")
+
+    def _on_query(self, query) -> None:
+        params = dict(query.parameters)
+        op = params.get("op", "get")
+        try:
+            if op == "get":
+                body = {"ok": True, "params": self.values()}
+            elif op == "set":
+                v = self.set(params.get("name", ""), params.get("value", ""), params.get("by", ""))
+                body = {"ok": True, "params": self.values(), "set": {params.get("name"): v}}
+            else:
+                body = {"ok": False, "error": f"unknown op {op!r}: use get or set"}
+        except ValueError as e:
+            body = {"ok": False, "error": str(e)}
+        except Exception as e:  # report, never crash the service
+            body = {"ok": False, "error": f"{type(e).__name__}: {e}"}
+        try:
+            query.reply(query.key_expr, json.dumps(body, default=str))
+        except Exception as e:
+            log.debug("param reply failed: %s", e)
+
+    def close(self) -> None:
+        if self._queryable is not None:
+            try:
+                self._queryable.undeclare()
+            except Exception:
+                pass
+
+
+# ---- running a service ----------------------------------------------------------
+@dataclass
+class ServiceContext:
+    """What run_service hands a service besides its config and bus."""
+
+    status: Status
+    params: LiveParams
+    args: argparse.Namespace | None = None
+
+
+@dataclass
+class ServiceSpec:
+    name: str
+    config_cls: type
+    run: Callable[..., None]
+    doc: str = ""
+    config_section: str = ""   # TOML table holding this service's config (default: name)
+
+
+def add_service_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("-c", "--config", metavar="FILE", action="append",
+                   help="TOML config file(s); later files override earlier ones")
+    p.add_argument("--set", metavar="KEY=VALUE", action="append", default=[],
+                   help="override a config value, e.g. --set latency_s=0.5 or bus.site=field")
+    p.add_argument("--instance", help="service instance name (default: the service name)")
+    p.add_argument("--state-dir", help="where live parameters are kept across restarts")
+    p.add_argument("--log-level", default=None, help="DEBUG, INFO, WARNING (default INFO)")
+    add_bus_arguments(p)
+
+
+def merge_tables(a: dict, b: dict) -> dict:
+    out = dict(a)
+    for k, v in b.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = merge_tables(out[k], v)
+        else:
+            out[k] = v
+    return out
+
+
+def load_service_config(spec: ServiceSpec, args: argparse.Namespace) -> tuple[Any, BusConfig]:
+    """Read config files + overrides: [bus] and [<service>] tables."""
+    table: dict = {}
+    for path in args.config or []:
+        table = merge_tables(table, C.load_toml(path))
+    overrides = []
+    section = spec.config_section or spec.name
+    for ov in args.set or []:
+        key = ov.split("=", 1)[0]
+        if key.startswith("bus.") or key.startswith(section + "."):
+            overrides.append(ov)
+        else:
+            overrides.append(f"{section}.{ov}")
+    table = C.apply_overrides(table, overrides)
+    svc_table = table.get(section, {})
+    cfg = C.build(spec.config_cls, svc_table, section)
+    bus_table = table.get("bus", {})
+    try:
+        bus_cfg = bus_config_from_args(args, bus_table)
+    except ValueError as e:
+        raise C.ConfigError(str(e)) from None
+    return cfg, bus_cfg
+
+
+def run_service(spec: ServiceSpec, argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog=f"tracker run {spec.name}", description=spec.doc,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_service_arguments(p)
+    args = p.parse_args(argv)
+    setup_logging(args.instance or spec.name, args.log_level)
+    try:
+        cfg, bus_cfg = load_service_config(spec, args)
+    except C.ConfigError as e:
+        log.error("configuration error: %s", e)
+        return 2
+    stop = threading.Event()
+    install_stop_handlers(stop)
+    session = open_session(bus_cfg, stop=stop)
+    if session is None:
+        return 0
+    bus = Bus(session, bus_cfg, args.instance or spec.name)
+    status = Status(bus, spec.name)
+    params = LiveParams(bus, spec.name, args.state_dir)
+    ctx = ServiceContext(status=status, params=params, args=args)
+    rc = 0
+    try:
+        bus.declare_alive()
+        status.run_publisher(stop)
+        log.info("started on host %s, site %s (%s %s)", bus.host, bus.site, bus_cfg.mode,
+                 ",".join(bus_cfg.connect or bus_cfg.listen))
+        spec.run(cfg, bus, stop=stop, ctx=ctx)
+    except C.ConfigError as e:
+        log.error("configuration error: %s", e)
+        rc = 2
+    except Exception:
+        log.exception("service failed")
+        rc = 1
+    finally:
+        stop.set()
+        status.state = "stopping"
+        try:
+            status.publish()
+        except Exception:
+            pass
+        params.close()
+        bus.close()
+        try:
+            session.close()
+        except Exception:
+            pass
+        log.info("stopped")
+    return rc
+
+
+def config_fields_doc(cls) -> str:
+    """One line per config field: name, default (for --help and docs)."""
+    lines = []
+    for f in fields(cls):
+        default = f.default if f.default is not dataclass_missing() else "(required)"
+        lines.append(f"  {f.name} = {default!r}")
+    return "\n".join(lines)
+
+
+def dataclass_missing():
+    import dataclasses
+    return dataclasses.MISSING

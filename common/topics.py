@@ -1,0 +1,127 @@
+"""The one registry of bus topics (design.md section 2).
+
+Every key the system publishes is declared here with its message type, the
+maximum interval between messages a healthy publisher keeps (a staleness
+limit that holds for both beacon frame patterns, not a frequency), whether
+the logger records it, and its delivery class:
+
+    control  latest-wins: CongestionControl.DROP + express. A slow or remote
+             subscriber can never stall the control loop.
+    data     reliable, BLOCK under congestion (events, status, logging-grade
+             data whose loss would be silent).
+
+Keys live under ``tracker/<site>/``; per-service keys (status, parameters)
+name the host and the service instance:
+``tracker/<site>/svc/<host>/<instance>/status``.
+The logger, the viewer, staleness checks and ``tracker status`` read this
+registry instead of repeating key strings.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+from common import messages as m
+
+ROOT = "tracker"
+_NAME_RE = re.compile(r"^[A-Za-z0-9_\-.]+$")
+
+
+@dataclass(frozen=True)
+class Topic:
+    name: str                 # relative key, e.g. "radio/fix"; may contain {host}/{instance}
+    msg: type
+    max_interval_s: float     # 0 = event topic (no expected rate)
+    logged: bool
+    qos: str                  # "control" | "data"
+    doc: str = ""
+
+    @property
+    def is_per_service(self) -> bool:
+        return "{" in self.name
+
+    def key(self, site: str, *, host: str | None = None, instance: str | None = None) -> str:
+        """The full key expression for this topic at `site`. For per-service
+        topics pass host and instance, or leave them out for a wildcard."""
+        name = self.name
+        if self.is_per_service:
+            name = name.replace("{host}", host or "*").replace("{instance}", instance or "*")
+        return f"{ROOT}/{site}/{name}"
+
+
+def _t(name, msg, max_interval_s, logged, qos, doc=""):
+    return Topic(name, msg, max_interval_s, logged, qos, doc)
+
+
+RADIO_RAW = _t("radio/raw", m.RawFrame, 0.5, True, "data", "exact bytes of each intact frame")
+RADIO_FIX = _t("radio/fix", m.BeaconFix, 0.5, True, "control",
+               "fresh GPS fix (10 Hz, ~4.5 Hz in the 112 Hz pattern)")
+RADIO_ATTITUDE = _t("radio/attitude", m.BeaconAttitude, 0.5, True, "control", "every frame")
+RADIO_LINK = _t("radio/link", m.LinkStats, 2.0, True, "data", "1 Hz link statistics")
+TRACK_STATE = _t("track/state", m.TrackState, 0.05, True, "control", "100 Hz + on each fused fix")
+TRACK_EVENT = _t("track/event", m.TrackEvent, 0.0, True, "data", "fix accepted/rejected, status")
+POINTING_SETPOINT = _t("pointing/setpoint", m.GimbalSetpoint, 0.02, True, "control",
+                       "200 Hz + on each track sample")
+POINTING_MANUAL = _t("pointing/manual", m.ManualRequest, 0.0, True, "data",
+                     "operator takeover / hand-back requests")
+GIMBAL_COMMAND = _t("gimbal/command", m.GimbalCommand, 0.02, True, "control",
+                    "what was written to the gimbal port")
+GIMBAL_FEEDBACK = _t("gimbal/feedback", m.GimbalFeedback, 0.05, True, "control",
+                     "feedback frames, ~200 Hz")
+GIMBAL_EVENT = _t("gimbal/event", m.GimbalEvent, 0.0, True, "data", "firmware text, refusals")
+ZOOM_STATE = _t("zoom/state", m.ZoomState, 1.0, True, "data", "2 Hz")
+SIM_TRUTH = _t("sim/truth", m.TruthState, 0.05, True, "control", "simulation only, >= 100 Hz")
+SIM_GIMBAL = _t("sim/gimbal", m.SimGimbal, 0.05, True, "control", "true shaft angles (sim)")
+SIM_CAMERA = _t("sim/camera", m.SimCamera, 1.0, True, "data", "true zoom (sim)")
+SVC_STATUS = _t("svc/{host}/{instance}/status", m.ServiceStatus, 2.5, True, "data",
+                "1 Hz per service instance")
+SVC_PARAMS = _t("svc/{host}/{instance}/params", m.ParamState, 0.0, True, "data",
+                "live parameters, on change")
+
+TOPICS: tuple[Topic, ...] = (
+    RADIO_RAW, RADIO_FIX, RADIO_ATTITUDE, RADIO_LINK, TRACK_STATE, TRACK_EVENT,
+    POINTING_SETPOINT, POINTING_MANUAL, GIMBAL_COMMAND, GIMBAL_FEEDBACK, GIMBAL_EVENT,
+    ZOOM_STATE, SIM_TRUTH, SIM_GIMBAL, SIM_CAMERA, SVC_STATUS, SVC_PARAMS,
+)
+BY_NAME: dict[str, Topic] = {t.name: t for t in TOPICS}
+
+# Keys that are not topics (no message stream) but live in the same tree.
+ALIVE = "alive/{host}/{instance}"          # liveliness token per running service
+PARAM_QUERY = "svc/{host}/{instance}/param"  # queryable: get/set live parameters
+
+
+def alive_key(site: str, host: str | None = None, instance: str | None = None) -> str:
+    return f"{ROOT}/{site}/alive/{host or '*'}/{instance or '*'}"
+
+
+def param_query_key(site: str, host: str | None = None, instance: str | None = None) -> str:
+    return f"{ROOT}/{site}/svc/{host or '*'}/{instance or '*'}/param"
+
+
+def check_name(what: str, value: str) -> str:
+    """Validate a site/host/instance name (one key chunk)."""
+    if not isinstance(value, str) or not _NAME_RE.match(value):
+        raise ValueError(f"{what}={value!r}: must be a non-empty name of letters, digits, '_', '-', '.'")
+    return value
+
+
+def topic_for_key(key: str) -> tuple[str, Topic] | None:
+    """Map a full key back to (site, Topic), or None if it is not a topic."""
+    parts = key.split("/")
+    if len(parts) < 3 or parts[0] != ROOT:
+        return None
+    site, rest = parts[1], parts[2:]
+    name = "/".join(rest)
+    t = BY_NAME.get(name)
+    if t is not None:
+        return site, t
+    if len(rest) == 4 and rest[0] == "svc":
+        t = BY_NAME.get(f"svc/{{host}}/{{instance}}/{rest[3]}")
+        if t is not None:
+            return site, t
+    return None
+
+
+def logged_topics() -> list[Topic]:
+    return [t for t in TOPICS if t.logged]

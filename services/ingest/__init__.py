@@ -1,0 +1,1 @@
+"""Radio ingest service (see service.py)."""
