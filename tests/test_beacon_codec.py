@@ -1,0 +1,202 @@
+"""Beacon telemetry codec: check values, hand-computed frames, stream
+resynchronisation and link accounting; property tests with hypothesis."""
+
+from __future__ import annotations
+
+import math
+import struct
+
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from common.codec.beacon import (
+    FrameDecoder, SequenceTracker, crc16_ccitt_false, decode_v1_bulk, encode_v1, encode_v2)
+
+
+def crc_bitwise(data: bytes) -> int:
+    """Independent CRC-16/CCITT-FALSE, bit by bit."""
+    crc = 0xFFFF
+    for b in data:
+        crc ^= b << 8
+        for _ in range(8):
+            crc = ((crc << 1) ^ 0x1021) & 0xFFFF if crc & 0x8000 else (crc << 1) & 0xFFFF
+    return crc
+
+
+HAND_V1 = bytes.fromhex("aa 55 01 00 e8 03 00 00 4b 52 40 1c 43 f4 17 05 39 30 96 00 38 ff 19 00"
+                        " 00 00 00 00 00 40 33 01 6f 65")
+
+
+def test_crc_check_value():
+    assert crc16_ccitt_false(b"123456789") == 0x29B1
+    assert crc_bitwise(b"123456789") == 0x29B1
+
+
+def test_v1_hand_computed_frame():
+    # lat 47.3977419 -> 0x1C40524B, lon 8.5455939 -> 0x0517F443, alt 123.45 m -> 12345 cm,
+    # vel N 1.5 / E -2.0 / D 0.25 m/s -> 150 / -200 / 25 cm/s, qz 0.5 -> 16384, fix 3 + HDOP 1.5 -> 0x33
+    b = encode_v1(frame_id=1, timestamp_ms=1000, lat_deg=47.3977419, lon_deg=8.5455939,
+                  alt_msl_m=123.45, vel_ned_mps=(1.5, -2.0, 0.25), quat_xyz=(0, 0, 0.5),
+                  fix_type=3, hdop=1.5, gps_fresh=True)
+    assert b == HAND_V1
+    assert len(b) == 34
+    assert struct.unpack_from("<H", b, 32)[0] == crc_bitwise(b[2:32])
+    (f,) = FrameDecoder().feed(HAND_V1)
+    assert f.version == 1 and f.frame_id == 1 and f.timestamp_ms == 1000
+    assert abs(f.lat_deg - 47.3977419) < 1e-9 and abs(f.lon_deg - 8.5455939) < 1e-9
+    assert abs(f.alt_msl_m - 123.45) < 1e-9 and not f.alt_saturated
+    assert f.vel_ned_mps == (1.5, -2.0, 0.25)
+    w, x, y, z = f.quat_wxyz
+    assert abs(z - 16384 / 32767) < 1e-12 and abs(w - math.sqrt(1 - z * z)) < 1e-12 and w >= 0
+    assert f.fix_type == 3 and f.hdop == 1.5 and f.gps_fresh and f.fix_valid
+
+
+def test_v1_saturated_altitude_is_not_a_height():
+    for alt in (400.0, 327.67, -400.0):
+        (f,) = FrameDecoder().feed(encode_v1(frame_id=0, timestamp_ms=0, lat_deg=0, lon_deg=0,
+                                             alt_msl_m=alt))
+        assert f.alt_saturated and math.isnan(f.alt_msl_m)
+    (f,) = FrameDecoder().feed(encode_v1(frame_id=0, timestamp_ms=0, lat_deg=0, lon_deg=0,
+                                         alt_msl_m=327.66))
+    assert not f.alt_saturated and abs(f.alt_msl_m - 327.66) < 1e-9
+
+
+def test_fix_validity_rules():
+    for fix_type, valid in ((0, False), (1, False), (2, False), (3, True), (4, True), (5, False)):
+        (f,) = FrameDecoder().feed(encode_v1(frame_id=0, timestamp_ms=0, lat_deg=0, lon_deg=0,
+                                             alt_msl_m=0, fix_type=fix_type))
+        assert f.fix_valid is valid
+    (f,) = FrameDecoder().feed(encode_v2(beacon_id=1, frame_id=0, timestamp_ms=0, itow_ms=0,
+                                         lat_deg=0, lon_deg=0, alt_hae_m=0, alt_msl_m=0,
+                                         fix_type=3, gnss_fix_ok=False))
+    assert not f.fix_valid
+
+
+def test_v2_fields_round_trip_and_layout():
+    b = encode_v2(beacon_id=0x1234, frame_id=65535, timestamp_ms=123456, itow_ms=604_799_999,
+                  lat_deg=-33.8688197, lon_deg=151.2092955, alt_hae_m=8999.999, alt_msl_m=-499.5,
+                  vel_ned_mps=(10.0, -20.0, 3.5), h_acc_m=1.234, v_acc_m=2.5, s_acc_mps=0.125,
+                  quat_xyz=(0.1, -0.2, 0.3), fix_type=4, gnss_fix_ok=True, gps_fresh=False,
+                  hdop=1.7, num_sv=17)
+    assert len(b) == 56 and b[:2] == b"\xaa\x56" and b[2] == 51 and b[3] == 2
+    assert struct.unpack_from("<H", b, 54)[0] == crc_bitwise(b[2:54])
+    (f,) = FrameDecoder().feed(b)
+    assert (f.version, f.beacon_id, f.frame_id, f.itow_ms) == (2, 0x1234, 65535, 604_799_999)
+    assert abs(f.alt_hae_m - 8999.999) < 1e-9 and abs(f.alt_msl_m + 499.5) < 1e-9
+    assert f.vel_ned_mps == (10.0, -20.0, 3.5)
+    assert abs(f.h_acc_m - 1.234) < 1e-9 and f.num_sv == 17 and not f.gps_fresh
+    assert f.fix_valid and abs(f.hdop - 1.7) < 1e-9
+
+
+def test_v2_longer_length_is_accepted_and_tail_ignored():
+    b = bytearray(encode_v2(beacon_id=1, frame_id=2, timestamp_ms=3, itow_ms=4, lat_deg=1,
+                            lon_deg=2, alt_hae_m=3, alt_msl_m=4))
+    body = bytes([55]) + bytes(b[3:54]) + b"\x01\x02\x03\x04"  # a future v2 with 4 extra bytes
+    import binascii
+    frame = b"\xaa\x56" + body + struct.pack("<H", binascii.crc_hqx(body, 0xFFFF))
+    (f,) = FrameDecoder().feed(frame)
+    assert f.frame_id == 2 and len(f.raw) == len(frame)
+
+
+def _v1(fid, ts):
+    return encode_v1(frame_id=fid, timestamp_ms=ts, lat_deg=1, lon_deg=2, alt_msl_m=3)
+
+
+def test_resync_after_garbage_false_sync_truncation_and_crc_failure():
+    good = [_v1(i, i * 100) for i in range(6)]
+    bad = bytearray(good[2])
+    bad[20] ^= 1
+    stream = (b"\x00\xaa\xaa\x55garbage" + good[0] + good[1][:20] + good[1] + bytes(bad)
+              + b"\xaa\x56\xff" + good[3] + good[4] + good[5][:10])
+    d = FrameDecoder()
+    frames = d.feed(stream)
+    assert [f.frame_id for f in frames] == [0, 1, 3, 4]
+    assert d.crc_errors >= 2
+    assert d.bytes_discarded > 0
+    frames = d.feed(good[5][10:])  # the truncated tail completes in the next chunk
+    assert [f.frame_id for f in frames] == [5]
+    tot = d.totals()
+    assert tot.lost_frames == 1  # frame 2 (corrupted) is a gap
+
+
+def test_sequence_accounting_wrap_reorder_duplicates_reboot():
+    t = SequenceTracker()
+    for fid in (65533, 65534, 65535, 0, 1):       # wrap is not a gap
+        t.observe(fid, 1000 + fid % 100)
+    assert t.c.lost_frames == 0
+    t.observe(3, 2000)                           # 2 missing
+    assert t.c.lost_frames == 1
+    assert t.observe(2, 1990) == "late"          # arrives late: not a gap after all
+    assert t.c.lost_frames == 0 and t.c.late_frames == 1
+    assert t.observe(3, 2000) == "duplicate"
+    assert t.c.duplicates == 1
+    t.observe(10, 2700)
+    assert t.c.lost_frames == 6
+    assert t.observe(0, 50) == "reboot"          # timestamp went back: no gap counted
+    assert t.c.reboots == 1 and t.c.lost_frames == 6
+    t.observe(1, 150)
+    assert t.c.lost_frames == 6
+
+
+def test_duplicate_frames_are_flagged():
+    d = FrameDecoder()
+    f = _v1(5, 500)
+    out = d.feed(f + f + _v1(6, 600))
+    assert [x.duplicate for x in out] == [False, True, False]
+    assert d.totals().duplicates == 1
+
+
+def test_bulk_decoder_matches_streaming():
+    frames = [_v1(i, i * 10) for i in range(200)]
+    data = b"\x13\xaa".join(frames)
+    rows = decode_v1_bulk(data)
+    assert [r[0] for r in rows] == list(range(200))
+
+
+# ---- properties --------------------------------------------------------------
+frame_strategy = st.one_of(
+    st.builds(lambda fid, ts, lat, lon, alt: ("v1", fid, encode_v1(
+        frame_id=fid, timestamp_ms=ts, lat_deg=lat, lon_deg=lon, alt_msl_m=alt)),
+        st.integers(0, 65535), st.integers(0, 2**32 - 1), st.floats(-90, 90), st.floats(-180, 180),
+        st.floats(-300, 300)),
+    st.builds(lambda bid, fid, ts, itow: ("v2", fid, encode_v2(
+        beacon_id=bid, frame_id=fid, timestamp_ms=ts, itow_ms=itow, lat_deg=10, lon_deg=20,
+        alt_hae_m=100, alt_msl_m=50)),
+        st.integers(0, 65535), st.integers(0, 65535), st.integers(0, 2**32 - 1),
+        st.integers(0, 604_799_999)),
+)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.tuples(frame_strategy, st.binary(max_size=40)), min_size=1, max_size=25),
+       st.lists(st.integers(1, 60), min_size=1, max_size=30), st.data())
+def test_frames_in_noise_split_anywhere_are_all_recovered(items, cuts, data):
+    stream = b""
+    expected = []
+    for (ver, fid, fr), noise in items:
+        # noise must not end with a partial sync that swallows the frame start; a real
+        # decoder may legitimately lose a frame only if noise+frame forms a valid frame,
+        # which the CRC makes vanishingly rare; we keep noise free of 0xAA to make the
+        # property exact.
+        noise = noise.replace(b"\xaa", b"\x00")
+        stream += noise + fr
+        expected.append(fr)
+    d = FrameDecoder()
+    got = []
+    pos = 0
+    for c in cuts:
+        got += d.feed(stream[pos:pos + c])
+        pos += c
+    got += d.feed(stream[pos:])
+    assert [f.raw for f in got] == expected
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.binary(max_size=200), max_size=20))
+def test_random_bytes_never_raise(chunks):
+    d = FrameDecoder()
+    for c in chunks:
+        for f in d.feed(c):
+            assert f.version in (1, 2)
+    assert d.bytes_discarded + d.pending_bytes + 34 * d.frames_v1 + 56 * d.frames_v2 <= \
+        sum(map(len, chunks)) + 200

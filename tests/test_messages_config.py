@@ -1,0 +1,140 @@
+"""Messages (validation on decode), the topic registry, config loading, the paced loop."""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from dataclasses import dataclass
+
+import msgpack
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from common import config as C
+from common import messages as M
+from common import topics as T
+from common.runtime import PacedLoop
+
+
+def test_round_trip_every_message_type():
+    for name, cls in M.MESSAGE_TYPES.items():
+        m = cls(seq=5, t_sample_ns=123, t_pub_ns=456)
+        back = cls.decode(m.encode())
+        for f, _ in cls._SPEC:
+            a, b = getattr(m, f), getattr(back, f)
+            if isinstance(a, float) and math.isnan(a):
+                assert math.isnan(b), (name, f)
+            elif isinstance(a, tuple):
+                assert all((math.isnan(x) and math.isnan(y)) or x == y for x, y in zip(a, b)), (name, f)
+            else:
+                assert a == b, (name, f)
+
+
+def test_decode_rejects_bad_payloads_with_reasons():
+    good = M.BeaconFix(lat_deg=1.0, lon_deg=2.0).to_dict()
+    cases = {
+        "not msgpack": b"\xc1\xc1\xc1",
+        "not a map": msgpack.packb([1, 2, 3]),
+        "missing field 'lat_deg'": msgpack.packb({k: v for k, v in good.items() if k != "lat_deg"}),
+        "expected finite float": msgpack.packb({**good, "lat_deg": float("inf")}),
+        "expected int": msgpack.packb({**good, "frame_id": "7"}),
+        "schema version": msgpack.packb({**good, "_v": 99}),
+        "expected 3 floats": msgpack.packb({**good, "vel_enu_mps": [1.0, 2.0]}),
+    }
+    for reason, payload in cases.items():
+        with pytest.raises(M.DecodeError) as e:
+            M.BeaconFix.decode(payload)
+        assert reason in str(e.value), (reason, str(e.value))
+    # NaN allowed where the field says unknown
+    ok = M.BeaconFix.decode(msgpack.packb({**good, "alt_msl_m": float("nan")}))
+    assert math.isnan(ok.alt_msl_m)
+    # extra fields are tolerated
+    assert M.BeaconFix.decode(msgpack.packb({**good, "future_field": 1})).lat_deg == 1.0
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.binary(max_size=300))
+def test_decode_random_bytes_only_raises_decode_error(data):
+    for cls in (M.BeaconFix, M.TrackState, M.ServiceStatus):
+        try:
+            cls.decode(data)
+        except M.DecodeError:
+            pass
+
+
+def test_registry_keys_and_lookup():
+    assert T.TRACK_STATE.key("field1") == "tracker/field1/track/state"
+    assert T.SVC_STATUS.key("s", host="mast", instance="ingest") == "tracker/s/svc/mast/ingest/status"
+    assert T.SVC_STATUS.key("s") == "tracker/s/svc/*/*/status"
+    assert T.topic_for_key("tracker/s/pointing/setpoint") == ("s", T.POINTING_SETPOINT)
+    assert T.topic_for_key("tracker/s/svc/mast/ingest/status") == ("s", T.SVC_STATUS)
+    assert T.topic_for_key("other/s/x") is None
+    names = [t.name for t in T.TOPICS]
+    assert len(names) == len(set(names))
+    for t in T.TOPICS:
+        assert t.qos in ("control", "data")
+        assert t.msg.__name__ in M.MESSAGE_TYPES
+    # control topics are the latest-wins ones of the design
+    assert {t.name for t in T.TOPICS if t.qos == "control"} >= {
+        "track/state", "pointing/setpoint", "gimbal/feedback"}
+    with pytest.raises(ValueError):
+        T.check_name("site", "bad/site")
+
+
+@dataclass
+class _Inner:
+    wn_rad_s: float = 6.0
+
+    def __post_init__(self):
+        C.check_range("wn_rad_s", self.wn_rad_s, 1.0, 30.0)
+
+
+@dataclass
+class _Cfg:
+    port: str = "/dev/x"
+    baud: int = 115200
+    armed: bool = False
+    inner: _Inner = None
+
+    def __post_init__(self):
+        if self.inner is None:
+            self.inner = _Inner()
+
+
+def test_config_errors_name_key_value_and_allowed(tmp_path):
+    assert C.build(_Cfg, {"baud": 9600, "inner": {"wn_rad_s": 8}}).inner.wn_rad_s == 8.0
+    with pytest.raises(C.ConfigError, match=r"svc.baud='fast': expected an integer"):
+        C.build(_Cfg, {"baud": "fast"}, "svc")
+    with pytest.raises(C.ConfigError, match=r"svc.nope: unknown key; allowed: armed, baud, inner, port"):
+        C.build(_Cfg, {"nope": 1}, "svc")
+    with pytest.raises(C.ConfigError, match=r"wn_rad_s=50.0: allowed 1.0..30.0"):
+        C.build(_Cfg, {"inner": {"wn_rad_s": 50}}, "svc")
+    with pytest.raises(C.ConfigError, match="expected true or false"):
+        C.build(_Cfg, {"armed": 1}, "svc")
+    p = tmp_path / "bad.toml"
+    p.write_text("x = = 1")
+    with pytest.raises(C.ConfigError, match="not valid TOML"):
+        C.load_toml(p)
+    with pytest.raises(C.ConfigError, match="no such file"):
+        C.load_toml(tmp_path / "missing.toml")
+    t = C.apply_overrides({}, ["svc.inner.wn_rad_s=9.5", "svc.port=/dev/ttyACM0"])
+    assert t == {"svc": {"inner": {"wn_rad_s": 9.5}, "port": "/dev/ttyACM0"}}
+
+
+def test_paced_loop_ticks_wakes_and_counts_overruns():
+    wake = threading.Event()
+    loop = PacedLoop(100.0, wake=wake)
+    ticks = wakes = 0
+    threading.Timer(0.05, wake.set).start()
+    t_end = time.monotonic() + 0.3
+    while time.monotonic() < t_end:
+        if loop.wait():
+            ticks += 1
+        else:
+            wakes += 1
+    assert wakes >= 1 and ticks >= 5
+    time.sleep(0.05)  # a stalled iteration is an overrun, then the schedule re-anchors
+    loop.wait()
+    assert loop.overruns >= 1
