@@ -5,12 +5,8 @@ pty pairs, and a typed bus client. Every process a test starts is stopped
 from __future__ import annotations
 
 import os
-import signal
-import socket
-import subprocess
 import sys
 import threading
-import time
 import uuid
 from pathlib import Path
 
@@ -20,72 +16,18 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from common.bus import Bus, BusConfig, open_session  # noqa: E402
+from common.procs import ChildProcess, free_tcp_port, wait_tcp_port  # noqa: E402
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+free_port = free_tcp_port
+wait_port = wait_tcp_port
 
 
-def wait_port(port: int, timeout_s: float = 15.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        try:
-            with socket.create_connection(("127.0.0.1", port), timeout=0.2):
-                return True
-        except OSError:
-            time.sleep(0.05)
-    return False
-
-
-class Proc:
-    """A child process (`python -m services.cli ...`) with its output in a file."""
+class Proc(ChildProcess):
+    """A child `tracker` process whose output goes to a file in the test's tmp dir."""
 
     def __init__(self, args: list[str], log_path: Path, env: dict | None = None):
-        self.args = args
-        self.log_path = log_path
-        self._log = open(log_path, "wb")
-        e = dict(os.environ)
-        e.setdefault("PYTHONUNBUFFERED", "1")
-        e.update(env or {})
-        self.p = subprocess.Popen([sys.executable, "-m", "services.cli", *args], cwd=ROOT,
-                                  stdout=self._log, stderr=subprocess.STDOUT, env=e,
-                                  start_new_session=True)
-
-    def output(self) -> str:
-        self._log.flush()
-        try:
-            return self.log_path.read_text(errors="replace")
-        except OSError:
-            return ""
-
-    def alive(self) -> bool:
-        return self.p.poll() is None
-
-    def stop(self, timeout_s: float = 10.0) -> int | None:
-        if self.p.poll() is None:
-            try:
-                os.killpg(self.p.pid, signal.SIGINT)
-            except ProcessLookupError:
-                pass
-            try:
-                self.p.wait(timeout_s)
-            except subprocess.TimeoutExpired:
-                try:
-                    os.killpg(self.p.pid, signal.SIGKILL)
-                except ProcessLookupError:
-                    pass
-                self.p.wait(5)
-        self._log.close()
-        return self.p.returncode
-
-    def kill9(self) -> None:
-        try:
-            os.killpg(self.p.pid, signal.SIGKILL)
-        except ProcessLookupError:
-            pass
-        self.p.wait(5)
+        super().__init__(args[0], args, env=env, log_path=log_path)
 
 
 class Procs:

@@ -1,0 +1,1 @@
+"""Benchmarks: they print figures (and write plots), never pass or fail on timing."""

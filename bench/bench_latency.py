@@ -1,0 +1,199 @@
+"""One-way latency through real processes on a real Zenoh router.
+
+    ingest: last byte of a frame written to the radio pty -> the decoded
+            BeaconFix received by a subscriber in this (another) process.
+    chain:  last byte on the radio pty -> the first gimbal command line
+            derived from it (matched by the provenance fields: the command
+            names the arrival time of the frame behind it), across ingest,
+            estimator, pointing and gimbal, with the gimbal's port a pty
+            read by this process.
+
+Clocks: one host, time.time_ns() on both sides.
+Run: tracker bench latency [--mode ingest|chain] [--frames N] [--rate-hz R]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+from bench.machine import machine_line
+from common import topics as T
+from common.bus import Bus, BusConfig, open_session, wait_until
+from common.codec.beacon import encode_v2
+from common.procs import ChildProcess, free_tcp_port, wait_tcp_port
+from common.progress import Progress
+from common.serialport import make_pty_pair
+
+
+def _pct(xs, q):
+    xs = sorted(xs)
+    if not xs:
+        return float("nan")
+    k = min(len(xs) - 1, max(0, int(round(q / 100 * (len(xs) - 1)))))
+    return xs[k]
+
+
+def _report(name, lat_ms):
+    print(f"{name}: n={len(lat_ms)} p50={_pct(lat_ms, 50):.3f} ms p90={_pct(lat_ms, 90):.3f} ms "
+          f"p99={_pct(lat_ms, 99):.3f} ms max={max(lat_ms):.3f} ms mean={statistics.mean(lat_ms):.3f} ms")
+
+
+def _gps_frame(i: int) -> bytes:
+    itow = int((time.time() + 18 - 315964800) * 1000) % 604_800_000
+    return encode_v2(beacon_id=1, frame_id=i & 0xFFFF, timestamp_ms=i * 100, itow_ms=itow,
+                     lat_deg=47.0 + 0.0009 * (i % 100) / 100, lon_deg=8.0005, alt_hae_m=600.0,
+                     alt_msl_m=552.0, vel_ned_mps=(0.0, 5.0, 0.0))
+
+
+def run(mode: str, n: int, rate_hz: float) -> list[float]:
+    print(machine_line())
+    tmp = Path(tempfile.mkdtemp(prefix="tracker-bench-"))
+    port = free_tcp_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    site = f"bench{os.getpid()}"
+    env = {"TRACKER_CONNECT": ep, "TRACKER_SITE": site, "TRACKER_STATE_DIR": str(tmp / "state"),
+           "TRACKER_LOG": "WARNING"}
+    procs = [ChildProcess("router", ["router", "--listen", ep], log_path=tmp / "router.log")]
+    assert wait_tcp_port(port), "router did not start"
+    radio_master, radio_path = make_pty_pair()
+    procs.append(ChildProcess("ingest", ["run", "ingest", "--set", f"port={radio_path}"],
+                              env=env, log_path=tmp / "ingest.log"))
+    gimbal_master = None
+    if mode == "chain":
+        gimbal_master, gimbal_path = make_pty_pair()
+        site_cfg = tmp / "site.toml"
+        site_cfg.write_text(
+            "[estimator]\nsite = {lat_deg = 47.0, lon_deg = 8.0, height_m = 500.0, height_datum = 'hae'}\n"
+            "[pointing]\nsite = {lat_deg = 47.0, lon_deg = 8.0, height_m = 500.0, height_datum = 'hae'}\n"
+            f"[gimbal]\nport = '{gimbal_path}'\narmed = true\n")
+        for svc in ("estimator", "pointing", "gimbal"):
+            procs.append(ChildProcess(svc, ["run", svc, "-c", str(site_cfg)], env=env,
+                                      log_path=tmp / f"{svc}.log"))
+    cfg = BusConfig(site=site, host="bench", connect=[ep])
+    bus = Bus(open_session(cfg, stop=threading.Event()), cfg, "bench")
+    sent: dict[int, int] = {}
+    lat_ms: list[float] = []
+    lock = threading.Lock()
+    try:
+        names = [p.name for p in procs if p.name != "router"]
+        if not bus.wait_for_alive(names, 60):
+            raise SystemExit(f"services did not come up: {names}; logs in {tmp}")
+        if mode == "ingest":
+            received: dict[int, int] = {}
+            def on_fix(m, key):
+                t = time.time_ns()
+                with lock:
+                    received.setdefault(m.frame_id, t)
+            sub = bus.subscribe(T.RADIO_FIX, on_fix)
+            time.sleep(1.0)
+            # warm-up frames until one arrives
+            warm = 0
+            while not sub.received and warm < 200:
+                os.write(radio_master, _gps_frame(60000 + warm))
+                warm += 1
+                time.sleep(0.05)
+        else:
+            got_cmd = threading.Event()
+            def reader():
+                buf = b""
+                import select
+                while not stop_reader.is_set():
+                    r, _, _ = select.select([gimbal_master], [], [], 0.1)
+                    if r:
+                        try:
+                            buf += os.read(gimbal_master, 4096)
+                        except OSError:
+                            return
+                        got_cmd.set()
+                        buf = buf[-256:]
+            stop_reader = threading.Event()
+            th = threading.Thread(target=reader, daemon=True)
+            th.start()
+            first_line: dict[int, int] = {}
+            # commands name the arrival time of the frame behind them; the first
+            # command carrying a new fix_t_rx_ns is the one derived from it
+            def on_cmd(m, key):
+                t = time.time_ns()
+                with lock:
+                    if m.fix_t_rx_ns and m.fix_t_rx_ns not in first_line:
+                        first_line[m.fix_t_rx_ns] = t
+            bus.subscribe(T.GIMBAL_COMMAND, on_cmd)
+            rx_by_frame: dict[int, int] = {}
+            def on_fix(m, key):
+                with lock:
+                    rx_by_frame[m.frame_id] = m.t_rx_ns
+            bus.subscribe(T.RADIO_FIX, on_fix)
+            time.sleep(1.0)
+            for w in range(30):
+                os.write(radio_master, _gps_frame(60000 + w))
+                time.sleep(0.1)
+            if not wait_until(lambda: len(first_line) > 0, 20):
+                raise SystemExit(f"no gimbal command derived from a fix; logs in {tmp}")
+        period = 1.0 / rate_hz
+        prog = Progress(n, f"latency ({mode})")
+        t_next = time.monotonic()
+        for i in range(n):
+            fr = _gps_frame(i)
+            os.write(radio_master, fr)
+            t_w = time.time_ns()
+            with lock:
+                sent[i & 0xFFFF] = t_w
+            prog.update()
+            t_next += period
+            d = t_next - time.monotonic()
+            if d > 0:
+                time.sleep(d)
+        prog.close()
+        time.sleep(1.0)
+        if mode == "chain":
+            # latency = gimbal command derived from the frame - write time of the frame;
+            # the gimbal command's t_pub is taken when the line has been written.
+            with lock:
+                for fid, t_w in sent.items():
+                    rx = rx_by_frame.get(fid)
+                    if rx and rx in first_line and t_w:
+                        lat_ms.append((first_line[rx] - t_w) / 1e6)
+            stop_reader.set()
+        else:
+            with lock:
+                for fid, t_w in sent.items():
+                    if fid in received:
+                        lat_ms.append((received[fid] - t_w) / 1e6)
+        _report(f"{mode} one-way latency", lat_ms)
+        if mode == "ingest":
+            print("target: p50 <= 0.5 ms, p99 <= 2 ms (original serial receive + parse: 1-5 ms)")
+        else:
+            print("target: p50 <= 1 ms, p99 <= 3 ms (original software share 2-7 ms, then its 200 Hz tick)")
+        print(f"received {len(lat_ms)} of {n}")
+        return lat_ms
+    finally:
+        bus.close()
+        bus.session.close()
+        for p in reversed(procs):
+            p.stop()
+        os.close(radio_master)
+        if gimbal_master is not None:
+            os.close(gimbal_master)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--mode", choices=("ingest", "chain"), default="ingest")
+    p.add_argument("--frames", type=int, default=2000)
+    p.add_argument("--rate-hz", type=float, default=50.0)
+
+
+def main(args) -> int:
+    run(args.mode, args.frames, args.rate_hz)
+    return 0
+
+
+if __name__ == "__main__":
+    ap = argparse.ArgumentParser(description=__doc__)
+    add_arguments(ap)
+    raise SystemExit(main(ap.parse_args()))

@@ -1,0 +1,16 @@
+#!/usr/bin/env bash
+# Set up everything the tests need, build the firmware host library, and run
+# the whole test suite. Extra arguments go to pytest.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+scripts/setup.sh test,viz
+export PYTHONDONTWRITEBYTECODE=1
+set +e
+.venv/bin/python -m pytest "$@"
+rc=$?
+set -e
+if [ $rc -eq 5 ]; then
+  echo "run-tests: pytest collected no tests: the suite is broken" >&2
+  exit 1
+fi
+exit $rc

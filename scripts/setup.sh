@@ -1,0 +1,39 @@
+#!/usr/bin/env bash
+# Idempotent set-up for a fresh machine: Debian packages, a venv in .venv,
+# and this project installed into it (editable) with the given extras.
+#   scripts/setup.sh [extras]     e.g. scripts/setup.sh test,viz
+set -euo pipefail
+cd "$(dirname "$0")/.."
+extras="${1:-viz}"
+
+need_apt=()
+command -v g++ >/dev/null 2>&1 || need_apt+=(g++)
+command -v make >/dev/null 2>&1 || need_apt+=(make)
+command -v ip >/dev/null 2>&1 || need_apt+=(iproute2)
+if [[ ",$extras," == *",viz,"* || ",$extras," == *",test,"* ]]; then
+  # the native Rerun viewer renders headless with Mesa's software Vulkan driver
+  dpkg -s mesa-vulkan-drivers >/dev/null 2>&1 || need_apt+=(mesa-vulkan-drivers)
+fi
+if [ ${#need_apt[@]} -gt 0 ]; then
+  if [ "$(id -u)" = 0 ]; then
+    echo "setup: installing Debian packages: ${need_apt[*]}"
+    apt-get update -qq >/dev/null && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "${need_apt[@]}" >/dev/null \
+      || echo "setup: warning: could not install ${need_apt[*]} (continuing)"
+  else
+    echo "setup: warning: missing Debian packages ${need_apt[*]} (run as root or install them)"
+  fi
+fi
+
+PY="${PYTHON:-python3}"
+if [ ! -x .venv/bin/python ]; then
+  echo "setup: creating .venv"
+  "$PY" -m venv .venv
+fi
+stamp=".venv/.tracker-setup-$(cat pyproject.toml | sha1sum | cut -c1-12)-${extras//,/-}"
+if [ ! -f "$stamp" ]; then
+  echo "setup: installing the project and its dependencies (extras: $extras)"
+  .venv/bin/python -m pip install -q --upgrade pip >/dev/null 2>&1 || true
+  .venv/bin/python -m pip install -q -e ".[${extras}]" 2>&1 | grep -v -E "^WARNING: Location|^$" || true
+  .venv/bin/python -c "import zenoh, msgpack, numpy, serial" || { echo "setup: install failed"; exit 1; }
+  touch "$stamp"
+fi
