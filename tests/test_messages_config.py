@@ -138,3 +138,13 @@ def test_paced_loop_ticks_wakes_and_counts_overruns():
     time.sleep(0.05)  # a stalled iteration is an overrun, then the schedule re-anchors
     loop.wait()
     assert loop.overruns >= 1
+
+
+def test_bus_message_docs_are_current():
+    import importlib.util
+    from tests.conftest import ROOT
+    spec = importlib.util.spec_from_file_location("gen", ROOT / "scripts" / "gen_message_docs.py")
+    gen = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(gen)
+    current = (ROOT / "docs" / "wire" / "bus-messages.md").read_text()
+    assert current == gen.render(), "run: .venv/bin/python scripts/gen_message_docs.py"
