@@ -429,6 +429,7 @@ class ManualRequest(Message):
     """Operator request to the pointing service: take over (az/el or jog) or hand back."""
 
     action: S = "release"     # point | jog | release
+    frame: S = "world"        # world (direction, through the mount model) | shaft (raw shaft angles)
     az_rad: FN = NAN
     el_rad: FN = NAN
     d_az_rad: F = 0.0

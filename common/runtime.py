@@ -35,7 +35,7 @@ import os
 import signal
 import threading
 import time
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
@@ -43,6 +43,7 @@ from common import config as C
 from common import messages as M
 from common import topics as T
 from common.bus import Bus, BusConfig, add_bus_arguments, bus_config_from_args, open_session
+from common.params import ParamRange, coerce_param, replace_param
 
 log = logging.getLogger("runtime")
 
@@ -193,49 +194,15 @@ class Status:
 # ---- live parameters ----------------------------------------------------------
 @dataclass
 class Param:
+    """One live parameter: how to read it, apply it, and its allowed range."""
+
     name: str
     get: Callable[[], Any]
     set: Callable[[Any], None]
-    lo: float | None = None
-    hi: float | None = None
-    choices: tuple | None = None
-    kind: type = float
-    doc: str = ""
+    range: ParamRange
 
     def validate(self, value):
-        kind = self.kind
-        if kind is bool:
-            if isinstance(value, str):
-                if value.lower() in ("1", "true", "yes", "on"):
-                    value = True
-                elif value.lower() in ("0", "false", "no", "off"):
-                    value = False
-            if type(value) is not bool:
-                raise ValueError(f"{self.name}={value!r}: expected true or false")
-            return value
-        if kind in (int, float):
-            try:
-                v = float(value)
-            except (TypeError, ValueError):
-                raise ValueError(f"{self.name}={value!r}: expected a number"
-                                 + self._allowed()) from None
-            if not math.isfinite(v):
-                raise ValueError(f"{self.name}={value!r}: must be finite" + self._allowed())
-            if (self.lo is not None and v < self.lo) or (self.hi is not None and v > self.hi):
-                raise ValueError(f"{self.name}={value!r}: out of range" + self._allowed())
-            if kind is int:
-                if v != int(v):
-                    raise ValueError(f"{self.name}={value!r}: expected an integer")
-                return int(v)
-            return v
-        if self.choices is not None and value not in self.choices:
-            raise ValueError(f"{self.name}={value!r}: allowed {', '.join(map(str, self.choices))}")
-        return str(value)
-
-    def _allowed(self) -> str:
-        if self.lo is not None or self.hi is not None:
-            return f"; allowed {self.lo}..{self.hi}"
-        return ""
+        return coerce_param({self.name: self.range}, self.name, value)
 
 
 class LiveParams:
@@ -260,8 +227,16 @@ class LiveParams:
         self._pub = bus.publisher(T.SVC_PARAMS)
         self._queryable = None
 
-    def add(self, name: str, get, set_, *, lo=None, hi=None, kind=float, choices=None, doc=""):
-        self.params[name] = Param(name, get, set_, lo, hi, choices, kind, doc)
+    def add(self, name: str, get, set_, rng: ParamRange) -> None:
+        self.params[name] = Param(name, get, set_, rng)
+
+    def add_table(self, ranges: dict, get_params: Callable[[], Any],
+                  set_params: Callable[[Any], None], prefix: str = "") -> None:
+        """Expose every field of a frozen params dataclass listed in `ranges`;
+        a set replaces the whole dataclass (validated) through `set_params`."""
+        for name, rng in ranges.items():
+            self.add(prefix + name, (lambda n=name: getattr(get_params(), n)),
+                     (lambda v, n=name: set_params(replace_param(get_params(), n, v))), rng)
 
     def values(self) -> dict[str, Any]:
         return {n: p.get() for n, p in self.params.items()}
@@ -362,6 +337,9 @@ class ServiceSpec:
     run: Callable[..., None]
     doc: str = ""
     config_section: str = ""   # TOML table holding this service's config (default: name)
+    # top-level tables shared by several services (e.g. "site", "mount", "travel"): used for
+    # the config field of the same name unless the service's own table sets it
+    shared_sections: tuple = ()
 
 
 def add_service_arguments(p: argparse.ArgumentParser) -> None:
@@ -394,12 +372,16 @@ def load_service_config(spec: ServiceSpec, args: argparse.Namespace) -> tuple[An
     section = spec.config_section or spec.name
     for ov in args.set or []:
         key = ov.split("=", 1)[0]
-        if key.startswith("bus.") or key.startswith(section + "."):
+        if key.startswith("bus.") or key.startswith(section + ".") or \
+                key.split(".")[0] in spec.shared_sections:
             overrides.append(ov)
         else:
             overrides.append(f"{section}.{ov}")
     table = C.apply_overrides(table, overrides)
-    svc_table = table.get(section, {})
+    svc_table = dict(table.get(section, {}))
+    for shared in spec.shared_sections:
+        if shared in table and shared not in svc_table:
+            svc_table[shared] = table[shared]
     cfg = C.build(spec.config_cls, svc_table, section)
     bus_table = table.get("bus", {})
     try:
@@ -457,17 +439,3 @@ def run_service(spec: ServiceSpec, argv: list[str] | None = None) -> int:
             pass
         log.info("stopped")
     return rc
-
-
-def config_fields_doc(cls) -> str:
-    """One line per config field: name, default (for --help and docs)."""
-    lines = []
-    for f in fields(cls):
-        default = f.default if f.default is not dataclass_missing() else "(required)"
-        lines.append(f"  {f.name} = {default!r}")
-    return "\n".join(lines)
-
-
-def dataclass_missing():
-    import dataclasses
-    return dataclasses.MISSING

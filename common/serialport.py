@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import logging
 import os
+import threading
 import time
 import tty
 
@@ -37,6 +38,7 @@ class SerialLink:
         self.last_error = ""
         self.opens = 0
         self.errors = 0
+        self._lock = threading.Lock()  # one reader thread and one writer may share a link
 
     @property
     def is_open(self) -> bool:
@@ -44,6 +46,12 @@ class SerialLink:
 
     def ensure_open(self) -> bool:
         """Open the port if closed and the retry interval has passed."""
+        if self._ser is not None:
+            return True
+        with self._lock:
+            return self._open_locked()
+
+    def _open_locked(self) -> bool:
         if self._ser is not None:
             return True
         now = time.monotonic()
@@ -81,6 +89,8 @@ class SerialLink:
             time.sleep(min(self.read_timeout_s, 0.05))
             return b""
         ser = self._ser
+        if ser is None:
+            return b""
         try:
             n = ser.in_waiting
             data = ser.read(n if n > 0 else 1)
@@ -89,16 +99,19 @@ class SerialLink:
                 if n:
                     data += ser.read(n)
             return data
-        except (serial.SerialException, OSError, TypeError) as e:
-            # TypeError: pyserial on a vanished fd can fail inside select()
+        except (serial.SerialException, OSError, TypeError, AttributeError) as e:
+            # TypeError/AttributeError: pyserial on a vanished fd can fail inside select()
             self._fail("read", e)
             return b""
 
     def write(self, data: bytes) -> bool:
         if not self.ensure_open():
             return False
+        ser = self._ser
+        if ser is None:
+            return False
         try:
-            self._ser.write(data)
+            ser.write(data)
             return True
         except (serial.SerialException, OSError) as e:
             self._fail("write", e)
@@ -112,12 +125,13 @@ class SerialLink:
                 pass
 
     def close(self) -> None:
-        if self._ser is not None:
+        with self._lock:
+            ser, self._ser = self._ser, None
+        if ser is not None:
             try:
-                self._ser.close()
+                ser.close()
             except Exception:
                 pass
-            self._ser = None
 
 
 def make_pty_pair(link_path: str | None = None) -> tuple[int, str]:

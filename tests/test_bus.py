@@ -13,6 +13,7 @@ import msgpack
 from common import messages as M
 from common import topics as T
 from common.bus import Bus, BusConfig, open_session, wait_until
+from common.params import ParamRange
 from common.runtime import LiveParams, Status
 from tests.conftest import ROOT
 
@@ -95,13 +96,13 @@ def test_live_params_get_set_validate_persist(router, site, tmp_path):
         value = {"latency_s": 0.3}
         lp = LiveParams(svc, "tuner", state_dir=str(tmp_path))
         lp.add("latency_s", lambda: value["latency_s"], lambda v: value.__setitem__("latency_s", v),
-               lo=0.0, hi=1.0)
+               ParamRange(0.0, 1.0, "s", "lead"))
         lp.serve()
         r = _cli(router, site, "param", "set", "tuner.latency_s", "0.55")
         assert r.returncode == 0, r.stderr
         assert value["latency_s"] == 0.55 and "applied" in r.stdout
         r = _cli(router, site, "param", "set", "tuner.latency_s", "1.5")
-        assert r.returncode == 1 and "allowed 0.0..1.0" in r.stderr
+        assert r.returncode == 1 and "within 0.0..1.0" in r.stderr
         assert value["latency_s"] == 0.55
         r = _cli(router, site, "param", "get", "tuner.latency_s")
         assert r.returncode == 0 and "tuner.latency_s = 0.55" in r.stdout
@@ -112,7 +113,7 @@ def test_live_params_get_set_validate_persist(router, site, tmp_path):
         value2 = {"latency_s": 0.3}
         lp2 = LiveParams(svc, "tuner", state_dir=str(tmp_path))
         lp2.add("latency_s", lambda: value2["latency_s"], lambda v: value2.__setitem__("latency_s", v),
-                lo=0.0, hi=1.0)
+                ParamRange(0.0, 1.0, "s", "lead"))
         lp2.load_saved()
         assert value2["latency_s"] == 0.55
     finally:

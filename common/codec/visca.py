@@ -1,0 +1,908 @@
+"""VISCA over RS-485 (9600 baud 8N1): codec for both directions and a pure
+client state machine. Byte-exact spec: docs/wire/visca.md.
+
+Packet formats (x = camera address 1..7, z = x + 8, y = socket nibble,
+w = next free address, ee = error code, pqrs = 16-bit zoom position as four
+nibbles, one per byte, each byte 0x0_). Every packet is 3..16 bytes and
+ends with FF; FF appears nowhere else.
+
+  controller -> camera                         bytes
+    Address Set (broadcast)                    88 30 01 FF
+    IF_Clear (broadcast)                       88 01 00 01 FF
+    IF_Clear (camera x)                        8x 01 00 01 FF
+    Cancel (socket y)                          8x 2y FF
+    CAM_Zoom Direct                            8x 01 04 47 0p 0q 0r 0s FF
+    CAM_Zoom position inquiry                  8x 09 04 47 FF
+
+  camera -> controller                         bytes
+    Address Set reply (from the last camera)   88 30 0w FF
+    IF_Clear broadcast echo                    88 01 00 01 FF
+    ACK (command accepted into socket y)       z0 4y FF
+    Completion (command in socket y done)      z0 5y FF
+    Completion (IF_Clear camera, inquiries)    z0 50 [payload] FF
+    Zoom position inquiry reply                z0 50 0p 0q 0r 0s FF
+    Error                                      z0 6y ee FF
+        ee: 01 message length, 02 syntax (y = 0), 03 command buffer full
+            (y = 0), 04 cancelled, 05 no socket, 41 not executable
+    Network change (camera powered/reset)      z0 38 FF
+
+Parsers: `ViscaReplyParser` (controller side) and `ViscaCommandParser`
+(camera-simulator side) take bytes in arbitrary chunks, split at FF and
+return typed packets. They never raise on bad bytes: garbage, runts,
+overlong and unknown packets are counted in `stats` and dropped. The framer
+also resynchronises on a header byte (0x80..0xFE) seen inside a packet:
+VISCA never sends such a byte after the header, so it means the previous
+packet lost its FF on the line.
+
+`ViscaClient` is the I/O-free command state machine a zoom service drives:
+`poll(t_s) -> bytes to write`, `on_bytes(t_s, data) -> events`. One packet
+at a time awaits its first reply (ACK, inquiry reply, IF_Clear reply,
+cancel reply), which makes reply matching unambiguous; at most two socket
+commands are in the camera at once (the one awaiting its ACK included).
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Union
+
+# ---------------------------------------------------------------- constants
+TERMINATOR = 0xFF
+BROADCAST = 8                 # address nibble 8 = all cameras (header 0x88)
+ADDRESS_MIN, ADDRESS_MAX = 1, 7
+MIN_PACKET_LEN = 3
+MAX_PACKET_LEN = 16
+N_SOCKETS = 2                 # command sockets 1 and 2
+
+ZOOM_POS_WIDE = 0x0000
+ZOOM_POS_OPTICAL_MAX = 0x4000   # optical tele end
+ZOOM_POS_DIGITAL_MAX = 0x7AC0   # cameras with digital zoom go on up to ~this
+ZOOM_POS_ENCODABLE_MAX = 0xFFFF
+
+
+class ErrorCode(enum.IntEnum):
+    MESSAGE_LENGTH = 0x01
+    SYNTAX = 0x02
+    BUFFER_FULL = 0x03
+    CANCELLED = 0x04
+    NO_SOCKET = 0x05
+    NOT_EXECUTABLE = 0x41
+
+
+def error_name(code: int) -> str:
+    try:
+        return ErrorCode(code).name.lower()
+    except ValueError:
+        return f"unknown_0x{code:02x}"
+
+
+# ------------------------------------------------------- commands (typed)
+@dataclass(frozen=True, slots=True)
+class AddressSet:
+    """Broadcast Address Set: the first camera takes `next_address`."""
+    next_address: int = 1
+
+
+@dataclass(frozen=True, slots=True)
+class IfClear:
+    """IF_Clear; address 8 (BROADCAST) is the broadcast form."""
+    address: int
+
+    @property
+    def broadcast(self) -> bool:
+        return self.address == BROADCAST
+
+
+@dataclass(frozen=True, slots=True)
+class Cancel:
+    address: int
+    socket: int
+
+
+@dataclass(frozen=True, slots=True)
+class ZoomDirect:
+    address: int
+    zoom_pos: int
+
+
+@dataclass(frozen=True, slots=True)
+class ZoomPositionInquiry:
+    address: int
+
+
+Command = Union[AddressSet, IfClear, Cancel, ZoomDirect, ZoomPositionInquiry]
+
+
+@dataclass(frozen=True, slots=True)
+class CommandRejected:
+    """A framed packet a camera cannot parse. `reply` is the syntax-error
+    reply the camera sends back (`z0 60 02 FF`)."""
+    address: int          # header nibble of the rejected packet (8 = broadcast)
+    packet: bytes
+    reason: str
+    reply: bytes
+
+
+# -------------------------------------------------------- replies (typed)
+@dataclass(frozen=True, slots=True)
+class Ack:
+    address: int
+    socket: int
+
+
+@dataclass(frozen=True, slots=True)
+class Completion:
+    address: int
+    socket: int
+    payload: bytes = b""
+
+
+@dataclass(frozen=True, slots=True)
+class ErrorReply:
+    address: int
+    socket: int
+    code: int
+
+    @property
+    def code_name(self) -> str:
+        return error_name(self.code)
+
+
+@dataclass(frozen=True, slots=True)
+class AddressSetReply:
+    next_address: int     # last camera's address + 1 (1 = no camera answered)
+
+
+@dataclass(frozen=True, slots=True)
+class IfClearEcho:
+    pass
+
+
+@dataclass(frozen=True, slots=True)
+class ZoomPositionReply:
+    address: int
+    zoom_pos: int
+
+
+@dataclass(frozen=True, slots=True)
+class NetworkChange:
+    address: int
+
+
+Reply = Union[Ack, Completion, ErrorReply, AddressSetReply, IfClearEcho,
+              ZoomPositionReply, NetworkChange]
+
+
+# ----------------------------------------------------------------- encoders
+def _check_address(address: int, *, allow_broadcast: bool = False) -> int:
+    hi = BROADCAST if allow_broadcast else ADDRESS_MAX
+    if not isinstance(address, int) or not ADDRESS_MIN <= address <= hi:
+        raise ValueError(f"VISCA address={address!r}: allowed {ADDRESS_MIN}..{hi}")
+    return address
+
+
+def _check_nibble(name: str, v: int) -> int:
+    if not isinstance(v, int) or not 0 <= v <= 0x0F:
+        raise ValueError(f"VISCA {name}={v!r}: allowed 0..15")
+    return v
+
+
+def _pos_nibbles(pos: int) -> bytes:
+    return bytes(((pos >> 12) & 0x0F, (pos >> 8) & 0x0F, (pos >> 4) & 0x0F, pos & 0x0F))
+
+
+def _nibbles_pos(b: bytes) -> int | None:
+    if len(b) != 4 or any(x > 0x0F for x in b):
+        return None
+    return (b[0] << 12) | (b[1] << 8) | (b[2] << 4) | b[3]
+
+
+def encode_command(cmd: Command) -> bytes:
+    """The bytes of one controller -> camera packet. Raises ValueError on
+    out-of-range fields (a programming error, not a wire condition)."""
+    if isinstance(cmd, ZoomDirect):
+        a = _check_address(cmd.address)
+        if not isinstance(cmd.zoom_pos, int) or not 0 <= cmd.zoom_pos <= ZOOM_POS_ENCODABLE_MAX:
+            raise ValueError(f"VISCA zoom_pos={cmd.zoom_pos!r}: allowed 0..0xFFFF")
+        return bytes((0x80 | a, 0x01, 0x04, 0x47)) + _pos_nibbles(cmd.zoom_pos) + b"\xff"
+    if isinstance(cmd, ZoomPositionInquiry):
+        return bytes((0x80 | _check_address(cmd.address), 0x09, 0x04, 0x47, 0xFF))
+    if isinstance(cmd, Cancel):
+        a = _check_address(cmd.address)
+        return bytes((0x80 | a, 0x20 | _check_nibble("socket", cmd.socket), 0xFF))
+    if isinstance(cmd, IfClear):
+        return bytes((0x80 | _check_address(cmd.address, allow_broadcast=True), 0x01, 0x00, 0x01, 0xFF))
+    if isinstance(cmd, AddressSet):
+        if not isinstance(cmd.next_address, int) or not 1 <= cmd.next_address <= 8:
+            raise ValueError(f"VISCA next_address={cmd.next_address!r}: allowed 1..8")
+        return bytes((0x88, 0x30, cmd.next_address, 0xFF))
+    raise TypeError(f"not a VISCA command: {cmd!r}")
+
+
+def _reply_header(address: int) -> int:
+    return (_check_address(address) + 8) << 4
+
+
+def encode_reply(reply: Reply) -> bytes:
+    """The bytes of one camera -> controller packet (used by the simulator)."""
+    if isinstance(reply, Ack):
+        return bytes((_reply_header(reply.address), 0x40 | _check_nibble("socket", reply.socket), 0xFF))
+    if isinstance(reply, Completion):
+        if len(reply.payload) > MAX_PACKET_LEN - 3 or TERMINATOR in reply.payload:
+            raise ValueError("VISCA completion payload: at most 13 bytes, no 0xFF")
+        return (bytes((_reply_header(reply.address), 0x50 | _check_nibble("socket", reply.socket)))
+                + bytes(reply.payload) + b"\xff")
+    if isinstance(reply, ZoomPositionReply):
+        if not isinstance(reply.zoom_pos, int) or not 0 <= reply.zoom_pos <= ZOOM_POS_ENCODABLE_MAX:
+            raise ValueError(f"VISCA zoom_pos={reply.zoom_pos!r}: allowed 0..0xFFFF")
+        return bytes((_reply_header(reply.address), 0x50)) + _pos_nibbles(reply.zoom_pos) + b"\xff"
+    if isinstance(reply, ErrorReply):
+        if not isinstance(reply.code, int) or not 0 <= reply.code <= 0x7F:
+            raise ValueError(f"VISCA error code={reply.code!r}: allowed 0..0x7F")
+        return bytes((_reply_header(reply.address), 0x60 | _check_nibble("socket", reply.socket),
+                      reply.code, 0xFF))
+    if isinstance(reply, AddressSetReply):
+        if not isinstance(reply.next_address, int) or not 1 <= reply.next_address <= 8:
+            raise ValueError(f"VISCA next_address={reply.next_address!r}: allowed 1..8")
+        return bytes((0x88, 0x30, reply.next_address, 0xFF))
+    if isinstance(reply, IfClearEcho):
+        return b"\x88\x01\x00\x01\xff"
+    if isinstance(reply, NetworkChange):
+        return bytes((_reply_header(reply.address), 0x38, 0xFF))
+    raise TypeError(f"not a VISCA reply: {reply!r}")
+
+
+def syntax_error_reply(camera_address: int) -> bytes:
+    return encode_reply(ErrorReply(camera_address, 0, ErrorCode.SYNTAX))
+
+
+# ------------------------------------------------------------ packet parsers
+def parse_reply(packet: bytes) -> Reply | None:
+    """Classify one FF-terminated camera -> controller packet; None if it is
+    not a reply this codec knows (never raises)."""
+    n = len(packet)
+    if n < MIN_PACKET_LEN or n > MAX_PACKET_LEN or packet[-1] != TERMINATOR:
+        return None
+    h = packet[0]
+    if h == 0x88:
+        if n == 4 and packet[1] == 0x30 and 1 <= packet[2] <= 8:
+            return AddressSetReply(packet[2])
+        if packet == b"\x88\x01\x00\x01\xff":
+            return IfClearEcho()
+        return None
+    if h & 0x0F or not 0x90 <= h <= 0xF0:
+        return None
+    address = (h >> 4) - 8
+    kind, y = packet[1] & 0xF0, packet[1] & 0x0F
+    if kind == 0x40 and n == 3:
+        return Ack(address, y)
+    if kind == 0x50:
+        payload = bytes(packet[2:-1])
+        if y == 0 and n == 7:
+            pos = _nibbles_pos(payload)
+            if pos is not None:
+                return ZoomPositionReply(address, pos)
+        return Completion(address, y, payload)
+    if kind == 0x60 and n == 4:
+        return ErrorReply(address, y, packet[2])
+    if packet[1] == 0x38 and n == 3:
+        return NetworkChange(address)
+    return None
+
+
+def parse_command(packet: bytes, camera_address: int = 1) -> Command | CommandRejected | None:
+    """Parse one FF-terminated controller -> camera packet.
+
+    Returns a typed command; `CommandRejected` (with the syntax-error reply
+    the camera at `camera_address` sends) for a packet with a command header
+    (0x81..0x88) it cannot parse; None for a packet that is not a command at
+    all (another device's reply on the bus: no reply is due). Never raises."""
+    n = len(packet)
+    if n < 1 or not 0x81 <= packet[0] <= 0x88:
+        return None
+    address = packet[0] & 0x0F
+    ca = camera_address if ADDRESS_MIN <= camera_address <= ADDRESS_MAX else 1
+
+    def reject(reason: str) -> CommandRejected:
+        return CommandRejected(address, bytes(packet), reason, syntax_error_reply(ca))
+
+    if n < MIN_PACKET_LEN or n > MAX_PACKET_LEN or packet[-1] != TERMINATOR:
+        return reject("bad length or terminator")
+    body = bytes(packet[1:-1])
+    if address == BROADCAST:
+        if len(body) == 2 and body[0] == 0x30 and 1 <= body[1] <= 8:
+            return AddressSet(body[1])
+        if body == b"\x01\x00\x01":
+            return IfClear(BROADCAST)
+        return reject("unknown broadcast command")
+    if body == b"\x01\x00\x01":
+        return IfClear(address)
+    if len(body) == 1 and body[0] & 0xF0 == 0x20:
+        return Cancel(address, body[0] & 0x0F)
+    if len(body) == 7 and body[:3] == b"\x01\x04\x47":
+        pos = _nibbles_pos(body[3:])
+        if pos is None:
+            return reject("zoom position bytes must be 0x00..0x0F")
+        return ZoomDirect(address, pos)
+    if body == b"\x09\x04\x47":
+        return ZoomPositionInquiry(address)
+    return reject("unknown command")
+
+
+# -------------------------------------------------------------- the framer
+class FramerState(enum.Enum):
+    IDLE = 0          # between packets: waiting for a header byte 0x80..0xFE
+    IN_PACKET = 1     # header seen: collecting until FF
+
+
+@dataclass
+class ParserStats:
+    packets: int = 0            # FF-terminated packets of valid length
+    parsed: int = 0             # packets that parsed into a typed reply/command
+    garbage_bytes: int = 0      # bytes outside any packet, or of a dropped partial packet
+    overlong_packets: int = 0   # more than 16 bytes without FF
+    runt_packets: int = 0       # FF after fewer than 3 bytes
+    unknown_packets: int = 0    # well framed, but not a packet this codec knows
+    ignored_packets: int = 0    # command parser: not addressed like a command
+
+
+class _Framer:
+    """Split a VISCA byte stream into packets, resynchronising on FF and on
+    header bytes. Never raises."""
+
+    __slots__ = ("state", "_buf", "stats")
+
+    def __init__(self, stats: ParserStats):
+        self.state = FramerState.IDLE
+        self._buf = bytearray()
+        self.stats = stats
+
+    def feed(self, data: bytes) -> list[bytes]:
+        out: list[bytes] = []
+        buf = self._buf
+        st = self.stats
+        for b in bytes(data):
+            if self.state is FramerState.IDLE:
+                if b == TERMINATOR or b < 0x80:
+                    st.garbage_bytes += 1
+                    continue
+                buf.append(b)
+                self.state = FramerState.IN_PACKET
+                continue
+            # IN_PACKET
+            if b == TERMINATOR:
+                buf.append(b)
+                if len(buf) < MIN_PACKET_LEN:
+                    st.runt_packets += 1
+                    st.garbage_bytes += len(buf)
+                else:
+                    st.packets += 1
+                    out.append(bytes(buf))
+                buf.clear()
+                self.state = FramerState.IDLE
+            elif b >= 0x80:
+                # a new header: the previous packet lost its terminator
+                st.garbage_bytes += len(buf)
+                buf.clear()
+                buf.append(b)
+            else:
+                buf.append(b)
+                if len(buf) >= MAX_PACKET_LEN:   # no room left for the FF
+                    st.overlong_packets += 1
+                    st.garbage_bytes += len(buf)
+                    buf.clear()
+                    self.state = FramerState.IDLE
+        return out
+
+    def reset(self) -> None:
+        self._buf.clear()
+        self.state = FramerState.IDLE
+
+
+class ViscaReplyParser:
+    """Controller side: camera bytes in arbitrary chunks -> typed replies."""
+
+    def __init__(self) -> None:
+        self.stats = ParserStats()
+        self._framer = _Framer(self.stats)
+
+    def feed(self, data: bytes) -> list[Reply]:
+        out: list[Reply] = []
+        for pkt in self._framer.feed(data):
+            r = parse_reply(pkt)
+            if r is None:
+                self.stats.unknown_packets += 1
+            else:
+                self.stats.parsed += 1
+                out.append(r)
+        return out
+
+    def reset(self) -> None:
+        self._framer.reset()
+
+
+class ViscaCommandParser:
+    """Camera (simulator) side: controller bytes -> typed commands, or
+    `CommandRejected` carrying the syntax-error reply to send."""
+
+    def __init__(self, camera_address: int = 1) -> None:
+        self.camera_address = camera_address
+        self.stats = ParserStats()
+        self._framer = _Framer(self.stats)
+
+    def feed(self, data: bytes) -> list[Command | CommandRejected]:
+        out: list[Command | CommandRejected] = []
+        for pkt in self._framer.feed(data):
+            c = parse_command(pkt, self.camera_address)
+            if c is None:
+                self.stats.ignored_packets += 1
+            elif isinstance(c, CommandRejected):
+                self.stats.unknown_packets += 1
+                out.append(c)
+            else:
+                self.stats.parsed += 1
+                out.append(c)
+        return out
+
+
+# ------------------------------------------------------------- client events
+@dataclass(frozen=True, slots=True)
+class CommandDone:
+    cmd_id: int
+    command: Command
+    t_s: float
+    socket: int = 0                 # the socket it ran in (0: none)
+    payload: bytes = b""            # inquiry payload, if any
+
+
+@dataclass(frozen=True, slots=True)
+class CommandFailed:
+    """reason: timeout (no reply after all retries), completion_timeout,
+    error (camera error `error_code`), cancelled, superseded (a newer zoom
+    target replaced it before a resend), cleared (IF_Clear dropped it),
+    dropped (queue full), lost (its socket was reused by a new ACK)."""
+    cmd_id: int
+    command: Command
+    t_s: float
+    reason: str
+    error_code: int = -1
+
+
+@dataclass(frozen=True, slots=True)
+class ZoomPositionReported:
+    zoom_pos: int
+    t_s: float
+
+
+@dataclass(frozen=True, slots=True)
+class CameraNotAnswering:
+    t_s: float
+    last_reply_t_s: float           # NaN: never answered
+    consecutive_timeouts: int
+
+
+@dataclass(frozen=True, slots=True)
+class CameraAnswering:
+    t_s: float
+    recovered: bool                 # False for the first reply ever
+
+
+@dataclass(frozen=True, slots=True)
+class AddressSetDone:
+    next_address: int
+    camera_present: bool            # our address < next_address
+    t_s: float
+
+
+@dataclass(frozen=True, slots=True)
+class UnexpectedReply:
+    reply: Reply
+    t_s: float
+
+
+ClientEvent = Union[CommandDone, CommandFailed, ZoomPositionReported, CameraNotAnswering,
+                    CameraAnswering, AddressSetDone, UnexpectedReply]
+
+
+# ------------------------------------------------------------- the client
+@dataclass
+class ViscaClientParams:
+    address: int = 1                    # camera address 1..7
+    reply_timeout_s: float = 0.5        # first reply (ACK / inquiry / IF_Clear / cancel)
+    completion_timeout_s: float = 10.0  # ACK -> completion (a full zoom sweep is a few s)
+    retries: int = 2                    # resends after a reply timeout or buffer-full
+    busy_backoff_s: float = 0.1         # wait after "command buffer full"
+    not_answering_after: int = 3        # consecutive reply timeouts -> CameraNotAnswering
+    probe_interval_s: float = 1.0       # while not answering: one packet per interval
+    queue_cap: int = 16                 # queued commands (the zoom target slot not included)
+    reinit_on_recovery: bool = True     # address set + IF_Clear + inquiry when it returns
+    max_zoom_pos: int = ZOOM_POS_OPTICAL_MAX
+
+    def __post_init__(self) -> None:
+        def rng(name, lo, hi, integer=False):
+            v = getattr(self, name)
+            ok = (type(v) is int) if integer else (isinstance(v, (int, float)) and math.isfinite(v))
+            if not ok or not lo <= v <= hi:
+                raise ValueError(f"{name}={v!r}: allowed {lo}..{hi}")
+        rng("address", ADDRESS_MIN, ADDRESS_MAX, True)
+        rng("reply_timeout_s", 0.01, 10.0)
+        rng("completion_timeout_s", 0.1, 120.0)
+        rng("retries", 0, 20, True)
+        rng("busy_backoff_s", 0.0, 5.0)
+        rng("not_answering_after", 1, 100, True)
+        rng("probe_interval_s", 0.05, 60.0)
+        rng("queue_cap", 1, 1000, True)
+        rng("max_zoom_pos", 1, ZOOM_POS_ENCODABLE_MAX, True)
+
+
+class _Expect(enum.Enum):
+    ACK = "ack"                     # socket command: ACK, then completion
+    INQUIRY = "inquiry"             # z0 50 payload FF
+    IF_CLEAR = "if_clear"           # z0 50 FF
+    IF_CLEAR_BCAST = "if_clear_bcast"   # 88 01 00 01 FF
+    ADDRESS_SET = "address_set"     # 88 30 0w FF
+    CANCEL = "cancel"               # z0 6y 04|05 FF
+
+
+def _expect_for(cmd: Command) -> _Expect:
+    if isinstance(cmd, ZoomDirect):
+        return _Expect.ACK
+    if isinstance(cmd, ZoomPositionInquiry):
+        return _Expect.INQUIRY
+    if isinstance(cmd, IfClear):
+        return _Expect.IF_CLEAR_BCAST if cmd.broadcast else _Expect.IF_CLEAR
+    if isinstance(cmd, AddressSet):
+        return _Expect.ADDRESS_SET
+    if isinstance(cmd, Cancel):
+        return _Expect.CANCEL
+    raise TypeError(f"not a VISCA command: {cmd!r}")
+
+
+@dataclass(slots=True)
+class _Item:
+    cmd_id: int
+    command: Command
+    packet: bytes
+    expect: _Expect
+    attempts: int = 0
+    t_sent_s: float = math.nan
+    t_not_before_s: float = -math.inf
+    t_ack_s: float = math.nan
+    socket: int = 0
+    internal: bool = False          # a probe the client made up itself
+
+
+@dataclass(frozen=True, slots=True)
+class ViscaClientStatus:
+    answering: bool | None          # None: no reply and no verdict yet
+    executing_sockets: tuple[int, ...]
+    awaiting: str                   # what the in-flight packet waits for, "" if none
+    queued: int
+    zoom_target_queued: int         # -1: none
+    last_zoom_pos: int              # -1: never reported
+    last_reply_t_s: float
+    counters: dict[str, int] = field(default_factory=dict)
+
+
+class ViscaClient:
+    """Pure VISCA command state machine (no I/O, explicit time).
+
+    Drive it from one loop:
+        events = client.on_bytes(t_s, port.read())   # also returns timer events
+        port.write(client.poll(t_s))
+
+    `set_zoom_target()` is latest-wins: a new target replaces a queued one
+    that has not been sent (or is waiting for a resend). Other commands
+    queue in order, up to `queue_cap`.
+    """
+
+    def __init__(self, params: ViscaClientParams | None = None) -> None:
+        self.params = params or ViscaClientParams()
+        self._parser = ViscaReplyParser()
+        self._queue: deque[_Item] = deque()
+        self._zoom: _Item | None = None
+        self._pending: _Item | None = None
+        self._executing: dict[int, _Item] = {}
+        self._events: list[ClientEvent] = []
+        self._next_id = 1
+        self._answering: bool | None = None
+        self._consecutive_timeouts = 0
+        self._last_reply_t_s = math.nan
+        self._t_next_send_s = -math.inf
+        self._t_next_probe_s = -math.inf
+        self.last_zoom_pos = -1
+        self.counters: dict[str, int] = {k: 0 for k in (
+            "packets_sent", "resends", "reply_timeouts", "completion_timeouts", "camera_errors",
+            "buffer_full", "unexpected_replies", "foreign_replies", "zoom_replaced",
+            "queue_dropped", "probes", "completed", "failed", "network_changes")}
+
+    # ------------------------------------------------------------ requests
+    @property
+    def answering(self) -> bool | None:
+        return self._answering
+
+    @property
+    def parser_stats(self) -> ParserStats:
+        return self._parser.stats
+
+    def _new_item(self, cmd: Command, internal: bool = False) -> _Item:
+        item = _Item(self._next_id, cmd, encode_command(cmd), _expect_for(cmd), internal=internal)
+        self._next_id += 1
+        return item
+
+    def submit(self, cmd: Command, *, front: bool = False) -> int:
+        """Queue any command; returns its id (events name it)."""
+        item = self._new_item(cmd)
+        if front:
+            self._queue.appendleft(item)
+        else:
+            self._queue.append(item)
+        while len(self._queue) > self.params.queue_cap:
+            dropped = self._queue.pop() if front else self._queue.popleft()
+            self.counters["queue_dropped"] += 1
+            self._fail(dropped, math.nan, "dropped")
+        return item.cmd_id
+
+    def set_zoom_target(self, zoom_pos: int) -> int:
+        """Latest-wins CAM_Zoom Direct target (clamped to 0..max_zoom_pos)."""
+        pos = int(min(max(int(round(zoom_pos)), 0), self.params.max_zoom_pos))
+        if self._zoom is not None:
+            self.counters["zoom_replaced"] += 1
+        self._zoom = self._new_item(ZoomDirect(self.params.address, pos))
+        return self._zoom.cmd_id
+
+    def request_zoom_position(self) -> int:
+        """Queue a zoom position inquiry unless one is already queued or in flight."""
+        for it in self._queue:
+            if isinstance(it.command, ZoomPositionInquiry):
+                return it.cmd_id
+        pend = self._pending
+        if pend is not None and not pend.internal and isinstance(pend.command, ZoomPositionInquiry):
+            return pend.cmd_id
+        return self.submit(ZoomPositionInquiry(self.params.address))
+
+    def cancel(self, socket: int) -> int:
+        return self.submit(Cancel(self.params.address, socket), front=True)
+
+    def queue_init(self) -> list[int]:
+        """Address Set, IF_Clear (broadcast), then a zoom position inquiry,
+        ahead of anything already queued."""
+        cmds = [AddressSet(1), IfClear(BROADCAST), ZoomPositionInquiry(self.params.address)]
+        return [self.submit(c, front=True) for c in reversed(cmds)][::-1]
+
+    # ------------------------------------------------------------- status
+    def status(self) -> ViscaClientStatus:
+        return ViscaClientStatus(
+            answering=self._answering,
+            executing_sockets=tuple(sorted(self._executing)),
+            awaiting=self._pending.expect.value if self._pending else "",
+            queued=len(self._queue),
+            zoom_target_queued=self._zoom.command.zoom_pos if self._zoom else -1,
+            last_zoom_pos=self.last_zoom_pos,
+            last_reply_t_s=self._last_reply_t_s,
+            counters=dict(self.counters),
+        )
+
+    def in_camera(self) -> int:
+        """Socket commands the camera may be holding (executing + awaiting ACK)."""
+        n = len(self._executing)
+        if self._pending is not None and self._pending.expect is _Expect.ACK:
+            n += 1
+        return n
+
+    def take_events(self) -> list[ClientEvent]:
+        ev, self._events = self._events, []
+        return ev
+
+    # ------------------------------------------------------------ driving
+    def poll(self, t_s: float) -> bytes:
+        """Run timers and return the bytes to write now (b"" if none)."""
+        self._run_timers(t_s)
+        if self._pending is not None or t_s < self._t_next_send_s:
+            return b""
+        item = self._next_sendable(t_s)
+        if item is None:
+            if self._answering is False and t_s >= self._t_next_probe_s:
+                item = self._new_item(ZoomPositionInquiry(self.params.address), internal=True)
+                self.counters["probes"] += 1
+            else:
+                return b""
+        if item.attempts > 0:
+            self.counters["resends"] += 1
+        item.attempts += 1
+        item.t_sent_s = t_s
+        self._pending = item
+        self.counters["packets_sent"] += 1
+        if self._answering is False:
+            self._t_next_send_s = t_s + self.params.probe_interval_s
+            self._t_next_probe_s = t_s + self.params.probe_interval_s
+        return item.packet
+
+    def on_bytes(self, t_s: float, data: bytes) -> list[ClientEvent]:
+        """Feed received bytes; returns every event since the last call
+        (including timer events raised by `poll`)."""
+        if data:
+            for reply in self._parser.feed(data):
+                self._handle(reply, t_s)
+        return self.take_events()
+
+    # ------------------------------------------------------------ internals
+    def _next_sendable(self, t_s: float) -> _Item | None:
+        socket_free = len(self._executing) < N_SOCKETS
+        for i, it in enumerate(self._queue):
+            if it.t_not_before_s > t_s:
+                if it.expect is _Expect.ACK:
+                    break           # keep socket commands in order
+                continue
+            if it.expect is _Expect.ACK and not socket_free:
+                continue            # inquiries and the like may pass a blocked command
+            del self._queue[i]
+            return it
+        if self._zoom is not None and socket_free and self._zoom.t_not_before_s <= t_s:
+            it, self._zoom = self._zoom, None
+            return it
+        return None
+
+    def _emit(self, ev: ClientEvent) -> None:
+        self._events.append(ev)
+
+    def _done(self, item: _Item, t_s: float, payload: bytes = b"") -> None:
+        self.counters["completed"] += 1
+        if not item.internal:
+            self._emit(CommandDone(item.cmd_id, item.command, t_s, item.socket, payload))
+
+    def _fail(self, item: _Item, t_s: float, reason: str, code: int = -1) -> None:
+        self.counters["failed"] += 1
+        if not item.internal:
+            self._emit(CommandFailed(item.cmd_id, item.command, t_s, reason, code))
+
+    def _requeue(self, item: _Item, t_not_before_s: float) -> None:
+        item.t_not_before_s = t_not_before_s
+        if item.expect is _Expect.ACK and isinstance(item.command, ZoomDirect):
+            if self._zoom is None:
+                self._zoom = item           # a newer target may still replace it
+            else:
+                self._fail(item, t_not_before_s, "superseded")
+        elif not item.internal:
+            self._queue.appendleft(item)
+
+    def _run_timers(self, t_s: float) -> None:
+        p = self.params
+        it = self._pending
+        if it is not None and t_s - it.t_sent_s >= p.reply_timeout_s:
+            self._pending = None
+            self.counters["reply_timeouts"] += 1
+            self._consecutive_timeouts += 1
+            if self._consecutive_timeouts >= p.not_answering_after and self._answering is not False:
+                self._answering = False
+                self._t_next_probe_s = t_s
+                self._emit(CameraNotAnswering(t_s, self._last_reply_t_s, self._consecutive_timeouts))
+            if it.internal:
+                pass
+            elif it.attempts <= p.retries:
+                self._requeue(it, t_s)
+            else:
+                self._fail(it, t_s, "timeout")
+        for sock in [s for s, e in self._executing.items() if t_s - e.t_ack_s >= p.completion_timeout_s]:
+            e = self._executing.pop(sock)
+            self.counters["completion_timeouts"] += 1
+            self._fail(e, t_s, "completion_timeout")
+            # free the camera's socket too, in case it is still holding it
+            self.submit(Cancel(p.address, sock), front=True)
+
+    def _alive(self, t_s: float) -> None:
+        self._consecutive_timeouts = 0
+        self._last_reply_t_s = t_s
+        if self._answering is not True:
+            recovered = self._answering is False
+            self._answering = True
+            self._t_next_send_s = -math.inf
+            self._emit(CameraAnswering(t_s, recovered))
+            if recovered and self.params.reinit_on_recovery:
+                self.queue_init()
+
+    def _unexpected(self, reply: Reply, t_s: float) -> None:
+        self.counters["unexpected_replies"] += 1
+        self._emit(UnexpectedReply(reply, t_s))
+
+    def _clear_executing(self, t_s: float) -> None:
+        for sock in sorted(self._executing):
+            self._fail(self._executing.pop(sock), t_s, "cleared")
+
+    def _handle(self, r: Reply, t_s: float) -> None:
+        pend = self._pending
+        exp = pend.expect if pend is not None else None
+        addr = getattr(r, "address", None)
+        if addr is not None and addr != self.params.address:
+            self.counters["foreign_replies"] += 1
+            return
+        if isinstance(r, (AddressSetReply, IfClearEcho)):
+            want = _Expect.ADDRESS_SET if isinstance(r, AddressSetReply) else _Expect.IF_CLEAR_BCAST
+            if exp is not want:
+                self._unexpected(r, t_s)
+                return
+        self._alive(t_s)
+
+        if isinstance(r, Ack):
+            if exp is _Expect.ACK:
+                old = self._executing.pop(r.socket, None)
+                if old is not None:
+                    self._fail(old, t_s, "lost")
+                pend.socket = r.socket
+                pend.t_ack_s = t_s
+                self._executing[r.socket] = pend
+                self._pending = None
+            else:
+                self._unexpected(r, t_s)
+        elif isinstance(r, ZoomPositionReply):
+            self.last_zoom_pos = r.zoom_pos
+            self._emit(ZoomPositionReported(r.zoom_pos, t_s))
+            if exp is _Expect.INQUIRY:
+                self._pending = None
+                self._done(pend, t_s, encode_reply(r)[2:-1])
+            else:
+                self._unexpected(r, t_s)
+        elif isinstance(r, Completion):
+            if r.socket != 0 and r.socket in self._executing:
+                self._done(self._executing.pop(r.socket), t_s)
+            elif r.socket != 0 and exp is _Expect.ACK:
+                pend.socket = r.socket          # its ACK was lost on the line
+                self._pending = None
+                self._done(pend, t_s)
+            elif r.socket == 0 and exp is _Expect.IF_CLEAR and not r.payload:
+                self._pending = None
+                self._clear_executing(t_s)
+                self._done(pend, t_s)
+            elif r.socket == 0 and exp is _Expect.INQUIRY:
+                self._pending = None
+                self._done(pend, t_s, r.payload)
+            else:
+                self._unexpected(r, t_s)
+        elif isinstance(r, ErrorReply):
+            self.counters["camera_errors"] += 1
+            self._handle_error(r, t_s, pend, exp)
+        elif isinstance(r, AddressSetReply):
+            self._pending = None
+            self._done(pend, t_s)
+            self._emit(AddressSetDone(r.next_address, self.params.address < r.next_address, t_s))
+        elif isinstance(r, IfClearEcho):
+            self._pending = None
+            self._clear_executing(t_s)
+            self._done(pend, t_s)
+        elif isinstance(r, NetworkChange):
+            self.counters["network_changes"] += 1
+            if not any(isinstance(i.command, AddressSet) for i in self._queue):
+                self.queue_init()
+
+    def _handle_error(self, r: ErrorReply, t_s: float, pend: _Item | None, exp) -> None:
+        y, code = r.socket, r.code
+        is_cancel_reply = (exp is _Expect.CANCEL and pend.command.socket == y
+                           and code in (ErrorCode.CANCELLED, ErrorCode.NO_SOCKET))
+        if y != 0 and y in self._executing:
+            item = self._executing.pop(y)
+            if code == ErrorCode.CANCELLED:
+                self._fail(item, t_s, "cancelled", code)
+            else:
+                self._fail(item, t_s, "error", code)
+            if is_cancel_reply:
+                self._pending = None
+                self._done(pend, t_s)
+            return
+        if is_cancel_reply:
+            self._pending = None
+            self._done(pend, t_s)
+            return
+        if pend is None or exp is _Expect.CANCEL:
+            self._unexpected(r, t_s)
+            return
+        self._pending = None
+        if code == ErrorCode.BUFFER_FULL:
+            self.counters["buffer_full"] += 1
+            if pend.attempts <= self.params.retries:
+                self._requeue(pend, t_s + self.params.busy_backoff_s)
+                return
+        if not pend.internal:
+            self._fail(pend, t_s, "error", code)

@@ -1,0 +1,968 @@
+"""MRSLOG03 flight log files: writer (batched, rotating, crash-safe) and
+reader (resynchronising, with a bulk fast path). Byte-exact spec:
+docs/wire/mrslog03.md.
+
+File layout (all integers little-endian):
+
+    offset  size  field
+    0       8     magic  b"MRSLOG03"
+    8       2     uint16 format_version (= 1)
+    10      4     uint32 header_len: length of the msgpack map that follows
+    14      N     msgpack map: site, t_start_ns, gps_week, gps_leap_s, host,
+                  writer, session, file_index, topics [{id, key, type,
+                  schema_version, logged}, ...] (unknown keys: ignore)
+    14+N    4     uint32 CRC-32 over bytes 0 .. 14+N-1
+    then records, back to back:
+    0       2     sync C1 E5
+    2       2     uint16 topic_id (0xFFFF = writer meta record)
+    4       8     int64  t_recv_ns (Unix ns, UTC)
+    12      4     uint32 payload_len (<= 16 MiB)
+    16      L     payload (the message's msgpack bytes, or raw radio bytes)
+    16+L    4     uint32 CRC-32 (zlib.crc32) over record bytes 0 .. 16+L-1
+
+CRC-32 is the zlib/PNG/Ethernet CRC (reflected polynomial 0xEDB88320,
+init 0xFFFFFFFF, final xor 0xFFFFFFFF; "123456789" -> 0xCBF43926).
+
+A record is valid iff its sync matches, payload_len <= 16 MiB, it fits in
+the file and its CRC matches. On an invalid record the reader searches for
+the sync marker from the next byte on and takes the first candidate that is
+itself a valid record: a corrupt record costs only itself; invalid bytes
+with no valid record after them are a torn tail.
+
+Writer policy: records go into a memory buffer; it is written when it holds
+`flush_bytes` or its oldest record is `flush_interval_s` old, and fsync'd
+when the oldest unsynced record is `fsync_max_age_s` old (defaults 1 MiB,
+0.2 s, 0.5 s), so with `tick()` called at >= 10 Hz at most ~0.6 s of data
+is at risk on power loss. Files rotate by size and by age:
+`<prefix>_<YYYYMMDDTHHMMSSZ>_<nnnn>.mrslog`. Write failures raise
+`LogWriteError` and keep the data buffered (up to `buffer_cap_bytes`;
+records past the cap are dropped and counted, and a meta record in the file
+says so once writing works again).
+"""
+
+from __future__ import annotations
+
+import errno as errno_mod
+import logging
+import math
+import mmap
+import os
+import socket
+import struct
+import time
+import uuid
+import zlib
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Callable, Hashable, Iterable, Iterator, Sequence
+
+import msgpack
+import numpy as np
+
+from common.gpstime import LEAP_SECONDS_DEFAULT, gps_week_of
+
+log = logging.getLogger(__name__)
+
+MAGIC = b"MRSLOG03"
+FORMAT_VERSION = 1
+SYNC = b"\xc1\xe5"          # 0xC1 is the one byte msgpack never uses as a type byte
+SYNC_U16 = int.from_bytes(SYNC, "little")
+META_TOPIC_ID = 0xFFFF
+META_TOPIC_KEY = "_meta"
+MAX_PAYLOAD_LEN = 16 * 1024 * 1024
+MAX_HEADER_LEN = 16 * 1024 * 1024
+FILE_SUFFIX = ".mrslog"
+
+GPS_UTC_LEAP_S = LEAP_SECONDS_DEFAULT   # GPS - UTC since 2017-01-01
+
+_PREAMBLE = struct.Struct("<8sHI")   # magic, version, header_len
+_REC_HDR = struct.Struct("<HHqI")    # sync (as uint16), topic_id, t_recv_ns, payload_len
+_U32 = struct.Struct("<I")
+REC_HEADER_LEN = _REC_HDR.size       # 16
+REC_OVERHEAD = REC_HEADER_LEN + 4    # 20
+assert _PREAMBLE.size == 14 and REC_HEADER_LEN == 16
+
+
+# ---------------------------------------------------------------- header
+@dataclass(frozen=True, slots=True)
+class TopicEntry:
+    id: int                  # 0..0xFFFE, unique in the file
+    key: str                 # relative key, e.g. "radio/fix"
+    type: str                # message class name, e.g. "BeaconFix"
+    schema_version: int
+    logged: bool = True
+
+    def to_map(self) -> dict:
+        return {"id": self.id, "key": self.key, "type": self.type,
+                "schema_version": self.schema_version, "logged": self.logged}
+
+
+@dataclass(frozen=True)
+class LogHeader:
+    site: str
+    t_start_ns: int                  # UTC Unix ns when the file was opened
+    gps_week: int                    # GPS week at t_start_ns
+    host: str
+    writer: str
+    topics: tuple[TopicEntry, ...]
+    session: str = ""                # one id per writer run: links rotated files
+    file_index: int = 0              # n in the file name
+    gps_leap_s: int = GPS_UTC_LEAP_S
+    format_version: int = FORMAT_VERSION
+    extra: dict = field(default_factory=dict)   # unknown header keys, kept
+
+    def topic_by_id(self) -> dict[int, TopicEntry]:
+        return {t.id: t for t in self.topics}
+
+    def to_map(self) -> dict:
+        d = dict(self.extra)
+        d.update({"site": self.site, "t_start_ns": self.t_start_ns, "gps_week": self.gps_week,
+                  "gps_leap_s": self.gps_leap_s, "host": self.host, "writer": self.writer,
+                  "session": self.session, "file_index": self.file_index,
+                  "topics": [t.to_map() for t in self.topics]})
+        return d
+
+    def encode(self) -> bytes:
+        body = msgpack.packb(self.to_map(), use_bin_type=True)
+        head = _PREAMBLE.pack(MAGIC, self.format_version, len(body)) + body
+        return head + _U32.pack(zlib.crc32(head))
+
+
+class LogFormatError(ValueError):
+    """Not an MRSLOG03 file, or its header is damaged (records are not read)."""
+
+
+_KNOWN_HEADER_KEYS = {"site", "t_start_ns", "gps_week", "gps_leap_s", "host", "writer",
+                      "session", "file_index", "topics"}
+
+
+def decode_header(buf: bytes | memoryview | mmap.mmap, where: str = "") -> tuple[LogHeader, int]:
+    """Parse the file header; returns it and the offset of the first record."""
+    w = f"{where}: " if where else ""
+    if len(buf) < _PREAMBLE.size + 4:
+        raise LogFormatError(f"{w}file too short for an MRSLOG03 header ({len(buf)} bytes)")
+    magic, version, hlen = _PREAMBLE.unpack_from(buf, 0)
+    if magic != MAGIC:
+        raise LogFormatError(f"{w}bad magic {bytes(magic)!r}, expected {MAGIC!r}")
+    if version != FORMAT_VERSION:
+        raise LogFormatError(f"{w}format version {version}, this reader knows {FORMAT_VERSION}")
+    end = _PREAMBLE.size + hlen
+    if hlen > MAX_HEADER_LEN or end + 4 > len(buf):
+        raise LogFormatError(f"{w}header length {hlen} runs past the end of the file")
+    (crc,) = _U32.unpack_from(buf, end)
+    if zlib.crc32(memoryview(buf)[:end]) != crc:
+        raise LogFormatError(f"{w}header CRC mismatch")
+    try:
+        d = msgpack.unpackb(bytes(buf[_PREAMBLE.size:end]), raw=False, strict_map_key=False)
+        topics = tuple(TopicEntry(int(t["id"]), str(t["key"]), str(t["type"]),
+                                  int(t["schema_version"]), bool(t.get("logged", True)))
+                       for t in d["topics"])
+        header = LogHeader(
+            site=str(d["site"]), t_start_ns=int(d["t_start_ns"]), gps_week=int(d["gps_week"]),
+            host=str(d.get("host", "")), writer=str(d.get("writer", "")), topics=topics,
+            session=str(d.get("session", "")), file_index=int(d.get("file_index", 0)),
+            gps_leap_s=int(d.get("gps_leap_s", GPS_UTC_LEAP_S)), format_version=version,
+            extra={k: v for k, v in d.items() if k not in _KNOWN_HEADER_KEYS})
+    except Exception as e:  # msgpack and key/type errors: a damaged header
+        raise LogFormatError(f"{w}header map unreadable ({type(e).__name__}: {e})") from None
+    return header, end + 4
+
+
+def encode_record(topic_id: int, t_recv_ns: int, payload: bytes) -> bytes:
+    hdr = _REC_HDR.pack(SYNC_U16, topic_id, t_recv_ns, len(payload))
+    return hdr + payload + _U32.pack(zlib.crc32(payload, zlib.crc32(hdr)))
+
+
+# ---------------------------------------------------------------- writer
+class LogWriteError(Exception):
+    """A log write failed. `op` says what (mkdir, create, write_header,
+    write, fsync, close), `path` where; the unwritten records stay buffered."""
+
+    def __init__(self, op: str, path: str, cause: OSError | None, *, buffered_bytes: int = 0,
+                 dropped_records: int = 0):
+        self.op = op
+        self.path = str(path)
+        self.errno = getattr(cause, "errno", None)
+        self.strerror = getattr(cause, "strerror", None) or (str(cause) if cause else "")
+        self.buffered_bytes = buffered_bytes
+        self.dropped_records = dropped_records
+        name = errno_mod.errorcode.get(self.errno, "") if self.errno is not None else ""
+        super().__init__(
+            f"log {op} failed for {self.path}: {name + ' ' if name else ''}{self.strerror} "
+            f"({buffered_bytes} bytes buffered, {dropped_records} records dropped so far)")
+
+    @property
+    def disk_full(self) -> bool:
+        return self.errno in (errno_mod.ENOSPC, errno_mod.EDQUOT)
+
+
+@dataclass
+class LogWriterParams:
+    directory: str = "logs"
+    prefix: str = "flight"
+    max_file_bytes: int = 512 * 1024 * 1024
+    max_file_s: float = 3600.0
+    flush_interval_s: float = 0.2        # write the buffer when its oldest record is this old
+    flush_bytes: int = 1024 * 1024       # ... or when it holds this much
+    fsync_max_age_s: float = 0.5         # fsync when the oldest unsynced record is this old
+    buffer_cap_bytes: int = 64 * 1024 * 1024   # keep at most this much unwritten
+    retry_interval_s: float = 1.0        # after a failure, wait this long before retrying
+
+    def __post_init__(self) -> None:
+        if not self.prefix or "/" in self.prefix or os.sep in self.prefix:
+            raise ValueError(f"prefix={self.prefix!r}: must be a non-empty file name part")
+        if not isinstance(self.max_file_bytes, int) or self.max_file_bytes < 4096:
+            raise ValueError(f"max_file_bytes={self.max_file_bytes!r}: must be >= 4096")
+        if not (math.isfinite(self.max_file_s) and self.max_file_s >= 1.0):
+            raise ValueError(f"max_file_s={self.max_file_s!r}: must be >= 1 s")
+        if not 0.0 < self.flush_interval_s <= self.fsync_max_age_s:
+            raise ValueError(f"flush_interval_s={self.flush_interval_s!r}: allowed "
+                             f"0 < flush_interval_s <= fsync_max_age_s ({self.fsync_max_age_s})")
+        if not 0.0 < self.fsync_max_age_s <= 0.9:
+            raise ValueError(f"fsync_max_age_s={self.fsync_max_age_s!r}: allowed 0..0.9 s "
+                             f"(at most 1 s of data at risk)")
+        if not isinstance(self.flush_bytes, int) or self.flush_bytes < 1:
+            raise ValueError(f"flush_bytes={self.flush_bytes!r}: must be >= 1")
+        if not isinstance(self.buffer_cap_bytes, int) or self.buffer_cap_bytes < self.flush_bytes:
+            raise ValueError(f"buffer_cap_bytes={self.buffer_cap_bytes!r}: must be >= flush_bytes")
+        if not 0.0 <= self.retry_interval_s <= 60.0:
+            raise ValueError(f"retry_interval_s={self.retry_interval_s!r}: allowed 0..60 s")
+
+
+@dataclass
+class LogWriterStats:
+    records_appended: int = 0
+    records_written: int = 0
+    bytes_written: int = 0            # file bytes, headers included
+    records_dropped: int = 0          # past buffer_cap_bytes
+    bytes_dropped: int = 0
+    buffered_bytes: int = 0
+    files_opened: int = 0
+    writes: int = 0
+    fsyncs: int = 0
+    write_errors: int = 0
+    last_error: str = ""
+    current_path: str = ""
+
+
+def _walk_records(buf: bytearray, limit: int) -> tuple[int, int]:
+    """(offset, count) of the last record boundary <= limit in a buffer of
+    well-formed records."""
+    off = n = 0
+    size = len(buf)
+    while off + REC_HEADER_LEN <= size:
+        (plen,) = _U32.unpack_from(buf, off + 12)
+        end = off + REC_OVERHEAD + plen
+        if end > limit:
+            break
+        off = end
+        n += 1
+    return off, n
+
+
+class LogWriter:
+    """Append records, call `tick()` often (>= 10 Hz), `close()` at the end.
+
+    append() never does I/O; tick()/flush()/close() do and raise
+    LogWriteError on failure, keeping the data buffered for the next try.
+    Not thread-safe: call it from one thread (or behind one lock)."""
+
+    def __init__(self, params: LogWriterParams, *, site: str, topics: Sequence[TopicEntry],
+                 host: str | None = None, writer: str = "beacon-tracker logger",
+                 gps_leap_s: int = GPS_UTC_LEAP_S,
+                 wall_clock_ns: Callable[[], int] = time.time_ns,
+                 monotonic_s: Callable[[], float] = time.monotonic):
+        self.params = params
+        ids = [t.id for t in topics]
+        for t in topics:
+            if not 0 <= t.id < META_TOPIC_ID:
+                raise ValueError(f"topic {t.key!r}: id={t.id!r}: allowed 0..0xFFFE")
+        if len(set(ids)) != len(ids):
+            raise ValueError(f"topic ids not unique: {sorted(ids)}")
+        self.site = site
+        self.topics = tuple(topics)
+        self.host = host if host is not None else socket.gethostname()
+        self.writer = writer
+        self.gps_leap_s = gps_leap_s
+        self.session = uuid.uuid4().hex[:16]
+        self._topic_ids = frozenset(ids)
+        self._wall = wall_clock_ns
+        self._mono = monotonic_s
+        self._buf = bytearray()
+        self._buf_records = 0
+        self._t_oldest_unwritten: float | None = None
+        self._t_oldest_unsynced: float | None = None
+        self._fd: int | None = None
+        self._path = ""
+        self._file_size = 0
+        self._file_records = 0
+        self._file_opened_s = 0.0
+        self._next_index = 0
+        self._rotate_due = False
+        self._t_retry_s = -math.inf
+        self._drop_pending: list[int] | None = None   # [records, bytes, t_first_ns, t_last_ns]
+        self.files: list[str] = []
+        self.stats = LogWriterStats()
+
+    # ------------------------------------------------------------- records
+    def append(self, topic_id: int, t_recv_ns: int, payload: bytes) -> bool:
+        """Buffer one record. False if it was dropped (buffer at its cap)."""
+        if topic_id not in self._topic_ids:
+            raise ValueError(f"topic_id={topic_id!r}: not in this log's topic table")
+        return self._append(topic_id, t_recv_ns, payload)
+
+    def _append(self, topic_id: int, t_recv_ns: int, payload: bytes) -> bool:
+        n = len(payload)
+        if n > MAX_PAYLOAD_LEN:
+            raise ValueError(f"payload of {n} bytes: at most {MAX_PAYLOAD_LEN}")
+        st = self.stats
+        buf = self._buf
+        if len(buf) + n + REC_OVERHEAD > self.params.buffer_cap_bytes:
+            st.records_dropped += 1
+            st.bytes_dropped += n + REC_OVERHEAD
+            d = self._drop_pending
+            if d is None:
+                self._drop_pending = [1, n + REC_OVERHEAD, t_recv_ns, t_recv_ns]
+            else:
+                d[0] += 1
+                d[1] += n + REC_OVERHEAD
+                d[3] = t_recv_ns
+            return False
+        hdr = _REC_HDR.pack(SYNC_U16, topic_id, t_recv_ns, n)
+        buf += hdr
+        buf += payload
+        buf += _U32.pack(zlib.crc32(payload, zlib.crc32(hdr)))
+        self._buf_records += 1
+        st.records_appended += 1
+        if self._t_oldest_unwritten is None:
+            self._t_oldest_unwritten = self._mono()
+        return True
+
+    # ------------------------------------------------------------- policy
+    @property
+    def current_path(self) -> str:
+        return self._path
+
+    @property
+    def buffered_bytes(self) -> int:
+        return len(self._buf)
+
+    def tick(self, now_s: float | None = None) -> None:
+        """Apply the flush/fsync/rotation policy. Raises LogWriteError."""
+        now = self._mono() if now_s is None else now_s
+        if now < self._t_retry_s:
+            return
+        p = self.params
+        if self._fd is not None and now - self._file_opened_s >= p.max_file_s:
+            self._rotate_due = True
+        t_old = self._t_oldest_unwritten
+        if self._buf and (len(self._buf) >= p.flush_bytes or self._rotate_due
+                          or (t_old is not None and now - t_old >= p.flush_interval_s)):
+            self._guarded(self._write_buffer, now)
+        if self._t_oldest_unsynced is not None and now - self._t_oldest_unsynced >= p.fsync_max_age_s:
+            self._guarded(self._fsync, now)
+        if self._rotate_due and not self._buf and self._fd is not None:
+            self._guarded(self._close_file, now)
+            self._rotate_due = False
+
+    def flush(self, fsync: bool = True) -> None:
+        """Write everything buffered now (and fsync). Raises LogWriteError."""
+        now = self._mono()
+        if self._buf:
+            self._guarded(self._write_buffer, now)
+        if fsync and self._t_oldest_unsynced is not None:
+            self._guarded(self._fsync, now)
+
+    def rotate(self) -> None:
+        """Start a new file at the next write."""
+        self._rotate_due = True
+
+    def close(self) -> None:
+        """Flush, fsync and close. Raises LogWriteError (data stays buffered)."""
+        self.flush(fsync=True)
+        if self._fd is not None:
+            self._guarded(self._close_file, self._mono())
+
+    def __enter__(self) -> "LogWriter":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # ------------------------------------------------------------- I/O
+    def _guarded(self, fn, now: float) -> None:
+        try:
+            fn(now)
+        except LogWriteError as e:
+            self.stats.write_errors += 1
+            self.stats.last_error = str(e)
+            self.stats.buffered_bytes = len(self._buf)
+            self._t_retry_s = now + self.params.retry_interval_s
+            raise
+        self.stats.buffered_bytes = len(self._buf)
+
+    def _error(self, op: str, path: str, e: OSError | None) -> LogWriteError:
+        return LogWriteError(op, path, e, buffered_bytes=len(self._buf),
+                             dropped_records=self.stats.records_dropped)
+
+    def _open_new_file(self, now: float) -> None:
+        p = self.params
+        d = p.directory
+        try:
+            os.makedirs(d, exist_ok=True)
+        except OSError as e:
+            raise self._error("mkdir", d, e) from e
+        t_ns = self._wall()
+        stamp = datetime.fromtimestamp(t_ns / 1e9, tz=timezone.utc).strftime("%Y%m%dT%H%M%SZ")
+        for _ in range(1000):
+            n = self._next_index
+            path = os.path.join(d, f"{p.prefix}_{stamp}_{n:04d}{FILE_SUFFIX}")
+            try:
+                fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_APPEND
+                             | getattr(os, "O_CLOEXEC", 0), 0o644)
+                break
+            except FileExistsError:
+                self._next_index += 1
+            except OSError as e:
+                raise self._error("create", path, e) from e
+        else:  # pragma: no cover - 1000 files in one second
+            raise self._error("create", d, OSError(errno_mod.EEXIST, "no free file name"))
+        header = LogHeader(site=self.site, t_start_ns=t_ns,
+                           gps_week=gps_week_of(t_ns, self.gps_leap_s), host=self.host,
+                           writer=self.writer, topics=self.topics, session=self.session,
+                           file_index=n, gps_leap_s=self.gps_leap_s).encode()
+        try:
+            self._write_all(fd, header)
+        except OSError as e:
+            try:
+                os.close(fd)
+                os.unlink(path)
+            except OSError:
+                pass
+            raise self._error("write_header", path, e) from e
+        self._next_index = n + 1
+        self._fd = fd
+        self._path = path
+        self._file_size = len(header)
+        self._file_records = 0
+        self._file_opened_s = now
+        self._rotate_due = False
+        self.files.append(path)
+        self.stats.files_opened += 1
+        self.stats.bytes_written += len(header)
+        self.stats.current_path = path
+        if self._t_oldest_unsynced is None:
+            self._t_oldest_unsynced = now
+
+    @staticmethod
+    def _write_all(fd: int, data) -> None:
+        with memoryview(data) as mv:
+            off = 0
+            while off < len(mv):
+                try:
+                    off += os.write(fd, mv[off:])
+                except OSError as e:
+                    e.bytes_written = off  # type: ignore[attr-defined]
+                    raise
+
+    def _write_buffer(self, now: float) -> None:
+        p = self.params
+        buf = self._buf
+        while buf:
+            if self._fd is None:
+                self._open_new_file(now)
+            room = p.max_file_bytes - self._file_size
+            chunk, nrec = len(buf), self._buf_records
+            split = False
+            if chunk > room:
+                chunk, nrec = _walk_records(buf, room)
+                if chunk == 0 and self._file_records == 0:
+                    chunk, nrec = _walk_records(buf, REC_OVERHEAD + _U32.unpack_from(buf, 12)[0])
+                split = True
+            if chunk:
+                # an immutable copy: a view of `buf` kept alive by an exception's
+                # traceback would stop the buffer from being resized
+                data = bytes(buf) if chunk == len(buf) else bytes(memoryview(buf)[:chunk])
+                try:
+                    self._write_all(self._fd, data)
+                except OSError as e:
+                    done = getattr(e, "bytes_written", 0)
+                    self._after_partial_write(done)
+                    if e.errno not in (errno_mod.ENOSPC, errno_mod.EDQUOT):
+                        self._abandon_file()        # a broken file: the next try opens a new one
+                    raise self._error("write", self._path, e) from e
+                self._consumed(chunk, nrec, now)
+            if split:
+                self._close_file(now)
+        self._t_oldest_unwritten = None
+        if self._drop_pending is not None and self._log_drops():
+            self._write_buffer(now)          # the meta record goes out with this write
+
+    def _consumed(self, nbytes: int, nrec: int, now: float) -> None:
+        del self._buf[:nbytes]
+        self._buf_records -= nrec
+        self._file_size += nbytes
+        self._file_records += nrec
+        st = self.stats
+        st.records_written += nrec
+        st.bytes_written += nbytes
+        st.writes += 1
+        t_rec = self._t_oldest_unwritten if self._t_oldest_unwritten is not None else now
+        if self._t_oldest_unsynced is None or t_rec < self._t_oldest_unsynced:
+            self._t_oldest_unsynced = t_rec
+
+    def _after_partial_write(self, done: int) -> None:
+        """Keep the file ending on a record boundary after a failed write."""
+        if done <= 0:
+            return
+        boundary, nrec = _walk_records(self._buf, done)
+        if boundary < done:
+            try:
+                os.ftruncate(self._fd, self._file_size + boundary)
+            except OSError:
+                pass            # the reader skips a torn record anyway
+        if boundary:
+            self._consumed(boundary, nrec, self._mono())
+
+    def _abandon_file(self) -> None:
+        if self._fd is not None:
+            try:
+                os.close(self._fd)
+            except OSError:
+                pass
+        self._fd = None
+        self._t_oldest_unsynced = None
+
+    def _fsync(self, now: float) -> None:
+        if self._fd is None:
+            self._t_oldest_unsynced = None
+            return
+        try:
+            os.fsync(self._fd)
+        except OSError as e:
+            raise self._error("fsync", self._path, e) from e
+        self.stats.fsyncs += 1
+        self._t_oldest_unsynced = None
+
+    def _close_file(self, now: float) -> None:
+        if self._fd is None:
+            return
+        fd, self._fd = self._fd, None
+        try:
+            os.fsync(fd)
+            self.stats.fsyncs += 1
+        except OSError as e:
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+            raise self._error("fsync", self._path, e) from e
+        finally:
+            self._t_oldest_unsynced = None
+        try:
+            os.close(fd)
+        except OSError as e:
+            raise self._error("close", self._path, e) from e
+
+    def _log_drops(self) -> bool:
+        """Buffer a meta record saying what was dropped (True if buffered)."""
+        recs, nbytes, t0, t1 = self._drop_pending
+        payload = msgpack.packb({"event": "dropped", "records": recs, "bytes": nbytes,
+                                 "t_first_ns": t0, "t_last_ns": t1,
+                                 "total_dropped": self.stats.records_dropped}, use_bin_type=True)
+        if len(self._buf) + len(payload) + REC_OVERHEAD <= self.params.buffer_cap_bytes:
+            self._drop_pending = None
+            self._append(META_TOPIC_ID, self._wall(), payload)
+            self.stats.records_appended -= 1        # not a caller's record
+            return True
+        return False
+
+
+# ---------------------------------------------------------------- reader
+@dataclass(frozen=True, slots=True)
+class LogRecord:
+    topic_id: int
+    t_recv_ns: int
+    payload: bytes
+    offset: int              # file offset of the record's sync marker
+
+
+@dataclass
+class ReadStats:
+    records: int = 0                 # valid records (meta included)
+    meta_records: int = 0
+    unknown_topic_records: int = 0   # valid CRC, topic id not in the table
+    corrupt_regions: int = 0         # invalid spans followed by a valid record
+    corrupt_bytes: int = 0
+    torn_tail_bytes: int = 0         # invalid bytes at the end (power cut mid-record)
+    warnings: list[str] = field(default_factory=list)
+
+    def _warn(self, msg: str) -> None:
+        log.warning("%s", msg)
+        if len(self.warnings) < 100:
+            self.warnings.append(msg)
+
+
+class _Scanner:
+    """Validation and resynchronisation over a file image."""
+
+    def __init__(self, buf, start: int, where: str, stats: ReadStats):
+        self.buf = buf
+        self.mv = memoryview(buf)
+        self.start = start
+        self.end = len(buf)
+        self.where = where
+        self.stats = stats
+
+    def valid_at(self, pos: int) -> int:
+        """End offset of a valid record at pos, or -1."""
+        end = self.end
+        if end - pos < REC_OVERHEAD:
+            return -1
+        sync, _tid, _t, n = _REC_HDR.unpack_from(self.buf, pos)
+        rec_end = pos + REC_OVERHEAD + n
+        if sync != SYNC_U16 or n > MAX_PAYLOAD_LEN or rec_end > end:
+            return -1
+        if zlib.crc32(self.mv[pos:rec_end - 4]) != _U32.unpack_from(self.buf, rec_end - 4)[0]:
+            return -1
+        return rec_end
+
+    def resync(self, bad_pos: int) -> int:
+        """Offset of the next valid record after an invalid one at bad_pos,
+        or -1 (then the rest is a torn tail). Updates the stats."""
+        find = self.buf.find
+        pos = bad_pos + 1
+        while True:
+            p = find(SYNC, pos, self.end)
+            if p < 0:
+                break
+            if self.valid_at(p) >= 0:
+                self.stats.corrupt_regions += 1
+                self.stats.corrupt_bytes += p - bad_pos
+                self.stats._warn(f"{self.where}: skipped {p - bad_pos} corrupt bytes at offset "
+                                 f"{bad_pos} (resynchronised at {p})")
+                return p
+            pos = p + 1
+        self.stats.torn_tail_bytes += self.end - bad_pos
+        self.stats._warn(f"{self.where}: torn tail of {self.end - bad_pos} bytes at offset {bad_pos} "
+                         f"skipped")
+        return -1
+
+    def close(self) -> None:
+        self.mv.release()
+
+
+class LogReader:
+    """Read one MRSLOG03 file. `header`, iterate records, `stats` after.
+
+    Never raises on record-level damage (skipped, counted, warned); raises
+    LogFormatError if the file header itself is unreadable."""
+
+    def __init__(self, path: str | os.PathLike):
+        self.path = str(path)
+        self._f = open(self.path, "rb")
+        try:
+            size = os.fstat(self._f.fileno()).st_size
+            if size == 0:
+                raise LogFormatError(f"{self.path}: empty file")
+            self._buf = mmap.mmap(self._f.fileno(), 0, access=mmap.ACCESS_READ)
+            self.header, self.data_offset = decode_header(self._buf, self.path)
+        except Exception:
+            self.close()
+            raise
+        self._topics = self.header.topic_by_id()
+        self.stats = ReadStats()
+
+    def close(self) -> None:
+        buf = getattr(self, "_buf", None)
+        if buf is not None:
+            try:
+                buf.close()
+            except BufferError:  # pragma: no cover - a live iterator still holds a view
+                pass
+            self._buf = None
+        if self._f is not None:
+            self._f.close()
+            self._f = None
+
+    def __enter__(self) -> "LogReader":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def __iter__(self) -> Iterator[LogRecord]:
+        return self.records()
+
+    def records(self, include_meta: bool = False) -> Iterator[LogRecord]:
+        """Every valid record in file order (resets `stats`)."""
+        self.stats = st = ReadStats()
+        sc = _Scanner(self._buf, self.data_offset, self.path, st)
+        buf, mv, end = self._buf, sc.mv, sc.end
+        topics = self._topics
+        unpack, u32, crc32 = _REC_HDR.unpack_from, _U32.unpack_from, zlib.crc32
+        pos = self.data_offset
+        try:
+            while pos < end:
+                if end - pos >= REC_OVERHEAD:
+                    sync, tid, t_ns, n = unpack(buf, pos)
+                    body_end = pos + REC_HEADER_LEN + n
+                    if (sync == SYNC_U16 and n <= MAX_PAYLOAD_LEN and body_end + 4 <= end
+                            and crc32(mv[pos:body_end]) == u32(buf, body_end)[0]):
+                        st.records += 1
+                        if tid == META_TOPIC_ID:
+                            st.meta_records += 1
+                            if not include_meta:
+                                pos = body_end + 4
+                                continue
+                        elif tid not in topics:
+                            st.unknown_topic_records += 1
+                        yield LogRecord(tid, t_ns, buf[pos + REC_HEADER_LEN:body_end], pos)
+                        pos = body_end + 4
+                        continue
+                pos = sc.resync(pos)
+                if pos < 0:
+                    break
+        finally:
+            sc.close()
+
+    def read_bulk(self) -> "RecordBatch":
+        return _bulk(bytes(self._buf), self.data_offset, self.path, self._topics)
+
+
+@dataclass
+class RecordBatch:
+    """Columnar view of a file's valid records (meta records excluded).
+    `data` holds the whole file image; payload i is
+    data[payload_offset[i] : payload_offset[i] + payload_len[i]]."""
+
+    header: LogHeader
+    topic_id: np.ndarray          # uint16
+    t_recv_ns: np.ndarray         # int64
+    payload_offset: np.ndarray    # int64
+    payload_len: np.ndarray       # uint32
+    data: bytes
+    stats: ReadStats
+    meta: list[dict] = field(default_factory=list)   # decoded writer meta records
+
+    def __len__(self) -> int:
+        return len(self.topic_id)
+
+    def payload(self, i: int) -> bytes:
+        o = int(self.payload_offset[i])
+        return self.data[o:o + int(self.payload_len[i])]
+
+    def payloads(self, indices: Iterable[int] | None = None) -> list[bytes]:
+        d, off, ln = self.data, self.payload_offset.tolist(), self.payload_len.tolist()
+        idx = range(len(off)) if indices is None else indices
+        return [d[off[i]:off[i] + ln[i]] for i in idx]
+
+    def indices_of(self, topic_id: int) -> np.ndarray:
+        return np.flatnonzero(self.topic_id == topic_id)
+
+
+def _bulk(data: bytes, start: int, where: str, topics: dict) -> RecordBatch:
+    st = ReadStats()
+    sc = _Scanner(data, start, where, st)
+    mv, end = sc.mv, sc.end
+    unpack, u32, crc32 = _REC_HDR.unpack_from, _U32.unpack_from, zlib.crc32
+    # the loop only validates and keeps each record's offset; the columns are
+    # then gathered from the file image with numpy
+    offs: list[int] = []
+    meta: list[dict] = []
+    a_off = offs.append
+    pos = start
+    try:
+        while pos < end:
+            if end - pos >= REC_OVERHEAD:
+                sync, tid, _t, n = unpack(data, pos)
+                body_end = pos + REC_HEADER_LEN + n
+                if (sync == SYNC_U16 and n <= MAX_PAYLOAD_LEN and body_end + 4 <= end
+                        and crc32(mv[pos:body_end]) == u32(data, body_end)[0]):
+                    if tid == META_TOPIC_ID:
+                        try:
+                            meta.append(msgpack.unpackb(data[pos + REC_HEADER_LEN:body_end], raw=False))
+                        except Exception:
+                            meta.append({"event": "undecodable"})
+                    else:
+                        a_off(pos)
+                    pos = body_end + 4
+                    continue
+            pos = sc.resync(pos)
+            if pos < 0:
+                break
+    finally:
+        sc.close()
+    st.meta_records = len(meta)
+    st.records = len(offs) + len(meta)
+    rec_off = np.array(offs, dtype=np.int64)
+    img = np.frombuffer(data, dtype=np.uint8)
+    heads = img[rec_off[:, None] + np.arange(REC_HEADER_LEN)] if len(offs) else np.zeros((0, 16), np.uint8)
+    heads = np.ascontiguousarray(heads)
+    tid_arr = heads[:, 2:4].copy().view("<u2").ravel().astype(np.uint16)
+    t_arr = heads[:, 4:12].copy().view("<i8").ravel().astype(np.int64)
+    len_arr = heads[:, 12:16].copy().view("<u4").ravel().astype(np.uint32)
+    if topics:
+        known = np.isin(tid_arr, np.fromiter(topics, dtype=np.uint16))
+        st.unknown_topic_records = int(len(tid_arr) - known.sum())
+    header = decode_header(data, where)[0]
+    return RecordBatch(header, tid_arr, t_arr, rec_off + REC_HEADER_LEN, len_arr, data, st, meta)
+
+
+def read_bulk(path: str | os.PathLike) -> RecordBatch:
+    """Fast path: read a whole file into columns (topic id, time, payload
+    offset/length). Same validation and resync rules as LogReader."""
+    p = str(path)
+    with open(p, "rb") as f:
+        data = f.read()
+    header, start = decode_header(data, p)
+    return _bulk(data, start, p, header.topic_by_id())
+
+
+# ---------------------------------------------------------------- info
+# (topic key, payload) -> (publisher id, seq), or None if it has none
+SeqExtractor = Callable[[str, bytes], "tuple[Hashable, int] | None"]
+
+
+@dataclass
+class TopicInfo:
+    key: str
+    type: str
+    count: int = 0
+    bytes: int = 0
+    t_first_ns: int = 0
+    t_last_ns: int = 0
+    rate_hz: float = 0.0             # (count - 1) / (t_last - t_first): mean rate while active
+    publishers: int = 0              # distinct publishers seen (with a seq extractor)
+    gaps: int = 0                    # messages missing by sequence number
+    gap_events: int = 0              # places where one or more were missing
+    seq_restarts: int = 0            # seq went backwards (publisher restarted)
+
+
+@dataclass
+class LogInfo:
+    paths: list[str]
+    site: str
+    host: str
+    t_start_ns: int
+    gps_week: int
+    t_first_ns: int
+    t_last_ns: int
+    duration_s: float
+    records: int
+    topics: dict[str, TopicInfo]
+    corrupt_regions: int
+    corrupt_bytes: int
+    torn_tail_bytes: int
+    unknown_topic_records: int
+    writer_dropped_records: int      # from the writer's meta records
+    gaps_counted: bool               # a seq extractor was given
+    warnings: list[str]
+
+    def format(self) -> str:
+        """Human-readable summary (what `tracker log info` prints)."""
+        t0 = datetime.fromtimestamp(self.t_start_ns / 1e9, tz=timezone.utc)
+        lines = [
+            f"files      {len(self.paths)}: {', '.join(os.path.basename(p) for p in self.paths)}",
+            f"site       {self.site}   host {self.host}",
+            f"start      {t0.isoformat()}   GPS week {self.gps_week}",
+            f"duration   {self.duration_s:.3f} s   records {self.records}",
+            f"damage     corrupt regions {self.corrupt_regions} ({self.corrupt_bytes} B), "
+            f"torn tail {self.torn_tail_bytes} B, unknown topic {self.unknown_topic_records}, "
+            f"writer dropped {self.writer_dropped_records}",
+            f"{'topic':32s} {'count':>9s} {'rate_hz':>9s} {'bytes':>11s}"
+            + (f" {'pubs':>5s} {'gaps':>7s} {'restarts':>8s}" if self.gaps_counted else ""),
+        ]
+        for key in sorted(self.topics):
+            ti = self.topics[key]
+            row = f"{key:32s} {ti.count:9d} {ti.rate_hz:9.2f} {ti.bytes:11d}"
+            if self.gaps_counted:
+                row += f" {ti.publishers:5d} {ti.gaps:7d} {ti.seq_restarts:8d}"
+            lines.append(row)
+        return "\n".join(lines)
+
+
+def info(paths: str | os.PathLike | Sequence[str | os.PathLike],
+         seq_of: SeqExtractor | None = None) -> LogInfo:
+    """Summarise one file or a rotated set (given in order)."""
+    if isinstance(paths, (str, os.PathLike)):
+        paths = [paths]
+    plist = [str(p) for p in paths]
+    if not plist:
+        raise ValueError("info(): no files")
+    topics: dict[str, TopicInfo] = {}
+    last_seq: dict[tuple[str, Hashable], int] = {}
+    pubs: dict[str, set] = {}
+    agg = ReadStats()
+    dropped = 0
+    first_header: LogHeader | None = None
+    t_first, t_last = None, None
+    for p in plist:
+        b = read_bulk(p)
+        h = b.header
+        first_header = first_header or h
+        for name in ("records", "meta_records", "unknown_topic_records", "corrupt_regions",
+                     "corrupt_bytes", "torn_tail_bytes"):
+            setattr(agg, name, getattr(agg, name) + getattr(b.stats, name))
+        agg.warnings.extend(b.stats.warnings)
+        dropped += sum(int(m.get("records", 0)) for m in b.meta if m.get("event") == "dropped")
+        if len(b) == 0:
+            continue
+        t_first = int(b.t_recv_ns.min()) if t_first is None else min(t_first, int(b.t_recv_ns.min()))
+        t_last = int(b.t_recv_ns.max()) if t_last is None else max(t_last, int(b.t_recv_ns.max()))
+        by_id = h.topic_by_id()
+        for tid in np.unique(b.topic_id).tolist():
+            idx = b.indices_of(tid)
+            te = by_id.get(tid)
+            key = te.key if te else f"?{tid}"
+            ti = topics.get(key)
+            if ti is None:
+                ti = topics[key] = TopicInfo(key, te.type if te else "?")
+                ti.t_first_ns = int(b.t_recv_ns[idx].min())
+            ti.count += len(idx)
+            ti.bytes += int(b.payload_len[idx].sum())
+            ti.t_first_ns = min(ti.t_first_ns, int(b.t_recv_ns[idx].min()))
+            ti.t_last_ns = max(ti.t_last_ns, int(b.t_recv_ns[idx].max()))
+            if seq_of is None:
+                continue
+            for payload in b.payloads(idx.tolist()):
+                try:
+                    got = seq_of(key, payload)
+                except Exception:
+                    got = None
+                if got is None:
+                    continue
+                pub, seq = got
+                pubs.setdefault(key, set()).add(pub)
+                k = (key, pub)
+                prev = last_seq.get(k)
+                if prev is not None:
+                    if seq > prev + 1:
+                        ti.gaps += seq - prev - 1
+                        ti.gap_events += 1
+                    elif seq <= prev:
+                        ti.seq_restarts += 1
+                last_seq[k] = seq
+    for key, ti in topics.items():
+        span = (ti.t_last_ns - ti.t_first_ns) / 1e9
+        ti.rate_hz = (ti.count - 1) / span if span > 0 and ti.count > 1 else 0.0
+        ti.publishers = len(pubs.get(key, ()))
+    h = first_header
+    t_first = t_first if t_first is not None else h.t_start_ns
+    t_last = t_last if t_last is not None else h.t_start_ns
+    return LogInfo(paths=plist, site=h.site, host=h.host, t_start_ns=h.t_start_ns,
+                   gps_week=h.gps_week, t_first_ns=t_first, t_last_ns=t_last,
+                   duration_s=(t_last - t_first) / 1e9, records=agg.records - agg.meta_records,
+                   topics=topics, corrupt_regions=agg.corrupt_regions,
+                   corrupt_bytes=agg.corrupt_bytes, torn_tail_bytes=agg.torn_tail_bytes,
+                   unknown_topic_records=agg.unknown_topic_records,
+                   writer_dropped_records=dropped, gaps_counted=seq_of is not None,
+                   warnings=agg.warnings)
+
+
+def list_log_files(directory: str | os.PathLike, prefix: str | None = None) -> list[str]:
+    """The .mrslog files in a directory, in name (= time, then index) order."""
+    d = Path(directory)
+    pat = f"{prefix}_*{FILE_SUFFIX}" if prefix else f"*{FILE_SUFFIX}"
+    return sorted(str(p) for p in d.glob(pat))

@@ -1,0 +1,348 @@
+"""The pointing law: track sample -> lead point -> shaft angles -> CDF -> setpoint (pure core).
+
+Frames: track positions/velocities in ENU at the site (m, m/s); the gimbal
+pivot sits at the site plus `pivot_*_m` (ENU); shaft angles after the
+mount model (common.pointing.mount), radians, azimuth unwrapped.
+
+Per call (`on_track` for a new track sample, `tick` at >= 200 Hz), with
+station time t_now (float s):
+
+1. Track status and staleness: ``tracking`` / ``coasting`` follow
+   (coasting: the estimator keeps predicting, so does the lead);
+   ``lost``, ``initialising`` (unless follow_initialising), an unknown
+   status, or no sample newer than staleness_s (age = t_now - sample.t_s)
+   -> *hold*: the last setpoint is repeated with zero rates, and mode and
+   reason say why. Nothing is derived from a stale or lost track.
+2. Lead: lead = pos + vel * tau, with tau = latency_s (lead_mode "fixed",
+   the original's behaviour) or tau = latency_s + (t_now - sample.t_s)
+   (lead_mode "measured_age": the sample is first carried to now with its
+   measured age, then latency_s covers only what lies downstream).
+3. Direction from the pivot to the lead point, through the mount model to
+   (elevation, principal azimuth) shaft angles.
+4. Azimuth unwrapping: the equivalent angle (modulo one shaft turn) nearest
+   the previous azimuth target that lies within travel; when the nearest
+   one is outside, the nearest one inside (an *unwind*, note "az_unwind").
+   So the target never jumps at +-180 deg, and jumps by one turn only when
+   the travel limit forces it.
+5. Zenith: above el_zenith_rad of base elevation the azimuth target moves
+   towards the geometric azimuth at no more than zenith_az_rate_rad_s
+   (0 holds it), note "zenith", and stays rate-limited after the target
+   leaves the cone until it has caught up, so it never jumps; elevation
+   keeps following. (An az-over-el mount cannot follow an overhead pass:
+   the azimuth flips by pi at the zenith. At 85 deg elevation an azimuth
+   error of d costs at most 2 cos(85 deg) sin(d / 2) <= 10 deg of pointing.)
+6. Elevation clamped to travel (note "el_clamped").
+7. The critically-damped filter (zeta = 1, semi-implicit Euler, wn_rad_s)
+   per axis; optional rate feed-forward of the target's angular rate
+   (rate_feedforward) and gimbal-lag compensation (output = x + x' *
+   gimbal_lag_s), both off by default. Output clamped to travel.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from common.params import ParamRange, validate_params
+from common.filters import WN_MAX_RAD_S, WN_MIN_RAD_S, CriticallyDampedFilter
+from common.pointing.mount import MountModel, TravelLimits
+
+NAN = float("nan")
+
+LEAD_MODES = ("fixed", "measured_age")
+
+POINTING_PARAM_RANGES: dict[str, ParamRange] = {
+    "latency_s": ParamRange(0.0, 1.0, "s", "lead time: lead = pos + vel * latency_s"),
+    "lead_mode": ParamRange(0, 0, "", "fixed: tau = latency_s; measured_age: tau = latency_s + sample age",
+                            "choice", LEAD_MODES),
+    "wn_rad_s": ParamRange(WN_MIN_RAD_S, WN_MAX_RAD_S, "rad/s", "CDF natural frequency (0->90 % rise ~3.89/wn s)"),
+    "pivot_e_m": ParamRange(-100.0, 100.0, "m", "gimbal pivot east of the site origin"),
+    "pivot_n_m": ParamRange(-100.0, 100.0, "m", "gimbal pivot north of the site origin"),
+    "pivot_u_m": ParamRange(-100.0, 100.0, "m", "gimbal pivot above the site origin"),
+    "el_zenith_rad": ParamRange(1.0, math.pi / 2, "rad", "base elevation above which the azimuth target is rate-limited"),
+    "zenith_az_rate_rad_s": ParamRange(0.0, 20.0, "rad/s", "azimuth target rate limit above el_zenith_rad (0 = hold)"),
+    "staleness_s": ParamRange(0.02, 10.0, "s", "a track sample older than this is stale: hold"),
+    "follow_initialising": ParamRange(0, 1, "", "point at an initialising track (else hold)", "bool"),
+    "rate_feedforward": ParamRange(0, 1, "", "feed the target's angular rate through the CDF", "bool"),
+    "gimbal_lag_s": ParamRange(0.0, 0.5, "s", "gimbal-lag compensation: output = x + x' * gimbal_lag_s"),
+    "min_range_m": ParamRange(0.01, 1000.0, "m", "a lead point closer to the pivot than this holds"),
+}
+
+
+@dataclass(frozen=True)
+class PointingParams:
+    """Configuration of `PointingLaw`; ranges and units in POINTING_PARAM_RANGES."""
+
+    latency_s: float = 0.4
+    lead_mode: str = "fixed"
+    wn_rad_s: float = 6.0
+    pivot_e_m: float = 0.0
+    pivot_n_m: float = 0.0
+    pivot_u_m: float = 0.0
+    el_zenith_rad: float = math.radians(85.0)
+    zenith_az_rate_rad_s: float = 1.0
+    staleness_s: float = 0.3
+    follow_initialising: bool = False
+    rate_feedforward: bool = False
+    gimbal_lag_s: float = 0.0
+    min_range_m: float = 1.0
+
+    PARAM_RANGES = POINTING_PARAM_RANGES
+
+    def __post_init__(self) -> None:
+        validate_params(self, POINTING_PARAM_RANGES)
+
+
+@dataclass(frozen=True, slots=True)
+class TrackSample:
+    """What the law needs of one track sample (ENU at the site).
+
+    seq: the estimator's sequence number (provenance); t_s: the time the
+    state is valid, station clock; status: the estimator's track status."""
+
+    seq: int
+    t_s: float
+    pos_enu_m: tuple
+    vel_enu_mps: tuple
+    status: str = "tracking"
+
+    @classmethod
+    def from_track_state(cls, state, seq: int) -> "TrackSample":
+        """From a common.estimation.TrackState."""
+        return cls(seq, state.t_s, tuple(state.pos_enu_m), tuple(state.vel_enu_mps), state.status)
+
+
+@dataclass(frozen=True, slots=True)
+class Setpoint:
+    """A gimbal setpoint: shaft angles (rad, azimuth unwrapped) and rates (rad/s).
+
+    lead_enu_m: the point aimed at (ENU, m); slant_range_m: pivot to lead
+    point; mode: "tracking" | "coasting" | "initialising" | "hold-no-track" |
+    "hold-stale" | "hold-lost" | "hold-initialising" | "hold-status" |
+    "hold-too-close"; reason: human text; notes: flags ("az_unwind",
+    "az_clamped", "zenith", "el_clamped"); track_seq / track_t_s: the track
+    sample it came from; target_*: the CDF input; lead_time_s: tau used."""
+
+    t_s: float
+    el_shaft_rad: float
+    az_shaft_rad: float
+    el_rate_rad_s: float
+    az_rate_rad_s: float
+    lead_enu_m: tuple
+    slant_range_m: float
+    mode: str
+    reason: str
+    notes: tuple
+    track_seq: int
+    track_t_s: float
+    target_el_shaft_rad: float
+    target_az_shaft_rad: float
+    lead_time_s: float
+
+    @property
+    def holding(self) -> bool:
+        return self.mode.startswith("hold")
+
+
+def unwrap_within(a_rad: float, ref_rad: float, period_rad: float, lo_rad: float,
+                  hi_rad: float) -> tuple:
+    """The angle a + k * period nearest ref within [lo, hi].
+
+    Returns (angle, unwound, clamped): unwound when the travel limit forced
+    a different k than the nearest; clamped when no equivalent angle lies
+    within [lo, hi] (the travel spans less than one turn) and the nearest
+    limit is returned."""
+    k0 = round((ref_rad - a_rad) / period_rad)
+    klo = math.ceil((lo_rad - a_rad) / period_rad - 1e-12)
+    khi = math.floor((hi_rad - a_rad) / period_rad + 1e-12)
+    if klo > khi:
+        c = a_rad + k0 * period_rad
+        return min(max(c, lo_rad), hi_rad), False, True
+    k = min(max(k0, klo), khi)
+    return min(max(a_rad + k * period_rad, lo_rad), hi_rad), k != k0, False
+
+
+class PointingLaw:
+    """Track samples in, setpoints out; see the module docstring for the steps."""
+
+    def __init__(self, params: PointingParams | None = None, mount: MountModel | None = None,
+                 limits: TravelLimits | None = None):
+        self.params = params or PointingParams()
+        self.mount = mount or MountModel()
+        self.limits = limits or TravelLimits()
+        self._cdf_el = CriticallyDampedFilter(self.params.wn_rad_s)
+        self._cdf_az = CriticallyDampedFilter(self.params.wn_rad_s)
+        self._cdf_ready = False
+        self._t_step = NAN
+        self._sample: TrackSample | None = None
+        self._tgt_az = None
+        self._t_tgt = NAN
+        self._zenith = False
+        self._meas = None
+        self._last: Setpoint | None = None
+        self.mode = "hold-no-track"
+        self.reason = "no track sample yet"
+
+    # -- configuration (live tuning) -----------------------------------------
+    def set_params(self, params: PointingParams) -> None:
+        self.params = params
+        self._cdf_el.set_wn(params.wn_rad_s)
+        self._cdf_az.set_wn(params.wn_rad_s)
+
+    def set_mount(self, mount: MountModel) -> None:
+        self.mount = mount
+
+    def set_limits(self, limits: TravelLimits) -> None:
+        self.limits = limits
+
+    def set_measured_position(self, el_shaft_rad: float, az_shaft_rad: float) -> None:
+        """Gimbal feedback: where the CDF starts before the first target and
+        the azimuth unwrapping reference before the first target."""
+        if math.isfinite(el_shaft_rad) and math.isfinite(az_shaft_rad):
+            self._meas = (el_shaft_rad, az_shaft_rad)
+
+    def reset_output(self, el_shaft_rad: float, az_shaft_rad: float, t_s: float) -> None:
+        """Restart the filter at rest at the given shaft angles (hand-back from
+        manual pointing: the track is then approached from there, no jump)."""
+        self._cdf_el.reset(el_shaft_rad, 0.0)
+        self._cdf_az.reset(az_shaft_rad, 0.0)
+        self._cdf_ready = True
+        self._t_step = t_s
+        self._tgt_az = az_shaft_rad
+        self._t_tgt = t_s
+
+    @property
+    def last_setpoint(self) -> Setpoint | None:
+        return self._last
+
+    # -- inputs ------------------------------------------------------------------
+    def on_track(self, sample: TrackSample, t_now_s: float) -> Setpoint | None:
+        """A new track sample (an older one than held is ignored: latest wins)."""
+        if self._sample is None or sample.t_s >= self._sample.t_s:
+            self._sample = sample
+        return self._step(t_now_s)
+
+    def tick(self, t_now_s: float) -> Setpoint | None:
+        """The periodic step (>= 200 Hz)."""
+        return self._step(t_now_s)
+
+    # -- the law -------------------------------------------------------------------
+    def _hold(self, t: float, mode: str, reason: str) -> Setpoint | None:
+        self.mode = mode
+        self.reason = reason
+        last = self._last
+        if last is None:
+            return None
+        if not last.holding:
+            # freeze the filter where the output is: resume from rest there
+            self._cdf_el.reset(last.el_shaft_rad, 0.0)
+            self._cdf_az.reset(last.az_shaft_rad, 0.0)
+        self._t_step = t
+        sp = Setpoint(t, last.el_shaft_rad, last.az_shaft_rad, 0.0, 0.0, last.lead_enu_m,
+                      last.slant_range_m, mode, reason, (), last.track_seq, last.track_t_s,
+                      last.target_el_shaft_rad, last.target_az_shaft_rad, last.lead_time_s)
+        self._last = sp
+        return sp
+
+    def _step(self, t: float) -> Setpoint | None:
+        p = self.params
+        s = self._sample
+        if s is None:
+            return self._hold(t, "hold-no-track", "no track sample yet")
+        age = t - s.t_s
+        st = s.status
+        if age > p.staleness_s:
+            return self._hold(t, "hold-stale", f"track stale: no sample for {age:.2f} s "
+                                              f"(limit {p.staleness_s:.2f} s)")
+        if st == "lost":
+            return self._hold(t, "hold-lost", "track lost")
+        if st == "initialising":
+            if not p.follow_initialising:
+                return self._hold(t, "hold-initialising", "track initialising")
+        elif st != "tracking" and st != "coasting":
+            return self._hold(t, "hold-status", f"unknown track status {st!r}")
+        # lead point -----------------------------------------------------------
+        tau = p.latency_s if p.lead_mode == "fixed" else p.latency_s + age
+        pos = s.pos_enu_m
+        vel = s.vel_enu_mps
+        lead = (pos[0] + vel[0] * tau, pos[1] + vel[1] * tau, pos[2] + vel[2] * tau)
+        d = (lead[0] - p.pivot_e_m, lead[1] - p.pivot_n_m, lead[2] - p.pivot_u_m)
+        rng = math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+        if not rng >= p.min_range_m:
+            return self._hold(t, "hold-too-close",
+                              f"lead point {rng:.2f} m from the pivot (min {p.min_range_m} m)")
+        mount = self.mount
+        lim = self.limits
+        el_b, az_b, el_b_rate, az_b_rate = mount.base_el_az_and_rates(d, vel)
+        el_t, az_p = mount.base_to_shafts(el_b, az_b)
+        el_rate_t, az_rate_t = mount.base_rates_to_shaft_rates(el_b_rate, az_b_rate)
+        notes = []
+        # azimuth: continuous, within travel ----------------------------------------
+        prev = self._tgt_az
+        if prev is None:
+            prev = self._meas[1] if self._meas is not None else 0.0
+        az_t, unwound, clamped = unwrap_within(az_p, prev, mount.az_period_rad,
+                                              lim.az_min_rad, lim.az_max_rad)
+        if unwound:
+            notes.append("az_unwind")
+        if clamped:
+            notes.append("az_clamped")
+            az_rate_t = 0.0
+        if el_b > p.el_zenith_rad and self._tgt_az is not None:
+            self._zenith = True
+        if self._zenith:
+            # rate-limit the azimuth target; stay limited after leaving the
+            # cone until it has caught up (no jump on the way out)
+            notes.append("zenith")
+            dt_t = t - self._t_tgt
+            max_step = p.zenith_az_rate_rad_s * (dt_t if dt_t > 0.0 else 0.0)
+            step = az_t - self._tgt_az
+            if step > max_step:
+                az_t = self._tgt_az + max_step
+            elif step < -max_step:
+                az_t = self._tgt_az - max_step
+            elif el_b <= p.el_zenith_rad:
+                self._zenith = False
+            zr = p.zenith_az_rate_rad_s
+            az_rate_t = min(max(az_rate_t, -zr), zr)
+        # elevation limits ---------------------------------------------------------------
+        el_c = lim.clamp_el(el_t)
+        if el_c != el_t:
+            notes.append("el_clamped")
+            el_rate_t = 0.0
+        self._tgt_az = az_t
+        self._t_tgt = t
+        # critically-damped filter ---------------------------------------------------------
+        cel, caz = self._cdf_el, self._cdf_az
+        if not self._cdf_ready:
+            if self._meas is not None:
+                cel.reset(self._meas[0], 0.0)
+                caz.reset(self._meas[1], 0.0)
+            else:
+                cel.reset(el_c, 0.0)
+                caz.reset(az_t, 0.0)
+            self._cdf_ready = True
+            self._t_step = t
+        dt = t - self._t_step
+        if dt > 0.0:
+            if p.rate_feedforward:
+                cel.step(el_c, dt, el_rate_t)
+                caz.step(az_t, dt, az_rate_t)
+            else:
+                cel.step(el_c, dt)
+                caz.step(az_t, dt)
+            self._t_step = t
+        el_o, az_o = cel.x, caz.x
+        el_v, az_v = cel.v, caz.v
+        if p.gimbal_lag_s > 0.0:
+            el_o += el_v * p.gimbal_lag_s
+            az_o += az_v * p.gimbal_lag_s
+        el_o = lim.clamp_el(el_o)
+        az_o = lim.clamp_az(az_o)
+        mode = st
+        self.mode = mode
+        self.reason = ""
+        sp = Setpoint(t, el_o, az_o, el_v, az_v, lead, rng, mode, "", tuple(notes), s.seq, s.t_s,
+                      el_c, az_t, tau)
+        self._last = sp
+        return sp

@@ -1,0 +1,463 @@
+"""Zoom scheduler core (pure, no I/O): slant range -> VISCA zoom position.
+
+Pieces, in the order the zoom service uses them:
+
+- `ZoomFovTable`: the camera's zoom position -> horizontal field of view,
+  piecewise linear in log(FOV) between calibration points (zoom is far from
+  linear in magnification). `DEFAULT_20X_FOV_TABLE` is a 20x camera, 60 deg
+  wide to 3.3 deg tele. This module is the one source of the table type and
+  the default table: the camera simulator (common/models/camera_zoom.py)
+  imports it from here.
+- `ZoomAnchorTable`: the per-camera smooth-step anchor table (slant range
+  -> zoom position), validated at load; between anchors i and i+1, with
+  t = (r - r_i) / (r_i+1 - r_i), zoom = z_i + (z_i+1 - z_i) (3t^2 - 2t^3);
+  clamped to the end anchors outside the table.
+- `apparent_size_anchor_table()`: builds the anchor table from a FOV table
+  so the target keeps a configured apparent size: its span is
+  `frame_fraction` of the horizontal FOV, i.e.
+  hfov(r) = 2 atan(span_m / frame_fraction / 2 / r).
+- `ZoomScheduler`: its own critically damped filter on the zoom position,
+  sends at most `max_rate_hz` and only when the change is at least
+  `threshold_pos`; a manual override pins a fixed position.
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+from dataclasses import dataclass, field
+from typing import Any, Iterable, Mapping
+
+from common.filters import WN_MAX_RAD_S, WN_MIN_RAD_S, CriticallyDampedFilter
+from common.params import ParamRange, replace_param, validate_params
+
+ZOOM_POS_MIN = 0x0000
+ZOOM_POS_OPTICAL_MAX = 0x4000
+ZOOM_POS_DIGITAL_MAX = 0x7AC0
+
+
+def smoothstep(t: float) -> float:
+    """3t^2 - 2t^3 on t clamped to 0..1."""
+    t = 0.0 if t < 0.0 else 1.0 if t > 1.0 else t
+    return t * t * (3.0 - 2.0 * t)
+
+
+def required_hfov_rad(slant_range_m: float, target_span_m: float, frame_fraction: float) -> float:
+    """Horizontal FOV in which a target of `target_span_m` at `slant_range_m`
+    spans `frame_fraction` of the frame width."""
+    return 2.0 * math.atan(target_span_m / frame_fraction / 2.0 / slant_range_m)
+
+
+def apparent_fraction(slant_range_m: float, target_span_m: float, hfov_rad: float) -> float:
+    """Fraction of the frame width the target spans in a given FOV."""
+    return target_span_m / (2.0 * slant_range_m * math.tan(hfov_rad / 2.0))
+
+
+def _finite(x: Any) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
+
+def _zoom_value(x: Any, where: str) -> float:
+    """A zoom position from configuration: a number or a '0x....' string."""
+    if isinstance(x, str):
+        try:
+            return float(int(x, 0))
+        except ValueError:
+            raise ValueError(f"{where}={x!r}: not a number (use 12345 or '0x3000')") from None
+    if not _finite(x):
+        raise ValueError(f"{where}={x!r}: must be a finite number")
+    return float(x)
+
+
+# ------------------------------------------------------------ zoom -> FOV
+@dataclass(frozen=True)
+class ZoomFovTable:
+    """Camera zoom position -> horizontal FOV (rad), log-linear between points.
+
+    zoom_pos strictly increasing, hfov_rad strictly decreasing, 0 < hfov < pi.
+    Outside the table both lookups clamp to the end points."""
+
+    zoom_pos: tuple[float, ...]
+    hfov_rad: tuple[float, ...]
+    name: str = ""
+    _log_fov: tuple[float, ...] = field(init=False, repr=False, compare=False)
+    _neg_log_fov: tuple[float, ...] = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        zp, fv = tuple(self.zoom_pos), tuple(self.hfov_rad)
+        where = f"zoom FOV table {self.name!r}" if self.name else "zoom FOV table"
+        if len(zp) < 2 or len(zp) != len(fv):
+            raise ValueError(f"{where}: need >= 2 points and as many FOVs as positions "
+                             f"(got {len(zp)} positions, {len(fv)} FOVs)")
+        for i, (z, f) in enumerate(zip(zp, fv)):
+            if not _finite(z) or not 0 <= z <= 0xFFFF:
+                raise ValueError(f"{where}: zoom_pos[{i}]={z!r}: allowed 0..0xFFFF")
+            if not _finite(f) or not 0.0 < f < math.pi:
+                raise ValueError(f"{where}: hfov_rad[{i}]={f!r}: allowed 0 < hfov < pi")
+            if i and z <= zp[i - 1]:
+                raise ValueError(f"{where}: zoom_pos[{i}]={z!r} must be greater than "
+                                 f"zoom_pos[{i - 1}]={zp[i - 1]!r}")
+            if i and f >= fv[i - 1]:
+                raise ValueError(f"{where}: hfov_rad[{i}]={f!r} must be less than "
+                                 f"hfov_rad[{i - 1}]={fv[i - 1]!r} (FOV narrows with zoom)")
+        object.__setattr__(self, "zoom_pos", tuple(float(z) for z in zp))
+        object.__setattr__(self, "hfov_rad", tuple(float(f) for f in fv))
+        object.__setattr__(self, "_log_fov", tuple(math.log(f) for f in fv))
+        object.__setattr__(self, "_neg_log_fov", tuple(-math.log(f) for f in fv))
+
+    @classmethod
+    def from_deg(cls, points: Iterable[tuple[float, float]], name: str = "") -> "ZoomFovTable":
+        """From (zoom_pos, hfov_deg) pairs, as a datasheet or calibration gives them."""
+        pts = [tuple(p) for p in points]
+        return cls(tuple(p[0] for p in pts), tuple(math.radians(p[1]) for p in pts), name)
+
+    @property
+    def min_zoom_pos(self) -> float:
+        return self.zoom_pos[0]
+
+    @property
+    def max_zoom_pos(self) -> float:
+        return self.zoom_pos[-1]
+
+    @property
+    def wide_hfov_rad(self) -> float:
+        return self.hfov_rad[0]
+
+    @property
+    def tele_hfov_rad(self) -> float:
+        return self.hfov_rad[-1]
+
+    def fov_for_position(self, zoom_pos: float) -> float:
+        """Horizontal FOV (rad) at a zoom position (clamped to the table)."""
+        zp = self.zoom_pos
+        if not zoom_pos > zp[0]:        # also NaN -> wide end
+            return self.hfov_rad[0] if not math.isnan(zoom_pos) else math.nan
+        if zoom_pos >= zp[-1]:
+            return self.hfov_rad[-1]
+        i = bisect.bisect_right(zp, zoom_pos) - 1
+        t = (zoom_pos - zp[i]) / (zp[i + 1] - zp[i])
+        lf = self._log_fov
+        return math.exp(lf[i] + (lf[i + 1] - lf[i]) * t)
+
+    def position_for_fov(self, hfov_rad: float) -> float:
+        """Zoom position (float) giving a horizontal FOV (clamped to the table)."""
+        if math.isnan(hfov_rad):
+            return math.nan
+        if hfov_rad >= self.hfov_rad[0]:
+            return self.zoom_pos[0]
+        if hfov_rad <= self.hfov_rad[-1]:
+            return self.zoom_pos[-1]
+        lf = self._log_fov
+        x = math.log(hfov_rad)
+        # log FOV strictly decreasing: find i with lf[i] >= x > lf[i+1]
+        i = bisect.bisect_left(self._neg_log_fov, -x) - 1
+        i = min(max(i, 0), len(lf) - 2)
+        t = (x - lf[i]) / (lf[i + 1] - lf[i])
+        return self.zoom_pos[i] + (self.zoom_pos[i + 1] - self.zoom_pos[i]) * t
+
+    def magnification(self, zoom_pos: float) -> float:
+        """Optical magnification relative to the wide end."""
+        return math.tan(self.hfov_rad[0] / 2.0) / math.tan(self.fov_for_position(zoom_pos) / 2.0)
+
+
+# A 20x camera (the BirdDog MAKI Ultra class): 60 deg wide, 3.3 deg tele at
+# 0x4000, magnification 1, 1.25, 1.55, 1.95, 2.55, 3.5, 5.2, 9, 13, 20x at
+# the points below (shaped like the published 25x lens curve: 2x near
+# 0x1781, 10x near 0x362C). Replace with the camera's own calibration.
+DEFAULT_20X_FOV_TABLE = ZoomFovTable.from_deg(
+    [
+        (0x0000, 60.00),
+        (0x0800, 49.58),
+        (0x1000, 40.86),
+        (0x1800, 32.99),
+        (0x2000, 25.51),
+        (0x2800, 18.73),
+        (0x3000, 12.67),
+        (0x3800, 7.34),
+        (0x3C00, 5.09),
+        (0x4000, 3.31),
+    ],
+    name="default-20x",
+)
+
+
+# ------------------------------------------------------- range -> zoom
+@dataclass(frozen=True)
+class ZoomAnchorTable:
+    """Smooth-step anchor table: slant range (m) -> zoom position.
+
+    Validated at construction: at least 2 anchors, ranges finite, >= 0 and
+    strictly increasing, zoom positions non-decreasing within
+    0..max_zoom_pos. Errors name `where` (the config key), the index and
+    the value."""
+
+    range_m: tuple[float, ...]
+    zoom_pos: tuple[float, ...]
+    max_zoom_pos: int = ZOOM_POS_OPTICAL_MAX
+    where: str = "anchors"
+
+    def __post_init__(self) -> None:
+        rs, zs, w = tuple(self.range_m), tuple(self.zoom_pos), self.where
+        if not isinstance(self.max_zoom_pos, int) or not 1 <= self.max_zoom_pos <= 0xFFFF:
+            raise ValueError(f"{w}: max_zoom_pos={self.max_zoom_pos!r}: allowed 1..0xFFFF")
+        if len(rs) != len(zs):
+            raise ValueError(f"{w}: {len(rs)} ranges but {len(zs)} zoom positions")
+        if len(rs) < 2:
+            raise ValueError(f"{w}: need at least 2 anchors, got {len(rs)}")
+        for i, (r, z) in enumerate(zip(rs, zs)):
+            if not _finite(r) or r < 0:
+                raise ValueError(f"{w}[{i}].range_m={r!r}: must be a finite range >= 0 m")
+            if not _finite(z) or not ZOOM_POS_MIN <= z <= self.max_zoom_pos:
+                raise ValueError(f"{w}[{i}].zoom_pos={z!r}: allowed "
+                                 f"0x0000..0x{self.max_zoom_pos:04X} ({self.max_zoom_pos})")
+            if i and r <= rs[i - 1]:
+                raise ValueError(f"{w}[{i}].range_m={r!r}: must be greater than "
+                                 f"{w}[{i - 1}].range_m={rs[i - 1]!r} (ranges strictly increasing)")
+            if i and z < zs[i - 1]:
+                raise ValueError(f"{w}[{i}].zoom_pos={z!r}: must be >= {w}[{i - 1}].zoom_pos="
+                                 f"{zs[i - 1]!r} (zoom non-decreasing with range)")
+        object.__setattr__(self, "range_m", tuple(float(r) for r in rs))
+        object.__setattr__(self, "zoom_pos", tuple(float(z) for z in zs))
+
+    @classmethod
+    def from_pairs(cls, pairs: Iterable[Any], *, max_zoom_pos: int = ZOOM_POS_OPTICAL_MAX,
+                   where: str = "anchors") -> "ZoomAnchorTable":
+        """From configuration: a list of [range_m, zoom_pos] pairs or of
+        {range_m = .., zoom_pos = ..} tables; zoom_pos may be '0x3000'."""
+        rs: list[float] = []
+        zs: list[float] = []
+        for i, p in enumerate(pairs):
+            if isinstance(p, Mapping):
+                missing = {"range_m", "zoom_pos"} - set(p)
+                extra = set(p) - {"range_m", "zoom_pos"}
+                if missing or extra:
+                    raise ValueError(f"{where}[{i}]={dict(p)!r}: expected keys range_m and zoom_pos")
+                r, z = p["range_m"], p["zoom_pos"]
+            elif isinstance(p, (list, tuple)) and len(p) == 2:
+                r, z = p
+            else:
+                raise ValueError(f"{where}[{i}]={p!r}: expected [range_m, zoom_pos]")
+            if not _finite(r):
+                raise ValueError(f"{where}[{i}].range_m={r!r}: must be a finite number")
+            rs.append(float(r))
+            zs.append(_zoom_value(z, f"{where}[{i}].zoom_pos"))
+        return cls(tuple(rs), tuple(zs), max_zoom_pos, where)
+
+    def as_pairs(self) -> tuple[tuple[float, float], ...]:
+        return tuple(zip(self.range_m, self.zoom_pos))
+
+    def zoom_for_range(self, slant_range_m: float) -> float:
+        """Smooth-step interpolated zoom position; NaN for a non-finite range."""
+        if not math.isfinite(slant_range_m):
+            return math.nan
+        rs, zs = self.range_m, self.zoom_pos
+        if slant_range_m <= rs[0]:
+            return zs[0]
+        if slant_range_m >= rs[-1]:
+            return zs[-1]
+        i = bisect.bisect_right(rs, slant_range_m) - 1
+        t = (slant_range_m - rs[i]) / (rs[i + 1] - rs[i])
+        return zs[i] + (zs[i + 1] - zs[i]) * smoothstep(t)
+
+
+def apparent_size_anchor_table(fov_table: ZoomFovTable = DEFAULT_20X_FOV_TABLE, *,
+                               target_span_m: float = 2.0, frame_fraction: float = 0.1,
+                               range_min_m: float | None = None, range_max_m: float | None = None,
+                               n_anchors: int = 16, max_zoom_pos: int | None = None,
+                               where: str = "anchors") -> ZoomAnchorTable:
+    """Anchor table keeping a target of `target_span_m` at `frame_fraction`
+    of the horizontal FOV. Anchors are spaced geometrically between
+    range_min_m and range_max_m, by default the ranges at which the wide
+    and the tele end are reached (outside them the zoom saturates anyway)."""
+    if not _finite(target_span_m) or target_span_m <= 0:
+        raise ValueError(f"target_span_m={target_span_m!r}: must be > 0")
+    if not _finite(frame_fraction) or not 0 < frame_fraction <= 1:
+        raise ValueError(f"frame_fraction={frame_fraction!r}: allowed 0 < f <= 1")
+    if not isinstance(n_anchors, int) or n_anchors < 2:
+        raise ValueError(f"n_anchors={n_anchors!r}: need >= 2")
+    half_w = target_span_m / frame_fraction / 2.0
+    r_wide = half_w / math.tan(fov_table.wide_hfov_rad / 2.0)
+    r_tele = half_w / math.tan(fov_table.tele_hfov_rad / 2.0)
+    lo = r_wide if range_min_m is None else float(range_min_m)
+    hi = r_tele if range_max_m is None else float(range_max_m)
+    if not (_finite(lo) and _finite(hi) and 0 < lo < hi):
+        raise ValueError(f"range_min_m={lo!r}, range_max_m={hi!r}: need 0 < min < max")
+    cap = int(fov_table.max_zoom_pos) if max_zoom_pos is None else int(max_zoom_pos)
+    ranges, zooms = [], []
+    for k in range(n_anchors):
+        r = lo * (hi / lo) ** (k / (n_anchors - 1))
+        z = fov_table.position_for_fov(required_hfov_rad(r, target_span_m, frame_fraction))
+        z = min(max(z, 0.0), float(cap))
+        if zooms:
+            z = max(z, zooms[-1])       # guard rounding: keep the table monotonic
+        ranges.append(r)
+        zooms.append(z)
+    return ZoomAnchorTable(tuple(ranges), tuple(zooms), max(cap, 1), where)
+
+
+DEFAULT_ANCHORS: tuple[tuple[float, float], ...] = tuple(
+    (round(r, 2), round(z, 1)) for r, z in apparent_size_anchor_table().as_pairs())
+
+
+# --------------------------------------------------------------- scheduler
+# Live-tunable parameters (common/params.py): the live-tuning layer checks a
+# `set` against these and applies it with replace_param / ZoomScheduler.set_param.
+ZOOM_PARAM_RANGES: dict[str, ParamRange] = {
+    "wn_rad_s": ParamRange(WN_MIN_RAD_S, WN_MAX_RAD_S, "rad/s",
+                           "zoom CDF natural frequency (0->90 % rise ~3.89/wn s)"),
+    "max_rate_hz": ParamRange(0.1, 10.0, "Hz", "at most this many zoom commands per second"),
+    "threshold_pos": ParamRange(0.0, 4096.0, "zoom units",
+                                "send only when the target moved at least this much (automatic mode)"),
+    "manual_zoom_pos": ParamRange(-1, ZOOM_POS_DIGITAL_MAX, "zoom units",
+                                  "-1: automatic (by range); else a fixed zoom position", "int"),
+}
+PARAM_RANGES = ZOOM_PARAM_RANGES
+
+
+@dataclass(frozen=True)
+class ZoomSchedulerParams:
+    """Zoom scheduler configuration (maps onto the [zoom] TOML table);
+    ranges and units of the live ones in ZOOM_PARAM_RANGES.
+
+    anchors: (range_m, zoom_pos) pairs of the smooth-step table (TOML: a list
+        of [range_m, zoom_pos] or of {range_m, zoom_pos}; zoom_pos may be a
+        "0x3000" string); stored as a tuple of float pairs.
+    max_zoom_pos: the camera's top zoom position (0x4000 optical tele).
+    wn_rad_s: natural frequency of the zoom's own critically damped filter.
+    max_rate_hz: at most this many zoom commands per second.
+    threshold_pos: send only when the target moved at least this many zoom
+        units since the last send (automatic mode).
+    manual_zoom_pos: -1 = automatic; 0..max_zoom_pos = fixed zoom (sent as
+        soon as the rate limit allows, threshold not applied).
+    """
+
+    anchors: tuple[Any, ...] = DEFAULT_ANCHORS
+    max_zoom_pos: int = ZOOM_POS_OPTICAL_MAX
+    wn_rad_s: float = 2.0
+    max_rate_hz: float = 2.0
+    threshold_pos: float = 128.0
+    manual_zoom_pos: int = -1
+
+    PARAM_RANGES = ZOOM_PARAM_RANGES
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.max_zoom_pos, int) or not 1 <= self.max_zoom_pos <= 0xFFFF:
+            raise ValueError(f"max_zoom_pos={self.max_zoom_pos!r}: allowed 1..0xFFFF")
+        validate_params(self, ZOOM_PARAM_RANGES)
+        if self.manual_zoom_pos != -1 and not 0 <= self.manual_zoom_pos <= self.max_zoom_pos:
+            raise ValueError(f"manual_zoom_pos={self.manual_zoom_pos!r}: allowed -1 (automatic) "
+                             f"or 0..{self.max_zoom_pos}")
+        # validate the anchors (errors name anchors[i] and the value) and keep
+        # them in one canonical form: a tuple of (range_m, zoom_pos) floats
+        object.__setattr__(self, "anchors", self.anchor_table().as_pairs())
+
+    def anchor_table(self) -> ZoomAnchorTable:
+        return ZoomAnchorTable.from_pairs(self.anchors, max_zoom_pos=self.max_zoom_pos, where="anchors")
+
+
+@dataclass(frozen=True, slots=True)
+class ZoomDecision:
+    target_pos: int       # the zoom position to command (what is sent when send is True)
+    send: bool
+    desired_pos: float    # table (or manual) value before smoothing; NaN if none yet
+    mode: str             # "auto" | "manual" | "hold" (no finite range: keeps the last target)
+
+
+class ZoomScheduler:
+    """Slant range -> rate-limited, thresholded, smoothed zoom commands.
+
+    `update(t_s, slant_range_m)` is called at the setpoint rate (e.g. 200 Hz)
+    with monotonic time; it returns whether to send a zoom target now. The
+    decision assumes a sent target is delivered (the VISCA client retries
+    and reports otherwise)."""
+
+    def __init__(self, params: ZoomSchedulerParams | None = None) -> None:
+        self._params = params or ZoomSchedulerParams()
+        self._table = self._params.anchor_table()
+        self._filter = CriticallyDampedFilter(self._params.wn_rad_s)
+        self._filter_ready = False
+        self._t_last_s: float | None = None
+        self._t_sent_s: float | None = None
+        self._last_sent: int | None = None
+        self._desired: float | None = None
+        self.sends = 0
+
+    @property
+    def params(self) -> ZoomSchedulerParams:
+        return self._params
+
+    @property
+    def table(self) -> ZoomAnchorTable:
+        return self._table
+
+    @property
+    def last_sent_pos(self) -> int:
+        return -1 if self._last_sent is None else self._last_sent
+
+    def set_params(self, params: ZoomSchedulerParams) -> None:
+        self._params = params
+        self._table = params.anchor_table()
+        self._filter.set_wn(params.wn_rad_s)
+
+    def set_param(self, name: str, value: Any) -> None:
+        """Live tuning of one ZOOM_PARAM_RANGES parameter (ValueError naming
+        the key, the value and the range if refused)."""
+        self.set_params(replace_param(self._params, name, value))
+
+    def set_manual(self, zoom_pos: int | None) -> None:
+        """Fix the zoom at `zoom_pos`, or None to return to automatic."""
+        self.set_param("manual_zoom_pos", -1 if zoom_pos is None else int(zoom_pos))
+
+    def reset(self, zoom_pos: float, t_s: float | None = None) -> None:
+        """Start from the camera's reported position (treated as already sent)."""
+        p = float(min(max(zoom_pos, 0), self._params.max_zoom_pos))
+        self._filter.reset(p, 0.0)
+        self._filter_ready = True
+        self._last_sent = int(round(p))
+        if t_s is not None:
+            self._t_last_s = t_s
+
+    def update(self, t_s: float, slant_range_m: float) -> ZoomDecision:
+        p = self._params
+        dt_s = 0.0 if self._t_last_s is None else t_s - self._t_last_s
+        if dt_s < 0.0:      # time went backwards: no filter step, keep the rate limit sane
+            dt_s = 0.0
+            if self._t_sent_s is not None and t_s < self._t_sent_s:
+                self._t_sent_s = t_s
+        self._t_last_s = t_s
+
+        if p.manual_zoom_pos >= 0:
+            desired = float(p.manual_zoom_pos)
+            self._filter.reset(desired, 0.0)    # released later, it glides from here
+            self._filter_ready = True
+            target = p.manual_zoom_pos
+            significant = target != self._last_sent
+            mode = "manual"
+        else:
+            d = self._table.zoom_for_range(slant_range_m)
+            mode = "auto"
+            if math.isfinite(d):
+                self._desired = d
+            else:
+                mode = "hold"
+            if self._desired is None:
+                return ZoomDecision(self.last_sent_pos, False, math.nan, "hold")
+            desired = self._desired
+            if not self._filter_ready:
+                self._filter.reset(desired, 0.0)
+                self._filter_ready = True
+            elif dt_s > 0.0:
+                self._filter.step(desired, dt_s)
+            x = min(max(self._filter.x, 0.0), float(p.max_zoom_pos))
+            target = int(round(x))
+            significant = self._last_sent is None or abs(target - self._last_sent) >= p.threshold_pos
+            if significant and target == self._last_sent:
+                significant = False
+
+        rate_ok = self._t_sent_s is None or t_s - self._t_sent_s >= 1.0 / p.max_rate_hz
+        send = rate_ok and significant
+        if send:
+            self._t_sent_s = t_s
+            self._last_sent = target
+            self.sends += 1
+        return ZoomDecision(target, send, desired, mode)

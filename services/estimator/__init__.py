@@ -1,0 +1,1 @@
+"""Estimator service (see service.py)."""

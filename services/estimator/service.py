@@ -1,0 +1,211 @@
+"""Estimator service: beacon fixes -> the target's track (ground 6-state EKF).
+
+Subscribes:
+    radio/fix       BeaconFix
+Publishes:
+    track/state     TrackState   at once after each fused fix, and predicted at
+                                 publish_rate_hz (100 Hz) in between
+    track/event     TrackEvent   every fix accepted or rejected (with the gate and
+                                 its value), status transitions, stale / repeated /
+                                 out-of-order fixes
+    svc/<host>/<instance>/status, .../params
+
+The core is common/estimation/ekf.py (TrackFilter): Van Loan process noise,
+Mahalanobis / acceleration / range gates, HDOP- or accuracy-adaptive R,
+velocity fused, fixes fused at their own sample time with re-filtering of
+late ones, status initialising -> tracking -> coasting -> lost.
+
+Time of a fix (design.md section 4): v2 fixes carry GPS time (time_source
+"gps") and are fused at it; v1 fixes are stamped at arrival minus
+`v1_latency_s`. Positions are converted once, here, with exact WGS-84 at
+the configured site. A v1 fix whose altitude is saturated (sites above
+327 m MSL) carries no height: it is fused horizontally only (its vertical
+measurement is the predicted height with a 1 km sigma).
+
+Config ([estimator] table):
+    site = {lat_deg, lon_deg, height_m, height_datum = "hae"|"msl", geoid_sep_m}
+                            (or the shared top-level [site] table)
+    beacon_id = -1          track only this v2 beacon id (-1: any)
+    v1_latency_s = 0.010    link latency subtracted from v1 arrival times
+    publish_rate_hz = 100
+    filter = {...}          EstimatorParams (docs/estimation-and-pointing.md)
+Live parameters: every filter field, and v1_latency_s.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+import threading
+import time
+from dataclasses import dataclass, field
+
+from common import messages as M
+from common import topics as T
+from common.bus import Bus
+from common.config import check_range
+from common.estimation.ekf import ESTIMATOR_PARAM_RANGES, EstimatorParams, FixInput, TrackFilter
+from common.geodesy import Site
+from common.params import ParamRange
+from common.runtime import PacedLoop, ServiceContext, ServiceSpec
+
+log = logging.getLogger("estimator")
+
+SATURATED_V_ACC_M = 1000.0
+
+
+@dataclass
+class EstimatorConfig:
+    site: Site = field(default_factory=lambda: Site(0.0, 0.0, 0.0))
+    beacon_id: int = -1
+    v1_latency_s: float = 0.010
+    publish_rate_hz: float = 100.0
+    filter: EstimatorParams = field(default_factory=EstimatorParams)
+
+    def __post_init__(self) -> None:
+        check_range("beacon_id", self.beacon_id, -1, 65535)
+        check_range("v1_latency_s", self.v1_latency_s, 0.0, 1.0)
+        check_range("publish_rate_hz", self.publish_rate_hz, 1.0, 1000.0)
+
+
+class FixConverter:
+    """BeaconFix message -> FixInput in the site's ENU frame (pure)."""
+
+    def __init__(self, site: Site, v1_latency_s: float):
+        self.site = site
+        self.v1_latency_s = v1_latency_s
+
+    def convert(self, m: M.BeaconFix, predicted_up_m: float | None) -> FixInput:
+        site = self.site
+        v_acc = m.v_acc_m
+        if not math.isnan(m.alt_hae_m):
+            alt_hae = m.alt_hae_m
+        elif not math.isnan(m.alt_msl_m):
+            alt_hae = site.msl_to_hae(m.alt_msl_m)
+        else:
+            alt_hae = None
+        if alt_hae is None:
+            # no height in this fix: horizontal only
+            e, n, _ = site.geodetic_to_enu(m.lat_deg, m.lon_deg, site.alt_hae_m)
+            u = predicted_up_m if predicted_up_m is not None else 0.0
+            v_acc = SATURATED_V_ACC_M
+        else:
+            e, n, u = site.geodetic_to_enu(m.lat_deg, m.lon_deg, alt_hae)
+        if m.time_source == "gps":
+            t_s = m.t_sample_ns * 1e-9
+        else:
+            t_s = m.t_rx_ns * 1e-9 - self.v1_latency_s
+        return FixInput(
+            t_sample_s=t_s, pos_enu_m=(float(e), float(n), float(u)),
+            vel_enu_mps=tuple(site.ned_to_enu_vector_at(m.lat_deg, m.lon_deg, m.vel_enu_mps[1],
+                                                        m.vel_enu_mps[0], -m.vel_enu_mps[2])),
+            hdop=m.hdop, h_acc_m=m.h_acc_m, v_acc_m=v_acc, s_acc_mps=m.s_acc_mps,
+            fix_id=(m.seq, m.frame_id, m.t_rx_ns, m.t_sample_ns),
+            gps_time_known=(m.time_source == "gps"))
+
+
+_EVENT_KIND = {"rejected": "fix_rejected", "stale": "fix_stale", "repeated": "fix_repeated",
+               "out_of_order": "fix_out_of_order", "status": "status",
+               "initialised": "initialised", "refilter_changed": "refilter_changed"}
+
+
+def _event_msg(ev, t_ns: int, pos=None) -> M.TrackEvent:
+    fid = ev.fix_id if isinstance(ev.fix_id, tuple) else (-1, -1, 0, 0)
+    return M.TrackEvent(
+        t_sample_ns=t_ns, kind=_EVENT_KIND.get(ev.kind, ev.kind), gate=ev.gate,
+        value=ev.value if not math.isinf(ev.value) else math.nan,
+        threshold=ev.limit if not math.isinf(ev.limit) else math.nan,
+        status=ev.status_to, prev_status=ev.status_from, fix_seq=fid[0], fix_frame_id=fid[1],
+        pos_enu_m=pos if pos is not None else (math.nan,) * 3, detail=ev.message[:200])
+
+
+def state_msg(st, t_now_ns: int, updated: bool) -> M.TrackState:
+    fid = st.last_fix_id if isinstance(st.last_fix_id, tuple) else (-1, -1, 0, 0)
+    return M.TrackState(
+        t_sample_ns=t_now_ns, status=st.status, pos_enu_m=tuple(st.pos_enu_m),
+        vel_enu_mps=tuple(st.vel_enu_mps), cov_m=list(st.cov), updated=updated,
+        fix_seq=fid[0], fix_frame_id=fid[1], fix_t_rx_ns=fid[2], fix_t_sample_ns=fid[3],
+        fix_age_s=st.fix_age_s)
+
+
+def run(cfg: EstimatorConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceContext) -> None:
+    status = ctx.status
+    kf = TrackFilter(cfg.filter)
+    conv = FixConverter(cfg.site, cfg.v1_latency_s)
+    lock = ctx.params.lock
+    holder = {"filter": cfg.filter}
+
+    def set_filter(p: EstimatorParams) -> None:
+        holder["filter"] = p
+        kf.set_params(p)
+
+    ctx.params.add_table(ESTIMATOR_PARAM_RANGES, lambda: holder["filter"], set_filter)
+    ctx.params.add("v1_latency_s", lambda: conv.v1_latency_s,
+                   lambda v: setattr(conv, "v1_latency_s", v),
+                   ParamRange(0.0, 1.0, "s", "link latency subtracted from v1 arrival times"))
+    ctx.params.load_saved()
+    ctx.params.serve()
+
+    wake = threading.Event()
+    fixes = bus.subscribe(T.RADIO_FIX, queue_len=256, wake=wake)
+    pub_state = bus.publisher(T.TRACK_STATE)
+    pub_event = bus.publisher(T.TRACK_EVENT)
+    loop = PacedLoop(cfg.publish_rate_hz, wake=wake, stop=stop)
+    status.loops.append(loop)
+    status.state = "running"
+    n_in = n_acc = n_rej = n_other = n_invalid = 0
+    last_status = kf.status
+    while not stop.is_set():
+        loop.wait()
+        batch = fixes.drain()
+        with lock:
+            t_now_ns = time.time_ns()
+            t_now = t_now_ns * 1e-9
+            published = False
+            for m in batch:
+                n_in += 1
+                if cfg.beacon_id >= 0 and m.beacon_id >= 0 and m.beacon_id != cfg.beacon_id:
+                    n_other += 1
+                    continue
+                if not m.fix_valid:
+                    n_invalid += 1
+                    pub_event.put(M.TrackEvent(
+                        t_sample_ns=m.t_sample_ns, kind="fix_rejected", gate="invalid",
+                        value=float(m.fix_type), fix_seq=m.seq, fix_frame_id=m.frame_id,
+                        detail=f"fix type {m.fix_type} not a valid 3D fix"))
+                    continue
+                st_pred = kf.state_at(t_now) if kf.has_state else None
+                fix = conv.convert(m, st_pred.pos_enu_m[2] if st_pred else None)
+                res = kf.update_fix(fix, t_now)
+                for ev in res.events:
+                    pub_event.put(_event_msg(ev, t_now_ns, fix.pos_enu_m))
+                if res.accepted:
+                    n_acc += 1
+                    pub_event.put(M.TrackEvent(
+                        t_sample_ns=int(fix.t_sample_s * 1e9), kind="fix_accepted",
+                        value=res.d2, threshold=kf.params.mahalanobis_d2_max, status=kf.status,
+                        fix_seq=m.seq, fix_frame_id=m.frame_id, pos_enu_m=fix.pos_enu_m,
+                        detail=res.timing))
+                    st = kf.state_at(t_now)
+                    if st is not None:
+                        pub_state.put(state_msg(st, t_now_ns, True))
+                        published = True
+                else:
+                    n_rej += 1
+            kf.predict_to(t_now)
+            for ev in kf.drain_events():
+                pub_event.put(_event_msg(ev, t_now_ns))
+            if kf.has_state and not published:
+                pub_state.put(state_msg(kf.state_at(t_now), t_now_ns, False))
+            if kf.status != last_status:
+                log.info("track %s -> %s", last_status, kf.status)
+                last_status = kf.status
+        status.counters.update(fixes_in=n_in, fixes_accepted=n_acc, fixes_rejected=n_rej,
+                               fixes_invalid=n_invalid, fixes_other_beacon=n_other,
+                               fix_queue_drops=fixes.dropped)
+        status.info["track_status"] = kf.status
+
+
+SPEC = ServiceSpec(name="estimator", config_cls=EstimatorConfig, run=run, doc=__doc__,
+                   shared_sections=("site",))

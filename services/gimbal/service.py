@@ -1,0 +1,197 @@
+"""Gimbal service: setpoints -> the gimbal controller's serial port, behind a
+safety gate; feedback frames and firmware text -> the bus.
+
+Subscribes:
+    pointing/setpoint  GimbalSetpoint  each one wakes the loop at once
+Publishes:
+    gimbal/command     GimbalCommand   every command written (E/A lines), with the
+                                       setpoint and track sample it came from
+    gimbal/feedback    GimbalFeedback  every feedback frame (v1 21-byte or v2)
+    gimbal/event       GimbalEvent     firmware text lines (fault dumps, SPIKE,
+                                       GLITCH, ...), gate refusals and state changes,
+                                       port problems
+    svc/<host>/<instance>/status, .../params
+
+The port (USB CDC, 115 200 baud, common/codec/gimbal_link.py) gets `E<rad>\\n`
+and `A<rad>\\n` lines with 6 decimals, never an exponent, on each new setpoint
+and at least at rate_hz (200 Hz). Nothing reaches it except through the
+safety gate (common/pointing/safety_gate.py): non-finite or out-of-travel
+setpoints are refused, the slew rate is limited, and when setpoints stop
+for longer than dead_man_s (250 ms) it stops following and holds the last
+commanded position. Disarmed, it writes nothing. Arming soft-starts from the
+measured position. Status says why it holds or refuses. A USB replug is
+survived (the port is reopened).
+
+Config ([gimbal] table, plus the shared [travel] table):
+    port = "/dev/ttyACM0"   device path or pyserial URL
+    baud = 115200
+    rate_hz = 200
+    armed = false           start armed (else: tracker param set gimbal.armed true)
+    safety = {...}          SafetyParams (slew_el_rad_s, slew_az_rad_s, dead_man_s,
+                            soft_start_s, feedback_timeout_s, max_tick_dt_s)
+    travel = {...}          TravelLimits, the same table pointing plans with
+Live parameters: armed, safety fields, travel.<field>.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from dataclasses import dataclass, field, replace
+
+from common import messages as M
+from common import topics as T
+from common.bus import Bus
+from common.codec.gimbal_link import Feedback, FeedbackParser, FaultState, format_command
+from common.config import check_range
+from common.params import ParamRange
+from common.pointing.mount import TRAVEL_PARAM_RANGES, TravelLimits
+from common.pointing.safety_gate import SAFETY_PARAM_RANGES, SafetyGate, SafetyParams
+from common.runtime import PacedLoop, ServiceContext, ServiceSpec
+from common.serialport import SerialLink
+
+log = logging.getLogger("gimbal")
+
+
+@dataclass
+class GimbalConfig:
+    port: str = "/dev/ttyACM0"
+    baud: int = 115200
+    rate_hz: float = 200.0
+    armed: bool = False
+    reopen_interval_s: float = 1.0
+    safety: SafetyParams = field(default_factory=SafetyParams)
+    travel: TravelLimits = field(default_factory=TravelLimits)
+
+    def __post_init__(self) -> None:
+        if not self.port:
+            raise ValueError("port='': give a device path or pyserial URL, e.g. /dev/ttyACM0")
+        check_range("baud", self.baud, 300, 4_000_000)
+        check_range("rate_hz", self.rate_hz, 50.0, 2000.0)
+        check_range("reopen_interval_s", self.reopen_interval_s, 0.05, 60.0)
+
+
+def _fault_name(state: int) -> str:
+    return FaultState(state).name.lower() if state >= 0 else ""
+
+
+def feedback_msg(fb: Feedback, t_rx_ns: int) -> M.GimbalFeedback:
+    return M.GimbalFeedback(
+        t_sample_ns=t_rx_ns, el_shaft_rad=fb.el_rad, az_shaft_rad=fb.az_rad, vq_el_v=fb.vq_el_v,
+        vq_az_v=fb.vq_az_v, timestamp_us=fb.timestamp_us, frame_version=fb.version,
+        fault_el=_fault_name(fb.el_state), fault_az=_fault_name(fb.az_state))
+
+
+def run(cfg: GimbalConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceContext) -> None:
+    status = ctx.status
+    safety = replace(cfg.safety, start_armed=cfg.armed)
+    gate = SafetyGate(safety, cfg.travel)
+    lock = ctx.params.lock
+    current = {"safety": safety, "travel": cfg.travel}
+
+    def set_safety(p):
+        current["safety"] = p
+        gate.set_params(p)
+
+    def set_travel(p):
+        current["travel"] = p
+        gate.set_limits(p)
+
+    def set_armed(v: bool):
+        (gate.arm if v else gate.disarm)(time.monotonic())
+
+    ranges = {k: v for k, v in SAFETY_PARAM_RANGES.items() if k != "start_armed"}
+    ctx.params.add_table(ranges, lambda: current["safety"], set_safety)
+    ctx.params.add_table(TRAVEL_PARAM_RANGES, lambda: current["travel"], set_travel, "travel.")
+    ctx.params.add("armed", lambda: gate.armed, set_armed,
+                   ParamRange(0, 1, "", "armed: commands reach the gimbal", "bool"))
+    ctx.params.serve()  # saved parameters are not restored for the gimbal: it starts as configured
+
+    link = SerialLink(cfg.port, cfg.baud, reopen_interval_s=cfg.reopen_interval_s, name="gimbal",
+                      read_timeout_s=0.05)
+    pub_cmd = bus.publisher(T.GIMBAL_COMMAND)
+    pub_fb = bus.publisher(T.GIMBAL_FEEDBACK)
+    pub_ev = bus.publisher(T.GIMBAL_EVENT)
+    wake = threading.Event()
+    setpoints = bus.subscribe(T.POINTING_SETPOINT, queue_len=64, wake=wake)
+    parser = FeedbackParser()
+    counts = {"feedback_frames": 0, "firmware_lines": 0, "commands_written": 0, "write_failures": 0,
+              "setpoints_in": 0, "setpoints_refused": 0}
+
+    def reader() -> None:
+        was_open = False
+        while not stop.is_set():
+            data = link.read_some()
+            if link.is_open != was_open:
+                was_open = link.is_open
+                pub_ev.put(M.GimbalEvent(kind="port", text=f"port {cfg.port} "
+                                         f"{'open' if was_open else 'closed: ' + link.last_error}"))
+                if was_open:
+                    parser.__init__()  # resynchronise from scratch on a new connection
+            if not data:
+                continue
+            t_rx = time.time_ns()
+            for item in parser.feed(data):
+                if isinstance(item, Feedback):
+                    counts["feedback_frames"] += 1
+                    with lock:
+                        gate.on_feedback(time.monotonic(), item.el_rad, item.az_rad)
+                    pub_fb.put(feedback_msg(item, t_rx))
+                else:
+                    counts["firmware_lines"] += 1
+                    log.info("firmware: %s", item.text)
+                    pub_ev.put(M.GimbalEvent(t_sample_ns=t_rx, kind="firmware_text", text=item.text))
+
+    th = threading.Thread(target=reader, name="gimbal-reader", daemon=True)
+    th.start()
+    loop = PacedLoop(cfg.rate_hz, wake=wake, stop=stop)
+    status.loops.append(loop)
+    status.state = "running"
+    try:
+        while not stop.is_set():
+            loop.wait()
+            with lock:
+                t = time.monotonic()
+                for sp in setpoints.drain():
+                    counts["setpoints_in"] += 1
+                    ok, why = gate.on_setpoint(t, sp)
+                    if not ok:
+                        counts["setpoints_refused"] += 1
+                        pub_ev.put(M.GimbalEvent(kind="refused", text=why))
+                cmd = gate.tick(t)
+                events = gate.drain_events()
+            for ev in events:
+                log.info("gate %s: %s", ev.state, ev.reason) if ev.kind == "state" else \
+                    log.warning("refused: %s", ev.reason)
+                pub_ev.put(M.GimbalEvent(kind=ev.kind, text=f"{ev.state}: {ev.reason}"))
+            if cmd is None:
+                continue
+            line = format_command("E", cmd.el_rad) + format_command("A", cmd.az_rad)
+            if not link.write(line):
+                counts["write_failures"] += 1
+                continue
+            counts["commands_written"] += 1
+            src = cmd.source
+            pub_cmd.put(M.GimbalCommand(
+                el_shaft_rad=cmd.el_rad, az_shaft_rad=cmd.az_rad, line=line.decode(),
+                state=cmd.state, reason=gate.reason if cmd.hold else "",
+                setpoint_seq=src.seq if src is not None else -1,
+                setpoint_t_pub_ns=src.t_pub_ns if src is not None else 0,
+                track_seq=src.track_seq if src is not None else -1,
+                fix_t_rx_ns=src.fix_t_rx_ns if src is not None else 0))
+            status.counters.update(counts, feedback_implausible=parser.implausible_rejected,
+                                   feedback_bytes_discarded=parser.bytes_discarded)
+            status.info.update(gate_state=gate.state, armed=gate.armed, port_open=link.is_open)
+            status.problem("port", link.last_error or None)
+            status.problem("gate", gate.reason if gate.state in ("holding", "waiting") and gate.armed
+                           else None)
+        # the loop skips the status update while nothing is written: do it on the way out too
+    finally:
+        stop.set()
+        th.join(timeout=1.0)
+        link.close()
+
+
+SPEC = ServiceSpec(name="gimbal", config_cls=GimbalConfig, run=run, doc=__doc__,
+                   shared_sections=("travel",))

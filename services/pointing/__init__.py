@@ -1,0 +1,1 @@
+"""Pointing service (see service.py)."""

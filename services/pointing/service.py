@@ -1,0 +1,154 @@
+"""Pointing service: the track -> gimbal setpoints (lead + mount model + CDF).
+
+Subscribes:
+    track/state        TrackState      each sample wakes the loop at once
+    gimbal/feedback    GimbalFeedback  measured shaft angles (start position,
+                                       azimuth unwrap reference)
+    pointing/manual    ManualRequest   operator takeover (point / jog) and hand-back
+Publishes:
+    pointing/setpoint  GimbalSetpoint  on every new track sample and at rate_hz
+                                       (>= 200 Hz): unwrapped shaft angles, rates,
+                                       lead point, slant range, mode, and the
+                                       track sample it came from (provenance)
+    svc/<host>/<instance>/status, .../params
+
+The core is common/pointing/law.py (PointingLaw): lead = pos + vel x latency_s
+(0..1 s), direction from the gimbal pivot, the mount model, continuous
+azimuth within the travel limits, elevation limits, the zenith rule, the
+critically-damped setpoint filter (zeta = 1, wn 1..30 rad/s). When the
+track is lost, or no track sample arrives for longer than staleness_s, it
+holds the last setpoint and says so (mode "hold-...", reason). A held
+setpoint carries track_seq = -1: no command is derived from stale data.
+
+Config ([pointing] table, plus the shared [mount] and [travel] tables the
+gimbal service reads too):
+    rate_hz = 200
+    law = {...}       PointingParams (latency_s, wn_rad_s, staleness_s, ...)
+    mount = {...}     MountParams (az_offset_rad, el_offset_rad, tilt_*, signs, scales)
+    travel = {...}    TravelLimits (el_min_rad, el_max_rad, az_min_rad, az_max_rad)
+Live parameters: every law field, mount.<field>, travel.<field>.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from collections import OrderedDict
+from dataclasses import dataclass, field
+
+from common import messages as M
+from common import topics as T
+from common.bus import Bus
+from common.config import check_range
+from common.pointing.law import POINTING_PARAM_RANGES, PointingLaw, PointingParams, TrackSample
+from common.pointing.manual import ManualOverride
+from common.pointing.mount import (MOUNT_PARAM_RANGES, TRAVEL_PARAM_RANGES, MountModel,
+                                   MountParams, TravelLimits)
+from common.runtime import PacedLoop, ServiceContext, ServiceSpec
+
+log = logging.getLogger("pointing")
+
+
+@dataclass
+class PointingConfig:
+    rate_hz: float = 200.0
+    law: PointingParams = field(default_factory=PointingParams)
+    mount: MountParams = field(default_factory=MountParams)
+    travel: TravelLimits = field(default_factory=TravelLimits)
+
+    def __post_init__(self) -> None:
+        check_range("rate_hz", self.rate_hz, 50.0, 2000.0)
+
+
+def setpoint_msg(sp, t_ns: int, provenance: dict) -> M.GimbalSetpoint:
+    holding = sp.holding or sp.mode.startswith("manual")
+    src = None if holding else provenance.get(sp.track_seq)
+    return M.GimbalSetpoint(
+        t_sample_ns=t_ns, el_shaft_rad=sp.el_shaft_rad, az_shaft_rad=sp.az_shaft_rad,
+        el_rate_rad_s=sp.el_rate_rad_s, az_rate_rad_s=sp.az_rate_rad_s,
+        lead_enu_m=tuple(sp.lead_enu_m) if sp.lead_enu_m else (math.nan,) * 3,
+        slant_range_m=sp.slant_range_m if math.isfinite(sp.slant_range_m) else math.nan,
+        mode=sp.mode, reason=sp.reason, latency_s=sp.lead_time_s if math.isfinite(sp.lead_time_s) else 0.0,
+        track_seq=sp.track_seq if src else -1,
+        track_t_sample_ns=src[0] if src else 0, fix_t_rx_ns=src[1] if src else 0)
+
+
+def run(cfg: PointingConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceContext) -> None:
+    status = ctx.status
+    law = PointingLaw(cfg.law, MountModel(cfg.mount), cfg.travel)
+    manual = ManualOverride(cfg.travel, MountModel(cfg.mount))
+    lock = ctx.params.lock
+    current = {"law": cfg.law, "mount": cfg.mount, "travel": cfg.travel}
+
+    def set_law(p):
+        current["law"] = p
+        law.set_params(p)
+
+    def set_mount(p):
+        current["mount"] = p
+        law.set_mount(MountModel(p))
+        manual.set_mount(MountModel(p))
+
+    def set_travel(p):
+        current["travel"] = p
+        law.set_limits(p)
+        manual.set_limits(p)
+
+    ctx.params.add_table(POINTING_PARAM_RANGES, lambda: current["law"], set_law)
+    ctx.params.add_table(MOUNT_PARAM_RANGES, lambda: current["mount"], set_mount, "mount.")
+    ctx.params.add_table(TRAVEL_PARAM_RANGES, lambda: current["travel"], set_travel, "travel.")
+    ctx.params.load_saved()
+    ctx.params.serve()
+
+    wake = threading.Event()
+    tracks = bus.subscribe(T.TRACK_STATE, queue_len=64, wake=wake)
+    feedback = bus.subscribe(T.GIMBAL_FEEDBACK)
+    manual_reqs = bus.subscribe(T.POINTING_MANUAL, queue_len=64, wake=wake)
+    pub = bus.publisher(T.POINTING_SETPOINT)
+    loop = PacedLoop(cfg.rate_hz, wake=wake, stop=stop)
+    status.loops.append(loop)
+    status.state = "running"
+    provenance: OrderedDict[int, tuple[int, int]] = OrderedDict()
+    last_mode = ""
+    n_tracks = 0
+    while not stop.is_set():
+        loop.wait()
+        fb = feedback.latest
+        with lock:
+            t_now_ns = time.time_ns()
+            t_now = t_now_ns * 1e-9
+            if fb is not None:
+                law.set_measured_position(fb.el_shaft_rad, fb.az_shaft_rad)
+            for req in manual_reqs.drain():
+                msg = manual.request(req, t_now, law.last_setpoint)
+                log.warning("manual pointing: %s", msg)
+            sps = []
+            for ts in tracks.drain():
+                n_tracks += 1
+                provenance[ts.seq] = (ts.t_sample_ns, ts.fix_t_rx_ns)
+                while len(provenance) > 64:
+                    provenance.popitem(last=False)
+                sample = TrackSample(ts.seq, ts.t_sample_ns * 1e-9, ts.pos_enu_m, ts.vel_enu_mps,
+                                     ts.status)
+                sps.append(law.on_track(sample, t_now))
+            if not sps:
+                sps.append(law.tick(t_now))
+            for sp in sps:
+                if sp is None:
+                    continue
+                sp = manual.apply(sp, t_now, law)
+                pub.put(setpoint_msg(sp, t_now_ns, provenance))
+                if sp.mode != last_mode:
+                    log.info("mode %s%s", sp.mode, f": {sp.reason}" if sp.reason else "")
+                    last_mode = sp.mode
+        status.counters.update(track_samples=n_tracks, track_queue_drops=tracks.dropped)
+        status.info.update(mode=last_mode or law.mode, reason=law.reason,
+                           latency_s=current["law"].latency_s, wn_rad_s=current["law"].wn_rad_s)
+        status.problem("hold", law.reason if last_mode.startswith("hold") and last_mode != "hold-no-track"
+                       else None)
+
+
+SPEC = ServiceSpec(name="pointing", config_cls=PointingConfig, run=run, doc=__doc__,
+                   shared_sections=("mount", "travel"))

@@ -1,0 +1,1 @@
+"""Hardware simulators and the one-command simulated system (see cli.py)."""

@@ -1,0 +1,274 @@
+"""Zoom scheduler core: anchor table validation, smooth-step values, the
+apparent-size table, the zoom -> FOV table, rate limit, threshold, manual."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from common.config import ConfigError, build
+from common.zoom import (
+    DEFAULT_20X_FOV_TABLE, PARAM_RANGES, ZoomAnchorTable, ZoomFovTable, ZoomScheduler,
+    ZoomSchedulerParams, apparent_fraction, apparent_size_anchor_table, required_hfov_rad,
+    smoothstep,
+)
+
+
+# ------------------------------------------------------------ anchor table
+@pytest.mark.parametrize("pairs,match", [
+    ([[50, 0], [40, 100]], r"anchors\[1\]\.range_m=40\.0: must be greater than anchors\[0\]\.range_m=50\.0"),
+    ([[50, 0], [50, 100]], r"anchors\[1\]\.range_m=50\.0"),
+    ([[10, 0], [50, 2000], [90, 1000]], r"anchors\[2\]\.zoom_pos=1000\.0: must be >= anchors\[1\]\.zoom_pos=2000\.0"),
+    ([[10, 0], [50, 0x4001]], r"anchors\[1\]\.zoom_pos=16385\.0: allowed 0x0000\.\.0x4000"),
+    ([[10, -1], [50, 10]], r"anchors\[0\]\.zoom_pos=-1\.0"),
+    ([[-5, 0], [50, 10]], r"anchors\[0\]\.range_m=-5\.0"),
+    ([[10, 0], [float("nan"), 10]], r"anchors\[1\]\.range_m=nan"),
+    ([[10, 0]], r"at least 2 anchors"),
+    ([[10, 0, 3], [20, 5]], r"anchors\[0\]=\[10, 0, 3\]: expected \[range_m, zoom_pos\]"),
+    ([[10, "0xZZ"], [20, 5]], r"anchors\[0\]\.zoom_pos='0xZZ': not a number"),
+])
+def test_anchor_validation_names_index_and_value(pairs, match):
+    with pytest.raises(ValueError, match=match):
+        ZoomAnchorTable.from_pairs(pairs)
+
+
+def test_anchor_validation_through_config_names_the_key():
+    with pytest.raises(ConfigError, match=r"zoom: anchors\[1\]\.range_m=40\.0"):
+        build(ZoomSchedulerParams, {"anchors": [[50, 0], [40, 100]]}, "zoom")
+
+
+def test_anchor_table_accepts_digital_zoom_max_and_hex_strings():
+    t = ZoomAnchorTable.from_pairs([{"range_m": 10, "zoom_pos": "0x0000"},
+                                    {"range_m": 900, "zoom_pos": "0x7AC0"}], max_zoom_pos=0x7AC0)
+    assert t.zoom_pos == (0.0, float(0x7AC0))
+    with pytest.raises(ValueError, match="0x4000"):
+        ZoomAnchorTable.from_pairs([[10, 0], [900, 0x7AC0]])
+
+
+def test_smoothstep_values():
+    assert smoothstep(0.0) == 0.0
+    assert smoothstep(1.0) == 1.0
+    assert smoothstep(0.5) == 0.5
+    assert smoothstep(0.25) == pytest.approx(0.15625)
+    assert smoothstep(0.75) == pytest.approx(0.84375)
+    assert smoothstep(-1.0) == 0.0 and smoothstep(2.0) == 1.0
+
+
+def test_smooth_step_interpolation_between_anchors():
+    t = ZoomAnchorTable((100.0, 200.0, 400.0), (1000.0, 3000.0, 3000.0))
+    assert t.zoom_for_range(50.0) == 1000.0           # clamped below
+    assert t.zoom_for_range(100.0) == 1000.0
+    assert t.zoom_for_range(125.0) == pytest.approx(1000.0 + 2000.0 * 0.15625)
+    assert t.zoom_for_range(150.0) == pytest.approx(2000.0)
+    assert t.zoom_for_range(175.0) == pytest.approx(1000.0 + 2000.0 * 0.84375)
+    assert t.zoom_for_range(200.0) == 3000.0
+    assert t.zoom_for_range(300.0) == 3000.0          # flat segment
+    assert t.zoom_for_range(1e6) == 3000.0            # clamped above
+    assert math.isnan(t.zoom_for_range(float("nan")))
+    # zero slope at every anchor (what smooth-step is for)
+    h = 1e-3
+    assert abs(t.zoom_for_range(200.0 - h) - 3000.0) < 1e-3
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.lists(st.floats(0, 0x4000), min_size=2, max_size=8), st.floats(0, 1000))
+def test_interpolation_is_monotonic_and_bounded(zs, r):
+    zs = sorted(zs)
+    ranges = [10.0 * (i + 1) for i in range(len(zs))]
+    t = ZoomAnchorTable(tuple(ranges), tuple(zs))
+    a, b = t.zoom_for_range(r), t.zoom_for_range(r + 1.0)
+    assert zs[0] <= a <= zs[-1]
+    assert b >= a - 1e-9
+
+
+# ------------------------------------------------------------ zoom -> FOV
+def test_default_fov_table_shape():
+    T = DEFAULT_20X_FOV_TABLE
+    assert math.degrees(T.fov_for_position(0)) == pytest.approx(60.0)
+    assert 2.5 < math.degrees(T.fov_for_position(0x4000)) < 3.5
+    assert T.magnification(0x4000) == pytest.approx(20.0, rel=0.01)
+    # not linear in position: half the travel is far less than half the magnification
+    assert T.magnification(0x2000) < 4.0
+    # log-linear between points, clamped outside
+    f1, f2 = T.fov_for_position(0x2000), T.fov_for_position(0x2800)
+    assert T.fov_for_position(0x2400) == pytest.approx(math.sqrt(f1 * f2))
+    assert T.fov_for_position(0x7000) == T.tele_hfov_rad
+    assert T.position_for_fov(math.radians(90)) == 0.0
+    assert T.position_for_fov(math.radians(1)) == 0x4000
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.floats(0, 0x4000))
+def test_fov_position_round_trip(pos):
+    T = DEFAULT_20X_FOV_TABLE
+    assert T.position_for_fov(T.fov_for_position(pos)) == pytest.approx(pos, abs=1e-6)
+
+
+def test_fov_table_validation():
+    with pytest.raises(ValueError, match=r"zoom_pos\[1\]"):
+        ZoomFovTable.from_deg([(0, 60), (0, 30)])
+    with pytest.raises(ValueError, match=r"hfov_rad\[1\].*must be less"):
+        ZoomFovTable.from_deg([(0, 60), (100, 61)])
+
+
+# ------------------------------------------------------- apparent size
+@pytest.mark.parametrize("span_m,fraction", [(2.0, 0.1), (3.0, 0.1), (1.0, 0.2)])
+def test_apparent_size_table_keeps_fraction(span_m, fraction):
+    T = DEFAULT_20X_FOV_TABLE
+    tab = apparent_size_anchor_table(T, target_span_m=span_m, frame_fraction=fraction)
+    lo, hi = tab.range_m[0], tab.range_m[-1]
+    # the table spans exactly wide end .. tele end
+    assert required_hfov_rad(lo, span_m, fraction) == pytest.approx(T.wide_hfov_rad)
+    assert required_hfov_rad(hi, span_m, fraction) == pytest.approx(T.tele_hfov_rad)
+    for r in np.geomspace(lo, hi, 400):
+        fov = T.fov_for_position(tab.zoom_for_range(float(r)))
+        assert apparent_fraction(float(r), span_m, fov) == pytest.approx(fraction, rel=0.05)
+    # outside: saturates at the ends (target smaller than wanted far away)
+    assert tab.zoom_for_range(lo / 2) == 0.0
+    assert tab.zoom_for_range(hi * 3) == pytest.approx(0x4000)
+
+
+def test_apparent_size_formula():
+    # a 2 m target at 100 m should span 10 % of the frame: fov = 2 atan(10 / 100)
+    assert required_hfov_rad(100.0, 2.0, 0.1) == pytest.approx(2 * math.atan(0.1))
+    assert apparent_fraction(100.0, 2.0, 2 * math.atan(0.1)) == pytest.approx(0.1)
+
+
+def test_default_params_anchors_are_the_apparent_size_table():
+    p = ZoomSchedulerParams()
+    t = p.anchor_table()
+    assert len(t.range_m) == 16
+    r = 100.0
+    fov = DEFAULT_20X_FOV_TABLE.fov_for_position(t.zoom_for_range(r))
+    assert apparent_fraction(r, 2.0, fov) == pytest.approx(0.1, rel=0.05)
+
+
+# ------------------------------------------------------------ scheduler
+def run(s: ZoomScheduler, times, ranges):
+    return [(t, s.update(t, r)) for t, r in zip(times, ranges)]
+
+
+def test_params_validation_and_ranges():
+    for name in PARAM_RANGES:
+        assert hasattr(ZoomSchedulerParams(), name)
+    with pytest.raises(ValueError, match="max_rate_hz"):
+        ZoomSchedulerParams(max_rate_hz=0.0)
+    with pytest.raises(ValueError, match="wn_rad_s"):
+        ZoomSchedulerParams(wn_rad_s=100.0)
+    with pytest.raises(ValueError, match="manual_zoom_pos"):
+        ZoomSchedulerParams(manual_zoom_pos=0x5000)
+    s = ZoomScheduler()
+    with pytest.raises(ValueError, match="unknown parameter .anchors."):
+        s.set_param("anchors", 3)
+    with pytest.raises(ValueError, match="threshold_pos"):
+        s.set_param("threshold_pos", -1)
+    s.set_param("threshold_pos", 256)
+    assert s.params.threshold_pos == 256
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.floats(1.0, 2000.0), min_size=50, max_size=400),
+       st.floats(0.001, 0.05), st.floats(0.5, 5.0))
+def test_rate_limit_whatever_the_input(ranges, dt, rate_hz):
+    s = ZoomScheduler(ZoomSchedulerParams(max_rate_hz=rate_hz, threshold_pos=0.0, wn_rad_s=30.0))
+    times = [k * dt for k in range(len(ranges))]
+    sent = [t for t, d in run(s, times, ranges) if d.send]
+    gaps = np.diff(sent)
+    assert np.all(gaps >= 1.0 / rate_hz - 1e-12)
+
+
+def test_no_more_than_two_sends_in_any_second_at_200hz():
+    s = ZoomScheduler(ZoomSchedulerParams(threshold_pos=1.0, wn_rad_s=30.0))
+    rng = np.random.default_rng(1)
+    times = np.arange(0, 20, 0.005)
+    ranges = rng.uniform(10, 500, size=len(times))       # wild jumps every tick
+    sent = np.array([t for t, d in run(s, times, ranges) if d.send])
+    assert len(sent) > 20
+    for t0 in np.arange(0, 20, 0.05):
+        assert np.count_nonzero((sent >= t0) & (sent < t0 + 1.0)) <= 2
+
+
+def test_threshold_suppresses_small_changes():
+    s = ZoomScheduler(ZoomSchedulerParams(threshold_pos=300.0, wn_rad_s=10.0))
+    times = np.arange(0, 30, 0.005)
+    base = 120.0
+    # range jitters by +-0.5 m: zoom target moves far less than the threshold
+    ranges = base + 0.5 * np.sin(times * 7.0)
+    out = run(s, times, ranges)
+    sends = [d for _, d in out if d.send]
+    assert len(sends) == 1                                 # the first, then quiet
+    # a real range change gets through
+    s2 = ZoomScheduler(ZoomSchedulerParams(threshold_pos=300.0, wn_rad_s=10.0))
+    out2 = run(s2, times, np.where(times < 10, 50.0, 250.0))
+    sent = [d.target_pos for _, d in out2 if d.send]
+    assert len(sent) >= 2
+    assert all(abs(b - a) >= 300 for a, b in zip(sent, sent[1:]))
+    final = s2.table.zoom_for_range(250.0)
+    assert abs(sent[-1] - final) < 300
+
+
+def test_smoothing_follows_a_step_without_jumping():
+    s = ZoomScheduler(ZoomSchedulerParams(threshold_pos=1.0, wn_rad_s=2.0))
+    times = np.arange(0, 10, 0.005)
+    out = run(s, times, np.where(times < 1, 30.0, 300.0))
+    sent = [(t, d.target_pos) for t, d in out if d.send]
+    z_lo, z_hi = s.table.zoom_for_range(30.0), s.table.zoom_for_range(300.0)
+    steps = np.diff([z for _, z in sent])
+    assert np.all(steps >= 0)                         # critically damped: no overshoot
+    assert max(steps) < 0.5 * (z_hi - z_lo)           # never one big jump
+    assert sent[-1][1] == pytest.approx(z_hi, abs=2)
+
+
+def test_manual_override_and_back():
+    s = ZoomScheduler(ZoomSchedulerParams(threshold_pos=200.0))
+    s.update(0.0, 100.0)
+    s.set_manual(0x2000)
+    d = s.update(0.1, 100.0)
+    assert (d.mode, d.send) == ("manual", False)      # rate limit still applies
+    d = s.update(0.5, 100.0)
+    assert (d.mode, d.send, d.target_pos) == ("manual", True, 0x2000)
+    for k in range(1, 40):                             # fixed: no further sends
+        assert not s.update(0.5 + 0.05 * k, 30.0 + 10 * k).send
+    s.set_param("manual_zoom_pos", 0x2080)             # small manual change: sent anyway
+    assert s.update(3.0, 100.0).target_pos == 0x2080 and s.sends == 3
+    s.set_manual(None)
+    out = run(s, np.arange(3.1, 15, 0.005), np.full(2380, 300.0))
+    sent = [d.target_pos for _, d in out if d.send]
+    z_far = s.table.zoom_for_range(300.0)
+    # glides from the manual value (CDF after 0.5 s at wn = 2: ~26 % of the step)
+    assert 0x2080 < sent[0] < 0x2080 + 0.4 * (z_far - 0x2080)
+    assert abs(sent[-1] - z_far) < 200           # within the threshold
+    assert all(d.mode == "auto" for _, d in out)
+
+
+def test_hold_on_non_finite_range_and_reset_from_camera():
+    s = ZoomScheduler()
+    d = s.update(0.0, float("nan"))
+    assert (d.send, d.mode, d.target_pos) == (False, "hold", -1)
+    s.reset(0x1000, t_s=0.0)
+    d = s.update(0.5, float("nan"))
+    assert (d.send, d.mode, d.target_pos) == (False, "hold", 0x1000)   # holds the camera's position
+    s2 = ZoomScheduler(ZoomSchedulerParams(threshold_pos=100.0))
+    s2.reset(s2.table.zoom_for_range(150.0), t_s=0.0)
+    assert not any(s2.update(0.01 * k, 150.0).send for k in range(1, 300))
+
+
+def test_time_going_backwards_does_not_block_or_burst():
+    s = ZoomScheduler(ZoomSchedulerParams(threshold_pos=1.0, wn_rad_s=30.0))
+    assert s.update(100.0, 50.0).send
+    assert not s.update(50.0, 300.0).send              # clock stepped back
+    sends = [t for t in np.arange(50.0, 52.0, 0.01) if s.update(float(t), 300.0 + t).send]
+    assert sends and len(sends) <= 5
+
+
+def test_params_from_toml_table_forms():
+    p = build(ZoomSchedulerParams, {"anchors": [{"range_m": 20, "zoom_pos": "0x0000"},
+                                                {"range_m": 300, "zoom_pos": "0x3800"}],
+                                    "threshold_pos": 64.0}, "zoom")
+    assert p.anchors == ((20.0, 0.0), (300.0, float(0x3800)))
+    s = ZoomScheduler(p)
+    assert s.table.zoom_for_range(160.0) == pytest.approx(0x3800 / 2)
