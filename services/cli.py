@@ -109,12 +109,16 @@ def build_parser() -> argparse.ArgumentParser:
     for name, (mod, help_) in EXTRA_COMMANDS.items():
         try:
             m = importlib.import_module(mod)
-        except ModuleNotFoundError:
-            continue
-        xp = sub.add_parser(name, help=help_, description=m.__doc__,
-                            formatter_class=argparse.RawDescriptionHelpFormatter)
-        m.add_arguments(xp)
-        xp.set_defaults(func=m.main)
+            m.add_arguments(argparse.ArgumentParser())  # dry run: a broken module fails here
+            xp = sub.add_parser(name, help=help_, description=m.__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+            m.add_arguments(xp)
+            xp.set_defaults(func=m.main)
+        except Exception as e:  # one broken command must not take the others down
+            xp = sub.add_parser(name, help=f"{help_} (unavailable)", add_help=False)
+            xp.add_argument("rest", nargs=argparse.REMAINDER)
+            err = f"tracker {name} is unavailable in this build: {type(e).__name__}: {e}"
+            xp.set_defaults(func=lambda _args, err=err: (print(err, file=sys.stderr), 1)[1])
     return p
 
 

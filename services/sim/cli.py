@@ -28,10 +28,7 @@ SIMULATORS = {
 def add_arguments(p: argparse.ArgumentParser) -> None:
     sub = p.add_subparsers(dest="simulator", metavar="[beacon|gimbal|camera]")
     for name, mod in SIMULATORS.items():
-        try:
-            m = importlib.import_module(mod)
-        except ModuleNotFoundError:
-            continue
+        m = importlib.import_module(mod)
         sp = sub.add_parser(name, help=(m.__doc__ or "").strip().splitlines()[0],
                             description=m.__doc__,
                             formatter_class=argparse.RawDescriptionHelpFormatter)
