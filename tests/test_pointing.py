@@ -133,7 +133,7 @@ def test_an_azimuth_sweep_through_south_never_jumps_at_180_deg():
 
 def test_azimuth_unwinds_only_when_the_travel_limit_forces_it():
     # GIVEN a target circling several times (1 rad/s) and +-270 deg of travel
-    lim = TravelLimits()
+    lim = TravelLimits(az_min_rad=-1.5 * math.pi, az_max_rad=1.5 * math.pi)
     r, w = 800.0, 1.0
 
     def traj(t):
@@ -451,9 +451,9 @@ def test_gate_refuses_non_finite_and_out_of_travel_setpoints():
     g, t = armed_following_gate()
     ok, why = g.on_setpoint(t, sp_(float("nan"), 0.0))
     assert not ok and why.startswith("refused: non-finite")
-    ok, why = g.on_setpoint(t, sp_(0.1, 7.1))
-    assert not ok and why == "refused: az 7.1 rad outside travel -4.71..4.71"
-    assert "refused: az 7.1 rad outside travel -4.71..4.71" in g.reason
+    ok, why = g.on_setpoint(t, sp_(0.1, 13.1))
+    assert not ok and why == "refused: az 13.1 rad outside travel -12.57..12.57"
+    assert "refused: az 13.1 rad outside travel -12.57..12.57" in g.reason
     ok, why = g.on_setpoint(t, sp_(2.0, 0.0))
     assert not ok and "el 2" in why
     assert g.refusals == 3

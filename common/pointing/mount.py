@@ -67,12 +67,14 @@ class TravelLimits:
     The one definition of travel: the pointing law plans within it (clamps
     elevation, unwinds azimuth) and the gimbal safety gate refuses anything
     outside it. Azimuth limits are on the unwrapped shaft angle and may span
-    more than one turn (default +-270 deg)."""
+    more than one turn (default +-720 deg: two turns each way, so a circling
+    target is followed for four laps before the azimuth must unwind; set
+    them to the cable or slip-ring limits of the real mount)."""
 
     el_min_rad: float = -0.35
     el_max_rad: float = 1.6
-    az_min_rad: float = -1.5 * math.pi
-    az_max_rad: float = 1.5 * math.pi
+    az_min_rad: float = -4.0 * math.pi
+    az_max_rad: float = 4.0 * math.pi
 
     PARAM_RANGES = TRAVEL_PARAM_RANGES
 

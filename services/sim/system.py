@@ -1,0 +1,283 @@
+"""The simulated system on one machine (`tracker sim` with no simulator named).
+
+Brings up, in order: a Zenoh router (tcp/127.0.0.1:7447, or a free port if
+that one is taken), the three hardware simulators on ptys (beacon, gimbal,
+camera) with the scenario, then every service (ingest, estimator, pointing,
+gimbal — armed —, zoom, logger, viz) configured for the scenario's site and
+the simulators' ports; then prints a live one-screen summary once a second
+(track status, pointing error vs truth, link rate/loss, per-service health).
+With a display it spawns the Rerun viewer; without one (or --headless) the
+viz service saves a recording and the summary says where. Ctrl-C (or
+--duration) stops everything, services first, then simulators, then the
+router, and prints the run's figures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import shutil
+import signal
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from common import topics as T
+from common.bus import DEFAULT_ROUTER_PORT, Bus, BusConfig, open_session
+from common.geodesy import angle_between_rad, az_el_to_unit_enu
+from common.models.scenario import DEFAULT_SCENARIO, load_scenario
+from common.pointing.mount import MountModel
+from common.procs import ChildProcess, free_tcp_port, wait_tcp_port
+
+SERVICES_ORDER = ("ingest", "estimator", "pointing", "gimbal", "zoom", "logger", "viz")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--scenario", default=DEFAULT_SCENARIO,
+                   help=f"scenario name (common/scenarios/) or TOML file (default {DEFAULT_SCENARIO})")
+    p.add_argument("--duration", type=float, default=None,
+                   help="seconds to run (default: the scenario's duration)")
+    p.add_argument("--headless", action="store_true",
+                   help="no viewer window: save the recording to the run directory")
+    p.add_argument("--run-dir", default=None, help="where logs, recording and configs go "
+                   "(default out/sim-<time>)")
+    p.add_argument("--site", default="sim", help="site name on the bus (default sim)")
+    p.add_argument("--no-viz", action="store_true", help="do not start the viz service")
+    p.add_argument("--no-logger", action="store_true", help="do not start the logger")
+    p.add_argument("--set", action="append", default=[], metavar="SERVICE.KEY=VALUE",
+                   help="override a service's config, e.g. --set pointing.law.latency_s=0.5")
+
+
+@dataclass
+class Summary:
+    """Live figures gathered from the bus (callbacks store, the screen reads)."""
+
+    site: object
+    mount: MountModel
+    track: object = None
+    truth: object = None
+    gimbal: object = None
+    link: object = None
+    zoom: object = None
+    statuses: dict = field(default_factory=dict)
+    errors_deg: list = field(default_factory=list)
+    in_frame: list = field(default_factory=list)
+
+    def on_sim_gimbal(self, m, _k):
+        self.gimbal = m
+        tr = self.truth
+        if tr is None:
+            return
+        bore = self.mount.shafts_to_direction(m.el_shaft_rad, m.az_shaft_rad)
+        err = float(angle_between_rad(np.asarray(bore), np.asarray(tr.pos_enu_m)))
+        self.errors_deg.append(math.degrees(err))
+        fov = self.zoom.fov_h_rad if self.zoom is not None and math.isfinite(self.zoom.fov_h_rad) else None
+        if fov:
+            self.in_frame.append(err < fov * 9 / 16 / 2)  # inside the vertical half-FOV: conservative
+
+    def screen(self, t_run: float, run_dir: Path, rrd: Path | None) -> str:
+        lines = [f"tracker sim — {t_run:6.1f} s — run dir {run_dir}"]
+        tr = self.track
+        if tr is not None:
+            lines.append(f"track   {tr.status:<12} pos ENU ({tr.pos_enu_m[0]:8.1f}, {tr.pos_enu_m[1]:8.1f}, "
+                         f"{tr.pos_enu_m[2]:6.1f}) m  fix age {tr.fix_age_s:5.2f} s")
+        else:
+            lines.append("track   (none yet)")
+        recent = self.errors_deg[-200:]
+        if recent:
+            rms = math.sqrt(sum(e * e for e in recent) / len(recent))
+            frame = (f"  in frame {100.0 * sum(self.in_frame[-200:]) / len(self.in_frame[-200:]):5.1f} %"
+                     if self.in_frame else "")
+            lines.append(f"pointing error vs truth: now {recent[-1]:6.2f} deg, last 1 s RMS {rms:6.2f} deg{frame}")
+        if self.link is not None:
+            ln = self.link
+            loss = ln.loss_ratio * 100 if math.isfinite(ln.loss_ratio) else float("nan")
+            lines.append(f"link    {ln.frame_rate_hz:6.1f} frames/s  fixes {ln.fix_rate_hz:5.1f}/s  "
+                         f"loss {loss:5.1f} %  CRC errors {ln.crc_errors}  lost {ln.lost_frames}")
+        if self.zoom is not None:
+            z = self.zoom
+            lines.append(f"zoom    pos {z.zoom_reported_pos:6d}  FOV {math.degrees(z.fov_h_rad):5.1f} deg  "
+                         f"range {z.slant_range_m:7.1f} m  camera {'ok' if z.camera_ok else 'NOT ANSWERING'}")
+        lines.append("services:")
+        for (host, inst), s in sorted(self.statuses.items()):
+            prob = "; ".join(s.problems)
+            lines.append(f"  {inst:<12} {s.state:<9} up {s.uptime_s:6.0f} s  {prob[:90]}")
+        if rrd is not None:
+            lines.append(f"recording: {rrd}")
+        return "\n".join(lines)
+
+
+def _write_config(run_dir: Path, scenario, ports: dict, rrd: Path | None, headless: bool) -> Path:
+    s = scenario.site
+    zoom_table = ""
+    cfg = f"""# generated by tracker sim for scenario {scenario.name}
+[site]
+lat_deg = {s.lat_deg!r}
+lon_deg = {s.lon_deg!r}
+height_m = {s.height_m!r}
+height_datum = "{s.height_datum}"
+geoid_sep_m = {s.geoid_sep_m!r}
+
+[ingest]
+port = "{ports['beacon']}"
+
+[estimator]
+beacon_id = {scenario.frames.beacon_id if scenario.frames.version >= 2 else -1}
+
+[gimbal]
+port = "{ports['gimbal']}"
+armed = true
+
+[zoom]
+port = "{ports['camera']}"
+{zoom_table}
+[logger]
+directory = "{run_dir / 'logs'}"
+
+[viz]
+site = {{ lat_deg = {s.lat_deg!r}, lon_deg = {s.lon_deg!r}, height_m = {s.height_m!r}, height_datum = "{s.height_datum}", geoid_sep_m = {s.geoid_sep_m!r} }}
+"""
+    if rrd is not None:
+        cfg += f'save_rrd = "{rrd}"\n'
+    if not headless:
+        cfg += "spawn_viewer = true\n"
+    path = run_dir / "system.toml"
+    path.write_text(cfg)
+    return path
+
+
+def _wait_link(path: Path, proc: ChildProcess, timeout_s: float = 30.0) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if path.exists():
+            return True
+        if not proc.alive():
+            return False
+        time.sleep(0.05)
+    return False
+
+
+def main(args) -> int:
+    try:
+        scenario = load_scenario(args.scenario)
+    except (ValueError, FileNotFoundError) as e:
+        print(f"tracker sim: {e}", file=sys.stderr)
+        return 2
+    duration = args.duration if args.duration is not None else scenario.duration_s
+    run_dir = Path(args.run_dir or Path("out") / time.strftime("sim-%Y%m%d-%H%M%S")).resolve()
+    run_dir.mkdir(parents=True, exist_ok=True)
+    headless = args.headless or not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+    rrd = run_dir / "recording.rrd" if headless else None
+    port = DEFAULT_ROUTER_PORT
+    if wait_tcp_port(port, timeout_s=0.1):
+        port = free_tcp_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    env = {"TRACKER_CONNECT": endpoint, "TRACKER_SITE": args.site,
+           "TRACKER_STATE_DIR": str(run_dir / "state")}
+    out_lock = threading.Lock()
+    log_file = open(run_dir / "system.log", "a")
+
+    def on_line(name, line):
+        with out_lock:
+            log_file.write(f"{name}: {line}\n")
+            log_file.flush()
+
+    procs: list[ChildProcess] = []
+    stop = threading.Event()
+
+    def handler(signum, _f):
+        stop.set()
+
+    signal.signal(signal.SIGINT, handler)
+    signal.signal(signal.SIGTERM, handler)
+    print(f"tracker sim: scenario {scenario.name} ({scenario.description or 'no description'}), "
+          f"{duration:.0f} s; run directory {run_dir}")
+    bus = None
+    try:
+        router = ChildProcess("router", ["router", "--listen", endpoint], on_line=on_line)
+        procs.append(router)
+        if not wait_tcp_port(port, 20):
+            print("tracker sim: the router did not start; see system.log", file=sys.stderr)
+            return 1
+        links = {name: run_dir / f"{name}.pty" for name in ("beacon", "gimbal", "camera")}
+        sims = {
+            "beacon": ["sim", "beacon", "--scenario", args.scenario, "--link", str(links["beacon"]),
+                       "--duration", str(duration + 30.0)],
+            "gimbal": ["sim", "gimbal", "--scenario", args.scenario, "--link", str(links["gimbal"])],
+            "camera": ["sim", "camera", "--link", str(links["camera"])],
+        }
+        for name, a in sims.items():
+            procs.append(ChildProcess(f"sim-{name}", a, env=env, on_line=on_line))
+        for name, proc in zip(sims, procs[1:]):
+            if not _wait_link(links[name], proc):
+                print(f"tracker sim: the {name} simulator did not start; see {run_dir / 'system.log'}",
+                      file=sys.stderr)
+                return 1
+        cfg_path = _write_config(run_dir, scenario, {k: str(v) for k, v in links.items()}, rrd, headless)
+        names = [n for n in SERVICES_ORDER if not ((n == "viz" and args.no_viz)
+                                                  or (n == "logger" and args.no_logger))]
+        for name in names:
+            sets = []
+            for s in args.set:
+                svc, _, rest = s.partition(".")
+                if svc == name:
+                    sets += ["--set", rest]
+            procs.append(ChildProcess(name, ["run", name, "-c", str(cfg_path), *sets], env=env,
+                                      on_line=on_line))
+        cfg = BusConfig(site=args.site, host="sim-console", connect=[endpoint])
+        bus = Bus(open_session(cfg, stop=stop), cfg, "")
+        summary = Summary(site=scenario.site_obj, mount=MountModel())
+        bus.subscribe(T.TRACK_STATE, lambda m, k: setattr(summary, "track", m))
+        bus.subscribe(T.SIM_TRUTH, lambda m, k: setattr(summary, "truth", m))
+        bus.subscribe(T.SIM_GIMBAL, summary.on_sim_gimbal)
+        bus.subscribe(T.RADIO_LINK, lambda m, k: setattr(summary, "link", m))
+        bus.subscribe(T.ZOOM_STATE, lambda m, k: setattr(summary, "zoom", m))
+        bus.subscribe(T.SVC_STATUS, lambda m, k: summary.statuses.__setitem__((m.host, m.instance), m))
+        if not bus.wait_for_alive(names, 60):
+            print("tracker sim: not every service came up; see system.log", file=sys.stderr)
+        tty = sys.stdout.isatty()
+        t0 = time.monotonic()
+        while not stop.is_set():
+            t_run = time.monotonic() - t0
+            text = summary.screen(t_run, run_dir, rrd)
+            if tty:
+                sys.stdout.write("\x1b[H\x1b[2J" + text + "\n")
+            else:
+                sys.stdout.write(text.splitlines()[1] + " | " + (text.splitlines()[2]
+                                                                 if len(text.splitlines()) > 2 else "") + "\n")
+            sys.stdout.flush()
+            for p in procs:
+                if not p.alive() and p.name in ("router",):
+                    print("tracker sim: the router died", file=sys.stderr)
+                    stop.set()
+            if t_run >= duration:
+                break
+            stop.wait(1.0)
+        errs = summary.errors_deg
+        if errs:
+            rms = math.sqrt(sum(e * e for e in errs) / len(errs))
+            print(f"\npointing error vs truth over the run: RMS {rms:.2f} deg, "
+                  f"p95 {float(np.percentile(errs, 95)):.2f} deg, max {max(errs):.2f} deg "
+                  f"({len(errs)} samples)")
+            if summary.in_frame:
+                print(f"target in the camera frame {100.0 * sum(summary.in_frame) / len(summary.in_frame):.1f} % of the time")
+        return 0
+    finally:
+        if bus is not None:
+            bus.close()
+            try:
+                bus.session.close()
+            except Exception:
+                pass
+        # services first (reverse start order), then simulators, then the router
+        for p in reversed(procs):
+            p.stop()
+        log_file.close()
+        if rrd is not None and rrd.exists():
+            print(f"recording saved: {rrd}  (open with: .venv/bin/rerun {rrd})")
+        print(f"logs: {run_dir / 'system.log'}" + ("" if args.no_logger else f", flight log in {run_dir / 'logs'}"))
