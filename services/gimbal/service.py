@@ -128,7 +128,7 @@ def run(cfg: GimbalConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceConte
                 pub_ev.put(M.GimbalEvent(kind="port", text=f"port {cfg.port} "
                                          f"{'open' if was_open else 'closed: ' + link.last_error}"))
                 if was_open:
-                    parser.__init__()  # resynchronise from scratch on a new connection
+                    parser.reset()  # resynchronise from scratch on a new connection
             if not data:
                 continue
             t_rx = time.time_ns()
