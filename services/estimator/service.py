@@ -17,10 +17,10 @@ late ones, status initialising -> tracking -> coasting -> lost.
 
 Time of a fix (design.md section 4): v2 fixes carry GPS time (time_source
 "gps") and are fused at it; v1 fixes are stamped at arrival minus
-`v1_latency_s`. Positions are converted once, here, with exact WGS-84 at
-the configured site. A v1 fix whose altitude is saturated (sites above
-327 m MSL) carries no height: it is fused horizontally only (its vertical
-measurement is the predicted height with a 1 km sigma).
+`v1_latency_s`. Positions are converted once, with exact WGS-84 at the
+configured site (common/estimation/fixes.py). A v1 fix whose altitude is
+saturated (sites above 327 m MSL) carries no height: it is fused
+horizontally only.
 
 Config ([estimator] table):
     site = {lat_deg, lon_deg, height_m, height_datum = "hae"|"msl", geoid_sep_m}
@@ -34,7 +34,6 @@ Live parameters: every filter field, and v1_latency_s.
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 import math
 import threading
@@ -45,15 +44,13 @@ from common import messages as M
 from common import topics as T
 from common.bus import Bus
 from common.config import check_range
-from common.estimation.ekf import ESTIMATOR_PARAM_RANGES, EstimatorParams, FixInput, TrackFilter
+from common.estimation.ekf import ESTIMATOR_PARAM_RANGES, EstimatorParams, TrackFilter
+from common.estimation.fixes import FixConverter
 from common.geodesy import Site
 from common.params import ParamRange
 from common.runtime import PacedLoop, ServiceContext, ServiceSpec
 
 log = logging.getLogger("estimator")
-
-SATURATED_V_ACC_M = 1000.0
-
 
 @dataclass
 class EstimatorConfig:
@@ -67,42 +64,6 @@ class EstimatorConfig:
         check_range("beacon_id", self.beacon_id, -1, 65535)
         check_range("v1_latency_s", self.v1_latency_s, 0.0, 1.0)
         check_range("publish_rate_hz", self.publish_rate_hz, 1.0, 1000.0)
-
-
-class FixConverter:
-    """BeaconFix message -> FixInput in the site's ENU frame (pure)."""
-
-    def __init__(self, site: Site, v1_latency_s: float):
-        self.site = site
-        self.v1_latency_s = v1_latency_s
-
-    def convert(self, m: M.BeaconFix, predicted_up_m: float | None) -> FixInput:
-        site = self.site
-        v_acc = m.v_acc_m
-        if not math.isnan(m.alt_hae_m):
-            alt_hae = m.alt_hae_m
-        elif not math.isnan(m.alt_msl_m):
-            alt_hae = site.msl_to_hae(m.alt_msl_m)
-        else:
-            alt_hae = None
-        if alt_hae is None:
-            # no height in this fix: horizontal only
-            e, n, _ = site.geodetic_to_enu(m.lat_deg, m.lon_deg, site.alt_hae_m)
-            u = predicted_up_m if predicted_up_m is not None else 0.0
-            v_acc = SATURATED_V_ACC_M
-        else:
-            e, n, u = site.geodetic_to_enu(m.lat_deg, m.lon_deg, alt_hae)
-        if m.time_source == "gps":
-            t_s = m.t_sample_ns * 1e-9
-        else:
-            t_s = m.t_rx_ns * 1e-9 - self.v1_latency_s
-        return FixInput(
-            t_sample_s=t_s, pos_enu_m=(float(e), float(n), float(u)),
-            vel_enu_mps=tuple(site.ned_to_enu_vector_at(m.lat_deg, m.lon_deg, m.vel_enu_mps[1],
-                                                        m.vel_enu_mps[0], -m.vel_enu_mps[2])),
-            hdop=m.hdop, h_acc_m=m.h_acc_m, v_acc_m=v_acc, s_acc_mps=m.s_acc_mps,
-            fix_id=(m.seq, m.frame_id, m.t_rx_ns, m.t_sample_ns),
-            gps_time_known=(m.time_source == "gps"))
 
 
 _EVENT_KIND = {"rejected": "fix_rejected", "stale": "fix_stale", "repeated": "fix_repeated",

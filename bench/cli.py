@@ -1,0 +1,55 @@
+"""`tracker bench <name>`: benchmarks. They print figures (and write plots),
+never pass or fail on timing. Each also runs as `python -m bench.<module>`.
+
+    codec      beacon decoder throughput (bulk and into messages)
+    latency    one-way latency through real processes (--mode ingest|chain)
+    ekf        estimator predict+update cost vs filterpy
+    logfile    MRSLOG03 writer/reader throughput
+    replay     a one-hour log through the estimator and pointing cores
+    viz        the viz service's CPU at full message rates
+    system     CPU of every process of a running system
+    tracking   pointing accuracy against truth on the scenario suite
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+
+BENCHES = {
+    "codec": "bench.bench_codec",
+    "latency": "bench.bench_latency",
+    "ekf": "bench.bench_ekf",
+    "logfile": "bench.bench_logfile",
+    "replay": "bench.bench_replay",
+    "viz": "bench.bench_viz",
+    "system": "bench.bench_system_cpu",
+    "tracking": "bench.tracking.cli",
+}
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    sub = p.add_subparsers(dest="bench", metavar="<benchmark>")
+    for name, mod in BENCHES.items():
+        try:
+            m = importlib.import_module(mod)
+        except Exception:
+            continue
+        if not hasattr(m, "main"):
+            continue
+        sp = sub.add_parser(name, help=(m.__doc__ or name).strip().splitlines()[0],
+                            description=m.__doc__, add_help=hasattr(m, "add_arguments"),
+                            formatter_class=argparse.RawDescriptionHelpFormatter)
+        if hasattr(m, "add_arguments"):
+            m.add_arguments(sp)
+            sp.set_defaults(bench_main=m.main)
+        else:  # a benchmark with its own argv parser: hand it the rest
+            sp.add_argument("rest", nargs=argparse.REMAINDER)
+            sp.set_defaults(bench_main=lambda a, m=m: m.main(a.rest))
+
+
+def main(args) -> int:
+    if not getattr(args, "bench_main", None):
+        print(__doc__)
+        return 2
+    return int(args.bench_main(args) or 0)

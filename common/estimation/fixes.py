@@ -1,0 +1,56 @@
+"""BeaconFix messages -> estimator inputs (pure).
+
+The one place where a fix from the bus becomes an EKF measurement in the
+site's ENU frame: exact WGS-84 at the site, the height's datum applied
+once, the fix's sample time chosen (GPS time for v2, arrival minus the
+configured link latency for v1), velocity rotated exactly from the beacon's
+local frame into the site's. Used by the estimator service, log replay and
+the benchmarks.
+
+A fix with no height (a v1 altitude that saturated above 327 m MSL) is
+fused horizontally only: its vertical measurement is the predicted height
+with a SATURATED_V_ACC_M sigma.
+"""
+
+from __future__ import annotations
+
+import math
+
+from common import messages as M
+from common.estimation.ekf import FixInput
+from common.geodesy import Site
+
+SATURATED_V_ACC_M = 1000.0
+
+
+class FixConverter:
+    def __init__(self, site: Site, v1_latency_s: float):
+        self.site = site
+        self.v1_latency_s = v1_latency_s
+
+    def convert(self, m: M.BeaconFix, predicted_up_m: float | None) -> FixInput:
+        site = self.site
+        v_acc = m.v_acc_m
+        if not math.isnan(m.alt_hae_m):
+            alt_hae = m.alt_hae_m
+        elif not math.isnan(m.alt_msl_m):
+            alt_hae = site.msl_to_hae(m.alt_msl_m)
+        else:
+            alt_hae = None
+        if alt_hae is None:
+            e, n, _ = site.geodetic_to_enu(m.lat_deg, m.lon_deg, site.alt_hae_m)
+            u = predicted_up_m if predicted_up_m is not None else 0.0
+            v_acc = SATURATED_V_ACC_M
+        else:
+            e, n, u = site.geodetic_to_enu(m.lat_deg, m.lon_deg, alt_hae)
+        if m.time_source == "gps":
+            t_s = m.t_sample_ns * 1e-9
+        else:
+            t_s = m.t_rx_ns * 1e-9 - self.v1_latency_s
+        ve, vn, vu = m.vel_enu_mps
+        return FixInput(
+            t_sample_s=t_s, pos_enu_m=(float(e), float(n), float(u)),
+            vel_enu_mps=tuple(float(x) for x in site.ned_to_enu_vector_at(m.lat_deg, m.lon_deg, vn, ve, -vu)),
+            hdop=m.hdop, h_acc_m=m.h_acc_m, v_acc_m=v_acc, s_acc_mps=m.s_acc_mps,
+            fix_id=(m.seq, m.frame_id, m.t_rx_ns, m.t_sample_ns),
+            gps_time_known=(m.time_source == "gps"))
