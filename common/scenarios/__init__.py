@@ -1,0 +1,1 @@
+"""Scenario files (TOML), loaded by common.models.scenario.load_scenario."""
