@@ -44,11 +44,17 @@ def _report(name, lat_ms):
           f"p99={_pct(lat_ms, 99):.3f} ms max={max(lat_ms):.3f} ms mean={statistics.mean(lat_ms):.3f} ms")
 
 
+_T0 = time.time()
+
+
 def _gps_frame(i: int) -> bytes:
-    itow = int((time.time() + 18 - 315964800) * 1000) % 604_800_000
-    return encode_v2(beacon_id=1, frame_id=i & 0xFFFF, timestamp_ms=i * 100, itow_ms=itow,
-                     lat_deg=47.0 + 0.0009 * (i % 100) / 100, lon_deg=8.0005, alt_hae_m=600.0,
-                     alt_msl_m=552.0, vel_ned_mps=(0.0, 5.0, 0.0))
+    """A fix now, of a target flying north at 20 m/s, 40 m east of the site."""
+    now = time.time()
+    itow = int((now + 18 - 315964800) * 1000) % 604_800_000
+    north_m = 20.0 * (now - _T0) % 2000.0
+    return encode_v2(beacon_id=1, frame_id=i & 0xFFFF, timestamp_ms=int((now - _T0) * 1000),
+                     itow_ms=itow, lat_deg=47.0 + north_m / 111_195.0, lon_deg=8.0 + 40.0 / 75_840.0,
+                     alt_hae_m=600.0, alt_msl_m=552.0, vel_ned_mps=(20.0, 0.0, 0.0))
 
 
 def run(mode: str, n: int, rate_hz: float) -> list[float]:
@@ -69,8 +75,7 @@ def run(mode: str, n: int, rate_hz: float) -> list[float]:
         gimbal_master, gimbal_path = make_pty_pair()
         site_cfg = tmp / "site.toml"
         site_cfg.write_text(
-            "[estimator]\nsite = {lat_deg = 47.0, lon_deg = 8.0, height_m = 500.0, height_datum = 'hae'}\n"
-            "[pointing]\nsite = {lat_deg = 47.0, lon_deg = 8.0, height_m = 500.0, height_datum = 'hae'}\n"
+            "[site]\nlat_deg = 47.0\nlon_deg = 8.0\nheight_m = 500.0\nheight_datum = 'hae'\n"
             f"[gimbal]\nport = '{gimbal_path}'\narmed = true\n")
         for svc in ("estimator", "pointing", "gimbal"):
             procs.append(ChildProcess(svc, ["run", svc, "-c", str(site_cfg)], env=env,
@@ -101,10 +106,22 @@ def run(mode: str, n: int, rate_hz: float) -> list[float]:
         else:
             got_cmd = threading.Event()
             def reader():
+                # plays the gimbal controller: feedback frames at 200 Hz, commands drained
                 buf = b""
                 import select
+                from common.codec.gimbal_link import encode_feedback_v1
+                t0 = time.monotonic()
+                next_fb = t0
                 while not stop_reader.is_set():
-                    r, _, _ = select.select([gimbal_master], [], [], 0.1)
+                    now = time.monotonic()
+                    if now >= next_fb:
+                        next_fb += 0.005
+                        try:
+                            os.write(gimbal_master, encode_feedback_v1(
+                                int((now - t0) * 1e6), 0.3, 0.0, 0.4, 0.0))
+                        except OSError:
+                            pass
+                    r, _, _ = select.select([gimbal_master], [], [], max(0.0, next_fb - time.monotonic()))
                     if r:
                         try:
                             buf += os.read(gimbal_master, 4096)
@@ -119,7 +136,7 @@ def run(mode: str, n: int, rate_hz: float) -> list[float]:
             # commands name the arrival time of the frame behind them; the first
             # command carrying a new fix_t_rx_ns is the one derived from it
             def on_cmd(m, key):
-                t = time.time_ns()
+                t = m.t_pub_ns  # published right after the line was written to the port
                 with lock:
                     if m.fix_t_rx_ns and m.fix_t_rx_ns not in first_line:
                         first_line[m.fix_t_rx_ns] = t
