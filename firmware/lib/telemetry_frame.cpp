@@ -50,6 +50,13 @@ uint16_t hdop_x100_of(const NavPvt& pvt) {
   return clamp_u16(div_round(static_cast<int64_t>(pvt.h_acc_mm), 30));
 }
 
+// HDOP scaled by `per_unit` (2 for v1, 10 for v2), rounded once: from the
+// receiver's HDOP when it has one, else straight from hAcc (no double rounding).
+static int64_t hdop_scaled(const NavPvt& pvt, int64_t per_unit) {
+  if (pvt.hdop_x100 != 0) return div_round(static_cast<int64_t>(pvt.hdop_x100) * per_unit, 100);
+  return div_round(static_cast<int64_t>(pvt.h_acc_mm) * per_unit, 3000);
+}
+
 V1Body make_v1(uint16_t frame_id, uint32_t timestamp_ms, const NavPvt& pvt, const Quat& q,
                bool gps_fresh) {
   V1Body b{};
@@ -67,7 +74,7 @@ V1Body make_v1(uint16_t frame_id, uint32_t timestamp_ms, const NavPvt& pvt, cons
   b.quat_x = qxyz[0];
   b.quat_y = qxyz[1];
   b.quat_z = qxyz[2];
-  const int64_t hdop_x2 = div_round(static_cast<int64_t>(hdop_x100_of(pvt)) * 2, 100);
+  const int64_t hdop_x2 = hdop_scaled(pvt, 2);
   b.gps_fix = static_cast<uint8_t>(((pvt.fix_type & 0x0Fu) << 4) |
                                    static_cast<uint8_t>(clamp_i32(hdop_x2, 0, 15)));
   b.gps_fresh = gps_fresh ? 1 : 0;
@@ -101,7 +108,7 @@ V2Body make_v2(uint16_t beacon_id, uint16_t frame_id, uint32_t timestamp_ms,
   b.fix_type = pvt.fix_type;
   b.flags = static_cast<uint8_t>((pvt.gnss_fix_ok ? kV2FlagGnssFixOk : 0) |
                                  (gps_fresh ? kV2FlagGpsFresh : 0));
-  b.hdop_x10 = clamp_u8(div_round(hdop_x100_of(pvt), 10));
+  b.hdop_x10 = clamp_u8(hdop_scaled(pvt, 10));
   b.num_sv = pvt.num_sv;
   return b;
 }
