@@ -4,11 +4,16 @@ benchmarks and tests all start services this one way).
 A `ChildProcess` runs `python -m services.cli <args>` in its own process
 group, with its output sent to a file or forwarded line by line with a
 prefix; `stop()` sends SIGINT, waits, then SIGKILLs the group.
+With `die_with_parent=True` (Linux, util-linux `setpriv`) the child gets
+SIGTERM if the process that started it dies (a supervisor killed with -9
+leaves no orphans); start such children from a thread that lives as long as
+the parent (the signal fires when the spawning thread exits).
 """
 
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import socket
 import subprocess
@@ -44,7 +49,7 @@ class ChildProcess:
 
     def __init__(self, name: str, args: list[str], *, env: dict | None = None,
                  log_path: Path | None = None, on_line: Callable[[str, str], None] | None = None,
-                 netns: str | None = None):
+                 netns: str | None = None, die_with_parent: bool = False):
         self.name = name
         self.args = list(args)
         self.log_path = log_path
@@ -54,6 +59,8 @@ class ChildProcess:
         cmd = [sys.executable, "-m", "services.cli", *self.args]
         if netns:
             cmd = ["ip", "netns", "exec", netns, *cmd]
+        if die_with_parent and sys.platform.startswith("linux") and shutil.which("setpriv"):
+            cmd = ["setpriv", "--pdeathsig", "TERM", "--", *cmd]
         self._log = open(log_path, "wb") if log_path else None
         self.p = subprocess.Popen(
             cmd, cwd=REPO_ROOT, env=e, start_new_session=True,

@@ -1,0 +1,1 @@
+"""The per-host supervisor (`tracker up <host profile>`) and the secure profile."""
