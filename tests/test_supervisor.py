@@ -264,7 +264,7 @@ def _procs_with(site: str) -> list[int]:
 class Up:
     """A `tracker up` process for a generated profile, and a bus client of its router."""
 
-    def __init__(self, tmp: Path, services: str, *, supervisor: str = ""):
+    def __init__(self, tmp: Path, services: str, *, supervisor: str = "", top: str = ""):
         from common.serialport import make_pty_pair
         self.site = "up" + uuid.uuid4().hex[:8]
         self.port = free_tcp_port()
@@ -274,6 +274,7 @@ class Up:
         self.profile.write_text(f"""
 site = "{self.site}"
 host = "testhost"
+{top}
 [router]
 listen = ["{self.endpoint}"]
 [supervisor]

@@ -1,0 +1,103 @@
+"""kill -9 each service in turn during a supervised run (`tracker up`):
+the supervisor restarts it; no gimbal command is derived from a setpoint
+older than the dead-man time; tracking recovers each time."""
+
+from __future__ import annotations
+
+import os
+import signal
+import threading
+import time
+
+import pytest
+
+from common import topics as T
+from common.bus import wait_until
+from common.models.scenario import load_scenario
+from tests.test_supervisor import Up
+
+pytestmark = pytest.mark.slow
+
+DEAD_MAN_S = 0.25
+
+
+@pytest.fixture
+def system(tmp_path):
+    sc = load_scenario("circle")
+    s = sc.site
+    radio, gimbal = tmp_path / "radio.pty", tmp_path / "gimbal.pty"
+    cfg = tmp_path / "site.toml"
+    cfg.write_text(f"""
+[site]
+lat_deg = {s.lat_deg!r}
+lon_deg = {s.lon_deg!r}
+height_m = {s.height_m!r}
+height_datum = "{s.height_datum}"
+geoid_sep_m = {s.geoid_sep_m!r}
+[ingest]
+port = "{radio}"
+reopen_interval_s = 0.2
+[gimbal]
+port = "{gimbal}"
+armed = true
+reopen_interval_s = 0.2
+""")
+    services = f"""
+[services.sim-beacon]
+args = ["--scenario", "circle", "--link", "{radio}", "--duration", "900"]
+[services.sim-gimbal]
+args = ["--scenario", "circle", "--link", "{gimbal}"]
+[services.ingest]
+[services.estimator]
+[services.pointing]
+[services.gimbal]
+"""
+    up = Up(tmp_path, services.replace("{", "{{").replace("}", "}}"), top=f'config = ["{cfg}"]')
+    up.connect()
+    yield up
+    up.close()
+
+
+def test_kill9_each_service_restarts_and_tracking_recovers(system):
+    up = system
+    bus = up.bus
+    cmds = []
+    lock = threading.Lock()
+
+    def on_cmd(m, k):
+        with lock:
+            cmds.append(m)
+
+    bus.subscribe(T.GIMBAL_COMMAND, on_cmd)
+    names = ["sim-beacon", "sim-gimbal", "ingest", "estimator", "pointing", "gimbal"]
+    assert bus.wait_for_alive(names, 90), up.output()[-3000:]
+
+    def fresh_following_since(t_ns):
+        with lock:
+            return any(m.state == "following" and m.track_seq > 0 and m.fix_t_rx_ns > t_ns
+                       for m in cmds)
+
+    assert wait_until(lambda: fresh_following_since(0), 60), up.output()[-3000:]
+
+    def pid_of(name):
+        st = up.statuses.get("supervisor")
+        return int(st.info.get(f"{name}.pid", 0)) if st is not None else 0
+
+    for name in ("ingest", "estimator", "pointing", "gimbal"):
+        assert wait_until(lambda: pid_of(name) > 0, 20), name
+        pid = pid_of(name)
+        t_kill = time.time_ns()
+        os.kill(pid, signal.SIGKILL)
+        # restarted by the supervisor: a new pid, and it is alive on the bus again
+        assert wait_until(lambda: pid_of(name) not in (0, pid), 30), (name, up.output()[-3000:])
+        assert bus.wait_for_alive([name], 30), name
+        st = up.statuses["supervisor"]
+        assert st.counters.get(f"{name}.restarts", 0) >= 1
+        # tracking recovers: commands again derived from fixes received after the kill
+        assert wait_until(lambda: fresh_following_since(t_kill), 60), (name, up.output()[-3000:])
+
+    with lock:
+        derived = [m for m in cmds if m.setpoint_seq > 0]
+    assert len(derived) > 1000
+    worst = max((m.t_pub_ns - m.setpoint_t_pub_ns) * 1e-9 for m in derived)
+    assert worst <= DEAD_MAN_S + 0.05, f"a command came from a setpoint {worst:.3f} s old"
