@@ -8,6 +8,7 @@ never pass or fail on timing. Each also runs as `python -m bench.<module>`.
     replay     a one-hour log through the estimator and pointing cores
     viz        the viz service's CPU at full message rates
     system     CPU of every process of a running system
+    subscribers  the control loop with 20 remote subscribers and a stalled one
     tracking   pointing accuracy against truth on the scenario suite
 """
 
@@ -24,6 +25,7 @@ BENCHES = {
     "replay": "bench.bench_replay",
     "viz": "bench.bench_viz",
     "system": "bench.bench_system_cpu",
+    "subscribers": "bench.bench_subscribers",
     "tracking": "bench.tracking.cli",
 }
 
