@@ -1,0 +1,1 @@
+"""Logger service: every logged topic -> MRSLOG03 files (see service.py)."""

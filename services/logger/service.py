@@ -1,0 +1,289 @@
+"""Logger service: every logged topic of the registry -> MRSLOG03 flight logs.
+
+Run it on the host of the publishers it must not miss (a loss is counted,
+never silent, but it is still a loss).
+
+Subscribes:
+    every topic of common/topics.py with logged=True at tracker/<site>/...
+    (per-service topics, status and params, with wildcards for every host and
+    instance), raw: the exact payload bytes go into the file, radio/raw
+    included (its map carries the exact radio frame bytes)
+Publishes:
+    svc/<host>/<instance>/status    ServiceStatus once a second: records in and
+        written, bytes, files, write errors, sequence gaps (total, per topic key
+        as "gaps:<key>", places, publisher restarts), and problems:
+        "cannot write log ..." (full disk, unwritable directory: retried every
+        retry_interval_s, data kept in memory up to buffer_cap_bytes), "sequence
+        gaps ..." while gaps were seen in the last gap_window_s, "records dropped"
+        when the memory buffer overflowed
+    svc/<host>/<instance>/params
+
+File format, write and fsync policy: docs/wire/mrslog03.md (common/logfile.py
+LogWriter). Records are appended from the Zenoh callbacks into a queue and
+written in batches from the service's own loop (tick_rate_hz); with the
+defaults at most ~0.6 s of data is at risk on power loss. A write failure
+never stops the service or blocks a publisher: the callbacks only queue.
+
+Config ([logger] table; docs/logging.md):
+    directory = "logs"          where files go (created if missing)
+    prefix = "flight"           <prefix>_<YYYYMMDDTHHMMSSZ>_<nnnn>.mrslog
+    max_file_bytes = 536870912  rotate by size (512 MiB)
+    max_file_s = 3600.0         rotate by age
+    flush_interval_s = 0.2      write the buffer when its oldest record is this old
+    flush_bytes = 1048576       ... or when it holds this much
+    fsync_max_age_s = 0.5       fsync when the oldest unsynced record is this old (<= 0.9)
+    buffer_cap_bytes = 67108864 unwritten data kept while writing fails (then dropped, counted)
+    retry_interval_s = 1.0      retry a failed write this often
+    tick_rate_hz = 20.0         the writer's loop
+    gap_window_s = 10.0         how long a sequence gap stays a status problem
+    topics = []                 registry names to log (empty: every logged topic)
+    exclude = []                registry names not to log (e.g. ["sim/truth"])
+"""
+
+from __future__ import annotations
+
+import errno as errno_mod
+import logging
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass, field
+
+from common import topics as T
+from common.bus import Bus
+from common.config import check_range
+from common.logfile import LogWriteError, LogWriter, LogWriterParams, TopicEntry
+from common.runtime import PacedLoop, ServiceContext, ServiceSpec
+
+log = logging.getLogger("logger")
+
+
+@dataclass
+class LoggerConfig:
+    directory: str = "logs"
+    prefix: str = "flight"
+    max_file_bytes: int = 512 * 1024 * 1024
+    max_file_s: float = 3600.0
+    flush_interval_s: float = 0.2
+    flush_bytes: int = 1024 * 1024
+    fsync_max_age_s: float = 0.5
+    buffer_cap_bytes: int = 64 * 1024 * 1024
+    retry_interval_s: float = 1.0
+    tick_rate_hz: float = 20.0
+    gap_window_s: float = 10.0
+    queue_cap: int = 500_000
+    topics: list = field(default_factory=list)
+    exclude: list = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        if not self.directory:
+            raise ValueError("directory='': give the directory logs are written to")
+        check_range("tick_rate_hz", self.tick_rate_hz, 10.0, 1000.0)
+        check_range("gap_window_s", self.gap_window_s, 0.0, 3600.0)
+        check_range("queue_cap", self.queue_cap, 1000, 100_000_000)
+        for key in ("topics", "exclude"):
+            for name in getattr(self, key):
+                t = T.BY_NAME.get(name)
+                if t is None or not t.logged:
+                    logged = ", ".join(x.name for x in T.logged_topics())
+                    raise ValueError(f"{key}: {name!r} is not a logged topic of the registry; "
+                                     f"allowed: {logged}")
+        self.writer_params()
+
+    def writer_params(self) -> LogWriterParams:
+        return LogWriterParams(
+            directory=self.directory, prefix=self.prefix, max_file_bytes=self.max_file_bytes,
+            max_file_s=self.max_file_s, flush_interval_s=self.flush_interval_s,
+            flush_bytes=self.flush_bytes, fsync_max_age_s=self.fsync_max_age_s,
+            buffer_cap_bytes=self.buffer_cap_bytes, retry_interval_s=self.retry_interval_s)
+
+    def selected_topics(self) -> list[T.Topic]:
+        want = set(self.topics) if self.topics else None
+        return [t for t in T.TOPICS if t.logged and (want is None or t.name in want)
+                and t.name not in self.exclude]
+
+
+def topic_table() -> list[TopicEntry]:
+    """The file's topic table: the whole registry (id = position in it)."""
+    return [TopicEntry(i, t.name, t.msg.__name__, t.msg.SCHEMA_VERSION, t.logged)
+            for i, t in enumerate(T.TOPICS)]
+
+
+TOPIC_IDS: dict[str, int] = {t.name: i for i, t in enumerate(T.TOPICS)}
+
+
+class LoggerCore:
+    """Bus messages in (from any thread), MRSLOG03 records out.
+
+    `on_message()` only queues (it runs on Zenoh's threads and must never
+    block a publisher); `tick()` (the service loop) counts sequence gaps per
+    key, appends to the LogWriter and applies its flush/fsync/rotation
+    policy. Write failures are kept in `write_error` (and retried by the
+    writer), never raised."""
+
+    def __init__(self, params: LogWriterParams, *, site: str, host: str, queue_cap: int = 500_000,
+                 gap_window_s: float = 10.0, monotonic_s=time.monotonic):
+        self.writer = LogWriter(params, site=site, topics=topic_table(), host=host)
+        self._q: deque = deque()
+        self._mono = monotonic_s
+        self.queue_cap = queue_cap
+        self.queue_dropped = 0
+        self.records_in = 0
+        self.last_seq: dict[str, int] = {}
+        self.gaps_by_key: dict[str, int] = {}
+        self.gaps_total = 0
+        self.gap_events = 0
+        self.publisher_restarts = 0
+        self.gap_window_s = gap_window_s
+        self._recent_gaps: deque = deque()          # (t_mono, key, n)
+        self.write_error: LogWriteError | None = None
+        self._written_at_error = 0
+        self._files_seen = 0
+
+    # -- any thread -----------------------------------------------------------------
+    def on_message(self, topic_id: int, key: str, seq: int, payload: bytes, t_recv_ns: int) -> None:
+        if len(self._q) >= self.queue_cap:
+            self.queue_dropped += 1
+            return
+        self._q.append((topic_id, key, seq, payload, t_recv_ns))
+
+    # -- the loop's thread --------------------------------------------------------------
+    def _count_seq(self, key: str, seq: int, now: float) -> None:
+        last = self.last_seq.get(key)
+        self.last_seq[key] = seq
+        if last is None:
+            return
+        if seq > last + 1:
+            n = seq - last - 1
+            self.gaps_total += n
+            self.gap_events += 1
+            self.gaps_by_key[key] = self.gaps_by_key.get(key, 0) + n
+            self._recent_gaps.append((now, key, n))
+        elif seq <= last:
+            self.publisher_restarts += 1
+
+    def drain(self) -> int:
+        q = self._q
+        w = self.writer
+        now = self._mono()
+        n = 0
+        while q:
+            tid, key, seq, payload, t_ns = q.popleft()
+            self._count_seq(key, seq, now)
+            w.append(tid, t_ns, payload)
+            n += 1
+        self.records_in += n
+        return n
+
+    def tick(self) -> None:
+        self.drain()
+        w = self.writer
+        try:
+            w.tick()
+        except LogWriteError as e:       # reported once by the service's status (and its log)
+            if self.write_error is None:
+                self._written_at_error = w.stats.records_written
+            self.write_error = e
+        else:
+            if self.write_error is not None and w.stats.records_written > self._written_at_error:
+                log.info("log writing works again: %s", w.current_path)
+                self.write_error = None
+        if w.stats.files_opened != self._files_seen:
+            self._files_seen = w.stats.files_opened
+            log.info("logging to %s", w.current_path)
+
+    def recent_gaps(self) -> dict[str, int]:
+        now = self._mono()
+        rg = self._recent_gaps
+        while rg and now - rg[0][0] > self.gap_window_s:
+            rg.popleft()
+        out: dict[str, int] = {}
+        for _, key, n in rg:
+            out[key] = out.get(key, 0) + n
+        return out
+
+    def close(self) -> None:
+        self.drain()
+        try:
+            self.writer.close()
+        except LogWriteError as e:
+            log.error("closing the log: %s (the buffered records are lost)", e)
+
+
+def run(cfg: LoggerConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceContext) -> None:
+    status = ctx.status
+    ctx.params.serve()
+    core = LoggerCore(cfg.writer_params(), site=bus.site, host=bus.host, queue_cap=cfg.queue_cap,
+                      gap_window_s=cfg.gap_window_s)
+    root = f"{T.ROOT}/{bus.site}/"
+
+    def make_cb(tid: int):
+        on_message = core.on_message
+
+        def cb(item, key: str) -> None:
+            msg, payload = item
+            on_message(tid, key[len(root):] if key.startswith(root) else key, msg.seq, payload,
+                       time.time_ns())
+        return cb
+
+    topics = cfg.selected_topics()
+    for t in topics:
+        bus.subscribe(t, make_cb(TOPIC_IDS[t.name]), raw=True)
+    log.info("logging %d topics to %s/%s_*.mrslog: %s", len(topics), cfg.directory, cfg.prefix,
+             ", ".join(t.name for t in topics))
+    loop = PacedLoop(cfg.tick_rate_hz, stop=stop)
+    status.loops.append(loop)
+    status.state = "running"
+    t_next_status = 0.0
+    try:
+        while not stop.is_set():
+            loop.wait()
+            core.tick()
+            now = time.monotonic()
+            if now < t_next_status:
+                continue
+            t_next_status = now + 0.5
+            _update_status(status, core, cfg)
+    finally:
+        core.close()
+        _update_status(status, core, cfg)
+        st = core.writer.stats
+        log.info("closed: %d records, %d bytes in %d file(s); %d sequence gaps", st.records_written,
+                 st.bytes_written, st.files_opened, core.gaps_total)
+
+
+def _update_status(status, core: LoggerCore, cfg: LoggerConfig) -> None:
+    st = core.writer.stats
+    counters = dict(records_in=core.records_in, records_written=st.records_written,
+                    bytes_written=st.bytes_written, records_dropped=st.records_dropped + core.queue_dropped,
+                    write_errors=st.write_errors, files_opened=st.files_opened, fsyncs=st.fsyncs,
+                    buffered_bytes=st.buffered_bytes, gaps_total=core.gaps_total,
+                    gap_events=core.gap_events, publisher_restarts=core.publisher_restarts,
+                    publishers=len(core.last_seq))
+    counters.update({f"gaps:{k}": v for k, v in core.gaps_by_key.items()})
+    status.counters.update(counters)
+    status.info.update(directory=cfg.directory, current_file=core.writer.current_path,
+                       files=len(core.writer.files))
+    e = core.write_error
+    if e is not None:
+        # a stable text (logged once per change); what is buffered is in the counters
+        what = "disk full" if e.disk_full else "cannot write log"
+        code = errno_mod.errorcode.get(e.errno, "") if e.errno is not None else ""
+        status.problem("write", f"{what}: {e.op} failed for {e.path}: {code + ' ' if code else ''}"
+                                f"{e.strerror}; retrying every {cfg.retry_interval_s:g} s, keeping up to "
+                                f"{cfg.buffer_cap_bytes / 2**20:g} MiB in memory")
+    else:
+        status.problem("write", None)
+    recent = core.recent_gaps()
+    if recent:
+        worst = ", ".join(f"{k}: {n}" for k, n in sorted(recent.items(), key=lambda kv: -kv[1])[:4])
+        status.problem("gaps", f"sequence gaps: {sum(recent.values())} messages missing in the last "
+                               f"{cfg.gap_window_s:g} s ({worst}); {core.gaps_total} since start")
+    else:
+        status.problem("gaps", None)
+    dropped = st.records_dropped + core.queue_dropped
+    status.problem("dropped", f"{dropped} records dropped (log buffer full): not in the log"
+                   if dropped else None)
+
+
+SPEC = ServiceSpec(name="logger", config_cls=LoggerConfig, run=run, doc=__doc__)

@@ -1,0 +1,1 @@
+"""Flight-log tools: `tracker log info | replay | export` (see cli.py)."""

@@ -1,0 +1,363 @@
+"""The VISCA zoom camera (BirdDog MAKI Ultra 20x-like) on a serial port.
+
+    tracker sim camera [--link PATH | --device PATH] [--address 1] [--site S]
+
+Creates a pty pair and prints `camera pty: <path>` (the path the zoom
+service opens; `--link PATH` also makes a stable symlink to it), or speaks
+on a given device with `--device`. VISCA at 9600 baud, replies paced to the
+baud rate (10 bits a byte, ~1 ms at 9600; a pty does not pace itself):
+
+    Address Set (broadcast)   takes the address in the packet, replies 88 30 0w FF
+    IF_Clear                  broadcast: echo; addressed: z0 50 FF; cancels the
+                              commands executing (no completion for them)
+    CAM_Zoom Direct           ACK z0 4y FF into a free socket (1, 2), then the
+                              completion z0 5y FF when the zoom arrives; the zoom
+                              time depends on the distance travelled (the pure
+                              model common/models/camera_zoom.py: start delay +
+                              full travel 0x0000 -> 0x4000 in ~3 s). A new target
+                              retargets the motion; both commands then complete
+                              on arrival.
+    CAM_Zoom position inquiry z0 50 0p 0q 0r 0s FF (the position at that moment)
+    Cancel                    z0 6y 04 FF (stops the zoom), z0 6y 05 FF if socket y
+                              is empty
+    errors                    z0 60 02 FF syntax error for a malformed packet,
+                              z0 60 03 FF command buffer full when two commands are
+                              executing, ACK then z0 6y 41 FF not executable for a
+                              zoom position past the lens's tele end
+
+Packets for another camera address are ignored (no reply), as on a chain.
+
+Publishes sim/camera (SimCamera: true zoom position and horizontal FOV) at
+--rate Hz, and a status (instance "sim-camera") whose counters say what the
+camera received and answered (zoom_direct, inquiries, buffer_full, ...), so
+tests and benchmarks can see command storms. The camera answers whether or
+not the Zenoh router is reachable.
+"""
+
+from __future__ import annotations
+
+import argparse
+import errno
+import logging
+import math
+import os
+import select
+import threading
+import time
+
+from common import messages as M
+from common import topics as T
+from common.bus import Bus, add_bus_arguments, bus_config_from_args, open_session
+from common.codec import visca as V
+from common.models.camera_zoom import MAKI_ULTRA_20X, ZoomCamera, ZoomLens
+from common.runtime import Status, install_stop_handlers, setup_logging
+from common.serialport import SerialLink, make_pty_pair
+
+log = logging.getLogger("sim-camera")
+
+INSTANCE = "sim-camera"
+BITS_PER_BYTE = 10          # 8N1: start + 8 data + stop
+
+
+class ViscaCamera:
+    """The camera's VISCA behaviour over the zoom model (pure: bytes and an
+    explicit time in, reply bytes out). `on_bytes(t, data)` handles commands,
+    `poll(t)` emits completions that are due, `next_due_s()` says when the
+    next one is."""
+
+    def __init__(self, model: ZoomCamera, address: int = 1) -> None:
+        self.model = model
+        self.address = address
+        self._parser = V.ViscaCommandParser(address)
+        self._sockets: dict[int, float] = {}        # socket -> completion time
+        self.max_executing = 0
+        self.counters: dict[str, int] = {k: 0 for k in (
+            "packets", "zoom_direct", "inquiries", "address_set", "if_clear", "cancel",
+            "syntax_errors", "buffer_full", "not_executable", "no_socket", "cancelled", "acks",
+            "completions", "ignored_other_address")}
+
+    @property
+    def executing(self) -> int:
+        return len(self._sockets)
+
+    @property
+    def parser_stats(self) -> V.ParserStats:
+        return self._parser.stats
+
+    def _reply(self, r) -> bytes:
+        return V.encode_reply(r)
+
+    def next_due_s(self) -> float | None:
+        return min(self._sockets.values()) if self._sockets else None
+
+    def poll(self, t_s: float) -> bytes:
+        out = bytearray()
+        for sock in sorted(s for s, t_done in self._sockets.items() if t_done <= t_s):
+            del self._sockets[sock]
+            self.counters["completions"] += 1
+            out += self._reply(V.Completion(self.address, sock))
+        return bytes(out)
+
+    def on_bytes(self, t_s: float, data: bytes) -> bytes:
+        out = bytearray(self.poll(t_s))
+        for c in self._parser.feed(data):
+            out += self._handle(t_s, c)
+        return bytes(out)
+
+    def _mine(self, address: int) -> bool:
+        if address == V.BROADCAST or address == self.address:
+            return True
+        self.counters["ignored_other_address"] += 1
+        return False
+
+    def _handle(self, t: float, c) -> bytes:
+        cnt = self.counters
+        cnt["packets"] += 1
+        if isinstance(c, V.CommandRejected):
+            if not self._mine(c.address):
+                return b""
+            cnt["syntax_errors"] += 1
+            return c.reply
+        if isinstance(c, V.AddressSet):
+            cnt["address_set"] += 1
+            self.address = min(c.next_address, V.ADDRESS_MAX)
+            self._parser.camera_address = self.address
+            return self._reply(V.AddressSetReply(min(c.next_address + 1, 8)))
+        if not self._mine(c.address):
+            return b""
+        if isinstance(c, V.IfClear):
+            cnt["if_clear"] += 1
+            if self._sockets:
+                self.model.cancel(t)
+                self._sockets.clear()
+            return self._reply(V.IfClearEcho() if c.broadcast else V.Completion(self.address, 0))
+        if isinstance(c, V.ZoomPositionInquiry):
+            cnt["inquiries"] += 1
+            return self._reply(V.ZoomPositionReply(self.address, self.model.position_at(t)))
+        if isinstance(c, V.Cancel):
+            cnt["cancel"] += 1
+            if c.socket in self._sockets:
+                del self._sockets[c.socket]
+                self.model.cancel(t)
+                for s in self._sockets:          # the motion they were part of stopped here
+                    self._sockets[s] = t
+                cnt["cancelled"] += 1
+                return self._reply(V.ErrorReply(self.address, c.socket, V.ErrorCode.CANCELLED)) + self.poll(t)
+            cnt["no_socket"] += 1
+            return self._reply(V.ErrorReply(self.address, c.socket, V.ErrorCode.NO_SOCKET))
+        if isinstance(c, V.ZoomDirect):
+            cnt["zoom_direct"] += 1
+            if len(self._sockets) >= V.N_SOCKETS:
+                cnt["buffer_full"] += 1
+                return self._reply(V.ErrorReply(self.address, 0, V.ErrorCode.BUFFER_FULL))
+            sock = min(s for s in range(1, V.N_SOCKETS + 1) if s not in self._sockets)
+            cnt["acks"] += 1
+            out = self._reply(V.Ack(self.address, sock))
+            if c.zoom_pos > self.model.lens.max_position:
+                cnt["not_executable"] += 1
+                return out + self._reply(V.ErrorReply(self.address, sock, V.ErrorCode.NOT_EXECUTABLE))
+            t_done = self.model.command(t, c.zoom_pos)
+            for s in self._sockets:              # retargeted: they complete on arrival too
+                self._sockets[s] = t_done
+            self._sockets[sock] = t_done
+            self.max_executing = max(self.max_executing, len(self._sockets))
+            return out + self.poll(t)
+        return b""                                # pragma: no cover - parser returns no other type
+
+
+class _PacedOut:
+    """Bytes to the line at most one per 10/baud seconds."""
+
+    def __init__(self, write, baud: int) -> None:
+        self._write = write
+        self.byte_s = BITS_PER_BYTE / baud
+        self.buf = bytearray()
+        self.t_next = 0.0
+        self.bytes_out = 0
+        self.dropped = 0
+
+    def add(self, data: bytes) -> None:
+        self.buf += data
+
+    def due_s(self) -> float | None:
+        return self.t_next if self.buf else None
+
+    def pump(self, t: float) -> None:
+        if not self.buf or t < self.t_next:
+            return
+        if self.t_next < t - self.byte_s:
+            self.t_next = t                      # the line was idle: start now
+        k = min(len(self.buf), int((t - self.t_next) / self.byte_s) + 1)
+        n = self._write(bytes(self.buf[:k]))
+        if n is None:                            # could not write (nobody reading): drop
+            self.dropped += k
+            n = k
+        del self.buf[:n]
+        self.bytes_out += n
+        self.t_next += n * self.byte_s
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--link", metavar="PATH", help="also make a symlink PATH -> the pty (stable path)")
+    g.add_argument("--device", metavar="PATH", help="speak on this serial device instead of a pty")
+    p.add_argument("--address", type=int, default=1, help="camera address before Address Set (1..7)")
+    p.add_argument("--baud", type=int, default=9600, help="line rate the replies are paced to")
+    p.add_argument("--zoom", type=lambda s: int(s, 0), default=0,
+                   help="initial zoom position (default 0 = wide; 0x.... allowed)")
+    p.add_argument("--full-travel-s", type=float, default=MAKI_ULTRA_20X.full_travel_s,
+                   help="zoom time wide -> tele, s")
+    p.add_argument("--rate", type=float, default=5.0, help="sim/camera publish rate, Hz")
+    p.add_argument("--log-level", default=None)
+    add_bus_arguments(p)
+
+
+def _bus_thread(args, stop: threading.Event, holder: dict) -> None:
+    try:
+        cfg = bus_config_from_args(args)
+    except ValueError as e:
+        log.error("bus configuration: %s (running without the bus)", e)
+        return
+    session = open_session(cfg, stop=stop)
+    if session is None:
+        return
+    bus = Bus(session, cfg, INSTANCE)
+    bus.declare_alive()
+    status = Status(bus, "sim-camera")
+    status.state = "running"
+    holder["status"] = status
+    holder["pub"] = bus.publisher(T.SIM_CAMERA)
+    holder["bus"] = bus
+    status.run_publisher(stop)
+    log.info("on the bus: site %s", cfg.site)
+
+
+def main(args) -> int:
+    setup_logging(INSTANCE, getattr(args, "log_level", None))
+    if not 1 <= args.address <= 7:
+        log.error("--address=%r: allowed 1..7", args.address)
+        return 2
+    try:
+        lens = ZoomLens(MAKI_ULTRA_20X.name, MAKI_ULTRA_20X.positions, MAKI_ULTRA_20X.hfov_deg,
+                        MAKI_ULTRA_20X.aspect, args.full_travel_s, MAKI_ULTRA_20X.start_delay_s)
+    except ValueError as e:
+        log.error("%s", e)
+        return 2
+    stop = threading.Event()
+    install_stop_handlers(stop)
+
+    link: SerialLink | None = None
+    master = -1
+    if args.device:
+        link = SerialLink(args.device, args.baud, name="camera", read_timeout_s=0.0)
+        print(f"camera device: {args.device}", flush=True)
+    else:
+        master, path = make_pty_pair(args.link)
+        os.set_blocking(master, False)
+        print(f"camera pty: {path}", flush=True)
+        if args.link:
+            print(f"camera link: {args.link} -> {path}", flush=True)
+
+    def write(data: bytes) -> int | None:
+        if link is not None:
+            return len(data) if link.write(data) else None
+        try:
+            return os.write(master, data)
+        except BlockingIOError:
+            return 0
+        except OSError as e:
+            if e.errno in (errno.EIO, errno.EAGAIN):
+                return None
+            raise
+
+    t0 = time.monotonic()
+    cam = ViscaCamera(ZoomCamera(lens, position=max(0, min(args.zoom, lens.max_position)), t_s=t0),
+                      args.address)
+    out = _PacedOut(write, args.baud)
+    holder: dict = {}
+    threading.Thread(target=_bus_thread, args=(args, stop, holder), name="sim-camera-bus",
+                     daemon=True).start()
+    period = 1.0 / max(args.rate, 0.1)
+    t_next_pub = t0
+    bytes_in = 0
+    try:
+        while not stop.is_set():
+            now = time.monotonic()
+            dues = [t_next_pub, now + 0.05]
+            for d in (cam.next_due_s(), out.due_s()):
+                if d is not None:
+                    dues.append(d)
+            timeout = max(0.0, min(dues) - now)
+            data = b""
+            if link is not None:
+                if link.ensure_open():
+                    data = link.read_some() if timeout > 0 else b""
+                    if not data and timeout > 0:
+                        time.sleep(min(timeout, 0.002))
+                else:
+                    time.sleep(min(timeout, 0.05))
+            else:
+                r, _, _ = select.select([master], [], [], timeout)
+                if r:
+                    try:
+                        data = os.read(master, 4096)
+                    except (BlockingIOError, InterruptedError):
+                        data = b""
+                    except OSError as e:
+                        if e.errno != errno.EIO:
+                            raise
+                        data = b""
+                        time.sleep(0.01)
+            now = time.monotonic()
+            if data:
+                bytes_in += len(data)
+                out.add(cam.on_bytes(now, data))
+            else:
+                out.add(cam.poll(now))
+            out.pump(now)
+            if now >= t_next_pub:
+                t_next_pub = now + period
+                pub, status = holder.get("pub"), holder.get("status")
+                if pub is not None:
+                    try:
+                        pub.put(M.SimCamera(zoom_pos=cam.model.position_at(now),
+                                            fov_h_rad=float(cam.model.fov_at(now))))
+                    except Exception as e:  # the session may be closing
+                        log.debug("publish failed: %s", e)
+                if status is not None:
+                    status.counters.update(cam.counters, bytes_in=bytes_in, bytes_out=out.bytes_out,
+                                           bytes_dropped=out.dropped, max_executing=cam.max_executing,
+                                           executing=cam.executing,
+                                           garbage_bytes=cam.parser_stats.garbage_bytes)
+                    status.info.update(address=cam.address, zoom_pos=cam.model.position_at(now),
+                                       fov_h_deg=round(math.degrees(cam.model.fov_at(now)), 3),
+                                       device=args.device or "pty")
+    finally:
+        stop.set()
+        bus = holder.get("bus")
+        if bus is not None:
+            try:
+                bus.close()
+                bus.session.close()
+            except Exception:
+                pass
+        if link is not None:
+            link.close()
+        if master >= 0:
+            os.close(master)
+        if args.link:
+            try:
+                if os.path.islink(args.link):
+                    os.unlink(args.link)
+            except OSError:
+                pass
+    return 0
+
+
+if __name__ == "__main__":      # python -m services.sim.camera (same as tracker sim camera)
+    import sys
+
+    _p = argparse.ArgumentParser(prog="tracker sim camera", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_arguments(_p)
+    sys.exit(main(_p.parse_args()))

@@ -1,0 +1,1 @@
+"""Zoom service: slant range -> VISCA zoom camera (see service.py)."""

@@ -1,0 +1,352 @@
+"""Zoom service: pointing setpoints' slant range -> the VISCA zoom camera.
+
+Owns the camera's RS-485 serial port (9600 baud 8N1, VISCA; byte formats in
+docs/wire/visca.md) and nothing else.
+
+Subscribes:
+    pointing/setpoint  GimbalSetpoint  its slant_range_m drives the zoom (latest wins;
+                                       older than range_timeout_s = no range: hold)
+Publishes:
+    zoom/state         ZoomState       at publish_rate_hz (2 Hz): commanded and reported
+                                       zoom position, the horizontal FOV at the reported
+                                       position (commanded until the camera reports),
+                                       the slant range used, mode (auto | manual | hold)
+                                       and camera_ok
+    svc/<host>/<instance>/status, .../params
+
+Start-up: Address Set and IF_Clear (broadcast), then a zoom position inquiry
+(`ViscaClient.queue_init`); the scheduler starts from the reported position
+(or after start_timeout_s without one). Zoom targets come from the slant
+range through the smooth-step anchor table and the scheduler's own
+critically damped filter (common/zoom.py), sent at most max_rate_hz (2 Hz)
+and only when the target moved at least threshold_pos. The VISCA client
+(common/codec/visca.py) keeps at most two commands in the camera, matches
+replies, times out and retries; a camera that stops answering is reported
+(status problem + log) and probed once per probe_interval_s, never blocking
+the loop; when it answers again it is re-initialised and the last target is
+sent again. The zoom position is inquired every inquiry_interval_s.
+
+Config ([zoom] table; docs/zoom.md):
+    port = "/dev/ttyUSB1"   device path or pyserial URL of the RS-485 adapter
+    baud = 9600
+    address = 1             camera address 1..7
+    anchors = []            [[range_m, zoom_pos], ...] smooth-step table (zoom_pos may be
+                            "0x3000"); checked monotonic at load. Empty: built from the
+                            FOV table by the apparent-size rule below
+    target_span_m = 2.0     apparent-size rule: the target's span ...
+    frame_fraction = 0.1    ... is this fraction of the horizontal FOV
+    n_anchors = 16          anchors of the built table
+    fov_table = []          [[zoom_pos, hfov_deg], ...] of the camera; empty: the default
+                            20x table (common.zoom.DEFAULT_20X_FOV_TABLE)
+    max_zoom_pos = 16384    0x4000, the optical tele end
+    wn_rad_s = 2.0, max_rate_hz = 2.0, threshold_pos = 128, manual_zoom_pos = -1
+                            scheduler (live parameters; manual_zoom_pos >= 0 fixes the zoom)
+    rate_hz = 50            loop rate (also woken by every reply)
+    publish_rate_hz = 2.0, inquiry_interval_s = 1.0, range_timeout_s = 1.0,
+    start_timeout_s = 3.0, reopen_interval_s = 1.0
+    reply_timeout_s = 0.5, completion_timeout_s = 10.0, retries = 2,
+    not_answering_after = 3, probe_interval_s = 1.0      VISCA client
+Live parameters: wn_rad_s, max_rate_hz, threshold_pos, manual_zoom_pos
+(`tracker param set zoom.manual_zoom_pos 8192`; -1 returns to automatic).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass, field
+
+from common import messages as M
+from common import topics as T
+from common.bus import Bus
+from common.codec import visca as V
+from common.config import check_range
+from common.runtime import PacedLoop, ServiceContext, ServiceSpec
+from common.serialport import SerialLink
+from common.zoom import (DEFAULT_20X_FOV_TABLE, ZOOM_PARAM_RANGES, ZoomAnchorTable, ZoomFovTable,
+                         ZoomScheduler, ZoomSchedulerParams, apparent_size_anchor_table)
+
+log = logging.getLogger("zoom")
+
+# a zoom command that failed for one of these reasons is sent again (the
+# camera may never have seen it); camera error replies are reported instead
+_RESEND_REASONS = ("timeout", "completion_timeout", "cleared", "lost", "dropped")
+
+
+@dataclass
+class ZoomConfig:
+    port: str = "/dev/ttyUSB1"
+    baud: int = 9600
+    address: int = 1
+    reopen_interval_s: float = 1.0
+    rate_hz: float = 50.0
+    publish_rate_hz: float = 2.0
+    inquiry_interval_s: float = 1.0
+    range_timeout_s: float = 1.0
+    start_timeout_s: float = 3.0
+    # range -> zoom position
+    anchors: list = field(default_factory=list)
+    target_span_m: float = 2.0
+    frame_fraction: float = 0.1
+    n_anchors: int = 16
+    fov_table: list = field(default_factory=list)
+    max_zoom_pos: int = V.ZOOM_POS_OPTICAL_MAX
+    # scheduler (live)
+    wn_rad_s: float = 2.0
+    max_rate_hz: float = 2.0
+    threshold_pos: float = 128.0
+    manual_zoom_pos: int = -1
+    # VISCA client
+    reply_timeout_s: float = 0.5
+    completion_timeout_s: float = 10.0
+    retries: int = 2
+    not_answering_after: int = 3
+    probe_interval_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        if not self.port:
+            raise ValueError("port='': give a device path or pyserial URL, e.g. /dev/ttyUSB1")
+        check_range("baud", self.baud, 300, 115200)
+        check_range("address", self.address, V.ADDRESS_MIN, V.ADDRESS_MAX)
+        check_range("reopen_interval_s", self.reopen_interval_s, 0.05, 60.0)
+        check_range("rate_hz", self.rate_hz, 5.0, 1000.0)
+        check_range("publish_rate_hz", self.publish_rate_hz, 0.1, 50.0)
+        check_range("inquiry_interval_s", self.inquiry_interval_s, 0.1, 60.0)
+        check_range("range_timeout_s", self.range_timeout_s, 0.05, 60.0)
+        check_range("start_timeout_s", self.start_timeout_s, 0.1, 60.0)
+        check_range("n_anchors", self.n_anchors, 2, 256)
+        if not isinstance(self.max_zoom_pos, int) or not 1 <= self.max_zoom_pos <= 0xFFFF:
+            raise ValueError(f"max_zoom_pos={self.max_zoom_pos!r}: allowed 1..65535 (0x4000 optical tele)")
+        self._fov = self._build_fov_table()
+        self._anchors = self._build_anchor_table()
+        self.scheduler_params()     # validates the live parameters
+        self.client_params()        # validates the VISCA timing
+
+    def _build_fov_table(self) -> ZoomFovTable:
+        if not self.fov_table:
+            return DEFAULT_20X_FOV_TABLE
+        pts = []
+        for i, p in enumerate(self.fov_table):
+            if not isinstance(p, (list, tuple)) or len(p) != 2:
+                raise ValueError(f"fov_table[{i}]={p!r}: expected [zoom_pos, hfov_deg]")
+            z = int(p[0], 0) if isinstance(p[0], str) else p[0]
+            pts.append((z, p[1]))
+        return ZoomFovTable.from_deg(pts, name="fov_table")
+
+    def _build_anchor_table(self) -> ZoomAnchorTable:
+        if self.anchors:
+            return ZoomAnchorTable.from_pairs(self.anchors, max_zoom_pos=self.max_zoom_pos,
+                                              where="anchors")
+        return apparent_size_anchor_table(
+            self._fov, target_span_m=self.target_span_m, frame_fraction=self.frame_fraction,
+            n_anchors=self.n_anchors, max_zoom_pos=min(self.max_zoom_pos, int(self._fov.max_zoom_pos)),
+            where="anchors")
+
+    @property
+    def fov(self) -> ZoomFovTable:
+        return self._fov
+
+    @property
+    def anchor_table(self) -> ZoomAnchorTable:
+        return self._anchors
+
+    def scheduler_params(self) -> ZoomSchedulerParams:
+        return ZoomSchedulerParams(
+            anchors=self._anchors.as_pairs(), max_zoom_pos=self._anchors.max_zoom_pos,
+            wn_rad_s=self.wn_rad_s, max_rate_hz=self.max_rate_hz,
+            threshold_pos=self.threshold_pos, manual_zoom_pos=self.manual_zoom_pos)
+
+    def client_params(self) -> V.ViscaClientParams:
+        return V.ViscaClientParams(
+            address=self.address, reply_timeout_s=self.reply_timeout_s,
+            completion_timeout_s=self.completion_timeout_s, retries=self.retries,
+            not_answering_after=self.not_answering_after, probe_interval_s=self.probe_interval_s,
+            max_zoom_pos=self.max_zoom_pos)
+
+
+class _Range:
+    """The latest slant range from the setpoints (written on Zenoh's thread)."""
+
+    __slots__ = ("t_mono_s", "range_m", "count")
+
+    def __init__(self) -> None:
+        self.t_mono_s = -math.inf
+        self.range_m = math.nan
+        self.count = 0
+
+    def on_setpoint(self, msg: M.GimbalSetpoint, _key: str) -> None:
+        self.range_m = msg.slant_range_m
+        self.t_mono_s = time.monotonic()
+        self.count += 1
+
+    def current(self, t_s: float, timeout_s: float) -> float:
+        return self.range_m if t_s - self.t_mono_s <= timeout_s else math.nan
+
+
+def run(cfg: ZoomConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceContext) -> None:
+    status = ctx.status
+    lock = ctx.params.lock
+    sched = ZoomScheduler(cfg.scheduler_params())
+    client = V.ViscaClient(cfg.client_params())
+    holder = {"p": sched.params}
+
+    def set_sched(p: ZoomSchedulerParams) -> None:
+        holder["p"] = p
+        sched.set_params(p)
+
+    ctx.params.add_table(ZOOM_PARAM_RANGES, lambda: holder["p"], set_sched)
+    ctx.params.load_saved()
+    ctx.params.serve()
+
+    log.info("anchor table (range_m -> zoom_pos): %s", ", ".join(
+        f"{r:.0f}->0x{int(z):04X}" for r, z in cfg.anchor_table.as_pairs()))
+    link = SerialLink(cfg.port, cfg.baud, reopen_interval_s=cfg.reopen_interval_s, name="camera",
+                      read_timeout_s=0.05)
+    pub_state = bus.publisher(T.ZOOM_STATE)
+    rng = _Range()
+    bus.subscribe(T.POINTING_SETPOINT, rng.on_setpoint)
+    wake = threading.Event()
+    rx: deque = deque()
+
+    def reader() -> None:
+        while not stop.is_set():
+            data = link.read_some()
+            if data:
+                rx.append((time.monotonic(), data))
+                wake.set()
+
+    th = threading.Thread(target=reader, name="zoom-reader", daemon=True)
+    th.start()
+
+    counts = {k: 0 for k in ("zoom_sends", "zoom_done", "zoom_failed", "zoom_resends",
+                             "zoom_refused", "camera_lost", "camera_recovered", "write_failures",
+                             "inquiries")}
+    client.queue_init()
+    t0 = time.monotonic()
+    started = False                 # scheduler running (camera reported, or start timeout)
+    resend_due = False
+    t_last_resend = -math.inf
+    t_next_inq = t0 + cfg.inquiry_interval_s
+    t_next_pub = t0
+    t_next_status = t0
+    decision_mode = "hold"
+    cur_range = math.nan
+    last_opens = 0
+    loop = PacedLoop(cfg.rate_hz, wake=wake, stop=stop)
+    status.loops.append(loop)
+    status.state = "running"
+    try:
+        while not stop.is_set():
+            loop.wait()
+            t = time.monotonic()
+            events = []
+            while rx:
+                t_rx, data = rx.popleft()
+                events += client.on_bytes(t_rx, data)
+            events += client.take_events()
+            for ev in events:
+                if isinstance(ev, V.ZoomPositionReported):
+                    if not started:
+                        with lock:
+                            sched.reset(ev.zoom_pos, t)
+                        started = True
+                        log.info("camera reports zoom 0x%04X: starting from there", ev.zoom_pos)
+                elif isinstance(ev, V.CameraNotAnswering):
+                    counts["camera_lost"] += 1
+                    status.problem("camera", f"camera {cfg.address} on {cfg.port} not answering "
+                                             f"({ev.consecutive_timeouts} replies missed); probing every "
+                                             f"{cfg.probe_interval_s:g} s")
+                elif isinstance(ev, V.CameraAnswering):
+                    status.problem("camera", None)
+                    if ev.recovered:
+                        counts["camera_recovered"] += 1
+                        resend_due = True
+                        log.info("camera answering again: re-initialising, resending the zoom target")
+                    else:
+                        log.info("camera %d answering on %s", cfg.address, cfg.port)
+                elif isinstance(ev, V.AddressSetDone):
+                    status.problem("address", None if ev.camera_present else
+                                   f"Address Set reply {ev.next_address}: no camera at address "
+                                   f"{cfg.address} on the chain")
+                elif isinstance(ev, V.CommandDone):
+                    if isinstance(ev.command, V.ZoomDirect):
+                        counts["zoom_done"] += 1
+                        status.problem("refused", None)
+                        client.request_zoom_position()
+                elif isinstance(ev, V.CommandFailed):
+                    if isinstance(ev.command, V.ZoomDirect):
+                        counts["zoom_failed"] += 1
+                        if ev.reason in _RESEND_REASONS:
+                            resend_due = True
+                        elif ev.reason == "error":
+                            counts["zoom_refused"] += 1
+                            status.problem("refused", f"camera refused zoom 0x{ev.command.zoom_pos:04X}: "
+                                                      f"{V.error_name(ev.error_code)}")
+                    elif not isinstance(ev.command, V.ZoomPositionInquiry) or ev.reason != "timeout":
+                        log.debug("VISCA %s failed: %s", type(ev.command).__name__, ev.reason)
+            if link.opens > last_opens:
+                if last_opens > 0:       # reopened (adapter replugged): the camera may be new
+                    client.queue_init()
+                    resend_due = True
+                last_opens = link.opens
+
+            with lock:
+                cur_range = rng.current(t, cfg.range_timeout_s)
+                if not started and t - t0 >= cfg.start_timeout_s:
+                    started = True
+                    log.warning("no zoom position from the camera after %.1f s: starting anyway",
+                                cfg.start_timeout_s)
+                if started:
+                    d = sched.update(t, cur_range)
+                    decision_mode = d.mode
+                    if d.send:
+                        counts["zoom_sends"] += 1
+                        client.set_zoom_target(d.target_pos)
+                        resend_due = False
+                    elif (resend_due and client.answering and sched.last_sent_pos >= 0
+                          and client.status().zoom_target_queued < 0
+                          and t - t_last_resend >= 1.0 / sched.params.max_rate_hz):
+                        counts["zoom_resends"] += 1
+                        client.set_zoom_target(sched.last_sent_pos)
+                        resend_due = False
+                        t_last_resend = t
+            if t >= t_next_inq:
+                t_next_inq = t + cfg.inquiry_interval_s
+                if client.answering:        # while not answering the client probes by itself
+                    counts["inquiries"] += 1
+                    client.request_zoom_position()
+            out = client.poll(t)
+            if out and not link.write(out):
+                counts["write_failures"] += 1
+
+            camera_ok = bool(client.answering) and link.is_open
+            if t >= t_next_pub:
+                t_next_pub = t + 1.0 / cfg.publish_rate_hz
+                rep = client.last_zoom_pos
+                cmd = sched.last_sent_pos
+                fov = cfg.fov.fov_for_position(rep if rep >= 0 else cmd) if max(rep, cmd) >= 0 else math.nan
+                pub_state.put(M.ZoomState(
+                    zoom_cmd_pos=cmd, zoom_reported_pos=rep, fov_h_rad=fov, slant_range_m=cur_range,
+                    mode=decision_mode, camera_ok=camera_ok,
+                    detail="; ".join(status.problems.values())[:200]))
+            if t >= t_next_status:
+                t_next_status = t + 0.5
+                st = client.status()
+                status.counters.update(counts, setpoints_in=rng.count,
+                                       visca_garbage_bytes=client.parser_stats.garbage_bytes,
+                                       **{f"visca_{k}": v for k, v in st.counters.items()})
+                status.info.update(port=cfg.port, port_open=link.is_open, address=cfg.address,
+                                   camera_ok=camera_ok, mode=decision_mode,
+                                   zoom_cmd_pos=sched.last_sent_pos, zoom_reported_pos=st.last_zoom_pos,
+                                   in_camera=client.in_camera(), awaiting=st.awaiting)
+                status.problem("port", link.last_error or None)
+    finally:
+        stop.set()
+        th.join(timeout=1.0)
+        link.close()
+
+
+SPEC = ServiceSpec(name="zoom", config_cls=ZoomConfig, run=run, doc=__doc__)
