@@ -4,10 +4,9 @@ VISCA zoom positions run 0x0000 (wide) .. 0x4000 (optical tele). The
 position is not linear in magnification, so each camera has a table of
 (position, horizontal field of view); between rows the FOV is interpolated
 linearly in log(FOV) (i.e. magnification changes by a constant factor per
-position step within a row). `MAKI_ULTRA_20X` is ~60 deg wide to ~3.3 deg
-tele, shaped after the published 25x points (2x at 0x1781, 10x at
-0x362C, 20x at 0x3DF8) scaled to a 20x range: an illustrative table until
-one is measured on the camera.
+position step within a row). The table is common.zoom.ZoomFovTable, the
+same one the zoom service plans with (DEFAULT_20X_FOV_TABLE: ~60 deg wide
+to ~3.3 deg tele, an illustrative table until one is measured on the camera).
 
 Zoom motion: after `start_delay_s` the position moves at a constant rate,
 full travel (0x0000 -> 0x4000) in `full_travel_s` (~3 s), so the zoom
@@ -15,8 +14,7 @@ time depends on the distance travelled. `command(t_s, target)` starts a
 move from wherever the zoom is at t_s; `position_at(t_s)` gives the
 position as it moves; `busy_until` is when the current move ends.
 
-Angles in radians (`fov_for_position`, `position_for_fov`); the table is
-kept in degrees for reading.
+Angles in radians (`fov_for_position`, `position_for_fov`).
 """
 
 from __future__ import annotations
@@ -26,56 +24,51 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from common.zoom import DEFAULT_20X_FOV_TABLE, ZoomFovTable
+
 ZOOM_WIDE = 0x0000
 ZOOM_TELE = 0x4000
 
 
 @dataclass(frozen=True)
 class ZoomLens:
-    """Per-camera zoom table and motion constants."""
+    """A camera's zoom drive: its zoom -> FOV table (common.zoom.ZoomFovTable,
+    the one table the zoom service also plans with) and motion constants."""
 
     name: str
-    positions: tuple  # increasing VISCA zoom positions
-    hfov_deg: tuple  # horizontal FOV at each position, decreasing
+    fov: ZoomFovTable = DEFAULT_20X_FOV_TABLE
     aspect: float = 16.0 / 9.0
     full_travel_s: float = 3.0
     start_delay_s: float = 0.05
 
     def __post_init__(self):
-        p = np.asarray(self.positions, dtype=float)
-        f = np.asarray(self.hfov_deg, dtype=float)
-        if p.ndim != 1 or p.size < 2 or p.size != f.size:
-            raise ValueError(f"positions/hfov_deg of {self.name!r}: need two equal-length lists (>= 2 rows)")
-        if np.any(np.diff(p) <= 0) or p[0] != ZOOM_WIDE:
-            raise ValueError(f"positions={self.positions!r}: must start at 0 and increase")
-        if np.any(np.diff(f) >= 0) or f[-1] <= 0 or f[0] >= 180:
-            raise ValueError(f"hfov_deg={self.hfov_deg!r}: must decrease, within 0..180 deg")
+        if self.fov.zoom_pos[0] != ZOOM_WIDE:
+            raise ValueError(f"{self.name!r}: the FOV table must start at zoom position 0")
         if not 0.1 <= self.full_travel_s <= 60:
             raise ValueError(f"full_travel_s={self.full_travel_s!r}: allowed 0.1..60 s")
         if not 0 <= self.start_delay_s <= 5:
             raise ValueError(f"start_delay_s={self.start_delay_s!r}: allowed 0..5 s")
 
     @property
+    def positions(self) -> tuple:
+        return self.fov.zoom_pos
+
+    @property
+    def hfov_rad(self) -> tuple:
+        return self.fov.hfov_rad
+
+    @property
     def max_position(self) -> int:
         return int(self.positions[-1])
 
 
-def _mag_hfov(mag: float, wide_deg: float = 60.0) -> float:
-    return math.degrees(2 * math.atan(math.tan(math.radians(wide_deg) / 2) / mag))
-
-
-_MAKI_MAGS = (1.0, 1.2, 1.46, 1.9, 2.6, 3.6, 5.0, 8.5, 12.0, 16.2, 20.0)
-MAKI_ULTRA_20X = ZoomLens(
-    name="BirdDog MAKI Ultra 20x",
-    positions=(0x0000, 0x0800, 0x1000, 0x1781, 0x2000, 0x2800, 0x3000, 0x362C, 0x3A00, 0x3DF8, 0x4000),
-    hfov_deg=tuple(round(_mag_hfov(m), 3) for m in _MAKI_MAGS),
-)
+MAKI_ULTRA_20X = ZoomLens(name="BirdDog MAKI Ultra 20x", fov=DEFAULT_20X_FOV_TABLE)
 
 
 def fov_for_position(position, lens: ZoomLens = MAKI_ULTRA_20X):
     """Horizontal FOV (rad) at zoom position(s) (clamped to the table)."""
     p = np.clip(np.asarray(position, dtype=float), lens.positions[0], lens.positions[-1])
-    logf = np.interp(p, lens.positions, np.log(np.radians(lens.hfov_deg)))
+    logf = np.interp(p, lens.positions, np.log(lens.hfov_rad))
     out = np.exp(logf)
     return float(out) if out.ndim == 0 else out
 
@@ -90,7 +83,7 @@ def vfov_for_position(position, lens: ZoomLens = MAKI_ULTRA_20X):
 def position_for_fov(hfov_rad, lens: ZoomLens = MAKI_ULTRA_20X):
     """Zoom position (float; round for VISCA) giving horizontal FOV hfov_rad,
     clamped to the lens's range (the inverse of fov_for_position)."""
-    logf = np.log(np.radians(lens.hfov_deg))[::-1]
+    logf = np.log(lens.hfov_rad)[::-1]
     pos = np.asarray(lens.positions, dtype=float)[::-1]
     out = np.interp(np.log(np.asarray(hfov_rad, dtype=float)), logf, pos)
     return float(out) if out.ndim == 0 else out

@@ -36,6 +36,8 @@ not the Zenoh router is reachable.
 
 from __future__ import annotations
 
+import dataclasses
+
 import argparse
 import errno
 import logging
@@ -49,7 +51,7 @@ from common import messages as M
 from common import topics as T
 from common.bus import Bus, add_bus_arguments, bus_config_from_args, open_session
 from common.codec import visca as V
-from common.models.camera_zoom import MAKI_ULTRA_20X, ZoomCamera, ZoomLens
+from common.models.camera_zoom import MAKI_ULTRA_20X, ZoomCamera
 from common.runtime import Status, install_stop_handlers, setup_logging
 from common.serialport import SerialLink, make_pty_pair
 
@@ -238,8 +240,7 @@ def main(args) -> int:
         log.error("--address=%r: allowed 1..7", args.address)
         return 2
     try:
-        lens = ZoomLens(MAKI_ULTRA_20X.name, MAKI_ULTRA_20X.positions, MAKI_ULTRA_20X.hfov_deg,
-                        MAKI_ULTRA_20X.aspect, args.full_travel_s, MAKI_ULTRA_20X.start_delay_s)
+        lens = dataclasses.replace(MAKI_ULTRA_20X, full_travel_s=args.full_travel_s)
     except ValueError as e:
         log.error("%s", e)
         return 2

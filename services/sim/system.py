@@ -143,9 +143,9 @@ directory = "{run_dir / 'logs'}"
 site = {{ lat_deg = {s.lat_deg!r}, lon_deg = {s.lon_deg!r}, height_m = {s.height_m!r}, height_datum = "{s.height_datum}", geoid_sep_m = {s.geoid_sep_m!r} }}
 """
     if rrd is not None:
-        cfg += f'save_rrd = "{rrd}"\n'
+        cfg += f'save = "{rrd}"\n'
     if not headless:
-        cfg += "spawn_viewer = true\n"
+        cfg += "spawn = true\n"
     path = run_dir / "system.toml"
     path.write_text(cfg)
     return path

@@ -1,0 +1,1 @@
+"""The viz service: the bus drawn live in Rerun (services/viz/service.py)."""
