@@ -134,6 +134,7 @@ class Status:
         self.counters: dict[str, int] = {}
         self.info: dict[str, Any] = {}
         self.problems: dict[str, str] = {}
+        self._problem_logged: dict[str, float] = {}
         self.loops: list[PacedLoop] = []
         self.state = "starting"
         self._t0 = time.monotonic()
@@ -142,15 +143,24 @@ class Status:
     def count(self, name: str, n: int = 1) -> None:
         self.counters[name] = self.counters.get(name, 0) + n
 
+    PROBLEM_RELOG_S = 30.0
+
     def problem(self, key: str, text: str | None) -> None:
-        """Set (or clear with None) a current problem, logged on change."""
+        """Set (or clear with None) a current problem. Logged when it appears
+        and when it clears; while it persists with a changing text (counts),
+        at most once every PROBLEM_RELOG_S. Status always has the latest text."""
         old = self.problems.get(key)
+        now = time.monotonic()
         if text is None:
             if old is not None:
                 del self.problems[key]
+                self._problem_logged.pop(key, None)
                 log.info("%s: resolved: %s", self.service, old)
-        elif old != text:
-            self.problems[key] = text
+            return
+        self.problems[key] = text
+        last = self._problem_logged.get(key)
+        if old is None or (old != text and (last is None or now - last >= self.PROBLEM_RELOG_S)):
+            self._problem_logged[key] = now
             log.warning("%s: %s", self.service, text)
 
     def snapshot(self) -> M.ServiceStatus:

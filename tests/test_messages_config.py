@@ -148,3 +148,13 @@ def test_bus_message_docs_are_current():
     spec.loader.exec_module(gen)
     current = (ROOT / "docs" / "wire" / "bus-messages.md").read_text()
     assert current == gen.render(), "run: .venv/bin/python scripts/gen_message_docs.py"
+
+
+def test_service_docs_are_current():
+    import importlib.util
+    from tests.conftest import ROOT
+    spec = importlib.util.spec_from_file_location("gen_svc", ROOT / "scripts" / "gen_service_docs.py")
+    gen = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(gen)
+    assert (ROOT / "docs" / "services.md").read_text() == gen.render(), \
+        "run: .venv/bin/python scripts/gen_service_docs.py"

@@ -260,12 +260,18 @@ def main(args) -> int:
             stop.wait(1.0)
         errs = summary.errors_deg
         if errs:
-            rms = math.sqrt(sum(e * e for e in errs) / len(errs))
-            print(f"\npointing error vs truth over the run: RMS {rms:.2f} deg, "
-                  f"p95 {float(np.percentile(errs, 95)):.2f} deg, max {max(errs):.2f} deg "
-                  f"({len(errs)} samples)")
-            if summary.in_frame:
-                print(f"target in the camera frame {100.0 * sum(summary.in_frame) / len(summary.in_frame):.1f} % of the time")
+            # the first 10 s of scored samples are the acquisition (track initialising, the
+            # gimbal slewing from rest); the steady figures are what tracking delivers
+            n_acq = min(len(errs) - 1, 10 * 100)
+            for label, e, fr in (("whole run", errs, summary.in_frame),
+                                 ("after acquisition (first 10 s excluded)", errs[n_acq:],
+                                  summary.in_frame[n_acq:])):
+                if not e:
+                    continue
+                rms = math.sqrt(sum(x * x for x in e) / len(e))
+                print(f"pointing error vs truth, {label}: RMS {rms:.2f} deg, "
+                      f"p95 {float(np.percentile(e, 95)):.2f} deg, max {max(e):.2f} deg ({len(e)} samples)"
+                      + (f"; target in frame {100.0 * sum(fr) / len(fr):.1f} %" if fr else ""))
         return 0
     finally:
         if bus is not None:
