@@ -140,7 +140,6 @@ port = "{ports['camera']}"
 directory = "{run_dir / 'logs'}"
 
 [viz]
-site = {{ lat_deg = {s.lat_deg!r}, lon_deg = {s.lon_deg!r}, height_m = {s.height_m!r}, height_datum = "{s.height_datum}", geoid_sep_m = {s.geoid_sep_m!r} }}
 """
     if rrd is not None:
         cfg += f'save = "{rrd}"\n'

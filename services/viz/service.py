@@ -397,4 +397,5 @@ def run(cfg: VizConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceContext)
              counters["draw_errors"])
 
 
-SPEC = ServiceSpec(name="viz", config_cls=VizConfig, run=run, doc=__doc__)
+SPEC = ServiceSpec(name="viz", config_cls=VizConfig, run=run, doc=__doc__,
+                   shared_sections=("site", "mount"))
