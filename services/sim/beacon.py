@@ -32,12 +32,11 @@ import numpy as np
 from common import gpstime
 from common import messages as M
 from common import topics as T
-from common.bus import Bus, add_bus_arguments, bus_config_from_args, open_session
 from common.codec.beacon import encode_v1, encode_v2
 from common.models.radio_link import SerialPacer
 from common.models.scenario import DEFAULT_SCENARIO, load_scenario
-from common.runtime import Status, install_stop_handlers, setup_logging
-from common.serialport import make_pty_pair
+from common.runtime import install_stop_handlers, setup_logging
+from services.sim.shell import add_sim_arguments, join_bus, open_port
 
 log = logging.getLogger("sim-beacon")
 
@@ -49,13 +48,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenario", default=DEFAULT_SCENARIO, help="scenario name or TOML file")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a scenario value, e.g. --set frames.version=1")
-    p.add_argument("--link", help="also make a symlink to the pty at this path")
-    p.add_argument("--device", help="write to this serial device instead of a new pty")
     p.add_argument("--baud", type=int, default=BAUD_DEFAULT, help="pacing baud rate (default 230400)")
     p.add_argument("--duration", type=float, default=None,
                    help="seconds to run (default: the scenario's duration)")
-    p.add_argument("--log-level", default=None)
-    add_bus_arguments(p)
+    add_sim_arguments(p)
 
 
 class BeaconSim:
@@ -170,28 +166,17 @@ def main(args) -> int:
         log.error("%s", e)
         return 2
     duration = args.duration if args.duration is not None else scenario.duration_s
-    if args.device:
-        fd = os.open(args.device, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
-        path = args.device
-    else:
-        fd, path = make_pty_pair(args.link)
-        os.set_blocking(fd, False)
-    print(f"beacon pty: {path}", flush=True)
     stop = threading.Event()
     install_stop_handlers(stop)
     try:
-        bus_cfg = bus_config_from_args(args)
-    except ValueError as e:
-        log.error("configuration error: %s", e)
+        fd, _path = open_port(args, "beacon")
+        sb = join_bus(args, "sim-beacon", stop)
+    except (OSError, ValueError) as e:
+        log.error("%s", e)
         return 2
-    session = open_session(bus_cfg, stop=stop)
-    if session is None:
+    if sb is None:
         return 0
-    bus = Bus(session, bus_cfg, "sim-beacon")
-    bus.declare_alive()
-    status = Status(bus, "sim-beacon")
-    status.state = "running"
-    status.run_publisher(stop)
+    bus, status = sb.bus, sb.status
     pub_truth = bus.publisher(T.SIM_TRUTH)
     t0_mono = time.monotonic()
     sim = BeaconSim(scenario, time.time_ns(), args.baud)
@@ -230,8 +215,7 @@ def main(args) -> int:
                                       if isinstance(v, (int, np.integer))})
     finally:
         stop.set()
-        bus.close()
-        session.close()
+        sb.close()
         os.close(fd)
     log.info("done: %d frames generated", sim.frames_sent)
     return 0

@@ -49,11 +49,11 @@ import time
 
 from common import messages as M
 from common import topics as T
-from common.bus import Bus, add_bus_arguments, bus_config_from_args, open_session
 from common.codec import visca as V
 from common.models.camera_zoom import MAKI_ULTRA_20X, ZoomCamera
-from common.runtime import Status, install_stop_handlers, setup_logging
-from common.serialport import SerialLink, make_pty_pair
+from common.runtime import install_stop_handlers, setup_logging
+from common.serialport import SerialLink
+from services.sim.shell import add_sim_arguments, join_bus, open_port
 
 log = logging.getLogger("sim-camera")
 
@@ -200,9 +200,6 @@ class _PacedOut:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    g = p.add_mutually_exclusive_group()
-    g.add_argument("--link", metavar="PATH", help="also make a symlink PATH -> the pty (stable path)")
-    g.add_argument("--device", metavar="PATH", help="speak on this serial device instead of a pty")
     p.add_argument("--address", type=int, default=1, help="camera address before Address Set (1..7)")
     p.add_argument("--baud", type=int, default=9600, help="line rate the replies are paced to")
     p.add_argument("--zoom", type=lambda s: int(s, 0), default=0,
@@ -210,28 +207,21 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--full-travel-s", type=float, default=MAKI_ULTRA_20X.full_travel_s,
                    help="zoom time wide -> tele, s")
     p.add_argument("--rate", type=float, default=5.0, help="sim/camera publish rate, Hz")
-    p.add_argument("--log-level", default=None)
-    add_bus_arguments(p)
+    add_sim_arguments(p)
 
 
 def _bus_thread(args, stop: threading.Event, holder: dict) -> None:
     try:
-        cfg = bus_config_from_args(args)
+        sb = join_bus(args, INSTANCE, stop)
     except ValueError as e:
         log.error("bus configuration: %s (running without the bus)", e)
         return
-    session = open_session(cfg, stop=stop)
-    if session is None:
+    if sb is None:
         return
-    bus = Bus(session, cfg, INSTANCE)
-    bus.declare_alive()
-    status = Status(bus, "sim-camera")
-    status.state = "running"
-    holder["status"] = status
-    holder["pub"] = bus.publisher(T.SIM_CAMERA)
-    holder["bus"] = bus
-    status.run_publisher(stop)
-    log.info("on the bus: site %s", cfg.site)
+    holder["status"] = sb.status
+    holder["pub"] = sb.bus.publisher(T.SIM_CAMERA)
+    holder["bus"] = sb.bus
+    log.info("on the bus: site %s", sb.bus.site)
 
 
 def main(args) -> int:
@@ -253,9 +243,7 @@ def main(args) -> int:
         link = SerialLink(args.device, args.baud, name="camera", read_timeout_s=0.0)
         print(f"camera device: {args.device}", flush=True)
     else:
-        master, path = make_pty_pair(args.link)
-        os.set_blocking(master, False)
-        print(f"camera pty: {path}", flush=True)
+        master, path = open_port(args, "camera")
         if args.link:
             print(f"camera link: {args.link} -> {path}", flush=True)
 

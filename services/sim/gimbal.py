@@ -32,12 +32,11 @@ from dataclasses import replace
 
 from common import messages as M
 from common import topics as T
-from common.bus import Bus, add_bus_arguments, bus_config_from_args, open_session
 from common.codec.gimbal_link import CommandParser, encode_feedback_v1, encode_feedback_v2
 from common.models.fault_machine import FaultState
 from common.models.scenario import DEFAULT_SCENARIO, load_scenario
-from common.runtime import PacedLoop, Status, install_stop_handlers, setup_logging
-from common.serialport import make_pty_pair
+from common.runtime import PacedLoop, install_stop_handlers, setup_logging
+from services.sim.shell import add_sim_arguments, join_bus, open_port
 
 log = logging.getLogger("sim-gimbal")
 
@@ -64,10 +63,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="feedback frame version (v1: the original 21-byte frame)")
     p.add_argument("--fault", action="append", default=[], metavar="KIND:AXIS:T_S",
                    help="inject a fault: spike:el:5.0, runaway:az:8.0 (repeatable)")
-    p.add_argument("--link", help="also make a symlink to the pty at this path")
-    p.add_argument("--device", help="use this serial device instead of a new pty")
-    p.add_argument("--log-level", default=None)
-    add_bus_arguments(p)
+    add_sim_arguments(p)
 
 
 def _parse_faults(specs):
@@ -94,27 +90,20 @@ def main(args) -> int:
                     resonance=g.resonance or args.resonance)
         scenario = replace(scenario, gimbal=g)
         faults = _parse_faults(args.fault)
-        bus_cfg = bus_config_from_args(args)
     except (ValueError, FileNotFoundError) as e:
         log.error("%s", e)
         return 2
-    if args.device:
-        fd = os.open(args.device, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
-        path = args.device
-    else:
-        fd, path = make_pty_pair(args.link)
-        os.set_blocking(fd, False)
-    print(f"gimbal pty: {path}", flush=True)
     stop = threading.Event()
     install_stop_handlers(stop)
-    session = open_session(bus_cfg, stop=stop)
-    if session is None:
+    try:
+        fd, _path = open_port(args, "gimbal")
+        sb = join_bus(args, "sim-gimbal", stop)
+    except (OSError, ValueError) as e:
+        log.error("%s", e)
+        return 2
+    if sb is None:
         return 0
-    bus = Bus(session, bus_cfg, "sim-gimbal")
-    bus.declare_alive()
-    status = Status(bus, "sim-gimbal")
-    status.state = "running"
-    status.run_publisher(stop)
+    bus, status = sb.bus, sb.status
     pub = bus.publisher(T.SIM_GIMBAL)
     plant = scenario.make_gimbal_plant()
     faults_machine = scenario.make_fault_machine()
@@ -212,8 +201,7 @@ def main(args) -> int:
                                    state_az=faults_machine.az.state.name)
     finally:
         stop.set()
-        bus.close()
-        session.close()
+        sb.close()
         os.close(fd)
     return 0
 
