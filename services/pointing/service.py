@@ -5,6 +5,7 @@ Subscribes:
     gimbal/feedback    GimbalFeedback  measured shaft angles (start position,
                                        azimuth unwrap reference)
     pointing/manual    ManualRequest   operator takeover (point / jog) and hand-back
+                                       (common/pointing/manual.py)
 Publishes:
     pointing/setpoint  GimbalSetpoint  on every new track sample and at rate_hz
                                        (>= 200 Hz): unwrapped shaft angles, rates,
@@ -19,6 +20,12 @@ critically-damped setpoint filter (zeta = 1, wn 1..30 rad/s). When the
 track is lost, or no track sample arrives for longer than staleness_s, it
 holds the last setpoint and says so (mode "hold-...", reason). A held
 setpoint carries track_seq = -1: no command is derived from stale data.
+Lost-link behaviour (common/pointing/scan.py, `scan.mode`): "hold" (the
+default) holds; "scan" holds for scan.timeout_s, then follows the predicted
+path and then a pattern around the last known position (mode "scan", with
+a reason), and hands back to the track without a jump as soon as it
+returns. Scan setpoints carry track_seq = -1 as well. Every hold holds
+where the gimbal was last sent (after a manual release or a scan too).
 
 Config ([pointing] table, plus the shared [mount] and [travel] tables the
 gimbal service reads too):
@@ -26,7 +33,8 @@ gimbal service reads too):
     law = {...}       PointingParams (latency_s, wn_rad_s, staleness_s, ...)
     mount = {...}     MountParams (az_offset_rad, el_offset_rad, tilt_*, signs, scales)
     travel = {...}    TravelLimits (el_min_rad, el_max_rad, az_min_rad, az_max_rad)
-Live parameters: every law field, mount.<field>, travel.<field>.
+    scan = {...}      ScanParams (mode = "hold" | "scan", timeout_s, predict_s, pattern, ...)
+Live parameters: every law field, mount.<field>, travel.<field>, scan.<field>.
 """
 
 from __future__ import annotations
@@ -42,8 +50,10 @@ from common import messages as M
 from common import topics as T
 from common.bus import Bus
 from common.config import check_range
-from common.pointing.law import POINTING_PARAM_RANGES, PointingLaw, PointingParams, TrackSample
+from common.pointing.law import (POINTING_PARAM_RANGES, PointingLaw, PointingParams, Setpoint,
+                                 TrackSample)
 from common.pointing.manual import ManualOverride
+from common.pointing.scan import SCAN_PARAM_RANGES, LostLinkScan, ScanParams
 from common.pointing.mount import (MOUNT_PARAM_RANGES, TRAVEL_PARAM_RANGES, MountModel,
                                    MountParams, TravelLimits)
 from common.runtime import PacedLoop, ServiceContext, ServiceSpec
@@ -57,13 +67,14 @@ class PointingConfig:
     law: PointingParams = field(default_factory=PointingParams)
     mount: MountParams = field(default_factory=MountParams)
     travel: TravelLimits = field(default_factory=TravelLimits)
+    scan: ScanParams = field(default_factory=ScanParams)
 
     def __post_init__(self) -> None:
         check_range("rate_hz", self.rate_hz, 50.0, 2000.0)
 
 
 def setpoint_msg(sp, t_ns: int, provenance: dict) -> M.GimbalSetpoint:
-    holding = sp.holding or sp.mode.startswith("manual")
+    holding = sp.holding or sp.mode.startswith("manual") or sp.mode == "scan"
     src = None if holding else provenance.get(sp.track_seq)
     return M.GimbalSetpoint(
         t_sample_ns=t_ns, el_shaft_rad=sp.el_shaft_rad, az_shaft_rad=sp.az_shaft_rad,
@@ -75,30 +86,48 @@ def setpoint_msg(sp, t_ns: int, provenance: dict) -> M.GimbalSetpoint:
         track_t_sample_ns=src[0] if src else 0, fix_t_rx_ns=src[1] if src else 0)
 
 
+def placeholder_setpoint(t_s: float, el_rad: float, az_rad: float, reason: str) -> Setpoint:
+    """A hold at (el, az) for when the law has no setpoint yet (no track ever):
+    what manual pointing replaces, and where a jog starts from."""
+    nan = math.nan
+    return Setpoint(t_s, el_rad, az_rad, 0.0, 0.0, (nan, nan, nan), nan, "hold-no-track", reason, (),
+                    -1, nan, el_rad, az_rad, 0.0)
+
+
 def run(cfg: PointingConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceContext) -> None:
     status = ctx.status
     law = PointingLaw(cfg.law, MountModel(cfg.mount), cfg.travel)
     manual = ManualOverride(cfg.travel, MountModel(cfg.mount))
+    scan = LostLinkScan(cfg.scan, MountModel(cfg.mount), cfg.travel,
+                        (cfg.law.pivot_e_m, cfg.law.pivot_n_m, cfg.law.pivot_u_m))
     lock = ctx.params.lock
-    current = {"law": cfg.law, "mount": cfg.mount, "travel": cfg.travel}
+    current = {"law": cfg.law, "mount": cfg.mount, "travel": cfg.travel, "scan": cfg.scan}
 
     def set_law(p):
         current["law"] = p
         law.set_params(p)
+        scan.set_pivot((p.pivot_e_m, p.pivot_n_m, p.pivot_u_m))
 
     def set_mount(p):
         current["mount"] = p
         law.set_mount(MountModel(p))
         manual.set_mount(MountModel(p))
+        scan.set_mount(MountModel(p))
 
     def set_travel(p):
         current["travel"] = p
         law.set_limits(p)
         manual.set_limits(p)
+        scan.set_limits(p)
+
+    def set_scan(p):
+        current["scan"] = p
+        scan.set_params(p)
 
     ctx.params.add_table(POINTING_PARAM_RANGES, lambda: current["law"], set_law)
     ctx.params.add_table(MOUNT_PARAM_RANGES, lambda: current["mount"], set_mount, "mount.")
     ctx.params.add_table(TRAVEL_PARAM_RANGES, lambda: current["travel"], set_travel, "travel.")
+    ctx.params.add_table(SCAN_PARAM_RANGES, lambda: current["scan"], set_scan, "scan.")
     ctx.params.load_saved()
     ctx.params.serve()
 
@@ -112,6 +141,8 @@ def run(cfg: PointingConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceCon
     status.state = "running"
     provenance: OrderedDict[int, tuple[int, int]] = OrderedDict()
     last_mode = ""
+    last_phase = "idle"
+    last_pub = None
     n_tracks = 0
     while not stop.is_set():
         loop.wait()
@@ -122,7 +153,12 @@ def run(cfg: PointingConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceCon
             if fb is not None:
                 law.set_measured_position(fb.el_shaft_rad, fb.az_shaft_rad)
             for req in manual_reqs.drain():
-                msg = manual.request(req, t_now, law.last_setpoint)
+                # jog / nearest azimuth from where the gimbal was last sent (a scan
+                # or a hold may have moved it away from the law's own setpoint)
+                ref = last_pub or law.last_setpoint
+                if ref is None and fb is not None:
+                    ref = placeholder_setpoint(t_now, fb.el_shaft_rad, fb.az_shaft_rad, "gimbal feedback")
+                msg = manual.request(req, t_now, ref)
                 log.warning("manual pointing: %s", msg)
             sps = []
             for ts in tracks.drain():
@@ -132,22 +168,42 @@ def run(cfg: PointingConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceCon
                     provenance.popitem(last=False)
                 sample = TrackSample(ts.seq, ts.t_sample_ns * 1e-9, ts.pos_enu_m, ts.vel_enu_mps,
                                      ts.status)
+                scan.on_track(sample)
                 sps.append(law.on_track(sample, t_now))
             if not sps:
                 sps.append(law.tick(t_now))
+            if all(sp is None for sp in sps) and (manual.active or manual.release_pending):
+                # no track yet (alignment before the beacon flies): manual pointing still works
+                sps = [placeholder_setpoint(t_now, manual.el_shaft_rad, manual.az_shaft_rad,
+                                            "no track sample yet")]
             for sp in sps:
                 if sp is None:
                     continue
+                external = manual.active or manual.release_pending
+                if not external:
+                    sp = scan.apply(sp, t_now, law)
                 sp = manual.apply(sp, t_now, law)
+                scan.note_output(sp, t_now, external=external)
                 pub.put(setpoint_msg(sp, t_now_ns, provenance))
+                last_pub = sp
                 if sp.mode != last_mode:
                     log.info("mode %s%s", sp.mode, f": {sp.reason}" if sp.reason else "")
                     last_mode = sp.mode
+                if scan.phase != last_phase:
+                    if scan.phase != "idle" or last_phase not in ("idle", "waiting"):
+                        log.warning("lost link: %s -> %s%s", last_phase, scan.phase,
+                                    f" ({scan.reason})" if scan.reason else "")
+                    last_phase = scan.phase
         status.counters.update(track_samples=n_tracks, track_queue_drops=tracks.dropped)
-        status.info.update(mode=last_mode or law.mode, reason=law.reason,
-                           latency_s=current["law"].latency_s, wn_rad_s=current["law"].wn_rad_s)
+        status.counters.update(scans=scan.scans)
+        status.info.update(mode=last_mode or law.mode, reason=scan.reason if scan.active else law.reason,
+                           latency_s=current["law"].latency_s, wn_rad_s=current["law"].wn_rad_s,
+                           lost_link=current["scan"].mode, scan_phase=scan.phase,
+                           manual=manual.by if manual.active else "")
         status.problem("hold", law.reason if last_mode.startswith("hold") and last_mode != "hold-no-track"
                        else None)
+        status.problem("scan", f"lost link: scanning ({scan.phase})" if last_mode == "scan" else None)
+        status.problem("manual", f"manual pointing by {manual.by}" if manual.active else None)
 
 
 SPEC = ServiceSpec(name="pointing", config_cls=PointingConfig, run=run, doc=__doc__,

@@ -1,0 +1,1 @@
+"""`tracker align`: field set-up (survey, sightings, alignment solve)."""
