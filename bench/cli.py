@@ -9,6 +9,7 @@ never pass or fail on timing. Each also runs as `python -m bench.<module>`.
     viz        the viz service's CPU at full message rates
     system     CPU of every process of a running system
     subscribers  the control loop with 20 remote subscribers and a stalled one
+    align      alignment solve accuracy, sun position, survey coverage
     tracking   pointing accuracy against truth on the scenario suite
 """
 
@@ -26,6 +27,7 @@ BENCHES = {
     "viz": "bench.bench_viz",
     "system": "bench.bench_system_cpu",
     "subscribers": "bench.bench_subscribers",
+    "align": "bench.bench_align",
     "tracking": "bench.tracking.cli",
 }
 
