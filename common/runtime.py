@@ -75,7 +75,9 @@ class PacedLoop:
     `wait()` blocks until the next tick or until `wake` is set (an arriving
     message); it returns True for a tick and False for a wake. A tick later
     than one period counts as an overrun (the schedule then re-anchors
-    instead of bursting to catch up).
+    instead of bursting to catch up). `note_output()` re-anchors the schedule
+    after a message-driven output, so a service that must publish "on each
+    message and at least at R Hz" does exactly that.
     """
 
     def __init__(self, rate_hz: float, wake: threading.Event | None = None,
@@ -114,6 +116,12 @@ class PacedLoop:
                 return False
             if self.stop is not None and self.stop.is_set():
                 return True
+
+    def note_output(self) -> None:
+        """The service just produced its output (e.g. on a woken message): the
+        next periodic tick is due one period from now. Outputs then come at
+        least at rate_hz without doubling up right after a message-driven one."""
+        self._next = time.monotonic() + self.period_s
 
     @property
     def jitter_mean_s(self) -> float:

@@ -147,7 +147,24 @@ def run(cfg: GimbalConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceConte
     th.start()
     loop = PacedLoop(cfg.rate_hz, wake=wake, stop=stop)
     status.loops.append(loop)
+    def write_command(cmd) -> None:
+        line = format_command("E", cmd.el_rad) + format_command("A", cmd.az_rad)
+        if not link.write(line):
+            counts["write_failures"] += 1
+            return
+        counts["commands_written"] += 1
+        loop.note_output()
+        src = cmd.source
+        pub_cmd.put(M.GimbalCommand(
+            el_shaft_rad=cmd.el_rad, az_shaft_rad=cmd.az_rad, line=line.decode(),
+            state=cmd.state, reason=gate.reason if cmd.hold else "",
+            setpoint_seq=src.seq if src is not None else -1,
+            setpoint_t_pub_ns=src.t_pub_ns if src is not None else 0,
+            track_seq=src.track_seq if src is not None else -1,
+            fix_t_rx_ns=src.fix_t_rx_ns if src is not None else 0))
+
     status.state = "running"
+    t_next_status = 0.0
     try:
         while not stop.is_set():
             loop.wait()
@@ -161,32 +178,22 @@ def run(cfg: GimbalConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceConte
                         pub_ev.put(M.GimbalEvent(kind="refused", text=why))
                 cmd = gate.tick(t)
                 events = gate.drain_events()
+            if cmd is not None:
+                write_command(cmd)
             for ev in events:
-                log.info("gate %s: %s", ev.state, ev.reason) if ev.kind == "state" else \
+                if ev.kind == "state":
+                    log.info("gate %s: %s", ev.state, ev.reason)
+                else:
                     log.warning("refused: %s", ev.reason)
                 pub_ev.put(M.GimbalEvent(kind=ev.kind, text=f"{ev.state}: {ev.reason}"))
-            if cmd is None:
-                continue
-            line = format_command("E", cmd.el_rad) + format_command("A", cmd.az_rad)
-            if not link.write(line):
-                counts["write_failures"] += 1
-                continue
-            counts["commands_written"] += 1
-            src = cmd.source
-            pub_cmd.put(M.GimbalCommand(
-                el_shaft_rad=cmd.el_rad, az_shaft_rad=cmd.az_rad, line=line.decode(),
-                state=cmd.state, reason=gate.reason if cmd.hold else "",
-                setpoint_seq=src.seq if src is not None else -1,
-                setpoint_t_pub_ns=src.t_pub_ns if src is not None else 0,
-                track_seq=src.track_seq if src is not None else -1,
-                fix_t_rx_ns=src.fix_t_rx_ns if src is not None else 0))
-            status.counters.update(counts, feedback_implausible=parser.implausible_rejected,
-                                   feedback_bytes_discarded=parser.bytes_discarded)
-            status.info.update(gate_state=gate.state, armed=gate.armed, port_open=link.is_open)
-            status.problem("port", link.last_error or None)
-            status.problem("gate", gate.reason if gate.state in ("holding", "waiting") and gate.armed
-                           else None)
-        # the loop skips the status update while nothing is written: do it on the way out too
+            if time.monotonic() >= t_next_status:
+                t_next_status = time.monotonic() + 0.2
+                status.counters.update(counts, feedback_implausible=parser.implausible_rejected,
+                                       feedback_bytes_discarded=parser.bytes_discarded)
+                status.info.update(gate_state=gate.state, armed=gate.armed, port_open=link.is_open)
+                status.problem("port", link.last_error or None)
+                status.problem("gate", gate.reason if gate.state in ("holding", "waiting") and gate.armed
+                               else None)
     finally:
         stop.set()
         th.join(timeout=1.0)

@@ -185,6 +185,7 @@ def run(cfg: PointingConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceCon
                 sp = manual.apply(sp, t_now, law)
                 scan.note_output(sp, t_now, external=external)
                 pub.put(setpoint_msg(sp, t_now_ns, provenance))
+                loop.note_output()
                 last_pub = sp
                 if sp.mode != last_mode:
                     log.info("mode %s%s", sp.mode, f": {sp.reason}" if sp.reason else "")

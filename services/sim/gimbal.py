@@ -41,6 +41,7 @@ from services.sim.shell import add_sim_arguments, join_bus, open_port
 log = logging.getLogger("sim-gimbal")
 
 FEEDBACK_RATE_HZ = 200.0
+TICK_S = 1.0 / FEEDBACK_RATE_HZ
 STARTUP_LINES = (
     "MRS gimbal controller (simulated)",
     "MOT: Enable driver.",
@@ -119,12 +120,19 @@ def main(args) -> int:
     n_fb = 0
     fb_seq = 0
     runaway_until = {}
+    k_done = -1
     last_cmd = {"el": 0.0, "az": 0.0}
     bytes_dropped = 0
     try:
         while not stop.is_set():
             loop.wait()
-            t = time.monotonic() - t0
+            # the plant is stepped on a fixed 5 ms grid in its own time (its exact
+            # discretisation is cached per step size); wall time only paces it
+            k_now = int((time.monotonic() - t0) / TICK_S)
+            if k_now <= k_done:
+                continue
+            k_done = k_now
+            t = k_now * TICK_S
             # commands that arrived since the last tick take effect now
             try:
                 data = os.read(fd, 4096)
