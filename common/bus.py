@@ -36,7 +36,7 @@ from typing import Callable
 import zenoh
 
 from common import topics as T
-from common.messages import DecodeError, Message
+from common.messages import DecodeError, Message, Peeked, peek_seq
 
 log = logging.getLogger("bus")
 
@@ -227,13 +227,14 @@ class TypedSubscriber:
     def __init__(self, bus: "Bus", topic: T.Topic, key: str,
                  callback: Callable[[Message, str], None] | None = None,
                  queue_len: int = 0, wake: threading.Event | None = None,
-                 raw: bool = False):
+                 raw: bool = False, decode: bool = True):
         self.topic = topic
         self.key = key
         self._bus = bus
         self._cb = callback
         self._wake = wake
-        self._raw = raw
+        self._raw = raw or not decode
+        self._decode = decode
         self.queue: deque | None = deque(maxlen=queue_len) if queue_len else None
         self.dropped = 0
         self.received = 0
@@ -246,7 +247,11 @@ class TypedSubscriber:
         payload = sample.payload.to_bytes()
         key = str(sample.key_expr)
         try:
-            msg = self.topic.msg.decode(payload)
+            if not self._decode:
+                seq = peek_seq(payload)
+                msg = Peeked(seq) if seq is not None else self.topic.msg.decode(payload)
+            else:
+                msg = self.topic.msg.decode(payload)
         except DecodeError as e:
             bus.counters.decode_errors += 1
             bus.counters.last_decode_error = f"{key}: {e}"
@@ -318,9 +323,12 @@ class Bus:
 
     def subscribe(self, topic: T.Topic, callback=None, *, queue_len: int = 0,
                   wake: threading.Event | None = None, host: str | None = None,
-                  instance: str | None = None, raw: bool = False) -> TypedSubscriber:
+                  instance: str | None = None, raw: bool = False,
+                  decode: bool = True) -> TypedSubscriber:
+        """raw: hand over (msg, payload). decode=False: (Peeked(seq), payload)
+        without decoding (validation then happens where it is read back)."""
         key = topic.key(self.site, host=host, instance=instance)
-        s = TypedSubscriber(self, topic, key, callback, queue_len, wake, raw)
+        s = TypedSubscriber(self, topic, key, callback, queue_len, wake, raw, decode)
         self._entities.append(s)
         return s
 

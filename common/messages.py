@@ -171,6 +171,46 @@ class Message:
         return cls.from_dict(d)
 
 
+_SEQ_KEY = b"\xa3seq"
+
+
+def peek_seq(payload: bytes) -> int | None:
+    """The `seq` header field of an encoded message without decoding the rest
+    (the logger counts gaps on every message it records). Messages are
+    encoded with `seq` as the map's first key; returns None for anything else."""
+    b0 = payload[0] if payload else 0
+    if 0x80 <= b0 <= 0x8F:
+        i = 1
+    elif b0 == 0xDE:
+        i = 3
+    else:
+        return None
+    if payload[i:i + 4] != _SEQ_KEY:
+        return None
+    i += 4
+    v = payload[i] if len(payload) > i else 0xC1
+    if v < 0x80:
+        return v
+    if v == 0xCC:
+        return payload[i + 1]
+    if v == 0xCD:
+        return int.from_bytes(payload[i + 1:i + 3], "big")
+    if v == 0xCE:
+        return int.from_bytes(payload[i + 1:i + 5], "big")
+    if v == 0xCF:
+        return int.from_bytes(payload[i + 1:i + 9], "big")
+    return None
+
+
+class Peeked:
+    """What a subscriber that does not decode knows of a message."""
+
+    __slots__ = ("seq",)
+
+    def __init__(self, seq: int):
+        self.seq = seq
+
+
 def message(cls):
     """Class decorator: make `cls` a slotted kw-only dataclass message and
     register its field spec."""

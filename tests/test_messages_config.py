@@ -158,3 +158,11 @@ def test_service_docs_are_current():
     spec.loader.exec_module(gen)
     assert (ROOT / "docs" / "services.md").read_text() == gen.render(), \
         "run: .venv/bin/python scripts/gen_service_docs.py"
+
+
+def test_peek_seq_reads_the_header_of_every_message_type():
+    for cls in M.MESSAGE_TYPES.values():
+        for seq in (0, 1, 127, 128, 255, 256, 65535, 70_000, 5_000_000_000):
+            assert M.peek_seq(cls(seq=seq).encode()) == seq
+    assert M.peek_seq(msgpack.packb({"other": 1})) is None
+    assert M.peek_seq(b"") is None and M.peek_seq(b"\x93\x01\x02\x03") is None
