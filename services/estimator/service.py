@@ -108,64 +108,71 @@ def run(cfg: EstimatorConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceCo
     ctx.params.load_saved()
     ctx.params.serve()
 
-    wake = threading.Event()
-    fixes = bus.subscribe(T.RADIO_FIX, queue_len=256, wake=wake)
     pub_state = bus.publisher(T.TRACK_STATE)
     pub_event = bus.publisher(T.TRACK_EVENT)
-    loop = PacedLoop(cfg.publish_rate_hz, wake=wake, stop=stop)
+    loop = PacedLoop(cfg.publish_rate_hz, stop=stop)
+    n = {"in": 0, "accepted": 0, "rejected": 0, "other_beacon": 0, "invalid": 0}
+
+    def on_fix(m: M.BeaconFix, _key: str) -> None:
+        """A fix is fused the moment it arrives (on the bus's thread, under the
+        lock) and the new state published at once, before its events."""
+        with lock:
+            n["in"] += 1
+            if cfg.beacon_id >= 0 and m.beacon_id >= 0 and m.beacon_id != cfg.beacon_id:
+                n["other_beacon"] += 1
+                return
+            t_now_ns = time.time_ns()
+            if not m.fix_valid:
+                n["invalid"] += 1
+                pub_event.put(M.TrackEvent(
+                    t_sample_ns=m.t_sample_ns, kind="fix_rejected", gate="invalid",
+                    value=float(m.fix_type), fix_seq=m.seq, fix_frame_id=m.frame_id,
+                    detail=f"fix type {m.fix_type} not a valid 3D fix"))
+                return
+            t_now = t_now_ns * 1e-9
+            st_pred = kf.state_at(t_now) if kf.has_state else None
+            fix = conv.convert(m, st_pred.pos_enu_m[2] if st_pred else None)
+            res = kf.update_fix(fix, t_now)
+            if res.accepted:
+                n["accepted"] += 1
+                st = kf.state_at(t_now)
+                if st is not None:
+                    pub_state.put(state_msg(st, t_now_ns, True))
+                    loop.note_output()
+                pub_event.put(M.TrackEvent(
+                    t_sample_ns=int(fix.t_sample_s * 1e9), kind="fix_accepted",
+                    value=res.d2, threshold=kf.params.mahalanobis_d2_max, status=kf.status,
+                    fix_seq=m.seq, fix_frame_id=m.frame_id, pos_enu_m=fix.pos_enu_m,
+                    detail=res.timing))
+            else:
+                n["rejected"] += 1
+            for ev in res.events:
+                pub_event.put(_event_msg(ev, t_now_ns, fix.pos_enu_m))
+
+    fixes = bus.subscribe(T.RADIO_FIX, on_fix)
     status.loops.append(loop)
     status.state = "running"
-    n_in = n_acc = n_rej = n_other = n_invalid = 0
     last_status = kf.status
     while not stop.is_set():
-        loop.wait()
-        batch = fixes.drain()
+        # between fixes: the prediction at publish_rate_hz, and the status clock
+        if not loop.wait():
+            continue
         with lock:
             t_now_ns = time.time_ns()
             t_now = t_now_ns * 1e-9
-            published = False
-            for m in batch:
-                n_in += 1
-                if cfg.beacon_id >= 0 and m.beacon_id >= 0 and m.beacon_id != cfg.beacon_id:
-                    n_other += 1
-                    continue
-                if not m.fix_valid:
-                    n_invalid += 1
-                    pub_event.put(M.TrackEvent(
-                        t_sample_ns=m.t_sample_ns, kind="fix_rejected", gate="invalid",
-                        value=float(m.fix_type), fix_seq=m.seq, fix_frame_id=m.frame_id,
-                        detail=f"fix type {m.fix_type} not a valid 3D fix"))
-                    continue
-                st_pred = kf.state_at(t_now) if kf.has_state else None
-                fix = conv.convert(m, st_pred.pos_enu_m[2] if st_pred else None)
-                res = kf.update_fix(fix, t_now)
-                for ev in res.events:
-                    pub_event.put(_event_msg(ev, t_now_ns, fix.pos_enu_m))
-                if res.accepted:
-                    n_acc += 1
-                    pub_event.put(M.TrackEvent(
-                        t_sample_ns=int(fix.t_sample_s * 1e9), kind="fix_accepted",
-                        value=res.d2, threshold=kf.params.mahalanobis_d2_max, status=kf.status,
-                        fix_seq=m.seq, fix_frame_id=m.frame_id, pos_enu_m=fix.pos_enu_m,
-                        detail=res.timing))
-                    st = kf.state_at(t_now)
-                    if st is not None:
-                        pub_state.put(state_msg(st, t_now_ns, True))
-                        published = True
-                else:
-                    n_rej += 1
             kf.predict_to(t_now)
             for ev in kf.drain_events():
                 pub_event.put(_event_msg(ev, t_now_ns))
-            if kf.has_state and not published:
+            if kf.has_state:
                 pub_state.put(state_msg(kf.state_at(t_now), t_now_ns, False))
             if kf.status != last_status:
                 log.info("track %s -> %s", last_status, kf.status)
                 last_status = kf.status
-        status.counters.update(fixes_in=n_in, fixes_accepted=n_acc, fixes_rejected=n_rej,
-                               fixes_invalid=n_invalid, fixes_other_beacon=n_other,
-                               fix_queue_drops=fixes.dropped)
+        status.counters.update(fixes_in=n["in"], fixes_accepted=n["accepted"],
+                               fixes_rejected=n["rejected"], fixes_invalid=n["invalid"],
+                               fixes_other_beacon=n["other_beacon"])
         status.info["track_status"] = kf.status
+    fixes.undeclare()
 
 
 SPEC = ServiceSpec(name="estimator", config_cls=EstimatorConfig, run=run, doc=__doc__,

@@ -2,7 +2,7 @@
 safety gate; feedback frames and firmware text -> the bus.
 
 Subscribes:
-    pointing/setpoint  GimbalSetpoint  each one wakes the loop at once
+    pointing/setpoint  GimbalSetpoint  each one is gated and written at once
 Publishes:
     gimbal/command     GimbalCommand   every command written (E/A lines), with the
                                        setpoint and track sample it came from
@@ -113,8 +113,6 @@ def run(cfg: GimbalConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceConte
     pub_cmd = bus.publisher(T.GIMBAL_COMMAND)
     pub_fb = bus.publisher(T.GIMBAL_FEEDBACK)
     pub_ev = bus.publisher(T.GIMBAL_EVENT)
-    wake = threading.Event()
-    setpoints = bus.subscribe(T.POINTING_SETPOINT, queue_len=64, wake=wake)
     parser = FeedbackParser()
     counts = {"feedback_frames": 0, "firmware_lines": 0, "commands_written": 0, "write_failures": 0,
               "setpoints_in": 0, "setpoints_refused": 0}
@@ -145,7 +143,7 @@ def run(cfg: GimbalConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceConte
 
     th = threading.Thread(target=reader, name="gimbal-reader", daemon=True)
     th.start()
-    loop = PacedLoop(cfg.rate_hz, wake=wake, stop=stop)
+    loop = PacedLoop(cfg.rate_hz, stop=stop)
     status.loops.append(loop)
     def write_command(cmd) -> None:
         line = format_command("E", cmd.el_rad) + format_command("A", cmd.az_rad)
@@ -163,29 +161,36 @@ def run(cfg: GimbalConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceConte
             track_seq=src.track_seq if src is not None else -1,
             fix_t_rx_ns=src.fix_t_rx_ns if src is not None else 0))
 
+    def step(sp=None) -> None:
+        """Offer a setpoint (if any) to the gate, tick it, write what it allows.
+        Runs on each setpoint as it arrives (the bus's thread) and on the loop's
+        ticks, always under the lock, so lines never interleave."""
+        with lock:
+            t = time.monotonic()
+            if sp is not None:
+                counts["setpoints_in"] += 1
+                ok, why = gate.on_setpoint(t, sp)
+                if not ok:
+                    counts["setpoints_refused"] += 1
+                    pub_ev.put(M.GimbalEvent(kind="refused", text=why))
+            cmd = gate.tick(t)
+            if cmd is not None:
+                write_command(cmd)
+            events = gate.drain_events()
+        for ev in events:
+            if ev.kind == "state":
+                log.info("gate %s: %s", ev.state, ev.reason)
+            else:
+                log.warning("refused: %s", ev.reason)
+            pub_ev.put(M.GimbalEvent(kind=ev.kind, text=f"{ev.state}: {ev.reason}"))
+
+    setpoints = bus.subscribe(T.POINTING_SETPOINT, lambda sp, _k: step(sp))
     status.state = "running"
     t_next_status = 0.0
     try:
         while not stop.is_set():
-            loop.wait()
-            with lock:
-                t = time.monotonic()
-                for sp in setpoints.drain():
-                    counts["setpoints_in"] += 1
-                    ok, why = gate.on_setpoint(t, sp)
-                    if not ok:
-                        counts["setpoints_refused"] += 1
-                        pub_ev.put(M.GimbalEvent(kind="refused", text=why))
-                cmd = gate.tick(t)
-                events = gate.drain_events()
-            if cmd is not None:
-                write_command(cmd)
-            for ev in events:
-                if ev.kind == "state":
-                    log.info("gate %s: %s", ev.state, ev.reason)
-                else:
-                    log.warning("refused: %s", ev.reason)
-                pub_ev.put(M.GimbalEvent(kind=ev.kind, text=f"{ev.state}: {ev.reason}"))
+            if loop.wait():
+                step()
             if time.monotonic() >= t_next_status:
                 t_next_status = time.monotonic() + 0.2
                 status.counters.update(counts, feedback_implausible=parser.implausible_rejected,
@@ -195,6 +200,7 @@ def run(cfg: GimbalConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceConte
                 status.problem("gate", gate.reason if gate.state in ("holding", "waiting") and gate.armed
                                else None)
     finally:
+        setpoints.undeclare()
         stop.set()
         th.join(timeout=1.0)
         link.close()

@@ -1,7 +1,7 @@
 """Pointing service: the track -> gimbal setpoints (lead + mount model + CDF).
 
 Subscribes:
-    track/state        TrackState      each sample wakes the loop at once
+    track/state        TrackState      each sample gives a setpoint at once
     gimbal/feedback    GimbalFeedback  measured shaft angles (start position,
                                        azimuth unwrap reference)
     pointing/manual    ManualRequest   operator takeover (point / jog) and hand-back
@@ -131,72 +131,83 @@ def run(cfg: PointingConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceCon
     ctx.params.load_saved()
     ctx.params.serve()
 
-    wake = threading.Event()
-    tracks = bus.subscribe(T.TRACK_STATE, queue_len=64, wake=wake)
     feedback = bus.subscribe(T.GIMBAL_FEEDBACK)
+    wake = threading.Event()
     manual_reqs = bus.subscribe(T.POINTING_MANUAL, queue_len=64, wake=wake)
     pub = bus.publisher(T.POINTING_SETPOINT)
     loop = PacedLoop(cfg.rate_hz, wake=wake, stop=stop)
     status.loops.append(loop)
     status.state = "running"
     provenance: OrderedDict[int, tuple[int, int]] = OrderedDict()
-    last_mode = ""
-    last_phase = "idle"
-    last_pub = None
-    n_tracks = 0
+    st = {"last_mode": "", "last_phase": "idle", "last_pub": None, "n_tracks": 0}
+
+    def emit(sp, t_now: float, t_now_ns: int) -> None:
+        """Lost-link scan, then manual override, then publish (under the lock)."""
+        external = manual.active or manual.release_pending
+        if not external:
+            sp = scan.apply(sp, t_now, law)
+        sp = manual.apply(sp, t_now, law)
+        scan.note_output(sp, t_now, external=external)
+        pub.put(setpoint_msg(sp, t_now_ns, provenance))
+        loop.note_output()
+        st["last_pub"] = sp
+        if sp.mode != st["last_mode"]:
+            log.info("mode %s%s", sp.mode, f": {sp.reason}" if sp.reason else "")
+            st["last_mode"] = sp.mode
+        if scan.phase != st["last_phase"]:
+            if scan.phase != "idle" or st["last_phase"] not in ("idle", "waiting"):
+                log.warning("lost link: %s -> %s%s", st["last_phase"], scan.phase,
+                            f" ({scan.reason})" if scan.reason else "")
+            st["last_phase"] = scan.phase
+
+    def on_track(ts: M.TrackState, _key: str) -> None:
+        """Each track sample gives a setpoint at once (on the bus's thread)."""
+        with lock:
+            t_now_ns = time.time_ns()
+            t_now = t_now_ns * 1e-9
+            st["n_tracks"] += 1
+            provenance[ts.seq] = (ts.t_sample_ns, ts.fix_t_rx_ns)
+            while len(provenance) > 64:
+                provenance.popitem(last=False)
+            sample = TrackSample(ts.seq, ts.t_sample_ns * 1e-9, ts.pos_enu_m, ts.vel_enu_mps,
+                                 ts.status)
+            scan.on_track(sample)
+            sp = law.on_track(sample, t_now)
+            if sp is not None:
+                emit(sp, t_now, t_now_ns)
+
+    tracks = bus.subscribe(T.TRACK_STATE, on_track)
+    t_next_status = 0.0
     while not stop.is_set():
-        loop.wait()
+        ticked = loop.wait()
         fb = feedback.latest
         with lock:
             t_now_ns = time.time_ns()
             t_now = t_now_ns * 1e-9
             if fb is not None:
                 law.set_measured_position(fb.el_shaft_rad, fb.az_shaft_rad)
-            for req in manual_reqs.drain():
+            reqs = manual_reqs.drain()
+            for req in reqs:
                 # jog / nearest azimuth from where the gimbal was last sent (a scan
                 # or a hold may have moved it away from the law's own setpoint)
-                ref = last_pub or law.last_setpoint
+                ref = st["last_pub"] or law.last_setpoint
                 if ref is None and fb is not None:
                     ref = placeholder_setpoint(t_now, fb.el_shaft_rad, fb.az_shaft_rad, "gimbal feedback")
                 msg = manual.request(req, t_now, ref)
                 log.warning("manual pointing: %s", msg)
-            sps = []
-            for ts in tracks.drain():
-                n_tracks += 1
-                provenance[ts.seq] = (ts.t_sample_ns, ts.fix_t_rx_ns)
-                while len(provenance) > 64:
-                    provenance.popitem(last=False)
-                sample = TrackSample(ts.seq, ts.t_sample_ns * 1e-9, ts.pos_enu_m, ts.vel_enu_mps,
-                                     ts.status)
-                scan.on_track(sample)
-                sps.append(law.on_track(sample, t_now))
-            if not sps:
-                sps.append(law.tick(t_now))
-            if all(sp is None for sp in sps) and (manual.active or manual.release_pending):
-                # no track yet (alignment before the beacon flies): manual pointing still works
-                sps = [placeholder_setpoint(t_now, manual.el_shaft_rad, manual.az_shaft_rad,
-                                            "no track sample yet")]
-            for sp in sps:
-                if sp is None:
-                    continue
-                external = manual.active or manual.release_pending
-                if not external:
-                    sp = scan.apply(sp, t_now, law)
-                sp = manual.apply(sp, t_now, law)
-                scan.note_output(sp, t_now, external=external)
-                pub.put(setpoint_msg(sp, t_now_ns, provenance))
-                loop.note_output()
-                last_pub = sp
-                if sp.mode != last_mode:
-                    log.info("mode %s%s", sp.mode, f": {sp.reason}" if sp.reason else "")
-                    last_mode = sp.mode
-                if scan.phase != last_phase:
-                    if scan.phase != "idle" or last_phase not in ("idle", "waiting"):
-                        log.warning("lost link: %s -> %s%s", last_phase, scan.phase,
-                                    f" ({scan.reason})" if scan.reason else "")
-                    last_phase = scan.phase
-        status.counters.update(track_samples=n_tracks, track_queue_drops=tracks.dropped)
-        status.counters.update(scans=scan.scans)
+            if ticked or reqs:
+                sp = law.tick(t_now)
+                if sp is None and (manual.active or manual.release_pending):
+                    # no track yet (alignment before the beacon flies): manual pointing still works
+                    sp = placeholder_setpoint(t_now, manual.el_shaft_rad, manual.az_shaft_rad,
+                                              "no track sample yet")
+                if sp is not None:
+                    emit(sp, t_now, t_now_ns)
+            last_mode = st["last_mode"]
+        if time.monotonic() < t_next_status:
+            continue
+        t_next_status = time.monotonic() + 0.2
+        status.counters.update(track_samples=st["n_tracks"], scans=scan.scans)
         status.info.update(mode=last_mode or law.mode, reason=scan.reason if scan.active else law.reason,
                            latency_s=current["law"].latency_s, wn_rad_s=current["law"].wn_rad_s,
                            lost_link=current["scan"].mode, scan_phase=scan.phase,
@@ -205,6 +216,7 @@ def run(cfg: PointingConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceCon
                        else None)
         status.problem("scan", f"lost link: scanning ({scan.phase})" if last_mode == "scan" else None)
         status.problem("manual", f"manual pointing by {manual.by}" if manual.active else None)
+    tracks.undeclare()
 
 
 SPEC = ServiceSpec(name="pointing", config_cls=PointingConfig, run=run, doc=__doc__,
