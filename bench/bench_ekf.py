@@ -20,6 +20,7 @@ Measured, per fix (predict to the fix time + gates + update):
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import os
 import platform
@@ -211,7 +212,9 @@ def main(argv=None) -> None:
 
     sys.stdout.write("checking agreement with the filterpy implementation ...")
     sys.stdout.flush()
-    max_dx, max_dp, n_rej = check_agreement(fixes, params)
+    # agreement of the constant-velocity core (accel_tau_s = 0; filterpy has no
+    # manoeuvre-aware mean); the timings below are of the defaults
+    max_dx, max_dp, n_rej = check_agreement(fixes, dataclasses.replace(params, accel_tau_s=0.0))
     print(f"\rsame decisions on {args.n} fixes ({n_rej} refused); max |dx| {max_dx:.1e}, "
           f"max |dP| {max_dp:.1e} (limit 1e-9)")
 

@@ -428,7 +428,9 @@ def random_fixes(seed, n=60):
 @settings(max_examples=25, deadline=None)
 def test_decoupled_filter_equals_the_joint_6_state_filter(seed):
     # GIVEN random irregular fixes (with/without velocity, outliers, HDOP, h_acc)
-    params = EstimatorParams(q_accel_h_m2_s3=2.0, q_accel_v_m2_s3=0.7)
+    # the constant-velocity core (accel_tau_s = 0: no manoeuvre-aware mean, which
+    # the joint CV reference does not model; that part is tested separately)
+    params = EstimatorParams(q_accel_h_m2_s3=2.0, q_accel_v_m2_s3=0.7, accel_tau_s=0.0)
     ours, ref = TrackFilter(params), JointReference(params)
     for fx in random_fixes(seed):
         # WHEN both filters process them
@@ -472,3 +474,99 @@ def test_live_parameter_change_applies_at_once():
     res = f.update_fix(FixInput(t, (350.0, -200.0, 80.0), (0, 0, 0), fix_id="j",
                                 gps_time_known=True), t)
     assert res.accepted  # the 50 m jump now passes the widened gate
+
+
+# -- manoeuvre-aware prediction (accel_tau_s) -------------------------------------------
+
+
+def _turn(t, r=100.0, v=20.0):
+    w = v / r
+    return ((r * math.sin(w * t), r * math.cos(w * t), 40.0),
+            (v * math.cos(w * t), -v * math.sin(w * t), 0.0))
+
+
+def _turn_fixes(t0, t1, seed=5):
+    rng = random.Random(seed)
+    out = []
+    for i in range(int(round((t1 - t0) / GPS_DT_S))):
+        t = t0 + i * GPS_DT_S
+        p, v = _turn(t)
+        out.append(noisy_fix(t, p, v, rng, i, sig_h=0.3, sig_v=0.3, sig_vel=0.05))
+    return out
+
+
+def test_acceleration_prediction_follows_a_turn_through_a_gap():
+    # GIVEN a 4 m/s^2 turn fused for 20 s, then a 1.5 s gap (a lost-link burst)
+    fixes = _turn_fixes(0.0, 20.0)
+    errs = {}
+    for tau in (0.0, 0.7):
+        f = TrackFilter(EstimatorParams(accel_tau_s=tau))
+        for fx in fixes:
+            f.update_fix(fx, fx.t_sample_s)
+        # WHEN predicting across the gap
+        t = fixes[-1].t_sample_s + 1.5
+        s = f.state_at(t)
+        p, _ = _turn(t)
+        errs[tau] = math.dist(s.pos_enu_m, p)
+    # THEN the constant-velocity prediction is off by ~a t^2 / 2 = 4.5 m, the
+    # acceleration-aware one by about a metre (its low-passed acceleration lags the
+    # turning acceleration vector a little)
+    assert errs[0.0] > 3.5
+    assert errs[0.7] < 0.35 * errs[0.0]
+
+
+def test_acceleration_prediction_off_is_the_constant_velocity_core():
+    fixes = _turn_fixes(0.0, 5.0)
+    a, b = TrackFilter(EstimatorParams(accel_tau_s=0.0)), TrackFilter(EstimatorParams(accel_tau_s=0.0))
+    for fx in fixes:
+        a.update_fix(fx, fx.t_sample_s)
+        b.update_fix(fx, fx.t_sample_s)
+    s = a.state_at(fixes[-1].t_sample_s + 0.7)
+    s0 = b.state_at(fixes[-1].t_sample_s)
+    assert s.pos_enu_m == pytest.approx(tuple(p + v * 0.7 for p, v in zip(s0.pos_enu_m, s0.vel_enu_mps)),
+                                        abs=1e-9)
+    assert s.vel_enu_mps == pytest.approx(s0.vel_enu_mps, abs=1e-12)
+
+
+def test_acceleration_prediction_is_capped_by_the_horizon():
+    fixes = _turn_fixes(0.0, 20.0)
+    f = TrackFilter(EstimatorParams(accel_tau_s=0.7, accel_horizon_s=1.0))
+    for fx in fixes:
+        f.update_fix(fx, fx.t_sample_s)
+    t_last = fixes[-1].t_sample_s
+    v1 = f.state_at(t_last + 1.0).vel_enu_mps
+    v3 = f.state_at(t_last + 3.0).vel_enu_mps
+    assert v3 == pytest.approx(v1, abs=1e-12)  # no acceleration applied past the horizon
+
+
+def test_acceleration_prediction_out_of_order_equals_in_order():
+    # GIVEN the same fixes in order and with one arriving 0.35 s late
+    fixes = _turn_fixes(0.0, 8.0, seed=9)
+    p = EstimatorParams(accel_tau_s=0.7)
+    ref, late = TrackFilter(p), TrackFilter(p)
+    for fx in fixes:
+        ref.update_fix(fx, fx.t_sample_s)
+    order = list(fixes)
+    k = 50
+    held = order.pop(k)
+    order.insert(k + 3, held)
+    for fx in order:
+        late.update_fix(fx, fx.t_sample_s + 0.4)
+    # THEN the re-filtered result is the in-order one (the acceleration is in the snapshots)
+    t = fixes[-1].t_sample_s + 0.5
+    assert late.state_at(t).pos_enu_m == pytest.approx(ref.state_at(t).pos_enu_m, abs=1e-9)
+    assert late.state_at(t).vel_enu_mps == pytest.approx(ref.state_at(t).vel_enu_mps, abs=1e-9)
+
+
+def test_reinitialisation_forgets_the_acceleration():
+    fixes = _turn_fixes(0.0, 10.0)
+    f = TrackFilter(EstimatorParams(accel_tau_s=0.7, lost_after_s=2.0, coast_after_s=0.5))
+    for fx in fixes:
+        f.update_fix(fx, fx.t_sample_s)
+    # a fix long after: the track restarts there, at rest in acceleration
+    t = fixes[-1].t_sample_s + 10.0
+    p, v = _turn(t)
+    res = f.update_fix(FixInput(t, p, v, hdop=1.0, fix_id="x", gps_time_known=True), t)
+    assert res.reinitialised
+    s = f.state_at(t + 1.0)
+    assert s.vel_enu_mps == pytest.approx(v, abs=1e-9)

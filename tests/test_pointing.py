@@ -277,7 +277,7 @@ def test_the_pointing_law_step_response_is_the_cdf(wn, paper_s):
 
 def test_lead_point_fixed_and_measured_age():
     pos, vel = (1000.0, 0.0, 100.0), (0.0, 20.0, 0.0)
-    law = PointingLaw(PointingParams(latency_s=0.5))
+    law = PointingLaw(PointingParams(latency_s=0.5, lead_mode="fixed"))
     sp = law.on_track(sample(pos, vel, t=0.0), 0.1)
     assert sp.lead_enu_m == pytest.approx((1000.0, 10.0, 100.0))
     assert sp.lead_time_s == 0.5
@@ -391,7 +391,7 @@ def test_rate_feedforward_removes_the_ramp_lag():
 
     lags = {}
     for ff in (False, True):
-        law = PointingLaw(PointingParams(latency_s=0.0, rate_feedforward=ff))
+        law = PointingLaw(PointingParams(latency_s=0.0, wn_rad_s=6.0, rate_feedforward=ff))
         sps = run_law(law, traj, 0.0, 5.0)
         lags[ff] = sps[-1].target_az_shaft_rad - sps[-1].az_shaft_rad
     assert lags[False] == pytest.approx(w * 2 / 6.0, rel=0.05)  # 2 / wn s of lag

@@ -108,6 +108,8 @@ ESTIMATOR_PARAM_RANGES: dict[str, ParamRange] = {
     "history_s": ParamRange(0.0, 30.0, "s", "how far back a late fix is still fused (re-filtered)"),
     "max_future_s": ParamRange(0.0, 10.0, "s", "a fix stamped later than t_now by more than this is refused"),
     "repeat_tol_s": ParamRange(0.0, 0.05, "s", "GPS sample times this close are the same fix (repeated)"),
+    "accel_tau_s": ParamRange(0.0, 10.0, "s", "time constant of the horizontal acceleration estimate from the fused velocities (0 = constant-velocity prediction)"),
+    "accel_horizon_s": ParamRange(0.0, 10.0, "s", "a prediction applies the estimated acceleration for at most this long, then goes on at constant velocity"),
 }
 
 
@@ -137,6 +139,8 @@ class EstimatorParams:
     history_s: float = 2.0
     max_future_s: float = 0.2
     repeat_tol_s: float = 0.0005
+    accel_tau_s: float = 0.7     # tracking benchmark: manoeuvre-aware prediction through link gaps
+    accel_horizon_s: float = 2.0
 
     PARAM_RANGES = ESTIMATOR_PARAM_RANGES
 
@@ -339,6 +343,7 @@ class TrackFilter:
         self._x = (0.0,) * 6   # (pe, ve, pn, vn, pu, vu)
         self._P = (0.0,) * 9   # (pp, pv, vv) per axis e, n, u
         self._ref_v = None     # measured velocity of the newest accepted fix, or None
+        self._acc = (0.0, 0.0)  # horizontal acceleration estimate (e, n), m/s^2 (accel_tau_s > 0)
         self._n_acc = 0        # accepted fixes since (re)initialisation
         self._last_id = None
         # history of processed fixes: [t_sample, fix, snapshot_before, accepted]
@@ -371,6 +376,8 @@ class TrackFilter:
         self._hist_s = p.history_s
         self._use_acc = p.use_reported_accuracy
         self._hdop_thr = p.hdop_threshold
+        self._atau = p.accel_tau_s
+        self._ahor = p.accel_horizon_s
 
     # -- public API --------------------------------------------------------
     @property
@@ -436,6 +443,15 @@ class TrackFilter:
         p6 = a + (b + bd) * dt + qv * c1
         p7 = bd + qv * c2
         p8 = d + qv * adt
+        if self._atau > 0.0 and dt > 0.0:
+            # manoeuvre-aware mean: the estimated acceleration over at most the horizon
+            h = dt if dt < self._ahor else self._ahor
+            ae, an = self._acc
+            kp = h * (dt - 0.5 * h)
+            return TrackState(t_s, (pe + ve * dt + ae * kp, pn + vn * dt + an * kp, pu + vu * dt),
+                              (ve + ae * h, vn + an * h, vu),
+                              (p0, p1, p2, p3, p4, p5, p6, p7, p8), self.status_at(t_s),
+                              self._last_id, self._t)
         return TrackState(t_s, (pe + ve * dt, pn + vn * dt, pu + vu * dt), (ve, vn, vu),
                           (p0, p1, p2, p3, p4, p5, p6, p7, p8), self.status_at(t_s),
                           self._last_id, self._t)
@@ -569,10 +585,12 @@ class TrackFilter:
                             t_now_s - fix.t_sample_s, NAN, _EMPTY_R, False, 0, ev)
 
     def _snapshot(self):
-        return (self._has, self._t, self._x, self._P, self._ref_v, self._n_acc, self._last_id)
+        return (self._has, self._t, self._x, self._P, self._ref_v, self._n_acc, self._last_id,
+                self._acc)
 
     def _restore(self, s) -> None:
-        (self._has, self._t, self._x, self._P, self._ref_v, self._n_acc, self._last_id) = s
+        (self._has, self._t, self._x, self._P, self._ref_v, self._n_acc, self._last_id,
+         self._acc) = s
 
     def _insert_and_refilter(self, fix, t_now_s):
         hist = self._hist
@@ -603,7 +621,8 @@ class TrackFilter:
         """Gate and fuse one fix at its time against the current chain state.
 
         Returns (accepted, gate, value, limit, d2, r_pos, snapshot_before, reinit)."""
-        snap = (self._has, self._t, self._x, self._P, self._ref_v, self._n_acc, self._last_id)
+        snap = (self._has, self._t, self._x, self._P, self._ref_v, self._n_acc, self._last_id,
+                self._acc)
         t = fix.t_sample_s
         ze, zn, zu = fix.pos_enu_m
         vel = fix.vel_enu_mps
@@ -685,6 +704,17 @@ class TrackFilter:
         pe += ve * dt
         pn += vn * dt
         pu += vu * dt
+        atau = self._atau
+        if atau > 0.0:
+            # manoeuvre-aware prediction of the mean (the covariance stays the CV one)
+            h = dt if dt < self._ahor else self._ahor
+            a_e, a_n = self._acc
+            kp = h * (dt - 0.5 * h)
+            pe += a_e * kp
+            pn += a_n * kp
+            ve += a_e * h
+            vn += a_n * h
+            ve0, vn0 = self._x[1], self._x[3]
         ye = ze - pe
         yn = zn - pn
         yu = zu - pu
@@ -758,6 +788,18 @@ class TrackFilter:
             self._x = (x0, x1, x2, x3, x4, x5)
             self._P = (q0, q1, q2, q3, q4, q5, q6, q7, q8)
             self._ref_v = vel
+            if atau > 0.0 and dt > 1e-3:
+                # acceleration from successive fused velocities, low-passed (tau = accel_tau_s)
+                g = dt / (atau + dt)
+                a_e, a_n = self._acc
+                a_e += g * ((x1 - ve0) / dt - a_e)
+                a_n += g * ((x3 - vn0) / dt - a_n)
+                amax = self._amax
+                m2 = a_e * a_e + a_n * a_n
+                if m2 > amax * amax:
+                    sc = amax / math.sqrt(m2)
+                    a_e, a_n = a_e * sc, a_n * sc
+                self._acc = (a_e, a_n)
         self._t = t
         self._n_acc += 1
         self._last_id = fix.fix_id
@@ -772,6 +814,7 @@ class TrackFilter:
         return (False, gate, value, limit, d2, r, snap, False)
 
     def _init_from(self, fix, rh, rv, rvh, rvv) -> None:
+        self._acc = (0.0, 0.0)
         ze, zn, zu = fix.pos_enu_m
         vel = fix.vel_enu_mps
         if vel is None:

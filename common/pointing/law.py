@@ -33,9 +33,10 @@ station time t_now (float s):
    error of d costs at most 2 cos(85 deg) sin(d / 2) <= 10 deg of pointing.)
 6. Elevation clamped to travel (note "el_clamped").
 7. The critically-damped filter (zeta = 1, semi-implicit Euler, wn_rad_s)
-   per axis; optional rate feed-forward of the target's angular rate
-   (rate_feedforward) and gimbal-lag compensation (output = x + x' *
-   gimbal_lag_s), both off by default. Output clamped to travel.
+   per axis, with feed-forward of the target's angular rate
+   (rate_feedforward, on by default: no ramp lag) and optional gimbal-lag
+   compensation (output = x + x' * gimbal_lag_s, off by default: it
+   amplifies the filter's velocity noise). Output clamped to travel.
 """
 
 from __future__ import annotations
@@ -73,9 +74,14 @@ POINTING_PARAM_RANGES: dict[str, ParamRange] = {
 class PointingParams:
     """Configuration of `PointingLaw`; ranges and units in POINTING_PARAM_RANGES."""
 
-    latency_s: float = 0.4
-    lead_mode: str = "fixed"
-    wn_rad_s: float = 6.0
+    # Defaults chosen by the tracking benchmark (docs/tracking-benchmark.md):
+    # the sample carried to now with its measured age, the CDF's ramp lag
+    # removed by feeding the target's angular rate through it (so the filter
+    # can be slow, wn 3, and quiet), and 0.1 s of lead for the gimbal's own
+    # closed-loop lag (~0.08-0.12 s on azimuth for both plant fits).
+    latency_s: float = 0.10
+    lead_mode: str = "measured_age"
+    wn_rad_s: float = 3.0
     pivot_e_m: float = 0.0
     pivot_n_m: float = 0.0
     pivot_u_m: float = 0.0
@@ -83,7 +89,7 @@ class PointingParams:
     zenith_az_rate_rad_s: float = 1.0
     staleness_s: float = 0.3
     follow_initialising: bool = False
-    rate_feedforward: bool = False
+    rate_feedforward: bool = True
     gimbal_lag_s: float = 0.0
     min_range_m: float = 1.0
 

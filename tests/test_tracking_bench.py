@@ -1,0 +1,197 @@
+"""The tracking benchmark's composer and scoring (bench/tracking/): determinism,
+common random numbers, floors, and the scoring geometry. Small and fast:
+short scenarios, one seed; no timing is asserted (the benchmark itself
+prints figures, docs/tracking-benchmark.md)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from bench.tracking import cache
+from bench.tracking import composer as C
+from bench.tracking import scoring as S
+from bench.tracking import suite as U
+from bench.tracking.configs import FlatEarthSite, gimbal_floor, original, ours
+from common.estimation.fixes import FixConverter
+from common.models.scenario import load_scenario
+
+
+def _short(name="circle", duration_s=20.0, seed=None):
+    sc = replace(load_scenario(name), duration_s=duration_s)
+    return C.with_seed_fit(sc, seed=seed) if seed is not None else sc
+
+
+def _run(sc, cfg, fit="fast", stream=None):
+    n = C.n_ticks(sc)
+    t = np.arange(n) / C.TICK_HZ
+    pos, _ = C.truth_at(sc, t)
+    if stream is None and cfg.kind == "tracker":
+        stream = C.beacon_stream(sc, cfg.frames_version or sc.frames.version)
+    ch = C.run_chain(sc, cfg, stream, truth_pos=pos)
+    el, az = C.run_plant(sc, fit, ch)
+    r = S.score(t, pos, el, az, ch.cmd_el_rad, ch.cmd_az_rad, C.hfov_rad(ch.zoom_pos),
+                dt=1.0 / C.TICK_HZ)
+    return r, ch, (el, az)
+
+
+def test_composer_is_deterministic():
+    sc = _short()
+    r1, ch1, p1 = _run(sc, ours())
+    r2, ch2, p2 = _run(sc, ours())
+    assert r1 == r2
+    assert np.array_equal(ch1.cmd_el_rad, ch2.cmd_el_rad) and np.array_equal(ch1.cmd_az_rad, ch2.cmd_az_rad)
+    assert np.array_equal(p1[0], p2[0]) and np.array_equal(p1[1], p2[1])
+    assert ch1.counters["fixes_accepted"] > 150  # 10 Hz for ~20 s, all through the real ingest core
+
+
+def _enu_fixes(sc, stream, site):
+    conv = FixConverter(site, 0.0)
+    return {m.frame_id: np.asarray(conv.convert(m, None).pos_enu_m) for m in stream.fixes}
+
+
+def test_common_random_numbers_ours_and_original_see_the_same_gps_errors_and_link():
+    sc = _short("degraded_link", 30.0)
+    s1 = C.beacon_stream(sc, 1)   # the original's v1 frames
+    s2 = C.beacon_stream(sc, 2)   # our v2 frames
+    # the same frames were lost, duplicated and delayed: the link draws per frame, not per byte
+    assert {k: v for k, v in s1.link_stats.items()} == {k: v for k, v in s2.link_stats.items()}
+    a, b = _enu_fixes(sc, s1, sc.site_obj), _enu_fixes(sc, s2, sc.site_obj)
+    common = sorted(set(a) & set(b))
+    assert len(common) > 0.9 * min(len(a), len(b))
+    d = np.array([a[k] - b[k] for k in common])
+    # identical GPS errors: the positions differ only by the v1 quantisation (1e-7 deg, 1 cm)
+    assert np.max(np.abs(d)) < 0.02
+    # and a different seed gives different errors
+    s3 = C.beacon_stream(C.with_seed_fit(sc, seed=sc.seed + 1), 2)
+    c = _enu_fixes(sc, s3, sc.site_obj)
+    k = sorted(set(b) & set(c))
+    assert np.max(np.abs(np.array([b[i] - c[i] for i in k]))) > 0.5
+
+
+def test_the_gps_bias_is_shared_and_config_independent():
+    sc = _short()
+    t = np.arange(C.n_ticks(sc)) / C.TICK_HZ
+    assert np.array_equal(C.gps_bias_at(sc, t), C.gps_bias_at(sc, t))
+    assert np.array_equal(C.gps_bias_at(C.with_seed_fit(sc, fit="slow"), t), C.gps_bias_at(sc, t))
+
+
+def test_floors_are_below_the_configurations():
+    sc = _short("circle", 30.0)
+    n = C.n_ticks(sc)
+    t = np.arange(n) / C.TICK_HZ
+    pos, _ = C.truth_at(sc, t)
+    gps = S.gps_floor_deg(pos, C.gps_bias_at(sc, t))[t >= S.WARMUP_S]
+    gps_rms = float(np.sqrt(np.mean(gps**2)))
+    floor, _, _ = _run(sc, gimbal_floor())
+    for cfg in (ours(), original(0.3), original(0.5)):
+        r, _, _ = _run(sc, cfg)
+        assert floor["rms_deg"] < r["rms_deg"], cfg.name
+        assert gps_rms < r["rms_deg"], cfg.name
+    # the gimbal floor is the plant's hold error and lag only: well under a degree here
+    assert floor["rms_deg"] < 1.5 and floor["in_fov"] > 0.99
+
+
+def test_flat_earth_matches_wgs84_within_centimetres_at_suite_ranges():
+    sc = _short()
+    site = sc.site_obj
+    flat = FlatEarthSite(site)
+    for enu in ((100.0, 50.0, 40.0), (-450.0, 80.0, 30.0), (0.0, 600.0, 100.0)):
+        lat, lon, hae = site.enu_to_geodetic(np.array(enu))
+        e = flat.geodetic_to_enu(float(lat), float(lon), float(hae))
+        assert np.allclose(e, enu, atol=0.05)
+
+
+def test_original_config_is_pinned_and_differs_from_ours_where_it_should():
+    from dataclasses import fields
+
+    from bench.tracking.configs import ORIGINAL_ESTIMATOR_VALUES, original_pointing_values
+    from common.estimation.ekf import EstimatorParams
+    from common.pointing.law import PointingParams
+    # every field named: a new parameter of ours cannot leak into the baseline unnoticed
+    assert set(ORIGINAL_ESTIMATOR_VALUES) == {f.name for f in fields(EstimatorParams)}
+    assert set(original_pointing_values(0.3)) == {f.name for f in fields(PointingParams)}
+    o = original(0.3)
+    assert o.estimator.accel_tau_s == 0.0  # the original predicts at constant velocity
+    assert o.frames_version == 1 and o.geometry == "flat" and o.v1_latency_s == 0.0
+    assert o.pointing.lead_mode == "fixed" and o.pointing.wn_rad_s == 6.0
+    assert not o.pointing.rate_feedforward and o.pointing.latency_s == 0.3
+    assert ours().frames_version == 2 and ours().geometry == "wgs84"
+    assert cache.entry_key("c", _short(), 1, o.key(), "fast") != cache.entry_key("c", _short(), 1,
+                                                                                ours().key(), "fast")
+    assert cache.entry_key("c", _short(), 1, o.key(), "fast") != cache.entry_key("c", _short(), 1,
+                                                                                o.key(), "slow")
+
+
+def test_in_fov_geometry():
+    az, el = np.array([0.3]), np.array([0.2])
+    hfov = np.array([math.radians(10.0)])
+    vfov = 2 * math.atan(math.tan(math.radians(5.0)) * 9 / 16)
+    from common.geodesy import az_el_to_unit_enu
+    inside = az_el_to_unit_enu(az + math.radians(4.9) / math.cos(0.2), el)
+    outside_h = az_el_to_unit_enu(az + math.radians(5.5) / math.cos(0.2), el)
+    inside_v = az_el_to_unit_enu(az, el + vfov / 2 * 0.95)
+    outside_v = az_el_to_unit_enu(az, el + vfov / 2 * 1.05)
+    assert S.in_fov(az, el, inside, hfov)[0]
+    assert not S.in_fov(az, el, outside_h, hfov)[0]
+    assert S.in_fov(az, el, inside_v, hfov)[0]
+    assert not S.in_fov(az, el, outside_v, hfov)[0]
+    assert not S.in_fov(az, el, -az_el_to_unit_enu(az, el), hfov)[0]  # behind the camera
+
+
+def test_best_lag_finds_a_known_delay():
+    dt = 1.0 / 200
+    t = np.arange(4000) * dt
+    from common.geodesy import az_el_to_unit_enu
+    truth = az_el_to_unit_enu(0.3 * t, 0.2 + 0.05 * np.sin(0.5 * t))
+    late = az_el_to_unit_enu(0.3 * (t - 0.137), 0.2 + 0.05 * np.sin(0.5 * (t - 0.137)))
+    assert S.best_lag_s(late, truth, dt) == pytest.approx(0.137, abs=0.003)
+    assert S.best_lag_s(truth, truth, dt) == pytest.approx(0.0, abs=1e-9)
+
+
+def test_command_smoothness_of_a_ramp_is_zero_and_of_noise_is_not():
+    dt = 1.0 / 200
+    t = np.arange(1000) * dt
+    el = np.full_like(t, 0.3)
+    assert S.command_accel_rms(el, 0.2 * t, dt) == pytest.approx(0.0, abs=1e-6)
+    noisy = 0.2 * t + 1e-4 * np.random.default_rng(1).standard_normal(t.size)
+    assert S.command_accel_rms(el, noisy, dt) > 1.0
+
+
+def test_suite_matches_the_issue():
+    names = [s.name for s in U.SUITE]
+    assert names == ["hover", "flyby", "circle", "figure8", "crossing_fast", "degraded_link", "gps_trouble"]
+    assert set(U.DYNAMIC) == {"flyby", "circle", "figure8", "crossing_fast"}
+    assert U.N_SEEDS >= 5 and U.FITS == ("fast", "slow")
+    seeds = U.seeds_for(load_scenario("circle"))
+    assert len(set(seeds)) == len(seeds) == U.N_SEEDS
+
+
+def test_pointing_defaults_follow_a_constant_rate_target_without_the_filter_lag():
+    """The defaults the benchmark chose (rate feed-forward, measured age, 0.1 s lead,
+    wn 3): on a constant-rate azimuth target the CDF's output sits on its input (no
+    2/wn ramp lag), and the input leads the sampled target by latency + age."""
+    from common.pointing.law import PointingLaw, PointingParams, TrackSample
+    p = PointingParams()
+    assert p.rate_feedforward and p.lead_mode == "measured_age"
+    assert p.latency_s == pytest.approx(0.1) and p.wn_rad_s == pytest.approx(3.0)
+    law = PointingLaw(p)
+    r, w = 500.0, 0.1
+    sp = None
+    for k in range(2000):
+        t = k / 200.0
+        az = w * t
+        s = TrackSample(k, t, (r * math.sin(az), r * math.cos(az), 50.0),
+                        (r * w * math.cos(az), -r * w * math.sin(az), 0.0), "tracking")
+        sp = law.on_track(s, t)
+    assert abs(sp.target_az_shaft_rad - sp.az_shaft_rad) < 0.02 * w * 2 / p.wn_rad_s
+    assert sp.lead_time_s == pytest.approx(0.1)
+
+
+def test_estimator_defaults_have_the_manoeuvre_aware_prediction():
+    from common.estimation.ekf import EstimatorParams
+    e = EstimatorParams()
+    assert e.accel_tau_s > 0
