@@ -20,16 +20,11 @@ size_t encode_feedback_v1(uint32_t timestamp_us, float el_rad, float az_rad, flo
 }
 
 size_t encode_feedback_v2(const FeedbackV2Body& body, uint8_t* out, size_t cap) {
-  if (out == nullptr || cap < kFeedbackV2Size) return 0;
   FeedbackV2 f;
-  f.sync[0] = kFeedbackV2Sync0;
-  f.sync[1] = kFeedbackV2Sync1;
   f.body = body;
   f.body.length = kFeedbackV2Length;
   f.body.version = kFeedbackV2Version;
-  f.crc16 = crc16_ccitt_false(reinterpret_cast<const uint8_t*>(&f.body), sizeof f.body);
-  std::memcpy(out, &f, sizeof f);
-  return sizeof f;
+  return seal_frame(f, kFeedbackV2Sync0, kFeedbackV2Sync1, out, cap);
 }
 
 }  // namespace gimbal

@@ -8,27 +8,17 @@ namespace tfw {
 namespace beacon {
 
 size_t encode_v1(const V1Body& body, uint8_t* out, size_t cap) {
-  if (out == nullptr || cap < kV1FrameSize) return 0;
   V1Frame f;
-  f.sync[0] = kSync0;
-  f.sync[1] = kSync1V1;
   f.body = body;
-  f.crc16 = crc16_ccitt_false(reinterpret_cast<const uint8_t*>(&f.body), sizeof f.body);
-  std::memcpy(out, &f, sizeof f);
-  return sizeof f;
+  return seal_frame(f, kSync0, kSync1V1, out, cap);
 }
 
 size_t encode_v2(const V2Body& body, uint8_t* out, size_t cap) {
-  if (out == nullptr || cap < kV2FrameSize) return 0;
   V2Frame f;
-  f.sync[0] = kSync0;
-  f.sync[1] = kSync1V2;
   f.body = body;
   f.body.length = kV2Length;
   f.body.version = kV2Version;
-  f.crc16 = crc16_ccitt_false(reinterpret_cast<const uint8_t*>(&f.body), sizeof f.body);
-  std::memcpy(out, &f, sizeof f);
-  return sizeof f;
+  return seal_frame(f, kSync0, kSync1V2, out, cap);
 }
 
 void quantize_quat(const Quat& q, int16_t* xyz) {

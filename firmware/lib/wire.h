@@ -12,6 +12,8 @@
 #include <cstdint>
 #include <cstring>
 
+#include "crc16.h"
+
 #if !defined(__BYTE_ORDER__) || (__BYTE_ORDER__ != __ORDER_LITTLE_ENDIAN__)
 #error "firmware/lib serialises wire structs by memcpy: little-endian targets only"
 #endif
@@ -41,6 +43,20 @@ inline int64_t round_sat(double x) {
   if (x >= 9.0e18) return INT64_C(9000000000000000000);
   if (x <= -9.0e18) return -INT64_C(9000000000000000000);
   return static_cast<int64_t>(x >= 0.0 ? x + 0.5 : x - 0.5);
+}
+
+
+// The shape every framed wire struct shares ({sync[2], body, crc16}): set the
+// sync bytes, CRC the body, copy the frame out. Returns the bytes written,
+// 0 if `out` is too small.
+template <typename Frame>
+size_t seal_frame(Frame& f, uint8_t sync0, uint8_t sync1, uint8_t* out, size_t cap) {
+  if (out == nullptr || cap < sizeof f) return 0;
+  f.sync[0] = sync0;
+  f.sync[1] = sync1;
+  f.crc16 = crc16_ccitt_false(reinterpret_cast<const uint8_t*>(&f.body), sizeof f.body);
+  std::memcpy(out, &f, sizeof f);
+  return sizeof f;
 }
 
 }  // namespace tfw
