@@ -101,9 +101,7 @@ def run(n_subs: int, window_s: float) -> None:
                                   env=env, log_path=tmp / "g.log"))
         assert wait_until(lambda: radio.exists() and gimbal.exists(), 30)
         cfg = tmp / "cfg.toml"
-        cfg.write_text(f"[site]\nlat_deg = {s.lat_deg}\nlon_deg = {s.lon_deg}\nheight_m = {s.height_m}\n"
-                       f"height_datum = '{s.height_datum}'\ngeoid_sep_m = {s.geoid_sep_m}\n"
-                       f"[ingest]\nport = '{radio}'\n[gimbal]\nport = '{gimbal}'\narmed = true\n")
+        cfg.write_text(f"{s.toml()}[ingest]\nport = '{radio}'\n[gimbal]\nport = '{gimbal}'\narmed = true\n")
         for name in ("ingest", "estimator", "pointing", "gimbal"):
             procs.append(ChildProcess(name, ["run", name, "-c", str(cfg)], env=env, log_path=tmp / f"{name}.log"))
         bcfg = BusConfig(site=site, host="bench", connect=[ep])

@@ -28,13 +28,7 @@ def system(tmp_path):
     radio, gimbal = tmp_path / "radio.pty", tmp_path / "gimbal.pty"
     cfg = tmp_path / "site.toml"
     cfg.write_text(f"""
-[site]
-lat_deg = {s.lat_deg!r}
-lon_deg = {s.lon_deg!r}
-height_m = {s.height_m!r}
-height_datum = "{s.height_datum}"
-geoid_sep_m = {s.geoid_sep_m!r}
-[ingest]
+{s.toml()}[ingest]
 port = "{radio}"
 reopen_interval_s = 0.2
 [gimbal]

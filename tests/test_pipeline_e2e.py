@@ -29,13 +29,7 @@ def _config(tmp_path, scenario, radio, gimbal):
     s = scenario.site
     p = tmp_path / "pipeline.toml"
     p.write_text(f"""
-[site]
-lat_deg = {s.lat_deg!r}
-lon_deg = {s.lon_deg!r}
-height_m = {s.height_m!r}
-height_datum = "{s.height_datum}"
-geoid_sep_m = {s.geoid_sep_m!r}
-[ingest]
+{s.toml()}[ingest]
 port = "{radio}"
 [gimbal]
 port = "{gimbal}"

@@ -27,13 +27,7 @@ def test_raw_replay_reproduces_the_track(procs, bus, tmp_path, router, site):
     logs = tmp_path / "logs"
     cfg = tmp_path / "cfg.toml"
     cfg.write_text(f"""
-[site]
-lat_deg = {s.lat_deg!r}
-lon_deg = {s.lon_deg!r}
-height_m = {s.height_m!r}
-height_datum = "{s.height_datum}"
-geoid_sep_m = {s.geoid_sep_m!r}
-[ingest]
+{s.toml()}[ingest]
 port = "{radio}"
 [logger]
 directory = "{logs}"

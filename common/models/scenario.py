@@ -69,6 +69,12 @@ class SiteConfig:
     def to_site(self) -> Site:
         return Site(self.lat_deg, self.lon_deg, self.height_m, self.height_datum, self.geoid_sep_m)
 
+    def toml(self) -> str:
+        """This site as the shared `[site]` table of a service config file."""
+        return (f"[site]\nlat_deg = {self.lat_deg!r}\nlon_deg = {self.lon_deg!r}\n"
+                f"height_m = {self.height_m!r}\nheight_datum = \"{self.height_datum}\"\n"
+                f"geoid_sep_m = {self.geoid_sep_m!r}\n")
+
 
 @dataclass(frozen=True)
 class TrajectoryConfig:
