@@ -36,7 +36,7 @@ from common.codec.beacon import encode_v1, encode_v2
 from common.models.radio_link import SerialPacer
 from common.models.scenario import DEFAULT_SCENARIO, load_scenario
 from common.runtime import install_stop_handlers, setup_logging
-from services.sim.shell import add_sim_arguments, join_bus, open_port
+from services.sim.shell import add_sim_arguments, start_sim
 
 log = logging.getLogger("sim-beacon")
 
@@ -169,13 +169,13 @@ def main(args) -> int:
     stop = threading.Event()
     install_stop_handlers(stop)
     try:
-        fd, _path = open_port(args, "beacon")
-        sb = join_bus(args, "sim-beacon", stop)
+        started = start_sim(args, "beacon", stop)
     except (OSError, ValueError) as e:
         log.error("%s", e)
         return 2
-    if sb is None:
+    if started is None:
         return 0
+    fd, sb = started
     bus, status = sb.bus, sb.status
     pub_truth = bus.publisher(T.SIM_TRUTH)
     t0_mono = time.monotonic()

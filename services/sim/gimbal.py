@@ -36,7 +36,7 @@ from common.codec.gimbal_link import CommandParser, encode_feedback_v1, encode_f
 from common.models.fault_machine import FaultState
 from common.models.scenario import DEFAULT_SCENARIO, load_scenario
 from common.runtime import PacedLoop, install_stop_handlers, setup_logging
-from services.sim.shell import add_sim_arguments, join_bus, open_port
+from services.sim.shell import add_sim_arguments, start_sim
 
 log = logging.getLogger("sim-gimbal")
 
@@ -97,13 +97,13 @@ def main(args) -> int:
     stop = threading.Event()
     install_stop_handlers(stop)
     try:
-        fd, _path = open_port(args, "gimbal")
-        sb = join_bus(args, "sim-gimbal", stop)
+        started = start_sim(args, "gimbal", stop)
     except (OSError, ValueError) as e:
         log.error("%s", e)
         return 2
-    if sb is None:
+    if started is None:
         return 0
+    fd, sb = started
     bus, status = sb.bus, sb.status
     pub = bus.publisher(T.SIM_GIMBAL)
     plant = scenario.make_gimbal_plant()

@@ -64,3 +64,19 @@ def join_bus(args, instance: str, stop: threading.Event) -> SimBus | None:
     status.state = "running"
     status.run_publisher(stop)
     return SimBus(bus, status)
+
+
+def start_sim(args, name: str, stop: threading.Event) -> tuple[int, SimBus] | None:
+    """Open the port and join the bus as `sim-<name>`. None when stopped before
+    the router answered (the port is closed again). OSError / ValueError for a
+    bad device or bus configuration."""
+    fd, _path = open_port(args, name)
+    try:
+        sb = join_bus(args, f"sim-{name}", stop)
+    except Exception:
+        os.close(fd)
+        raise
+    if sb is None:
+        os.close(fd)
+        return None
+    return fd, sb
