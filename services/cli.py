@@ -116,9 +116,8 @@ def build_parser() -> argparse.ArgumentParser:
             xp.set_defaults(func=m.main)
         except Exception as e:  # one broken command must not take the others down
             xp = sub.add_parser(name, help=f"{help_} (unavailable)", add_help=False)
-            xp.add_argument("rest", nargs=argparse.REMAINDER)
-            err = f"tracker {name} is unavailable in this build: {type(e).__name__}: {e}"
-            xp.set_defaults(func=lambda _args, err=err: (print(err, file=sys.stderr), 1)[1])
+            xp.set_defaults(unavailable=f"tracker {name} is unavailable in this build: "
+                                        f"{type(e).__name__}: {e}")
     return p
 
 
@@ -131,7 +130,12 @@ def main(argv: list[str] | None = None) -> int:
         from common.runtime import run_service
         return run_service(_service_spec(argv[1]), argv[2:])
     p = build_parser()
-    args = p.parse_args(argv)
+    args, unknown = p.parse_known_args(argv)
+    if getattr(args, "unavailable", None):
+        print(args.unavailable, file=sys.stderr)
+        return 1
+    if unknown:
+        p.error(f"unrecognized arguments: {' '.join(unknown)}")
     if not getattr(args, "func", None):
         p.print_help()
         return 2
