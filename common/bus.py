@@ -15,6 +15,22 @@ Delivery classes (see common/topics.py)
     control: CongestionControl.DROP + express (latest wins)
     data:    CongestionControl.BLOCK (reliable, for the logger and events)
 
+Callbacks
+    A subscriber's callback runs on Zenoh's own receive thread when the
+    subscription is `direct` (saves a thread hand-off per message: ~20 us of
+    CPU and a wake-up); use it for callbacks that only compute and publish.
+    Otherwise (the default) Zenoh hands each sample to a Python thread of
+    its own first, so a callback that blocks (a terminal, a full pipe)
+    never stalls the network.
+
+Latest value on request
+    A publisher made with `serve_latest=True` also answers a Zenoh get on its
+    key with the last message it put. `Bus.latest_reader(topic, period_s)`
+    asks at most once per period and never waits: a service that needs only
+    a recent value of a fast topic (pointing: the gimbal's 200 Hz feedback;
+    zoom: the 200 Hz setpoints) then costs the bus a few messages a second
+    instead of one per sample.
+
 Decoding never raises into a service: a payload that fails validation is
 dropped and counted in `BusCounters.decode_errors`, with the last reason
 kept for the service's status.
@@ -25,6 +41,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import os
 import socket
 import threading
@@ -155,10 +172,13 @@ class BusCounters:
 class TypedPublisher:
     """Publishes messages of one topic: sets seq and t_pub_ns, encodes, puts."""
 
-    def __init__(self, bus: "Bus", topic: T.Topic, key: str):
+    def __init__(self, bus: "Bus", topic: T.Topic, key: str, serve_latest: bool = False):
         self.topic = topic
         self.key = key
         self._bus = bus
+        self._latest_payload: bytes | None = None
+        self._queryable = None
+        self.latest_requests = 0
         qos = topic.qos
         self._pub = bus.session.declare_publisher(
             key,
@@ -169,6 +189,20 @@ class TypedPublisher:
         )
         self.seq = 0
         self._lock = threading.Lock()
+        if serve_latest:
+            self._queryable = bus.session.declare_queryable(
+                key, zenoh.handlers.Callback(self._on_latest_query, indirect=False))
+
+    def _on_latest_query(self, query) -> None:
+        """A get on this key: answer with the last message put (if any)."""
+        self.latest_requests += 1
+        payload = self._latest_payload
+        if payload is None:
+            return
+        try:
+            query.reply(self.key, payload)
+        except Exception as e:  # the querier went away, the session is closing
+            log.debug("%s: latest-value reply failed: %s", self.key, e)
 
     def put(self, msg: Message) -> Message:
         if not isinstance(msg, self.topic.msg):
@@ -181,6 +215,7 @@ class TypedPublisher:
                 msg.t_sample_ns = msg.t_pub_ns
             payload = msg.encode()
             self._pub.put(payload)
+            self._latest_payload = payload
         self._bus.counters.msgs_out += 1
         return msg
 
@@ -202,10 +237,13 @@ class TypedPublisher:
         return self.has_subscribers
 
     def undeclare(self) -> None:
-        try:
-            self._pub.undeclare()
-        except Exception:  # session already closed
-            pass
+        for entity in (self._queryable, self._pub):
+            if entity is None:
+                continue
+            try:
+                entity.undeclare()
+            except Exception:  # session already closed
+                pass
 
 
 class _SeqTracker:
@@ -219,7 +257,8 @@ class TypedSubscriber:
     """Decodes one topic (or a wildcard of per-service topics), validates,
     counts gaps per key, and hands messages to a callback or a bounded queue.
 
-    The callback runs on Zenoh's thread: keep it short (store, set a flag).
+    The callback runs on a Zenoh thread (its receive thread itself when
+    `direct`): keep it short (store, compute, publish; never wait on I/O).
     With `queue_len`, messages are kept (oldest dropped when full, counted)
     for the service loop to `drain()`; `wake` (an Event) is set on arrival.
     """
@@ -227,7 +266,7 @@ class TypedSubscriber:
     def __init__(self, bus: "Bus", topic: T.Topic, key: str,
                  callback: Callable[[Message, str], None] | None = None,
                  queue_len: int = 0, wake: threading.Event | None = None,
-                 raw: bool = False, decode: bool = True):
+                 raw: bool = False, decode: bool = True, direct: bool = False):
         self.topic = topic
         self.key = key
         self._bus = bus
@@ -240,7 +279,8 @@ class TypedSubscriber:
         self.received = 0
         self.latest: Message | None = None
         self._last_seq: dict[str, int] = {}
-        self._sub = bus.session.declare_subscriber(key, self._on_sample)
+        self._sub = bus.session.declare_subscriber(
+            key, zenoh.handlers.Callback(self._on_sample, indirect=not direct))
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         bus = self._bus
@@ -299,6 +339,66 @@ class TypedSubscriber:
             pass
 
 
+class LatestReader:
+    """The latest message of a fast topic, fetched on request from its
+    publisher's latest-value queryable (`serve_latest=True`) instead of
+    receiving every sample.
+
+    `poll()` sends a get when the last one is at least `period_s` old and
+    returns at once; the reply lands in `latest` on Zenoh's thread.
+    `age_s()` is how long ago the latest reply arrived (inf before one).
+    Replies that fail validation are dropped and counted like a
+    subscriber's (`bus.counters.decode_errors`)."""
+
+    def __init__(self, bus: "Bus", topic: T.Topic, key: str, period_s: float):
+        if not (period_s > 0 and math.isfinite(period_s)):
+            raise ValueError(f"{topic.name}: latest_reader period_s={period_s!r}: must be > 0")
+        self.topic = topic
+        self.key = key
+        self.period_s = period_s
+        self._bus = bus
+        self.latest: Message | None = None
+        self.t_mono_s = -math.inf
+        self.received = 0
+        self.requests = 0
+        self._t_asked = -math.inf
+
+    def poll(self, t_mono_s: float | None = None) -> None:
+        t = time.monotonic() if t_mono_s is None else t_mono_s
+        if t - self._t_asked < self.period_s:
+            return
+        self._t_asked = t
+        self.requests += 1
+        try:
+            self._bus.session.get(self.key, zenoh.handlers.Callback(self._on_reply, indirect=False),
+                                  timeout=max(self.period_s, 0.05))
+        except zenoh.ZError as e:  # session closing
+            log.debug("%s: latest-value request failed: %s", self.key, e)
+
+    def _on_reply(self, reply) -> None:
+        sample = reply.ok
+        if sample is None:
+            return
+        bus = self._bus
+        try:
+            msg = self.topic.msg.decode(sample.payload.to_bytes())
+        except Exception as e:  # DecodeError or worse: never into the service
+            bus.counters.decode_errors += 1
+            bus.counters.last_decode_error = f"{self.key} (latest): {e}"
+            return
+        bus.counters.msgs_in += 1
+        self.received += 1
+        self.latest = msg
+        self.t_mono_s = time.monotonic()
+
+    def age_s(self, t_mono_s: float | None = None) -> float:
+        t = time.monotonic() if t_mono_s is None else t_mono_s
+        return t - self.t_mono_s
+
+    def undeclare(self) -> None:
+        pass
+
+
 class Bus:
     """A service's handle on the network: the session plus site, host and
     instance, typed publishers/subscribers from the registry, its liveliness
@@ -315,20 +415,31 @@ class Bus:
         self._entities: list = []
 
     # -- publish / subscribe -------------------------------------------------
-    def publisher(self, topic: T.Topic) -> TypedPublisher:
+    def publisher(self, topic: T.Topic, *, serve_latest: bool = False) -> TypedPublisher:
+        """serve_latest: also answer gets on the key with the last message
+        (for `latest_reader`s of this topic)."""
         key = topic.key(self.site, host=self.host, instance=self.instance)
-        p = TypedPublisher(self, topic, key)
+        p = TypedPublisher(self, topic, key, serve_latest)
         self._entities.append(p)
         return p
+
+    def latest_reader(self, topic: T.Topic, period_s: float, *, host: str | None = None,
+                      instance: str | None = None) -> LatestReader:
+        """The latest message of `topic`, asked for at most every `period_s`
+        (see LatestReader); its publisher must serve it (`serve_latest`)."""
+        r = LatestReader(self, topic, topic.key(self.site, host=host, instance=instance), period_s)
+        self._entities.append(r)
+        return r
 
     def subscribe(self, topic: T.Topic, callback=None, *, queue_len: int = 0,
                   wake: threading.Event | None = None, host: str | None = None,
                   instance: str | None = None, raw: bool = False,
-                  decode: bool = True) -> TypedSubscriber:
+                  decode: bool = True, direct: bool = False) -> TypedSubscriber:
         """raw: hand over (msg, payload). decode=False: (Peeked(seq), payload)
-        without decoding (validation then happens where it is read back)."""
+        without decoding (validation then happens where it is read back).
+        direct: run the callback on Zenoh's receive thread (see the module doc)."""
         key = topic.key(self.site, host=host, instance=instance)
-        s = TypedSubscriber(self, topic, key, callback, queue_len, wake, raw, decode)
+        s = TypedSubscriber(self, topic, key, callback, queue_len, wake, raw, decode, direct)
         self._entities.append(s)
         return s
 

@@ -53,6 +53,51 @@ def test_typed_pubsub_counts_malformed_and_gaps(router, site, bus):
         pub_bus.session.close()
 
 
+def test_latest_value_on_request_from_the_publisher(router, site, bus):
+    """GIVEN a publisher that serves its latest message and a reader asking
+    every 50 ms, WHEN messages are put, THEN the reader gets the newest one
+    without subscribing; a malformed answer is dropped and counted; when the
+    publisher is gone, the reader's value ages instead of being refreshed."""
+    pub_bus = _second_client(router, site, "pubber")
+    try:
+        pub = pub_bus.publisher(T.GIMBAL_FEEDBACK, serve_latest=True)
+        reader = bus.latest_reader(T.GIMBAL_FEEDBACK, 0.05)
+
+        def ask_until(pred, timeout_s=10.0):
+            return wait_until(lambda: (reader.poll(), pred())[1], timeout_s, poll_s=0.01)
+
+        # nothing put yet: the publisher has nothing to answer
+        assert not ask_until(lambda: reader.latest is not None, 0.5)
+        assert reader.requests >= 2
+        for i in range(5):
+            pub.put(M.GimbalFeedback(el_shaft_rad=0.1 * i, az_shaft_rad=-0.2 * i))
+        assert ask_until(lambda: reader.latest is not None and reader.latest.seq == 5)
+        assert reader.latest.el_shaft_rad == 0.4 and reader.latest.az_shaft_rad == -0.8
+        assert reader.age_s() < 5.0 and pub.latest_requests >= 1
+        # at most one request per period, however often poll() is called
+        n0 = reader.requests
+        for _ in range(100):
+            reader.poll()
+        assert reader.requests - n0 <= 1
+
+        # a queryable answering garbage on the same key: dropped, counted
+        def junk(query):
+            query.reply(query.key_expr, b"\xff\xfe")
+        pub.undeclare()
+        q = pub_bus.session.declare_queryable(T.GIMBAL_FEEDBACK.key(site), junk)
+        assert ask_until(lambda: bus.counters.decode_errors >= 1)
+        assert "latest" in bus.counters.last_decode_error
+        assert reader.latest.seq == 5            # the good value kept
+        q.undeclare()
+        # nobody answers any more: the value only ages
+        t_last = reader.t_mono_s
+        assert not ask_until(lambda: reader.t_mono_s > t_last, 0.5)
+        assert reader.age_s() >= 0.5
+    finally:
+        pub_bus.close()
+        pub_bus.session.close()
+
+
 def test_liveliness_status_and_echo_cli(router, site, bus):
     svc = _second_client(router, site, "fakesvc")
     try:

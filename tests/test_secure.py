@@ -173,6 +173,30 @@ def test_only_the_pointing_role_moves_the_gimbal(clients):
                             ("gimbal/feedback", "fb")]
 
 
+def test_the_latest_setpoint_is_answered_only_by_the_pointing_role(clients):
+    """Zoom asks for the latest setpoint (a get, not a subscription): the
+    pointing role's answer reaches it; the same queryable declared by another
+    role (operator) is never asked / never heard."""
+    zoom = clients.bus("zoom", "zoom")
+    forged = clients.bus("operator", "op").publisher(T.POINTING_SETPOINT, serve_latest=True)
+    real = clients.bus("pointing", "pointing").publisher(T.POINTING_SETPOINT, serve_latest=True)
+    forged._latest_payload = M.GimbalSetpoint(mode="track", reason="forged", slant_range_m=1.0).encode()
+    real.put(M.GimbalSetpoint(mode="track", reason="real", slant_range_m=250.0))
+    reader = zoom.latest_reader(T.POINTING_SETPOINT, 0.05)
+    seen = []
+
+    def ask():
+        reader.poll()
+        if reader.latest is not None:
+            seen.append(reader.latest.reason)
+        return len(seen) >= 20
+
+    assert wait_until(ask, 15, poll_s=0.02)
+    assert set(seen) == {"real"}, seen
+    assert reader.latest.slant_range_m == 250.0
+    assert forged.latest_requests == 0
+
+
 def test_an_operator_changes_a_parameter_through_the_service_a_viewer_cannot(clients, tmp_path):
     from common.params import ParamRange
     from common.runtime import LiveParams

@@ -149,7 +149,7 @@ def run(cfg: EstimatorConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceCo
             for ev in res.events:
                 pub_event.put(_event_msg(ev, t_now_ns, fix.pos_enu_m))
 
-    fixes = bus.subscribe(T.RADIO_FIX, on_fix)
+    fixes = bus.subscribe(T.RADIO_FIX, on_fix, direct=True)
     status.loops.append(loop)
     status.state = "running"
     last_status = kf.status

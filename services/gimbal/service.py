@@ -6,7 +6,8 @@ Subscribes:
 Publishes:
     gimbal/command     GimbalCommand   every command written (E/A lines), with the
                                        setpoint and track sample it came from
-    gimbal/feedback    GimbalFeedback  every feedback frame (v1 21-byte or v2)
+    gimbal/feedback    GimbalFeedback  every feedback frame (v1 21-byte or v2); the latest
+                                       one also on request (pointing asks at 10 Hz)
     gimbal/event       GimbalEvent     firmware text lines (fault dumps, SPIKE,
                                        GLITCH, ...), gate refusals and state changes,
                                        port problems
@@ -111,7 +112,7 @@ def run(cfg: GimbalConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceConte
     link = SerialLink(cfg.port, cfg.baud, reopen_interval_s=cfg.reopen_interval_s, name="gimbal",
                       read_timeout_s=0.05)
     pub_cmd = bus.publisher(T.GIMBAL_COMMAND)
-    pub_fb = bus.publisher(T.GIMBAL_FEEDBACK)
+    pub_fb = bus.publisher(T.GIMBAL_FEEDBACK, serve_latest=True)
     pub_ev = bus.publisher(T.GIMBAL_EVENT)
     parser = FeedbackParser()
     counts = {"feedback_frames": 0, "firmware_lines": 0, "commands_written": 0, "write_failures": 0,
@@ -184,7 +185,7 @@ def run(cfg: GimbalConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceConte
                 log.warning("refused: %s", ev.reason)
             pub_ev.put(M.GimbalEvent(kind=ev.kind, text=f"{ev.state}: {ev.reason}"))
 
-    setpoints = bus.subscribe(T.POINTING_SETPOINT, lambda sp, _k: step(sp))
+    setpoints = bus.subscribe(T.POINTING_SETPOINT, lambda sp, _k: step(sp), direct=True)
     status.state = "running"
     t_next_status = 0.0
     try:

@@ -228,7 +228,7 @@ def run(cfg: LoggerConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceConte
 
     topics = cfg.selected_topics()
     for t in topics:
-        bus.subscribe(t, make_cb(TOPIC_IDS[t.name]), decode=False)
+        bus.subscribe(t, make_cb(TOPIC_IDS[t.name]), decode=False, direct=True)
     log.info("logging %d topics to %s/%s_*.mrslog: %s", len(topics), cfg.directory, cfg.prefix,
              ", ".join(t.name for t in topics))
     loop = PacedLoop(cfg.tick_rate_hz, stop=stop)

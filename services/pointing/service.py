@@ -3,14 +3,18 @@
 Subscribes:
     track/state        TrackState      each sample gives a setpoint at once
     gimbal/feedback    GimbalFeedback  measured shaft angles (start position,
-                                       azimuth unwrap reference)
+                                       azimuth unwrap reference): the latest
+                                       value, asked for every feedback_poll_s
+                                       (a get answered by the gimbal service),
+                                       not every 200 Hz frame
     pointing/manual    ManualRequest   operator takeover (point / jog) and hand-back
                                        (common/pointing/manual.py)
 Publishes:
     pointing/setpoint  GimbalSetpoint  on every new track sample and at rate_hz
                                        (>= 200 Hz): unwrapped shaft angles, rates,
                                        lead point, slant range, mode, and the
-                                       track sample it came from (provenance)
+                                       track sample it came from (provenance);
+                                       the latest one also on request (zoom)
     svc/<host>/<instance>/status, .../params
 
 The core is common/pointing/law.py (PointingLaw): lead = pos + vel x latency_s
@@ -30,6 +34,7 @@ where the gimbal was last sent (after a manual release or a scan too).
 Config ([pointing] table, plus the shared [mount] and [travel] tables the
 gimbal service reads too):
     rate_hz = 200
+    feedback_poll_s = 0.1   how often the latest gimbal feedback is asked for
     law = {...}       PointingParams (latency_s, wn_rad_s, staleness_s, ...)
     mount = {...}     MountParams (az_offset_rad, el_offset_rad, tilt_*, signs, scales)
     travel = {...}    TravelLimits (el_min_rad, el_max_rad, az_min_rad, az_max_rad)
@@ -64,6 +69,7 @@ log = logging.getLogger("pointing")
 @dataclass
 class PointingConfig:
     rate_hz: float = 200.0
+    feedback_poll_s: float = 0.1
     law: PointingParams = field(default_factory=PointingParams)
     mount: MountParams = field(default_factory=MountParams)
     travel: TravelLimits = field(default_factory=TravelLimits)
@@ -71,6 +77,7 @@ class PointingConfig:
 
     def __post_init__(self) -> None:
         check_range("rate_hz", self.rate_hz, 50.0, 2000.0)
+        check_range("feedback_poll_s", self.feedback_poll_s, 0.005, 5.0)
 
 
 def setpoint_msg(sp, t_ns: int, provenance: dict) -> M.GimbalSetpoint:
@@ -131,10 +138,12 @@ def run(cfg: PointingConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceCon
     ctx.params.load_saved()
     ctx.params.serve()
 
-    feedback = bus.subscribe(T.GIMBAL_FEEDBACK)
+    # the measured position matters only before the first target: a recent
+    # value, asked for at 10 Hz, not every 200 Hz feedback frame
+    feedback = bus.latest_reader(T.GIMBAL_FEEDBACK, cfg.feedback_poll_s)
     wake = threading.Event()
     manual_reqs = bus.subscribe(T.POINTING_MANUAL, queue_len=64, wake=wake)
-    pub = bus.publisher(T.POINTING_SETPOINT)
+    pub = bus.publisher(T.POINTING_SETPOINT, serve_latest=True)
     loop = PacedLoop(cfg.rate_hz, wake=wake, stop=stop)
     status.loops.append(loop)
     status.state = "running"
@@ -176,10 +185,11 @@ def run(cfg: PointingConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceCon
             if sp is not None:
                 emit(sp, t_now, t_now_ns)
 
-    tracks = bus.subscribe(T.TRACK_STATE, on_track)
+    tracks = bus.subscribe(T.TRACK_STATE, on_track, direct=True)
     t_next_status = 0.0
     while not stop.is_set():
         ticked = loop.wait()
+        feedback.poll()
         fb = feedback.latest
         with lock:
             t_now_ns = time.time_ns()

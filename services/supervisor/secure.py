@@ -87,6 +87,14 @@ HEALTH_KEYS = ("alive/**", "svc/*/*/status", "svc/*/*/params")
 PARAM_KEY = "svc/*/*/param"
 
 
+def _latest_keys(reads: tuple[str, ...]) -> list[str]:
+    """The keys a reader may ask for a latest value: its read keys, with a
+    catch-all narrowed to the registry's data topics (never svc/...)."""
+    if "**" not in reads:
+        return list(reads)
+    return [t.name for t in T.TOPICS if not t.name.startswith("svc/")]
+
+
 def _k(site: str, rel: str) -> str:
     return f"{ROOT}/{site}/{rel}"
 
@@ -135,12 +143,24 @@ def access_control(site: str = "*", roles: dict[str, Role] | None = None) -> dic
             rules.append(_rule(f"publish-{name}", ["put"], ["ingress"], keys))
             # publishers learn of matching subscribers (matching status)
             rules.append(_rule(f"publish-{name}-match", ["declare_subscriber"], ["egress"], keys))
-            rids += [f"publish-{name}", f"publish-{name}-match"]
+            # the latest value of its own topics on request (bus.LatestReader)
+            rules.append(_rule(f"publish-{name}-latest", ["declare_queryable", "reply"], ["ingress"],
+                               keys))
+            rules.append(_rule(f"publish-{name}-latest-ask", ["query"], ["egress"], keys))
+            rids += [f"publish-{name}", f"publish-{name}-match", f"publish-{name}-latest",
+                     f"publish-{name}-latest-ask"]
         if r.reads:
             keys = [_k(site, k) for k in r.reads]
             rules.append(_rule(f"read-{name}-declare", ["declare_subscriber"], ["ingress"], keys))
             rules.append(_rule(f"read-{name}-receive", ["put"], ["egress"], keys))
-            rids += [f"read-{name}-declare", f"read-{name}-receive"]
+            # ask a publisher for its latest value (a read, answered by the publisher);
+            # on topic keys only: a query on svc/*/*/param is a request (operator)
+            latest = [_k(site, k) for k in _latest_keys(r.reads)]
+            rules.append(_rule(f"read-{name}-latest", ["query"], ["ingress"], latest))
+            rules.append(_rule(f"read-{name}-latest-reply", ["reply", "declare_queryable"],
+                               ["egress"], latest))
+            rids += [f"read-{name}-declare", f"read-{name}-receive", f"read-{name}-latest",
+                     f"read-{name}-latest-reply"]
         policies.append({"id": name, "rules": rids, "subjects": [name]})
     return {"enabled": True, "default_permission": "deny", "rules": rules,
             "subjects": subjects, "policies": policies}

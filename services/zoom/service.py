@@ -3,9 +3,12 @@
 Owns the camera's RS-485 serial port (9600 baud 8N1, VISCA; byte formats in
 docs/wire/visca.md) and nothing else.
 
-Subscribes:
-    pointing/setpoint  GimbalSetpoint  its slant_range_m drives the zoom (latest wins;
-                                       older than range_timeout_s = no range: hold)
+Reads (on request, not subscribed):
+    pointing/setpoint  GimbalSetpoint  its slant_range_m drives the zoom: the latest
+                                       setpoint, asked for every range_poll_s (a get
+                                       answered by the pointing service) rather than
+                                       all 200 a second; a reply older than
+                                       range_timeout_s = no range: hold
 Publishes:
     zoom/state         ZoomState       at publish_rate_hz (2 Hz): commanded and reported
                                        zoom position, the horizontal FOV at the reported
@@ -43,6 +46,7 @@ Config ([zoom] table; docs/zoom.md):
                             scheduler (live parameters; manual_zoom_pos >= 0 fixes the zoom)
     rate_hz = 50            loop rate (also woken by every reply)
     publish_rate_hz = 2.0, inquiry_interval_s = 1.0, range_timeout_s = 1.0,
+    range_poll_s = 0.1      how often the latest setpoint is asked for
     start_timeout_s = 3.0, reopen_interval_s = 1.0
     reply_timeout_s = 0.5, completion_timeout_s = 10.0, retries = 2,
     not_answering_after = 3, probe_interval_s = 1.0      VISCA client
@@ -86,6 +90,7 @@ class ZoomConfig:
     publish_rate_hz: float = 2.0
     inquiry_interval_s: float = 1.0
     range_timeout_s: float = 1.0
+    range_poll_s: float = 0.1
     start_timeout_s: float = 3.0
     # range -> zoom position
     anchors: list = field(default_factory=list)
@@ -116,6 +121,7 @@ class ZoomConfig:
         check_range("publish_rate_hz", self.publish_rate_hz, 0.1, 50.0)
         check_range("inquiry_interval_s", self.inquiry_interval_s, 0.1, 60.0)
         check_range("range_timeout_s", self.range_timeout_s, 0.05, 60.0)
+        check_range("range_poll_s", self.range_poll_s, 0.01, 10.0)
         check_range("start_timeout_s", self.start_timeout_s, 0.1, 60.0)
         check_range("n_anchors", self.n_anchors, 2, 256)
         if not isinstance(self.max_zoom_pos, int) or not 1 <= self.max_zoom_pos <= 0xFFFF:
@@ -167,25 +173,6 @@ class ZoomConfig:
             max_zoom_pos=self.max_zoom_pos)
 
 
-class _Range:
-    """The latest slant range from the setpoints (written on Zenoh's thread)."""
-
-    __slots__ = ("t_mono_s", "range_m", "count")
-
-    def __init__(self) -> None:
-        self.t_mono_s = -math.inf
-        self.range_m = math.nan
-        self.count = 0
-
-    def on_setpoint(self, msg: M.GimbalSetpoint, _key: str) -> None:
-        self.range_m = msg.slant_range_m
-        self.t_mono_s = time.monotonic()
-        self.count += 1
-
-    def current(self, t_s: float, timeout_s: float) -> float:
-        return self.range_m if t_s - self.t_mono_s <= timeout_s else math.nan
-
-
 def run(cfg: ZoomConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceContext) -> None:
     status = ctx.status
     lock = ctx.params.lock
@@ -206,8 +193,7 @@ def run(cfg: ZoomConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceContext
     link = SerialLink(cfg.port, cfg.baud, reopen_interval_s=cfg.reopen_interval_s, name="camera",
                       read_timeout_s=0.05)
     pub_state = bus.publisher(T.ZOOM_STATE)
-    rng = _Range()
-    bus.subscribe(T.POINTING_SETPOINT, rng.on_setpoint)
+    setpoints = bus.latest_reader(T.POINTING_SETPOINT, cfg.range_poll_s)
     wake = threading.Event()
     rx: deque = deque()
 
@@ -293,8 +279,11 @@ def run(cfg: ZoomConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceContext
                     resend_due = True
                 last_opens = link.opens
 
+            setpoints.poll(t)
+            sp = setpoints.latest
             with lock:
-                cur_range = rng.current(t, cfg.range_timeout_s)
+                cur_range = (sp.slant_range_m if sp is not None
+                             and setpoints.age_s(t) <= cfg.range_timeout_s else math.nan)
                 if not started and t - t0 >= cfg.start_timeout_s:
                     started = True
                     log.warning("no zoom position from the camera after %.1f s: starting anyway",
@@ -335,7 +324,7 @@ def run(cfg: ZoomConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceContext
             if t >= t_next_status:
                 t_next_status = t + 0.5
                 st = client.status()
-                status.counters.update(counts, setpoints_in=rng.count,
+                status.counters.update(counts, setpoints_in=setpoints.received,
                                        visca_garbage_bytes=client.parser_stats.garbage_bytes,
                                        **{f"visca_{k}": v for k, v in st.counters.items()})
                 status.info.update(port=cfg.port, port_open=link.is_open, address=cfg.address,
