@@ -7,7 +7,11 @@ once, here, with the site's geoid separation N (HAE = MSL + N), which comes
 from configuration.
 
 The forward path (geodetic -> ECEF -> ENU) is closed form and vectorised;
-the reverse (ECEF -> geodetic) uses pymap3d's exact solution.
+the reverse (ECEF -> geodetic) uses pymap3d's exact solution. Scalar
+inputs take a pure-math path (`Site.geodetic_to_enu_tuple`,
+`Site.ned_to_enu_vector_at_tuple`: the same formulas, ~10x faster than
+numpy on 3-vectors; tests/test_replay_hot_paths.py checks them against the array
+path).
 """
 
 from __future__ import annotations
@@ -23,6 +27,9 @@ WGS84_F = 1.0 / 298.257223563
 WGS84_E2 = WGS84_F * (2.0 - WGS84_F)
 
 HEIGHT_DATUMS = ("hae", "msl")
+
+NAN = float("nan")
+_SCALARS = (float, int, np.float64)  # exact types that take the pure-math path
 
 
 def geodetic_to_ecef(lat_deg, lon_deg, alt_hae_m):
@@ -62,6 +69,7 @@ class Site:
     geoid_sep_m: float = 0.0
     _rot: np.ndarray = field(init=False, repr=False, compare=False)
     _ecef0: np.ndarray = field(init=False, repr=False, compare=False)
+    _k: tuple = field(init=False, repr=False, compare=False)  # _rot row-major + _ecef0, floats
 
     def __post_init__(self) -> None:
         if not (-90.0 <= self.lat_deg <= 90.0) or not math.isfinite(self.lat_deg):
@@ -82,6 +90,8 @@ class Site:
         object.__setattr__(
             self, "_ecef0", np.array(geodetic_to_ecef(self.lat_deg, self.lon_deg, self.alt_hae_m))
         )
+        object.__setattr__(self, "_k", tuple(float(v) for v in rot.ravel()) +
+                           tuple(float(v) for v in self._ecef0))
 
     @property
     def alt_hae_m(self) -> float:
@@ -109,10 +119,32 @@ class Site:
         """Geodetic (deg, deg, m HAE) -> ENU metres at the site.
 
         Scalars give shape (3,); arrays of length n give shape (n, 3)."""
+        if type(lat_deg) in _SCALARS and type(lon_deg) in _SCALARS and type(alt_hae_m) in _SCALARS:
+            return np.array(self.geodetic_to_enu_tuple(lat_deg, lon_deg, alt_hae_m))
         x, y, z = geodetic_to_ecef(lat_deg, lon_deg, alt_hae_m)
         d = np.stack([np.asarray(x) - self._ecef0[0], np.asarray(y) - self._ecef0[1],
                       np.asarray(z) - self._ecef0[2]], axis=-1)
         return d @ self._rot.T
+
+    def geodetic_to_enu_tuple(self, lat_deg: float, lon_deg: float, alt_hae_m: float) -> tuple:
+        """`geodetic_to_enu` for one point, pure math: (e, n, u) floats, metres."""
+        r00, r01, r02, r10, r11, r12, r20, r21, r22, x0, y0, z0 = self._k
+        lat = math.radians(lat_deg)
+        lon = math.radians(lon_deg)
+        try:
+            sin_lat = math.sin(lat)
+            cos_lat = math.cos(lat)
+            cos_lon = math.cos(lon)
+            sin_lon = math.sin(lon)
+        except ValueError:  # an infinite angle: NaN, as numpy gives
+            return (NAN, NAN, NAN)
+        n = WGS84_A_M / math.sqrt(1.0 - WGS84_E2 * sin_lat * sin_lat)
+        dx = (n + alt_hae_m) * cos_lat * cos_lon - x0
+        dy = (n + alt_hae_m) * cos_lat * sin_lon - y0
+        dz = (n * (1.0 - WGS84_E2) + alt_hae_m) * sin_lat - z0
+        return (dx * r00 + dy * r01 + dz * r02,
+                dx * r10 + dy * r11 + dz * r12,
+                dx * r20 + dy * r21 + dz * r22)
 
     def enu_to_geodetic(self, enu_m) -> tuple:
         """ENU metres at the site -> (lat_deg, lon_deg, alt_hae_m)."""
@@ -129,6 +161,8 @@ class Site:
 
     def ned_to_enu_vector_at(self, lat_deg, lon_deg, vn, ve, vd) -> np.ndarray:
         """A NED vector given at (lat, lon) rotated exactly into the site's ENU."""
+        if type(vn) in _SCALARS and type(ve) in _SCALARS and type(vd) in _SCALARS:
+            return np.array(self.ned_to_enu_vector_at_tuple(lat_deg, lon_deg, vn, ve, vd))
         lat = math.radians(lat_deg)
         lon = math.radians(lon_deg)
         sl, cl, so, co = math.sin(lat), math.cos(lat), math.sin(lon), math.cos(lon)
@@ -138,6 +172,22 @@ class Site:
         u_loc = np.array([cl * co, cl * so, sl])
         v_ecef = ve * e_loc + vn * n_loc - vd * u_loc
         return self._rot @ v_ecef
+
+    def ned_to_enu_vector_at_tuple(self, lat_deg: float, lon_deg: float, vn: float, ve: float,
+                                   vd: float) -> tuple:
+        """`ned_to_enu_vector_at` for scalar components, pure math: (e, n, u) floats."""
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = self._k[:9]
+        lat = math.radians(lat_deg)
+        lon = math.radians(lon_deg)
+        sl, cl, so, co = math.sin(lat), math.cos(lat), math.sin(lon), math.cos(lon)
+        # ve * e_loc + vn * n_loc - vd * u_loc (local ENU at the beacon -> ECEF)
+        vx = ve * -so + vn * (-sl * co) - vd * (cl * co)
+        vy = ve * co + vn * (-sl * so) - vd * (cl * so)
+        vz = ve * 0.0 + vn * cl - vd * sl
+        # ECEF -> site ENU
+        return (r00 * vx + r01 * vy + r02 * vz,
+                r10 * vx + r11 * vy + r12 * vz,
+                r20 * vx + r21 * vy + r22 * vz)
 
 
 def enu_to_az_el_range(enu_m):

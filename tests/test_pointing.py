@@ -356,6 +356,33 @@ def test_starts_from_the_measured_gimbal_position():
     assert sp.target_az_shaft_rad == pytest.approx(-2.0 + 2 * math.pi)
 
 
+def test_reset_output_moves_the_last_setpoint_so_a_hold_holds_there():
+    # GIVEN a law following a track
+    law = PointingLaw(PointingParams(latency_s=0.0, staleness_s=0.3))
+    traj = lambda t: ((500.0, 500.0, 80.0), (0.0, 0.0, 0.0))  # noqa: E731
+    before = run_law(law, traj, 0.0, 1.0)[-1]
+    # WHEN its output is restarted elsewhere (hand-back from manual pointing or a scan)
+    law.reset_output(0.3, 2.0, 1.0)
+    last = law.last_setpoint
+    assert (last.el_shaft_rad, last.az_shaft_rad) == (0.3, 2.0)
+    assert (last.el_rate_rad_s, last.az_rate_rad_s) == (0.0, 0.0)
+    assert last.t_s == 1.0 and last.mode == before.mode and last.track_seq == before.track_seq
+    # and the track goes stale before the law steps again
+    sp = law.tick(1.5)
+    # THEN it holds at the restarted output, not where the law was before the restart
+    assert sp.mode == "hold-stale"
+    assert (sp.el_shaft_rad, sp.az_shaft_rad) == (0.3, 2.0)
+    assert (before.el_shaft_rad, before.az_shaft_rad) != pytest.approx((0.3, 2.0), abs=0.1)
+    # and when samples return it moves on from there (a filter from rest, 0.1 s on), no jump
+    sp2 = law.on_track(sample((500.0, 500.0, 80.0), t=1.6, seq=99), 1.6)
+    assert sp2.mode == "tracking"
+    assert abs(sp2.az_shaft_rad - 2.0) < 0.1 and abs(sp2.el_shaft_rad - 0.3) < 0.1
+    # a law that never produced a setpoint has none to move
+    fresh = PointingLaw()
+    fresh.reset_output(0.1, 0.2, 0.0)
+    assert fresh.last_setpoint is None
+
+
 def test_a_pass_over_the_zenith_rate_limits_the_azimuth():
     # GIVEN a target flying north straight over the site at 100 m, 20 m/s
     p = PointingParams(latency_s=0.0, zenith_az_rate_rad_s=1.0)

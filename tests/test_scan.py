@@ -227,6 +227,30 @@ def test_every_hold_holds_where_the_gimbal_was_last_sent():
     assert r_el <= p.max_rate_el_rad_s + 1e-9 and r_az <= p.max_rate_az_rad_s + 1e-9
 
 
+def test_a_hold_during_the_hand_back_keeps_it_rate_limited():
+    # GIVEN a scan far from the target (a wide sweep)
+    p = ScanParams(mode="scan", timeout_s=0.5, predict_s=0.0, scan_rate_rad_s=1.0,
+                   sweep_width_start_rad=math.radians(90), sweep_rows=1)
+    st = Station(p)
+    run(st, 0.0, 2.0, lambda t: "tracking")
+    run(st, 2.0, 4.0, lambda t: "lost")
+    assert st.out[-1].mode == "scan"
+    n = len(st.out)
+    # WHEN the track returns for one sample (the hand-back starts: the law is
+    # restarted at the scan position), is lost again at once for less than
+    # timeout_s (a hold right after the restart), and then returns for good
+    run(st, 4.0, 4.005, lambda t: "tracking")
+    run(st, 4.005, 4.3, lambda t: "lost")
+    run(st, 4.3, 12.0, lambda t: "tracking")
+    back = st.out[n - 1:]
+    # THEN it held where the gimbal was, and handed back within the rate limits
+    assert any(s.mode == "hold-lost" for s in back)
+    assert back[-1].mode == "tracking"
+    assert abs(back[-1].az_shaft_rad - st.out[n - 1].az_shaft_rad) > math.radians(60)  # a long way back
+    r_el, r_az = max_rates(back)
+    assert r_el <= p.max_rate_el_rad_s + 1e-9 and r_az <= p.max_rate_az_rad_s + 1e-9
+
+
 def test_params_validate_and_set_live():
     p = ScanParams()
     assert p.mode == "hold"

@@ -443,6 +443,15 @@ class TrackFilter:
         p6 = a + (b + bd) * dt + qv * c1
         p7 = bd + qv * c2
         p8 = d + qv * adt
+        # status_at(t_s), inline (this runs at the pointing rate)
+        if dt > self._lost:
+            status = STATUS_LOST
+        elif self._n_acc < self._ninit:
+            status = STATUS_INITIALISING
+        elif dt > self._coast:
+            status = STATUS_COASTING
+        else:
+            status = STATUS_TRACKING
         if self._atau > 0.0 and dt > 0.0:
             # manoeuvre-aware mean: the estimated acceleration over at most the horizon
             h = dt if dt < self._ahor else self._ahor
@@ -450,10 +459,10 @@ class TrackFilter:
             kp = h * (dt - 0.5 * h)
             return TrackState(t_s, (pe + ve * dt + ae * kp, pn + vn * dt + an * kp, pu + vu * dt),
                               (ve + ae * h, vn + an * h, vu),
-                              (p0, p1, p2, p3, p4, p5, p6, p7, p8), self.status_at(t_s),
+                              (p0, p1, p2, p3, p4, p5, p6, p7, p8), status,
                               self._last_id, self._t)
         return TrackState(t_s, (pe + ve * dt, pn + vn * dt, pu + vu * dt), (ve, vn, vu),
-                          (p0, p1, p2, p3, p4, p5, p6, p7, p8), self.status_at(t_s),
+                          (p0, p1, p2, p3, p4, p5, p6, p7, p8), status,
                           self._last_id, self._t)
 
     def predict_to(self, t_s: float) -> TrackState | None:

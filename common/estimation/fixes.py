@@ -10,6 +10,11 @@ the benchmarks.
 A fix with no height (a v1 altitude that saturated above 327 m MSL) is
 fused horizontally only: its vertical measurement is the predicted height
 with a SATURATED_V_ACC_M sigma.
+
+The site may be a common.geodesy.Site (its pure-math scalar conversions,
+`geodetic_to_enu_tuple` / `ned_to_enu_vector_at_tuple`, are used) or any
+object with `geodetic_to_enu`, `ned_to_enu_vector_at`, `msl_to_hae` and
+`alt_hae_m` (the tracking benchmark's flat earth).
 """
 
 from __future__ import annotations
@@ -28,9 +33,21 @@ class FixConverter:
         self.site = site
         self.v1_latency_s = v1_latency_s
 
+    @property
+    def site(self):
+        return self._site
+
+    @site.setter
+    def site(self, site) -> None:
+        self._site = site
+        # the scalar fast path when the site has one, else its (array) methods
+        self._g2e = getattr(site, "geodetic_to_enu_tuple", None) or site.geodetic_to_enu
+        self._ned = getattr(site, "ned_to_enu_vector_at_tuple", None) or site.ned_to_enu_vector_at
+
     def convert(self, m: M.BeaconFix, predicted_up_m: float | None) -> FixInput:
-        site = self.site
+        site = self._site
         v_acc = m.v_acc_m
+        lat, lon = m.lat_deg, m.lon_deg
         if not math.isnan(m.alt_hae_m):
             alt_hae = m.alt_hae_m
         elif not math.isnan(m.alt_msl_m):
@@ -38,19 +55,21 @@ class FixConverter:
         else:
             alt_hae = None
         if alt_hae is None:
-            e, n, _ = site.geodetic_to_enu(m.lat_deg, m.lon_deg, site.alt_hae_m)
+            e, n, _ = self._g2e(lat, lon, site.alt_hae_m)
             u = predicted_up_m if predicted_up_m is not None else 0.0
             v_acc = SATURATED_V_ACC_M
         else:
-            e, n, u = site.geodetic_to_enu(m.lat_deg, m.lon_deg, alt_hae)
-        if m.time_source == "gps":
+            e, n, u = self._g2e(lat, lon, alt_hae)
+        gps = m.time_source == "gps"
+        if gps:
             t_s = m.t_sample_ns * 1e-9
         else:
             t_s = m.t_rx_ns * 1e-9 - self.v1_latency_s
         ve, vn, vu = m.vel_enu_mps
+        v = self._ned(lat, lon, vn, ve, -vu)
         return FixInput(
             t_sample_s=t_s, pos_enu_m=(float(e), float(n), float(u)),
-            vel_enu_mps=tuple(float(x) for x in site.ned_to_enu_vector_at(m.lat_deg, m.lon_deg, vn, ve, -vu)),
+            vel_enu_mps=(float(v[0]), float(v[1]), float(v[2])),
             hdop=m.hdop, h_acc_m=m.h_acc_m, v_acc_m=v_acc, s_acc_mps=m.s_acc_mps,
             fix_id=(m.seq, m.frame_id, m.t_rx_ns, m.t_sample_ns),
-            gps_time_known=(m.time_source == "gps"))
+            gps_time_known=gps)

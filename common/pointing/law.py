@@ -42,13 +42,15 @@ station time t_now (float s):
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from common.params import ParamRange, validate_params
 from common.filters import WN_MAX_RAD_S, WN_MIN_RAD_S, CriticallyDampedFilter
+from common.pointing.mount import TWO_PI as _TWO_PI
 from common.pointing.mount import MountModel, TravelLimits
 
 NAN = float("nan")
+_PI = math.pi
 
 LEAD_MODES = ("fixed", "measured_age")
 
@@ -115,6 +117,9 @@ class TrackSample:
     @classmethod
     def from_track_state(cls, state, seq: int) -> "TrackSample":
         """From a common.estimation.TrackState."""
+        if cls is TrackSample:  # the hot path (100 Hz): the fast builder below
+            return _TrackSampleBuilder(seq, state.t_s, tuple(state.pos_enu_m),
+                                       tuple(state.vel_enu_mps), state.status)
         return cls(seq, state.t_s, tuple(state.pos_enu_m), tuple(state.vel_enu_mps), state.status)
 
 
@@ -150,6 +155,58 @@ class Setpoint:
         return self.mode.startswith("hold")
 
 
+# -- fast construction of the frozen records (the 200 Hz hot path) ----------------------
+#
+# A frozen dataclass's generated __init__ sets every field through
+# object.__setattr__ (~2-4 us for Setpoint's 15 fields, as much as the rest
+# of the law's step). These builders have the same slots, hence the same
+# layout, set them with plain slot stores and then make the object the
+# frozen class: the result *is* a Setpoint / TrackSample (type, equality,
+# hash, repr, replace(), immutability) at a fraction of the cost.
+# Positional arguments in field order; tests/test_replay_hot_paths.py
+# checks them against the dataclass constructors.
+
+
+class _SetpointBuilder:
+    __slots__ = Setpoint.__slots__
+
+    def __init__(self, t_s, el_shaft_rad, az_shaft_rad, el_rate_rad_s, az_rate_rad_s, lead_enu_m,
+                 slant_range_m, mode, reason, notes, track_seq, track_t_s, target_el_shaft_rad,
+                 target_az_shaft_rad, lead_time_s):
+        self.t_s = t_s
+        self.el_shaft_rad = el_shaft_rad
+        self.az_shaft_rad = az_shaft_rad
+        self.el_rate_rad_s = el_rate_rad_s
+        self.az_rate_rad_s = az_rate_rad_s
+        self.lead_enu_m = lead_enu_m
+        self.slant_range_m = slant_range_m
+        self.mode = mode
+        self.reason = reason
+        self.notes = notes
+        self.track_seq = track_seq
+        self.track_t_s = track_t_s
+        self.target_el_shaft_rad = target_el_shaft_rad
+        self.target_az_shaft_rad = target_az_shaft_rad
+        self.lead_time_s = lead_time_s
+        self.__class__ = Setpoint
+
+
+class _TrackSampleBuilder:
+    __slots__ = TrackSample.__slots__
+
+    def __init__(self, seq, t_s, pos_enu_m, vel_enu_mps, status):
+        self.seq = seq
+        self.t_s = t_s
+        self.pos_enu_m = pos_enu_m
+        self.vel_enu_mps = vel_enu_mps
+        self.status = status
+        self.__class__ = TrackSample
+
+
+new_setpoint = _SetpointBuilder        # new_setpoint(t_s, ..., lead_time_s)
+new_track_sample = _TrackSampleBuilder  # new_track_sample(seq, t_s, pos, vel, status)
+
+
 def unwrap_within(a_rad: float, ref_rad: float, period_rad: float, lo_rad: float,
                   hi_rad: float) -> tuple:
     """The angle a + k * period nearest ref within [lo, hi].
@@ -169,15 +226,24 @@ def unwrap_within(a_rad: float, ref_rad: float, period_rad: float, lo_rad: float
 
 
 class PointingLaw:
-    """Track samples in, setpoints out; see the module docstring for the steps."""
+    """Track samples in, setpoints out; see the module docstring for the steps.
+
+    The step runs at >= 200 Hz, so it is written flat: the mount model's
+    chain (MountModel.base_el_az_and_rates, base_to_shafts,
+    base_rates_to_shaft_rates), `unwrap_within`, the travel clamps and the
+    filter's single sub-step (CriticallyDampedFilter.step) are inlined with
+    the same arithmetic in the same order, on constants cached whenever the
+    params, mount or limits are set (tests/test_replay_hot_paths.py compares
+    it with the composed formulation on random inputs, to the bit)."""
 
     def __init__(self, params: PointingParams | None = None, mount: MountModel | None = None,
                  limits: TravelLimits | None = None):
-        self.params = params or PointingParams()
-        self.mount = mount or MountModel()
-        self.limits = limits or TravelLimits()
-        self._cdf_el = CriticallyDampedFilter(self.params.wn_rad_s)
-        self._cdf_az = CriticallyDampedFilter(self.params.wn_rad_s)
+        self._params = params or PointingParams()
+        self._mount = mount or MountModel()
+        self._limits = limits or TravelLimits()
+        self._cache()
+        self._cdf_el = CriticallyDampedFilter(self._params.wn_rad_s)
+        self._cdf_az = CriticallyDampedFilter(self._params.wn_rad_s)
         self._cdf_ready = False
         self._t_step = NAN
         self._sample: TrackSample | None = None
@@ -190,6 +256,44 @@ class PointingLaw:
         self.reason = "no track sample yet"
 
     # -- configuration (live tuning) -----------------------------------------
+    @property
+    def params(self) -> PointingParams:
+        return self._params
+
+    @params.setter
+    def params(self, params: PointingParams) -> None:
+        self._params = params
+        self._cache()
+
+    @property
+    def mount(self) -> MountModel:
+        return self._mount
+
+    @mount.setter
+    def mount(self, mount: MountModel) -> None:
+        self._mount = mount
+        self._cache()
+
+    @property
+    def limits(self) -> TravelLimits:
+        return self._limits
+
+    @limits.setter
+    def limits(self, limits: TravelLimits) -> None:
+        self._limits = limits
+        self._cache()
+
+    def _cache(self) -> None:
+        """The step's constants, one tuple (read once per step: a consistent snapshot)."""
+        p, lim = self._params, self._limits
+        r, ks_el, ks_az, el_off, az_off, period = self._mount.coefficients()
+        self._k = (p.staleness_s, p.lead_mode == "fixed", p.latency_s,
+                   p.pivot_e_m, p.pivot_n_m, p.pivot_u_m, p.min_range_m, p.follow_initialising,
+                   *r, ks_el, ks_az, el_off, az_off, period,
+                   p.el_zenith_rad, p.zenith_az_rate_rad_s,
+                   lim.el_min_rad, lim.el_max_rad, lim.az_min_rad, lim.az_max_rad,
+                   bool(p.rate_feedforward), p.gimbal_lag_s)
+
     def set_params(self, params: PointingParams) -> None:
         self.params = params
         self._cdf_el.set_wn(params.wn_rad_s)
@@ -209,13 +313,21 @@ class PointingLaw:
 
     def reset_output(self, el_shaft_rad: float, az_shaft_rad: float, t_s: float) -> None:
         """Restart the filter at rest at the given shaft angles (hand-back from
-        manual pointing: the track is then approached from there, no jump)."""
+        manual pointing: the track is then approached from there, no jump).
+
+        The last setpoint moves there too (at rest, its other fields kept), so
+        a hold that follows holds where the output now is, not where the law
+        was before the restart."""
         self._cdf_el.reset(el_shaft_rad, 0.0)
         self._cdf_az.reset(az_shaft_rad, 0.0)
         self._cdf_ready = True
         self._t_step = t_s
         self._tgt_az = az_shaft_rad
         self._t_tgt = t_s
+        last = self._last
+        if last is not None:
+            self._last = replace(last, t_s=t_s, el_shaft_rad=el_shaft_rad,
+                                 az_shaft_rad=az_shaft_rad, el_rate_rad_s=0.0, az_rate_rad_s=0.0)
 
     @property
     def last_setpoint(self) -> Setpoint | None:
@@ -244,81 +356,120 @@ class PointingLaw:
             self._cdf_el.reset(last.el_shaft_rad, 0.0)
             self._cdf_az.reset(last.az_shaft_rad, 0.0)
         self._t_step = t
-        sp = Setpoint(t, last.el_shaft_rad, last.az_shaft_rad, 0.0, 0.0, last.lead_enu_m,
-                      last.slant_range_m, mode, reason, (), last.track_seq, last.track_t_s,
-                      last.target_el_shaft_rad, last.target_az_shaft_rad, last.lead_time_s)
+        sp = _SetpointBuilder(t, last.el_shaft_rad, last.az_shaft_rad, 0.0, 0.0, last.lead_enu_m,
+                              last.slant_range_m, mode, reason, (), last.track_seq, last.track_t_s,
+                              last.target_el_shaft_rad, last.target_az_shaft_rad, last.lead_time_s)
         self._last = sp
         return sp
 
     def _step(self, t: float) -> Setpoint | None:
-        p = self.params
         s = self._sample
         if s is None:
             return self._hold(t, "hold-no-track", "no track sample yet")
+        (stale_s, lead_fixed, latency, piv_e, piv_n, piv_u, min_rng, follow_init,
+         r0, r1, r2, r3, r4, r5, r6, r7, r8, ks_el, ks_az, el_off, az_off, period,
+         el_zen, zen_rate, el_min, el_max, az_min, az_max, ff, lag) = self._k
         age = t - s.t_s
         st = s.status
-        if age > p.staleness_s:
+        if age > stale_s:
             return self._hold(t, "hold-stale", f"track stale: no sample for {age:.2f} s "
-                                              f"(limit {p.staleness_s:.2f} s)")
+                                              f"(limit {self._params.staleness_s:.2f} s)")
         if st == "lost":
             return self._hold(t, "hold-lost", "track lost")
         if st == "initialising":
-            if not p.follow_initialising:
+            if not follow_init:
                 return self._hold(t, "hold-initialising", "track initialising")
         elif st != "tracking" and st != "coasting":
             return self._hold(t, "hold-status", f"unknown track status {st!r}")
         # lead point -----------------------------------------------------------
-        tau = p.latency_s if p.lead_mode == "fixed" else p.latency_s + age
+        tau = latency if lead_fixed else latency + age
         pos = s.pos_enu_m
         vel = s.vel_enu_mps
-        lead = (pos[0] + vel[0] * tau, pos[1] + vel[1] * tau, pos[2] + vel[2] * tau)
-        d = (lead[0] - p.pivot_e_m, lead[1] - p.pivot_n_m, lead[2] - p.pivot_u_m)
-        rng = math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
-        if not rng >= p.min_range_m:
+        ve, vn, vu = vel[0], vel[1], vel[2]
+        lead = (pos[0] + ve * tau, pos[1] + vn * tau, pos[2] + vu * tau)
+        x = lead[0] - piv_e
+        y = lead[1] - piv_n
+        z = lead[2] - piv_u
+        rng = math.sqrt(x * x + y * y + z * z)
+        if not rng >= min_rng:
             return self._hold(t, "hold-too-close",
-                              f"lead point {rng:.2f} m from the pivot (min {p.min_range_m} m)")
-        mount = self.mount
-        lim = self.limits
-        el_b, az_b, el_b_rate, az_b_rate = mount.base_el_az_and_rates(d, vel)
-        el_t, az_p = mount.base_to_shafts(el_b, az_b)
-        el_rate_t, az_rate_t = mount.base_rates_to_shaft_rates(el_b_rate, az_b_rate)
-        notes = []
-        # azimuth: continuous, within travel ----------------------------------------
-        prev = self._tgt_az
+                              f"lead point {rng:.2f} m from the pivot (min {self._params.min_range_m} m)")
+        # mount model: line of sight and its rate in the base frame (R_eb = R_be')
+        bx = r0 * x + r3 * y + r6 * z
+        by = r1 * x + r4 * y + r7 * z
+        bz = r2 * x + r5 * y + r8 * z
+        rx = r0 * ve + r3 * vn + r6 * vu
+        ry = r1 * ve + r4 * vn + r7 * vu
+        rz = r2 * ve + r5 * vn + r8 * vu
+        h2 = bx * bx + by * by
+        h = math.sqrt(h2)
+        el_b = math.atan2(bz, h)
+        az_b = math.atan2(bx, by)
+        if h2 > 0.0:
+            az_b_rate = (by * rx - bx * ry) / h2
+            h_rate = (bx * rx + by * ry) / h
+            el_b_rate = (h * rz - bz * h_rate) / (h2 + bz * bz)
+        else:
+            az_b_rate = 0.0
+            el_b_rate = 0.0
+        # shafts (azimuth principal value: wrap_pi)
+        el_t = ks_el * (el_b - el_off)
+        w = math.fmod(az_b - az_off + _PI, _TWO_PI)
+        if w <= 0.0:
+            w += _TWO_PI
+        az_p = ks_az * (w - _PI)
+        el_rate_t = ks_el * el_b_rate
+        az_rate_t = ks_az * az_b_rate
+        notes = ()
+        # azimuth: continuous, within travel (unwrap_within) -----------------------
+        tgt_prev = self._tgt_az
+        prev = tgt_prev
         if prev is None:
             prev = self._meas[1] if self._meas is not None else 0.0
-        az_t, unwound, clamped = unwrap_within(az_p, prev, mount.az_period_rad,
-                                              lim.az_min_rad, lim.az_max_rad)
-        if unwound:
-            notes.append("az_unwind")
-        if clamped:
-            notes.append("az_clamped")
+        k0 = round((prev - az_p) / period)
+        klo = math.ceil((az_min - az_p) / period - 1e-12)
+        khi = math.floor((az_max - az_p) / period + 1e-12)
+        if klo > khi:
+            az_t = az_p + k0 * period
+            notes = ("az_clamped",)
             az_rate_t = 0.0
-        if el_b > p.el_zenith_rad and self._tgt_az is not None:
+        else:
+            k = klo if klo > k0 else k0
+            if khi < k:
+                k = khi
+            az_t = az_p + k * period
+            if k != k0:
+                notes = ("az_unwind",)
+        if az_min > az_t:
+            az_t = az_min
+        if az_max < az_t:
+            az_t = az_max
+        if el_b > el_zen and tgt_prev is not None:
             self._zenith = True
         if self._zenith:
             # rate-limit the azimuth target; stay limited after leaving the
             # cone until it has caught up (no jump on the way out)
-            notes.append("zenith")
+            notes += ("zenith",)
             dt_t = t - self._t_tgt
-            max_step = p.zenith_az_rate_rad_s * (dt_t if dt_t > 0.0 else 0.0)
-            step = az_t - self._tgt_az
+            max_step = zen_rate * (dt_t if dt_t > 0.0 else 0.0)
+            step = az_t - tgt_prev
             if step > max_step:
-                az_t = self._tgt_az + max_step
+                az_t = tgt_prev + max_step
             elif step < -max_step:
-                az_t = self._tgt_az - max_step
-            elif el_b <= p.el_zenith_rad:
+                az_t = tgt_prev - max_step
+            elif el_b <= el_zen:
                 self._zenith = False
-            zr = p.zenith_az_rate_rad_s
-            az_rate_t = min(max(az_rate_t, -zr), zr)
+            az_rate_t = min(max(az_rate_t, -zen_rate), zen_rate)
         # elevation limits ---------------------------------------------------------------
-        el_c = lim.clamp_el(el_t)
+        el_c = el_min if el_min > el_t else el_t
+        if el_max < el_c:
+            el_c = el_max
         if el_c != el_t:
-            notes.append("el_clamped")
+            notes += ("el_clamped",)
             el_rate_t = 0.0
         self._tgt_az = az_t
         self._t_tgt = t
-        # critically-damped filter ---------------------------------------------------------
+        # critically-damped filter (CriticallyDampedFilter.step, one sub-step inline) -------
         cel, caz = self._cdf_el, self._cdf_az
         if not self._cdf_ready:
             if self._meas is not None:
@@ -331,24 +482,41 @@ class PointingLaw:
             self._t_step = t
         dt = t - self._t_step
         if dt > 0.0:
-            if p.rate_feedforward:
-                cel.step(el_c, dt, el_rate_t)
-                caz.step(az_t, dt, az_rate_t)
+            if not ff:
+                el_rate_t_ff = az_rate_t_ff = 0.0
             else:
-                cel.step(el_c, dt)
-                caz.step(az_t, dt)
+                el_rate_t_ff, az_rate_t_ff = el_rate_t, az_rate_t
+            wn = cel.wn_rad_s
+            if dt * wn / 0.15 <= 1.0:
+                xo, v = cel.x, cel.v
+                v = v + (wn * wn * (el_c - xo) + 2.0 * wn * (el_rate_t_ff - v)) * dt
+                cel.x, cel.v = xo + v * dt, v
+            else:
+                cel.step(el_c, dt, el_rate_t_ff)
+            wn = caz.wn_rad_s
+            if dt * wn / 0.15 <= 1.0:
+                xo, v = caz.x, caz.v
+                v = v + (wn * wn * (az_t - xo) + 2.0 * wn * (az_rate_t_ff - v)) * dt
+                caz.x, caz.v = xo + v * dt, v
+            else:
+                caz.step(az_t, dt, az_rate_t_ff)
             self._t_step = t
         el_o, az_o = cel.x, caz.x
         el_v, az_v = cel.v, caz.v
-        if p.gimbal_lag_s > 0.0:
-            el_o += el_v * p.gimbal_lag_s
-            az_o += az_v * p.gimbal_lag_s
-        el_o = lim.clamp_el(el_o)
-        az_o = lim.clamp_az(az_o)
-        mode = st
-        self.mode = mode
+        if lag > 0.0:
+            el_o += el_v * lag
+            az_o += az_v * lag
+        if el_min > el_o:
+            el_o = el_min
+        if el_max < el_o:
+            el_o = el_max
+        if az_min > az_o:
+            az_o = az_min
+        if az_max < az_o:
+            az_o = az_max
+        self.mode = st
         self.reason = ""
-        sp = Setpoint(t, el_o, az_o, el_v, az_v, lead, rng, mode, "", tuple(notes), s.seq, s.t_s,
-                      el_c, az_t, tau)
+        sp = _SetpointBuilder(t, el_o, az_o, el_v, az_v, lead, rng, st, "", notes, s.seq, s.t_s,
+                              el_c, az_t, tau)
         self._last = sp
         return sp

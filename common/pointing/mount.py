@@ -223,3 +223,12 @@ class MountModel:
 
     def base_rates_to_shaft_rates(self, el_b_rate: float, az_b_rate: float) -> tuple:
         return self._ks_el * el_b_rate, self._ks_az * az_b_rate
+
+    def coefficients(self) -> tuple:
+        """The chain's constants, for a hot loop that inlines it (the pointing
+        law): (R_be row-major 9-tuple, el_sign * el_scale, az_sign * az_scale,
+        el_offset_rad, az_offset_rad, az_period_rad). The same numbers the
+        methods above use, so inlined arithmetic gives the same results."""
+        p = self.params
+        return (self._r, self._ks_el, self._ks_az, p.el_offset_rad, p.az_offset_rad,
+                self.az_period_rad)

@@ -57,7 +57,10 @@ initialising track") and a note "scan-path" / "scan-pattern" /
 In both modes the core also makes every hold hold where the gimbal was last
 *sent* (`note_output`), not where the law last was: after a manual
 release or a scan the law's own last setpoint is elsewhere, and holding
-there would be a jump.
+there would be a jump. A hold that comes while the law's output has not
+been handed back yet (during the hand-back, or right after a manual
+release) keeps the hand-back pending: when the law follows a track again
+it is handed back through the rate limiter from wherever the output is.
 """
 
 from __future__ import annotations
@@ -366,6 +369,11 @@ class LostLinkScan:
         p = self.params
         scanning = self.phase in (PATH, PATTERN, REACQUIRE)
         if sp.holding:
+            if self.phase == HANDBACK or after_external:
+                # the law was restarted (by the hand-back or by the manual owner) and its
+                # move from there is not handed back yet: when it follows a track again,
+                # hand back through the rate limiter from wherever the output is then
+                self._diverged = True
             can_scan = p.mode == "scan" and self._good is not None
             if can_scan and sp.mode in LOST_MODES:
                 if self.phase == REACQUIRE:      # lost again before the track came back
