@@ -57,6 +57,12 @@ def _gps_frame(i: int) -> bytes:
                      alt_hae_m=600.0, alt_msl_m=552.0, vel_ned_mps=(20.0, 0.0, 0.0))
 
 
+# the chain's stages, each measured from the previous stage's timestamp
+HOPS = ("pty write -> ingest read", "ingest read -> fix published",
+        "fix -> track published", "track -> setpoint published",
+        "setpoint -> command written")
+
+
 def run(mode: str, n: int, rate_hz: float) -> list[float]:
     print(machine_line())
     tmp = Path(tempfile.mkdtemp(prefix="tracker-bench-"))
@@ -141,10 +147,24 @@ def run(mode: str, n: int, rate_hz: float) -> list[float]:
                     if m.fix_t_rx_ns and m.fix_t_rx_ns not in first_line:
                         first_line[m.fix_t_rx_ns] = t
             bus.subscribe(T.GIMBAL_COMMAND, on_cmd)
+            # per-hop breakdown: the first message of each stage carrying a fix's
+            # arrival time, by that arrival time
+            first_track: dict[int, int] = {}
+            first_setpoint: dict[int, int] = {}
+            fix_pub: dict[int, int] = {}
+            def first_of(store):
+                def cb(m, key):
+                    with lock:
+                        if m.fix_t_rx_ns and m.fix_t_rx_ns not in store:
+                            store[m.fix_t_rx_ns] = m.t_pub_ns
+                return cb
+            bus.subscribe(T.TRACK_STATE, first_of(first_track))
+            bus.subscribe(T.POINTING_SETPOINT, first_of(first_setpoint))
             rx_by_frame: dict[int, int] = {}
             def on_fix(m, key):
                 with lock:
                     rx_by_frame[m.frame_id] = m.t_rx_ns
+                    fix_pub[m.t_rx_ns] = m.t_pub_ns
             bus.subscribe(T.RADIO_FIX, on_fix)
             time.sleep(1.0)
             for w in range(30):
@@ -171,12 +191,21 @@ def run(mode: str, n: int, rate_hz: float) -> list[float]:
         if mode == "chain":
             # latency = gimbal command derived from the frame - write time of the frame;
             # the gimbal command's t_pub is taken when the line has been written.
+            hops: dict[str, list[float]] = {h: [] for h in HOPS}
             with lock:
                 for fid, t_w in sent.items():
                     rx = rx_by_frame.get(fid)
                     if rx and rx in first_line and t_w:
                         lat_ms.append((first_line[rx] - t_w) / 1e6)
+                        stamps = (t_w, rx, fix_pub.get(rx), first_track.get(rx),
+                                  first_setpoint.get(rx), first_line[rx])
+                        if None not in stamps:
+                            for h, a, b in zip(HOPS, stamps, stamps[1:]):
+                                hops[h].append((b - a) / 1e6)
             stop_reader.set()
+            for h in HOPS:
+                if hops[h]:
+                    _report(f"  hop {h}", hops[h])
         else:
             with lock:
                 for fid, t_w in sent.items():

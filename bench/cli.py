@@ -8,6 +8,7 @@ never pass or fail on timing. Each also runs as `python -m bench.<module>`.
     replay     a one-hour log through the estimator and pointing cores
     viz        the viz service's CPU at full message rates
     system     CPU of every process of a running system
+    bus        CPU per message sent and received (the floor under every service)
     subscribers  the control loop with 20 remote subscribers and a stalled one
     align      alignment solve accuracy, sun position, survey coverage
     tracking   pointing accuracy against truth on the scenario suite
@@ -26,6 +27,7 @@ BENCHES = {
     "replay": "bench.bench_replay",
     "viz": "bench.bench_viz",
     "system": "bench.bench_system_cpu",
+    "bus": "bench.bench_bus_cost",
     "subscribers": "bench.bench_subscribers",
     "align": "bench.bench_align",
     "tracking": "bench.tracking.cli",
@@ -41,8 +43,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
             continue
         if not hasattr(m, "main"):
             continue
+        own_parser = not hasattr(m, "add_arguments")
+        # a benchmark with its own argv parser gets every argument, options and --help
+        # included: no prefix characters here, or argparse would take a leading option
+        # (`tracker bench replay --hours 2`) as unknown instead of handing it on
         sp = sub.add_parser(name, help=(m.__doc__ or name).strip().splitlines()[0],
-                            description=m.__doc__, add_help=hasattr(m, "add_arguments"),
+                            description=m.__doc__, add_help=not own_parser,
+                            prefix_chars="\0" if own_parser else "-",
                             formatter_class=argparse.RawDescriptionHelpFormatter)
         if hasattr(m, "add_arguments"):
             m.add_arguments(sp)

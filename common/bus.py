@@ -39,6 +39,7 @@ kept for the service's status.
 from __future__ import annotations
 
 import argparse
+import ctypes
 import json
 import logging
 import math
@@ -159,6 +160,23 @@ def open_session(cfg: BusConfig, *, stop: threading.Event | None = None,
     return None
 
 
+_thread_flags = threading.local()
+
+
+def _keep_thread_state() -> None:
+    """Called first in every callback that runs on a Zenoh thread: keep this
+    thread's Python thread state for the life of the thread. Without it,
+    CPython creates and destroys a thread state (and maps and unmaps its
+    frame stack) around every single callback: about a fifth of the CPU a
+    received message costs (tracker bench bus)."""
+    if not getattr(_thread_flags, "kept", False):
+        _thread_flags.kept = True
+        try:
+            ctypes.pythonapi.PyGILState_Ensure()   # never released: the state stays
+        except AttributeError:                     # not CPython: nothing to keep
+            pass
+
+
 @dataclass
 class BusCounters:
     msgs_in: int = 0
@@ -195,6 +213,7 @@ class TypedPublisher:
 
     def _on_latest_query(self, query) -> None:
         """A get on this key: answer with the last message put (if any)."""
+        _keep_thread_state()
         self.latest_requests += 1
         payload = self._latest_payload
         if payload is None:
@@ -274,6 +293,7 @@ class TypedSubscriber:
         self._wake = wake
         self._raw = raw or not decode
         self._decode = decode
+        self._direct = direct
         self.queue: deque | None = deque(maxlen=queue_len) if queue_len else None
         self.dropped = 0
         self.received = 0
@@ -283,6 +303,8 @@ class TypedSubscriber:
             key, zenoh.handlers.Callback(self._on_sample, indirect=not direct))
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
+        if self._direct:
+            _keep_thread_state()
         bus = self._bus
         payload = sample.payload.to_bytes()
         key = str(sample.key_expr)
@@ -376,6 +398,7 @@ class LatestReader:
             log.debug("%s: latest-value request failed: %s", self.key, e)
 
     def _on_reply(self, reply) -> None:
+        _keep_thread_state()
         sample = reply.ok
         if sample is None:
             return
