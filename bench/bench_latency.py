@@ -101,7 +101,8 @@ def run(mode: str, n: int, rate_hz: float) -> list[float]:
                 t = time.time_ns()
                 with lock:
                     received.setdefault(m.frame_id, t)
-            sub = bus.subscribe(T.RADIO_FIX, on_fix)
+            # on Zenoh's receive thread, as the estimator takes its fixes
+            sub = bus.subscribe(T.RADIO_FIX, on_fix, direct=True)
             time.sleep(1.0)
             # warm-up frames until one arrives
             warm = 0
