@@ -136,11 +136,32 @@ def bus_config_from_args(args: argparse.Namespace, base: dict | None = None) -> 
     return BusConfig(**d)
 
 
+# Zenoh's runtime threads (read by Zenoh from the environment when the first
+# session opens): receiving, accepting, the network tasks and the
+# application's run on one worker thread, sending on one of its own, instead
+# of a pool of several threads each. Fewer threads hand each message to one
+# another: measured here 20-25 % less chain latency and 13-20 % less CPU for
+# the services, with no more messages lost (docs/performance.md). Sending
+# keeps its own thread: with sending on the shared thread too, a burst of
+# latest-wins puts waited for the thread and was dropped; and a subscriber
+# callback running on the receive thread (`direct`) that waits in a reliable
+# put can still count on the sender to drain the queue. An operator who sets
+# ZENOH_RUNTIME keeps theirs.
+ZENOH_RUNTIME_DEFAULT = ("(rx: (handover: app), acc: (handover: app), net: (handover: app), "
+                         "app: (worker_threads: 1), tx: (worker_threads: 1))")
+
+
+def _configure_runtime() -> None:
+    if not os.environ.get("ZENOH_RUNTIME"):   # unset, or empty (Zenoh panics on "")
+        os.environ["ZENOH_RUNTIME"] = ZENOH_RUNTIME_DEFAULT
+
+
 def open_session(cfg: BusConfig, *, stop: threading.Event | None = None,
                  retry_log_s: float = 5.0) -> zenoh.Session | None:
     """Open a Zenoh session. A client that cannot reach its router keeps
     retrying (logging once every `retry_log_s`) until `stop` is set, then
     returns None. Without `stop`, one attempt; errors raise."""
+    _configure_runtime()
     conf = cfg.zenoh_config_obj()
     if stop is None:
         return zenoh.open(conf)
