@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import logging
 import os
+import select
 import threading
 import time
 import tty
@@ -92,15 +93,26 @@ class SerialLink:
         if ser is None:
             return b""
         try:
-            n = ser.in_waiting
+            fd = getattr(ser, "fd", None)
+            if isinstance(fd, int) and fd >= 0:
+                # a tty or pty: one select and one read of whatever is there (pyserial's
+                # read(1) + in_waiting + read(n) costs four more system calls a frame)
+                if not select.select([fd], [], [], self.read_timeout_s)[0]:
+                    return b""
+                data = os.read(fd, 65536)
+                if not data:
+                    raise serial.SerialException("the device reports data but returned none "
+                                                 "(disconnected?)")
+                return data
+            n = ser.in_waiting        # URL handlers (socket://, loop://, rfc2217://)
             data = ser.read(n if n > 0 else 1)
             if data:
                 n = ser.in_waiting
                 if n:
                     data += ser.read(n)
             return data
-        except (serial.SerialException, OSError, TypeError, AttributeError) as e:
-            # TypeError/AttributeError: pyserial on a vanished fd can fail inside select()
+        except (serial.SerialException, OSError, TypeError, AttributeError, ValueError) as e:
+            # TypeError/AttributeError/ValueError: a vanished fd can fail inside select()
             self._fail("read", e)
             return b""
 
