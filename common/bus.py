@@ -24,8 +24,9 @@ Callbacks
     never stalls the network.
 
 Latest value on request
-    A publisher made with `serve_latest=True` also answers a Zenoh get on its
-    key with the last message it put. `Bus.latest_reader(topic, period_s)`
+    A publisher of a topic the registry marks `latest_on_request` also
+    answers a Zenoh get on its key with the last message it put.
+    `Bus.latest_reader(topic, period_s)`
     asks at most once per period and never waits: a service that needs only
     a recent value of a fast topic (pointing: the gimbal's 200 Hz feedback;
     zoom: the 200 Hz setpoints) then costs the bus a few messages a second
@@ -207,11 +208,17 @@ class BusCounters:
     publisher_restarts: int = 0
     last_decode_error: str = ""
 
+    def count_undecodable(self, where: str, e: Exception) -> None:
+        """A payload that failed validation (or worse): dropped, counted, named."""
+        self.decode_errors += 1
+        self.last_decode_error = (f"{where}: {e}" if isinstance(e, DecodeError)
+                                  else f"{where}: {type(e).__name__}: {e}")
+
 
 class TypedPublisher:
     """Publishes messages of one topic: sets seq and t_pub_ns, encodes, puts."""
 
-    def __init__(self, bus: "Bus", topic: T.Topic, key: str, serve_latest: bool = False):
+    def __init__(self, bus: "Bus", topic: T.Topic, key: str):
         self.topic = topic
         self.key = key
         self._bus = bus
@@ -228,7 +235,7 @@ class TypedPublisher:
         )
         self.seq = 0
         self._lock = threading.Lock()
-        if serve_latest:
+        if topic.latest_on_request:
             self._queryable = bus.session.declare_queryable(
                 key, zenoh.handlers.Callback(self._on_latest_query, indirect=False))
 
@@ -335,13 +342,8 @@ class TypedSubscriber:
                 msg = Peeked(seq) if seq is not None else self.topic.msg.decode(payload)
             else:
                 msg = self.topic.msg.decode(payload)
-        except DecodeError as e:
-            bus.counters.decode_errors += 1
-            bus.counters.last_decode_error = f"{key}: {e}"
-            return
         except Exception as e:  # never let a bad sample reach the service loop
-            bus.counters.decode_errors += 1
-            bus.counters.last_decode_error = f"{key}: {type(e).__name__}: {e}"
+            bus.counters.count_undecodable(key, e)
             return
         bus.counters.msgs_in += 1
         self.received += 1
@@ -384,8 +386,8 @@ class TypedSubscriber:
 
 class LatestReader:
     """The latest message of a fast topic, fetched on request from its
-    publisher's latest-value queryable (`serve_latest=True`) instead of
-    receiving every sample.
+    publisher's latest-value queryable (topics marked `latest_on_request`)
+    instead of receiving every sample.
 
     `poll()` sends a get when the last one is at least `period_s` old and
     returns at once; the reply lands in `latest` on Zenoh's thread.
@@ -394,6 +396,9 @@ class LatestReader:
     subscriber's (`bus.counters.decode_errors`)."""
 
     def __init__(self, bus: "Bus", topic: T.Topic, key: str, period_s: float):
+        if not topic.latest_on_request:
+            raise ValueError(f"{topic.name}: its publishers do not answer latest-value gets "
+                             f"(not latest_on_request in common/topics.py)")
         if not (period_s > 0 and math.isfinite(period_s)):
             raise ValueError(f"{topic.name}: latest_reader period_s={period_s!r}: must be > 0")
         self.topic = topic
@@ -427,8 +432,7 @@ class LatestReader:
         try:
             msg = self.topic.msg.decode(sample.payload.to_bytes())
         except Exception as e:  # DecodeError or worse: never into the service
-            bus.counters.decode_errors += 1
-            bus.counters.last_decode_error = f"{self.key} (latest): {e}"
+            bus.counters.count_undecodable(f"{self.key} (latest)", e)
             return
         bus.counters.msgs_in += 1
         self.received += 1
@@ -438,9 +442,6 @@ class LatestReader:
     def age_s(self, t_mono_s: float | None = None) -> float:
         t = time.monotonic() if t_mono_s is None else t_mono_s
         return t - self.t_mono_s
-
-    def undeclare(self) -> None:
-        pass
 
 
 class Bus:
@@ -459,21 +460,18 @@ class Bus:
         self._entities: list = []
 
     # -- publish / subscribe -------------------------------------------------
-    def publisher(self, topic: T.Topic, *, serve_latest: bool = False) -> TypedPublisher:
-        """serve_latest: also answer gets on the key with the last message
-        (for `latest_reader`s of this topic)."""
+    def publisher(self, topic: T.Topic) -> TypedPublisher:
+        """A topic marked latest_on_request is also served on request."""
         key = topic.key(self.site, host=self.host, instance=self.instance)
-        p = TypedPublisher(self, topic, key, serve_latest)
+        p = TypedPublisher(self, topic, key)
         self._entities.append(p)
         return p
 
     def latest_reader(self, topic: T.Topic, period_s: float, *, host: str | None = None,
                       instance: str | None = None) -> LatestReader:
         """The latest message of `topic`, asked for at most every `period_s`
-        (see LatestReader); its publisher must serve it (`serve_latest`)."""
-        r = LatestReader(self, topic, topic.key(self.site, host=host, instance=instance), period_s)
-        self._entities.append(r)
-        return r
+        (see LatestReader); the topic must be marked latest_on_request."""
+        return LatestReader(self, topic, topic.key(self.site, host=host, instance=instance), period_s)
 
     def subscribe(self, topic: T.Topic, callback=None, *, queue_len: int = 0,
                   wake: threading.Event | None = None, host: str | None = None,

@@ -15,6 +15,11 @@ name the host and the service instance:
 ``tracker/<site>/svc/<host>/<instance>/status``.
 The logger, the viewer, staleness checks and ``tracker status`` read this
 registry instead of repeating key strings.
+
+A topic marked ``latest_on_request`` is also answered on a Zenoh get of its
+key, with the last message put (common/bus.py: its publishers serve it, a
+``LatestReader`` asks for it): for readers that need only a recent value of
+a fast topic.
 """
 
 from __future__ import annotations
@@ -36,6 +41,7 @@ class Topic:
     logged: bool
     qos: str                  # "control" | "data"
     doc: str = ""
+    latest_on_request: bool = False   # its publishers answer a get with the last message
 
     @property
     def is_per_service(self) -> bool:
@@ -50,8 +56,8 @@ class Topic:
         return f"{ROOT}/{site}/{name}"
 
 
-def _t(name, msg, max_interval_s, logged, qos, doc=""):
-    return Topic(name, msg, max_interval_s, logged, qos, doc)
+def _t(name, msg, max_interval_s, logged, qos, doc="", latest_on_request=False):
+    return Topic(name, msg, max_interval_s, logged, qos, doc, latest_on_request)
 
 
 RADIO_RAW = _t("radio/raw", m.RawFrame, 0.5, True, "data", "exact bytes of each intact frame")
@@ -62,13 +68,15 @@ RADIO_LINK = _t("radio/link", m.LinkStats, 2.0, True, "data", "1 Hz link statist
 TRACK_STATE = _t("track/state", m.TrackState, 0.05, True, "control", "100 Hz + on each fused fix")
 TRACK_EVENT = _t("track/event", m.TrackEvent, 0.0, True, "data", "fix accepted/rejected, status")
 POINTING_SETPOINT = _t("pointing/setpoint", m.GimbalSetpoint, 0.02, True, "control",
-                       "200 Hz + on each track sample")
+                       "200 Hz + on each track sample; latest on request (zoom)",
+                       latest_on_request=True)
 POINTING_MANUAL = _t("pointing/manual", m.ManualRequest, 0.0, True, "data",
                      "operator takeover / hand-back requests")
 GIMBAL_COMMAND = _t("gimbal/command", m.GimbalCommand, 0.02, True, "control",
                     "what was written to the gimbal port")
 GIMBAL_FEEDBACK = _t("gimbal/feedback", m.GimbalFeedback, 0.05, True, "control",
-                     "feedback frames, ~200 Hz")
+                     "feedback frames, ~200 Hz; latest on request (pointing)",
+                     latest_on_request=True)
 GIMBAL_EVENT = _t("gimbal/event", m.GimbalEvent, 0.0, True, "data", "firmware text, refusals")
 ZOOM_STATE = _t("zoom/state", m.ZoomState, 1.0, True, "data", "2 Hz")
 SIM_TRUTH = _t("sim/truth", m.TruthState, 0.05, True, "control", "simulation only, >= 100 Hz")

@@ -51,22 +51,22 @@ def render() -> str:
         "real-time priority): a slow subscriber never stalls the publisher. `data`",
         "topics are reliable (BLOCK).",
         "",
-        "Latest value on request: a publisher that serves it (`gimbal/feedback`,",
-        "`pointing/setpoint`) also answers a Zenoh get on its topic key with the",
-        "last message it put, the same payload as on the topic (no reply before",
-        "its first put). `common.bus.LatestReader` asks at most once a period; the",
-        "zoom (setpoints) and pointing (feedback) services read those topics this",
-        "way instead of subscribing to every sample.",
+        "Latest value on request: the publisher of a topic marked *latest on",
+        "request* below also answers a Zenoh get on its topic key with the last",
+        "message it put, the same payload as on the topic (no reply before its",
+        "first put). `common.bus.LatestReader` asks at most once a period, for",
+        "readers that need only a recent value of a fast topic.",
         "",
         "## Topics",
         "",
-        "| topic | message | max interval | logged | delivery | what |",
-        "|---|---|---|---|---|---|",
+        "| topic | message | max interval | logged | delivery | latest on request | what |",
+        "|---|---|---|---|---|---|---|",
     ]
     for t in T.TOPICS:
         mi = f"{t.max_interval_s:g} s" if t.max_interval_s else "event"
         out.append(f"| `{t.name}` | {t.msg.__name__} v{t.msg.SCHEMA_VERSION} | {mi} | "
-                   f"{'yes' if t.logged else 'no'} | {t.qos} | {t.doc} |")
+                   f"{'yes' if t.logged else 'no'} | {t.qos} | "
+                   f"{'yes' if t.latest_on_request else 'no'} | {t.doc} |")
     out.append("")
     out.append("## Messages")
     for name, cls in M.MESSAGE_TYPES.items():

@@ -9,6 +9,7 @@ import sys
 import threading
 
 import msgpack
+import pytest
 
 from common import messages as M
 from common import topics as T
@@ -60,8 +61,11 @@ def test_latest_value_on_request_from_the_publisher(router, site, bus):
     publisher is gone, the reader's value ages instead of being refreshed."""
     pub_bus = _second_client(router, site, "pubber")
     try:
-        pub = pub_bus.publisher(T.GIMBAL_FEEDBACK, serve_latest=True)
+        pub = pub_bus.publisher(T.GIMBAL_FEEDBACK)
         reader = bus.latest_reader(T.GIMBAL_FEEDBACK, 0.05)
+        # only topics the registry marks latest_on_request are served: asking for another is refused
+        with pytest.raises(ValueError, match="latest_on_request"):
+            bus.latest_reader(T.TRACK_STATE, 0.05)
 
         def ask_until(pred, timeout_s=10.0):
             return wait_until(lambda: (reader.poll(), pred())[1], timeout_s, poll_s=0.01)

@@ -178,8 +178,8 @@ def test_the_latest_setpoint_is_answered_only_by_the_pointing_role(clients):
     pointing role's answer reaches it; the same queryable declared by another
     role (operator) is never asked / never heard."""
     zoom = clients.bus("zoom", "zoom")
-    forged = clients.bus("operator", "op").publisher(T.POINTING_SETPOINT, serve_latest=True)
-    real = clients.bus("pointing", "pointing").publisher(T.POINTING_SETPOINT, serve_latest=True)
+    forged = clients.bus("operator", "op").publisher(T.POINTING_SETPOINT)
+    real = clients.bus("pointing", "pointing").publisher(T.POINTING_SETPOINT)
     forged._latest_payload = M.GimbalSetpoint(mode="track", reason="forged", slant_range_m=1.0).encode()
     real.put(M.GimbalSetpoint(mode="track", reason="real", slant_range_m=250.0))
     reader = zoom.latest_reader(T.POINTING_SETPOINT, 0.05)

@@ -109,7 +109,7 @@ class _RangeFeeder:
     """Publishes pointing/setpoint at 20 Hz with a slant range set by the test."""
 
     def __init__(self, bus):
-        self.pub = bus.publisher(T.POINTING_SETPOINT, serve_latest=True)  # zoom asks for the latest
+        self.pub = bus.publisher(T.POINTING_SETPOINT)  # zoom asks for the latest (latest_on_request)
         self.range_m = 40.0
         self.stop = threading.Event()
         self.th = threading.Thread(target=self._run, daemon=True)

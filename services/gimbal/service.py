@@ -112,7 +112,7 @@ def run(cfg: GimbalConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceConte
     link = SerialLink(cfg.port, cfg.baud, reopen_interval_s=cfg.reopen_interval_s, name="gimbal",
                       read_timeout_s=0.05)
     pub_cmd = bus.publisher(T.GIMBAL_COMMAND)
-    pub_fb = bus.publisher(T.GIMBAL_FEEDBACK, serve_latest=True)
+    pub_fb = bus.publisher(T.GIMBAL_FEEDBACK)
     pub_ev = bus.publisher(T.GIMBAL_EVENT)
     parser = FeedbackParser()
     counts = {"feedback_frames": 0, "firmware_lines": 0, "commands_written": 0, "write_failures": 0,

@@ -143,7 +143,7 @@ def run(cfg: PointingConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceCon
     feedback = bus.latest_reader(T.GIMBAL_FEEDBACK, cfg.feedback_poll_s)
     wake = threading.Event()
     manual_reqs = bus.subscribe(T.POINTING_MANUAL, queue_len=64, wake=wake)
-    pub = bus.publisher(T.POINTING_SETPOINT, serve_latest=True)
+    pub = bus.publisher(T.POINTING_SETPOINT)
     loop = PacedLoop(cfg.rate_hz, wake=wake, stop=stop)
     status.loops.append(loop)
     status.state = "running"

@@ -36,6 +36,8 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
+import zenoh
+
 from common import topics as T
 
 ROOT = T.ROOT
@@ -87,12 +89,12 @@ HEALTH_KEYS = ("alive/**", "svc/*/*/status", "svc/*/*/params")
 PARAM_KEY = "svc/*/*/param"
 
 
-def _latest_keys(reads: tuple[str, ...]) -> list[str]:
-    """The keys a reader may ask for a latest value: its read keys, with a
-    catch-all narrowed to the registry's data topics (never svc/...)."""
-    if "**" not in reads:
-        return list(reads)
-    return [t.name for t in T.TOPICS if not t.name.startswith("svc/")]
+def _latest_keys(patterns: tuple[str, ...]) -> list[str]:
+    """The topics marked latest_on_request (common/topics.py) that the given
+    key patterns cover: the only keys on which latest-value gets are
+    allowed (never svc/...: a query there is an operator's request)."""
+    return [t.name for t in T.TOPICS if t.latest_on_request
+            and any(zenoh.KeyExpr(pat).includes(zenoh.KeyExpr(t.name)) for pat in patterns)]
 
 
 def _k(site: str, rel: str) -> str:
@@ -143,24 +145,24 @@ def access_control(site: str = "*", roles: dict[str, Role] | None = None) -> dic
             rules.append(_rule(f"publish-{name}", ["put"], ["ingress"], keys))
             # publishers learn of matching subscribers (matching status)
             rules.append(_rule(f"publish-{name}-match", ["declare_subscriber"], ["egress"], keys))
-            # the latest value of its own topics on request (bus.LatestReader)
-            rules.append(_rule(f"publish-{name}-latest", ["declare_queryable", "reply"], ["ingress"],
-                               keys))
-            rules.append(_rule(f"publish-{name}-latest-ask", ["query"], ["egress"], keys))
-            rids += [f"publish-{name}", f"publish-{name}-match", f"publish-{name}-latest",
-                     f"publish-{name}-latest-ask"]
+            rids += [f"publish-{name}", f"publish-{name}-match"]
+            served = [_k(site, k) for k in _latest_keys(r.publishes)]
+            if served:  # it answers latest-value gets on its own topics (bus.LatestReader)
+                rules.append(_rule(f"publish-{name}-latest", ["declare_queryable", "reply"],
+                                   ["ingress"], served))
+                rules.append(_rule(f"publish-{name}-latest-ask", ["query"], ["egress"], served))
+                rids += [f"publish-{name}-latest", f"publish-{name}-latest-ask"]
         if r.reads:
             keys = [_k(site, k) for k in r.reads]
             rules.append(_rule(f"read-{name}-declare", ["declare_subscriber"], ["ingress"], keys))
             rules.append(_rule(f"read-{name}-receive", ["put"], ["egress"], keys))
-            # ask a publisher for its latest value (a read, answered by the publisher);
-            # on topic keys only: a query on svc/*/*/param is a request (operator)
+            rids += [f"read-{name}-declare", f"read-{name}-receive"]
             latest = [_k(site, k) for k in _latest_keys(r.reads)]
-            rules.append(_rule(f"read-{name}-latest", ["query"], ["ingress"], latest))
-            rules.append(_rule(f"read-{name}-latest-reply", ["reply", "declare_queryable"],
-                               ["egress"], latest))
-            rids += [f"read-{name}-declare", f"read-{name}-receive", f"read-{name}-latest",
-                     f"read-{name}-latest-reply"]
+            if latest:  # it may ask a publisher for the latest value (a read)
+                rules.append(_rule(f"read-{name}-latest", ["query"], ["ingress"], latest))
+                rules.append(_rule(f"read-{name}-latest-reply", ["reply", "declare_queryable"],
+                                   ["egress"], latest))
+                rids += [f"read-{name}-latest", f"read-{name}-latest-reply"]
         policies.append({"id": name, "rules": rids, "subjects": [name]})
     return {"enabled": True, "default_permission": "deny", "rules": rules,
             "subjects": subjects, "policies": policies}
