@@ -17,6 +17,8 @@ import math
 
 WN_MIN_RAD_S = 1.0
 WN_MAX_RAD_S = 30.0
+# largest wn * dt of one semi-implicit Euler sub-step (longer dt is sub-stepped)
+WN_DT_MAX_PER_STEP = 0.15
 
 
 class CriticallyDampedFilter:
@@ -50,7 +52,7 @@ class CriticallyDampedFilter:
         wn = self.wn_rad_s
         # Sub-step so the semi-implicit Euler stays accurate for long dt
         # (a held loop catching up); at 200 Hz and wn <= 30, one step.
-        n = max(1, int(math.ceil(dt_s * wn / 0.15)))
+        n = max(1, int(math.ceil(dt_s * wn / WN_DT_MAX_PER_STEP)))
         h = dt_s / n
         x, v = self.x, self.v
         for _ in range(n):

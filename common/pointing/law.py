@@ -45,7 +45,7 @@ import math
 from dataclasses import dataclass, replace
 
 from common.params import ParamRange, validate_params
-from common.filters import WN_MAX_RAD_S, WN_MIN_RAD_S, CriticallyDampedFilter
+from common.filters import WN_DT_MAX_PER_STEP, WN_MAX_RAD_S, WN_MIN_RAD_S, CriticallyDampedFilter
 from common.pointing.mount import TWO_PI as _TWO_PI
 from common.pointing.mount import MountModel, TravelLimits
 
@@ -487,14 +487,14 @@ class PointingLaw:
             else:
                 el_rate_t_ff, az_rate_t_ff = el_rate_t, az_rate_t
             wn = cel.wn_rad_s
-            if dt * wn / 0.15 <= 1.0:
+            if dt * wn / WN_DT_MAX_PER_STEP <= 1.0:  # one sub-step (CriticallyDampedFilter.step)
                 xo, v = cel.x, cel.v
                 v = v + (wn * wn * (el_c - xo) + 2.0 * wn * (el_rate_t_ff - v)) * dt
                 cel.x, cel.v = xo + v * dt, v
             else:
                 cel.step(el_c, dt, el_rate_t_ff)
             wn = caz.wn_rad_s
-            if dt * wn / 0.15 <= 1.0:
+            if dt * wn / WN_DT_MAX_PER_STEP <= 1.0:  # one sub-step (CriticallyDampedFilter.step)
                 xo, v = caz.x, caz.v
                 v = v + (wn * wn * (az_t - xo) + 2.0 * wn * (az_rate_t_ff - v)) * dt
                 caz.x, caz.v = xo + v * dt, v
