@@ -52,7 +52,10 @@ def child_sub(ep: str, site: str, seconds: float, direct: bool) -> dict:
     n = [0]
     sub = bus.subscribe(T.TRACK_STATE, lambda m, k: n.__setitem__(0, n[0] + 1), direct=direct)
     print("ready", flush=True)
+    deadline = time.monotonic() + 60.0
     while n[0] == 0:            # the publisher starts once we are ready
+        if time.monotonic() > deadline:
+            return {"error": "no message from the publisher in 60 s"}
         time.sleep(0.01)
     time.sleep(0.5)             # settle
     n0, c0, t0 = n[0], _cpu_s(), time.monotonic()
@@ -111,13 +114,23 @@ def run(rates: list[float], seconds: float, payload_bytes: int) -> list[dict]:
                         "--site", site, "--seconds", str(seconds)]
                 sub = subprocess.Popen(base + ["--role", "sub"] + (["--direct"] if direct else []),
                                        cwd=REPO_ROOT, stdout=subprocess.PIPE, text=True)
-                assert sub.stdout.readline().strip() == "ready"
-                pub = subprocess.run(base + ["--role", "pub", "--rate-hz", str(rate),
-                                             "--payload-bytes", str(payload_bytes)],
-                                     cwd=REPO_ROOT, capture_output=True, text=True, timeout=seconds + 60)
-                s_out, _ = sub.communicate(timeout=seconds + 60)
+                try:
+                    if sub.stdout.readline().strip() != "ready":
+                        raise SystemExit(f"the subscriber did not start (rc {sub.wait()})")
+                    pub = subprocess.run(base + ["--role", "pub", "--rate-hz", str(rate),
+                                                 "--payload-bytes", str(payload_bytes)],
+                                         cwd=REPO_ROOT, capture_output=True, text=True,
+                                         timeout=seconds + 60)
+                    s_out, _ = sub.communicate(timeout=seconds + 90)
+                finally:
+                    if sub.poll() is None:
+                        sub.kill()
+                        sub.wait()
                 rs = json.loads(s_out.strip().splitlines()[-1])
                 rp = json.loads(pub.stdout.strip().splitlines()[-1])
+                for side, r in (("subscriber", rs), ("publisher", rp)):
+                    if "error" in r:
+                        raise SystemExit(f"{side}: {r['error']}")
                 out.append({"rate_hz": rate, "direct": direct, "sub": rs, "pub": rp})
                 prog.update()
     finally:
