@@ -199,15 +199,7 @@ def run_chain(sc, cfg: TrackerConfig, stream: FixStream | None, truth_pos=None,
     mount = MountModel()
     limits = TravelLimits()
     gate = SafetyGate(cfg.safety, limits)
-    zoom = ZoomScheduler(zoom_params())
-    cam = ZoomCamera(MAKI_ULTRA_20X, position=0, t_s=0.0)
-    zoom.reset(0, 0.0)
-    gate.on_feedback(0.0, el0_rad, az0_rad)
-    cmd_el = np.empty(n)
-    cmd_az = np.empty(n)
-    zpos = np.empty(n)
-    cur = (el0_rad, az0_rad)
-    started = False
+    out = _Downstream(n, gate, el0_rad, az0_rad)
     last_range = math.nan
     counters = {"fixes_in": 0, "fixes_invalid": 0, "fixes_accepted": 0, "fixes_rejected": 0}
 
@@ -221,19 +213,8 @@ def run_chain(sc, cfg: TrackerConfig, stream: FixStream | None, truth_pos=None,
                                        limits.az_max_rad)
             prev_az = az_t
             gate.on_setpoint(t, _Direct(limits.clamp_el(el_t), az_t))
-            if not started:
-                gate.on_feedback(t, el0_rad, az0_rad)
-            c = gate.tick(t)
-            if c is not None:
-                cur = (c.el_rad, c.az_rad)
-                started = True
-            cmd_el[k], cmd_az[k] = cur
-            if k % ZOOM_EVERY == 0:
-                d = zoom.update(t, float(math.sqrt(p[0] * p[0] + p[1] * p[1] + p[2] * p[2])))
-                if d.send:
-                    cam.command(t + VISCA_DELAY_S, d.target_pos)
-            zpos[k] = cam.position_at(t)
-        return ChainResult(t_ticks, cmd_el, cmd_az, zpos, counters)
+            out.end_tick(k, t, float(math.sqrt(p[0] * p[0] + p[1] * p[1] + p[2] * p[2])))
+        return ChainResult(t_ticks, out.cmd_el, out.cmd_az, out.zpos, counters)
 
     site = sc.site_obj if cfg.geometry == "wgs84" else FlatEarthSite(sc.site_obj)
     conv = FixConverter(site, cfg.v1_latency_s)
@@ -273,10 +254,7 @@ def run_chain(sc, cfg: TrackerConfig, stream: FixStream | None, truth_pos=None,
             if sp is not None:
                 gate.on_setpoint(tf, sp)
                 last_range = sp.slant_range_m
-                c = gate.tick(tf)
-                if c is not None:
-                    cur = (c.el_rad, c.az_rad)
-                    started = True
+                out.gate_tick(tf)
         # the 200 Hz tick: a published prediction every 10 ms, else a plain tick
         if k % ESTIMATOR_EVERY == 0 and kf.has_state:
             kf.predict_to(t)
@@ -287,20 +265,47 @@ def run_chain(sc, cfg: TrackerConfig, stream: FixStream | None, truth_pos=None,
         if sp is not None:
             gate.on_setpoint(t, sp)
             last_range = sp.slant_range_m
-        if not started:
-            gate.on_feedback(t, el0_rad, az0_rad)
-        c = gate.tick(t)
-        if c is not None:
-            cur = (c.el_rad, c.az_rad)
-            started = True
-        cmd_el[k], cmd_az[k] = cur
-        if k % ZOOM_EVERY == 0:
-            d = zoom.update(t, last_range)
-            if d.send:
-                cam.command(t + VISCA_DELAY_S, d.target_pos)
-        zpos[k] = cam.position_at(t)
+        out.end_tick(k, t, last_range)
     counters.update(kf.counters)
-    return ChainResult(t_ticks, cmd_el, cmd_az, zpos, counters)
+    return ChainResult(t_ticks, out.cmd_el, out.cmd_az, out.zpos, counters)
+
+
+class _Downstream:
+    """What follows the setpoint, the same for both loops above: the gimbal
+    gate (fed the start position until its first command) and the zoom
+    scheduler driving the simulated camera; records the commands and the
+    zoom position per tick."""
+
+    def __init__(self, n: int, gate: SafetyGate, el0_rad: float, az0_rad: float):
+        self.gate = gate
+        self.zoom = ZoomScheduler(zoom_params())
+        self.cam = ZoomCamera(MAKI_ULTRA_20X, position=0, t_s=0.0)
+        self.zoom.reset(0, 0.0)
+        self.el0_rad, self.az0_rad = el0_rad, az0_rad
+        gate.on_feedback(0.0, el0_rad, az0_rad)
+        self.cmd_el = np.empty(n)
+        self.cmd_az = np.empty(n)
+        self.zpos = np.empty(n)
+        self.cur = (el0_rad, az0_rad)
+        self.started = False
+
+    def gate_tick(self, t: float) -> None:
+        c = self.gate.tick(t)
+        if c is not None:
+            self.cur = (c.el_rad, c.az_rad)
+            self.started = True
+
+    def end_tick(self, k: int, t: float, range_m: float) -> None:
+        """The tick's gate output and zoom step (range_m: the slant range now)."""
+        if not self.started:
+            self.gate.on_feedback(t, self.el0_rad, self.az0_rad)
+        self.gate_tick(t)
+        self.cmd_el[k], self.cmd_az[k] = self.cur
+        if k % ZOOM_EVERY == 0:
+            d = self.zoom.update(t, range_m)
+            if d.send:
+                self.cam.command(t + VISCA_DELAY_S, d.target_pos)
+        self.zpos[k] = self.cam.position_at(t)
 
 
 class _Direct:
