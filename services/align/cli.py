@@ -46,24 +46,22 @@ from services.align.tomlfile import set_table
 DEG = math.pi / 180.0
 
 
-def _triple(s: str) -> tuple:
-    try:
-        v = tuple(float(x) for x in s.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{s!r}: expected three numbers a,b,c") from None
-    if len(v) != 3:
-        raise argparse.ArgumentTypeError(f"{s!r}: expected three numbers a,b,c")
-    return v
+def _numbers(n: int, what: str):
+    """An argparse type: `n` comma-separated numbers."""
+    def parse(s: str) -> tuple:
+        try:
+            v = tuple(float(x) for x in s.split(","))
+        except ValueError:
+            v = ()
+        if len(v) != n:
+            raise argparse.ArgumentTypeError(f"{s!r}: expected {what} numbers "
+                                             f"{','.join('abc'[:n])}")
+        return v
+    return parse
 
 
-def _pair(s: str) -> tuple:
-    try:
-        v = tuple(float(x) for x in s.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{s!r}: expected two numbers a,b") from None
-    if len(v) != 2:
-        raise argparse.ArgumentTypeError(f"{s!r}: expected two numbers a,b")
-    return v
+_triple = _numbers(3, "three")
+_pair = _numbers(2, "two")
 
 
 def _reference_args(p, with_beacon: bool) -> None:
