@@ -14,6 +14,7 @@ Sessions
 Delivery classes (see common/topics.py)
     control: CongestionControl.DROP + express (latest wins)
     data:    CongestionControl.BLOCK (reliable, for the logger and events)
+    bulk:    CongestionControl.DROP, not express, low priority (viewer images)
 
 Callbacks
     A subscriber's callback runs on Zenoh's own receive thread when the
@@ -228,10 +229,11 @@ class TypedPublisher:
         qos = topic.qos
         self._pub = bus.session.declare_publisher(
             key,
-            congestion_control=(zenoh.CongestionControl.DROP if qos == "control"
-                                else zenoh.CongestionControl.BLOCK),
+            congestion_control=(zenoh.CongestionControl.BLOCK if qos == "data"
+                                else zenoh.CongestionControl.DROP),
             express=(qos == "control"),
-            priority=(zenoh.Priority.REAL_TIME if qos == "control" else zenoh.Priority.DATA),
+            priority={"control": zenoh.Priority.REAL_TIME, "data": zenoh.Priority.DATA,
+                      "bulk": zenoh.Priority.DATA_LOW}[qos],
         )
         self.seq = 0
         self._lock = threading.Lock()

@@ -406,6 +406,68 @@ class ZoomState(Message):
     detail: S = ""
 
 
+# ---- optical -----------------------------------------------------------------
+@message
+class OpticalDetection(Message):
+    """One per video frame, detected or not (the optical service, docs/optical.md).
+
+    t_sample_ns: the frame's capture time. The boresight the detection used is
+    the gimbal's measured shaft angles interpolated to the capture time
+    (az_shaft_rad, el_shaft_rad; NaN when no gimbal feedback covers it); the
+    target's offset from that boresight is in camera axes (x right, y up,
+    radians; the camera model's pixel -> camera-axes mapping at the FOV of
+    the capture time), with its calibrated 1-sigma. found=False: the pixel
+    and angle fields are NaN and `reason` says why (no_candidate, gated,
+    ambiguous, blank, saturated, torn, wrong_size, zooming_blur, ...).
+    lock_state: searching | tracking | coasting | lost. track_seq: seq of
+    the track/state sample used as the prior (-1: no prior)."""
+
+    frame_counter: I = -1
+    found: B = False
+    centroid_x_px: FN = NAN
+    centroid_y_px: FN = NAN
+    size_px: FN = NAN            # apparent span of the visible blob (px)
+    image_width_px: I = 0
+    image_height_px: I = 0
+    az_shaft_rad: FN = NAN
+    el_shaft_rad: FN = NAN
+    offset_x_rad: FN = NAN
+    offset_y_rad: FN = NAN
+    sigma_x_rad: FN = NAN
+    sigma_y_rad: FN = NAN
+    confidence: F = 0.0          # 0..1
+    lock_state: S = "searching"  # searching | tracking | coasting | lost
+    zoom_pos: I = -1
+    fov_h_rad: FN = NAN
+    fov_v_rad: FN = NAN
+    zooming: B = False
+    reason: S = ""
+    track_seq: I = -1
+
+
+@message
+class OpticalPreview(Message):
+    """A small JPEG of a recent frame for viewers (a few per second; never on
+    the control path), with what the detector saw in it: the detection box
+    (centroid and size), the predicted position (the prior) and the search
+    radius, all in the preview image's pixels. t_sample_ns: capture time."""
+
+    frame_counter: I = -1
+    jpeg: BY = b""
+    width_px: I = 0
+    height_px: I = 0
+    scale: F = 1.0               # preview px per source frame px
+    found: B = False
+    centroid_x_px: FN = NAN
+    centroid_y_px: FN = NAN
+    size_px: FN = NAN
+    pred_x_px: FN = NAN
+    pred_y_px: FN = NAN
+    search_radius_px: FN = NAN
+    lock_state: S = "searching"
+    reason: S = ""
+
+
 # ---- simulation truth -----------------------------------------------------------
 @message
 class TruthState(Message):

@@ -9,6 +9,9 @@ the logger records it, and its delivery class:
              subscriber can never stall the control loop.
     data     reliable, BLOCK under congestion (events, status, logging-grade
              data whose loss would be silent).
+    bulk     latest-wins like control (DROP) but at low priority and not
+             express: large payloads for viewers (optical/preview) that must
+             never delay control traffic on a shared link.
 
 Keys live under ``tracker/<site>/``; per-service keys (status, parameters)
 name the host and the service instance:
@@ -39,7 +42,7 @@ class Topic:
     msg: type
     max_interval_s: float     # 0 = event topic (no expected rate)
     logged: bool
-    qos: str                  # "control" | "data"
+    qos: str                  # "control" | "data" | "bulk"
     doc: str = ""
     latest_on_request: bool = False   # its publishers answer a get with the last message
 
@@ -82,6 +85,11 @@ ZOOM_STATE = _t("zoom/state", m.ZoomState, 1.0, True, "data", "2 Hz")
 SIM_TRUTH = _t("sim/truth", m.TruthState, 0.05, True, "control", "simulation only, >= 100 Hz")
 SIM_GIMBAL = _t("sim/gimbal", m.SimGimbal, 0.05, True, "control", "true shaft angles (sim)")
 SIM_CAMERA = _t("sim/camera", m.SimCamera, 1.0, True, "data", "true zoom (sim)")
+OPTICAL_DETECTION = _t("optical/detection", m.OpticalDetection, 0.5, True, "data",
+                       "one per video frame, detected or not (reliable: the estimator "
+                       "fuses every detection)")
+OPTICAL_PREVIEW = _t("optical/preview", m.OpticalPreview, 2.0, False, "bulk",
+                     "small JPEG with the detection drawn, a few per second (viewers only)")
 SVC_STATUS = _t("svc/{host}/{instance}/status", m.ServiceStatus, 2.5, True, "data",
                 "1 Hz per service instance")
 SVC_PARAMS = _t("svc/{host}/{instance}/params", m.ParamState, 0.0, True, "data",
@@ -90,7 +98,8 @@ SVC_PARAMS = _t("svc/{host}/{instance}/params", m.ParamState, 0.0, True, "data",
 TOPICS: tuple[Topic, ...] = (
     RADIO_RAW, RADIO_FIX, RADIO_ATTITUDE, RADIO_LINK, TRACK_STATE, TRACK_EVENT,
     POINTING_SETPOINT, POINTING_MANUAL, GIMBAL_COMMAND, GIMBAL_FEEDBACK, GIMBAL_EVENT,
-    ZOOM_STATE, SIM_TRUTH, SIM_GIMBAL, SIM_CAMERA, SVC_STATUS, SVC_PARAMS,
+    ZOOM_STATE, OPTICAL_DETECTION, OPTICAL_PREVIEW, SIM_TRUTH, SIM_GIMBAL, SIM_CAMERA,
+    SVC_STATUS, SVC_PARAMS,
 )
 BY_NAME: dict[str, Topic] = {t.name: t for t in TOPICS}
 

@@ -74,11 +74,14 @@ def test_registry_keys_and_lookup():
     names = [t.name for t in T.TOPICS]
     assert len(names) == len(set(names))
     for t in T.TOPICS:
-        assert t.qos in ("control", "data")
+        assert t.qos in ("control", "data", "bulk")
         assert t.msg.__name__ in M.MESSAGE_TYPES
     # control topics are the latest-wins ones of the design
     assert {t.name for t in T.TOPICS if t.qos == "control"} >= {
         "track/state", "pointing/setpoint", "gimbal/feedback"}
+    # the estimator fuses every detection: reliable; viewer images never delay control
+    assert T.OPTICAL_DETECTION.qos == "data" and T.OPTICAL_PREVIEW.qos == "bulk"
+    assert not T.OPTICAL_PREVIEW.logged and T.OPTICAL_DETECTION.logged
     with pytest.raises(ValueError):
         T.check_name("site", "bad/site")
 
