@@ -151,7 +151,7 @@ class Message:
         if not isinstance(d, dict):
             raise DecodeError(f"{cls.__name__}: payload is not a map")
         v = d.get("_v")
-        if v != cls.SCHEMA_VERSION:
+        if type(v) is not int or v != cls.SCHEMA_VERSION:   # not True, not 1.0
             raise DecodeError(f"{cls.__name__}: schema version {v!r}, expected {cls.SCHEMA_VERSION}")
         kw = {}
         for name, kind in cls._SPEC:
@@ -172,14 +172,26 @@ class Message:
 
 
 _SEQ_KEY = b"\xa3seq"
+_UINT_WIDTH = {0xCC: 1, 0xCD: 2, 0xCE: 4, 0xCF: 8}
 
 
 def peek_seq(payload: bytes) -> int | None:
-    """The `seq` header field of an encoded message without decoding the rest
-    (the logger counts gaps on every message it records). Messages are
-    encoded with `seq` as the map's first key; returns None for anything else."""
-    b0 = payload[0] if payload else 0
-    if 0x80 <= b0 <= 0x8F:
+    """The `seq` header field of an encoded message without validating the
+    rest (the logger counts gaps on every message it records). Messages are
+    encoded with `seq` as the map's first key. Exact: returns the seq only
+    if the payload is one well-formed msgpack map (nothing after it) whose
+    first key is `seq` with an unsigned int value; None for anything else
+    (truncated, garbage after the map, another layout) -- never raises."""
+    if type(payload) is not bytes:
+        try:
+            payload = bytes(payload)
+        except Exception:
+            return None
+    n = len(payload)
+    if n < 6:
+        return None
+    b0 = payload[0]
+    if 0x81 <= b0 <= 0x8F:
         i = 1
     elif b0 == 0xDE:
         i = 3
@@ -188,18 +200,26 @@ def peek_seq(payload: bytes) -> int | None:
     if payload[i:i + 4] != _SEQ_KEY:
         return None
     i += 4
-    v = payload[i] if len(payload) > i else 0xC1
+    v = payload[i]
     if v < 0x80:
-        return v
-    if v == 0xCC:
-        return payload[i + 1]
-    if v == 0xCD:
-        return int.from_bytes(payload[i + 1:i + 3], "big")
-    if v == 0xCE:
-        return int.from_bytes(payload[i + 1:i + 5], "big")
-    if v == 0xCF:
-        return int.from_bytes(payload[i + 1:i + 9], "big")
-    return None
+        seq = v
+    else:
+        w = _UINT_WIDTH.get(v)
+        if w is None or i + 1 + w > n:
+            return None
+        seq = int.from_bytes(payload[i + 1:i + 1 + w], "big")
+    # the whole payload must be exactly one msgpack object: a truncated map
+    # or bytes after it are not a message (msgpack's C parser skips it
+    # without building objects: ~1.5 us for a TrackState)
+    try:
+        u = msgpack.Unpacker(max_buffer_size=max(n, 1024))
+        u.feed(payload)
+        u.skip()
+        if u.tell() != n:
+            return None
+    except Exception:
+        return None
+    return seq
 
 
 class Peeked:

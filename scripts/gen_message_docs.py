@@ -35,6 +35,7 @@ def render() -> str:
         "with another `_v`, a missing field, a wrong type, or a non-finite value",
         "where the field does not allow NaN; it ignores fields it does not know.",
         "Integers are msgpack ints, floats are float64, bytes are msgpack bin.",
+        "`_v` is a msgpack int: `true` or `1.0` is not version 1.",
         "",
         "Common header of every message: `seq` (per-publisher sequence number,",
         "starting at 1; a jump is a loss, a restart at 1 is a new publisher),",

@@ -169,3 +169,52 @@ def test_peek_seq_reads_the_header_of_every_message_type():
             assert M.peek_seq(cls(seq=seq).encode()) == seq
     assert M.peek_seq(msgpack.packb({"other": 1})) is None
     assert M.peek_seq(b"") is None and M.peek_seq(b"\x93\x01\x02\x03") is None
+
+
+# ---- hostile payloads (issue #26) ------------------------------------------
+def test_schema_version_must_be_the_int_not_true_or_one_point_zero():
+    good = M.BeaconFix(seq=3).to_dict()
+    assert M.BeaconFix.from_dict(dict(good)).seq == 3
+    for bad in (True, 1.0, "1", None, [1]):
+        d = dict(good, _v=bad)
+        with pytest.raises(M.DecodeError, match="schema version"):
+            M.BeaconFix.decode(msgpack.packb(d))
+
+
+def test_peek_seq_on_truncated_payloads_returns_none_at_every_cut():
+    for seq in (5, 200, 40_000, 5_000_000_000):
+        p = M.TrackState(seq=seq).encode()
+        assert M.peek_seq(p) == seq
+        for cut in range(len(p)):
+            assert M.peek_seq(p[:cut]) is None, (seq, cut)
+
+
+def test_peek_seq_refuses_garbage_after_the_field_or_after_the_map():
+    assert M.peek_seq(b"\x81\xa3seq\x05") == 5                      # a whole one-field map
+    assert M.peek_seq(b"\x81\xa3seq\x05\xc1\xc1") is None            # garbage after the map
+    assert M.peek_seq(b"\x82\xa3seq\x05\xc1") is None                # garbage where key 2 belongs
+    assert M.peek_seq(b"\x82\xa3seq\x05") is None                    # second entry missing
+    assert M.peek_seq(b"\x81\xa3seq\xcd\x01") is None                # uint16 cut short
+    assert M.peek_seq(b"\x81\xa3seq\xff") is None                    # negative fixint: not a seq
+    assert M.peek_seq(b"\x81\xa3seq\xa1x") is None                   # a str is not a seq
+    assert M.peek_seq(M.BeaconFix(seq=9).encode() + b"\x00") is None
+
+
+def test_peek_seq_never_raises_on_random_bytes():
+    import random
+    rng = random.Random(26)
+    base = M.TrackState(seq=1234).encode()
+    for _ in range(3000):
+        b = bytearray(base[:rng.randrange(len(base) + 1)])
+        for _ in range(rng.randrange(4)):
+            if b:
+                b[rng.randrange(len(b))] = rng.randrange(256)
+        got = M.peek_seq(bytes(b))
+        if got is not None:       # only for a payload that is one well-formed map
+            assert b[0] in range(0x81, 0x90) or b[0] == 0xDE
+            try:   # structurally one complete object (field checks are decode()'s job)
+                msgpack.unpackb(bytes(b), strict_map_key=False)
+            except (msgpack.ExtraData, msgpack.OutOfData, msgpack.FormatError, msgpack.StackError):
+                raise
+            except (TypeError, ValueError):
+                pass              # an unhashable key, invalid UTF-8: decode() refuses those
