@@ -506,3 +506,42 @@ def test_client_any_reply_order_keeps_invariants(script):
         c.poll(t)
         assert c.in_camera() <= 2
         assert len(c.status().executing_sockets) <= 2
+
+
+# ------------------------------------------------------------ hostile replies (issue #26)
+@pytest.mark.parametrize("ack", ["90 40 FF", "90 4F FF", "90 43 FF"])
+def test_ack_on_a_socket_the_camera_does_not_have_is_not_an_executing_command(ack):
+    c = ViscaClient(fast_params(reply_timeout_s=0.5))
+    z = c.set_zoom_target(0x400)
+    assert c.poll(0.0) == encode_command(ZoomDirect(1, 0x400))
+    c.on_bytes(0.01, hx(ack))
+    st = c.status()
+    assert st.executing_sockets == () and st.awaiting == "ack"   # still waiting for a real ACK
+    assert c.counters["bad_socket_replies"] == 1 and c.counters["unexpected_replies"] == 1
+    assert c.in_camera() == 1
+    # the real ACK and completion still match the command, on its socket
+    c.on_bytes(0.05, hx("90 42 FF"))
+    assert c.status().executing_sockets == (2,)
+    assert CommandDone(z, ZoomDirect(1, 0x400), 0.2, 2) in c.on_bytes(0.2, hx("90 52 FF"))
+    assert c.in_camera() == 0
+
+
+def test_bogus_ack_does_not_hold_a_socket_until_the_completion_timeout():
+    c = ViscaClient(fast_params(reply_timeout_s=0.5, completion_timeout_s=10.0))
+    c.set_zoom_target(0x100)
+    c.poll(0.0)
+    c.on_bytes(0.01, hx("90 40 FF"))
+    assert c.poll(0.6) == encode_command(ZoomDirect(1, 0x100))   # resent after the reply timeout
+    assert c.counters["resends"] == 1 and c.status().executing_sockets == ()
+    # a completion on socket 15 (or 0) is no lost-ACK completion either
+    c.on_bytes(0.61, hx("90 5F FF"))
+    assert c.status().awaiting == "ack"
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf, "12", None])
+def test_set_zoom_target_refuses_nan_and_inf_alike(bad):
+    c = ViscaClient(fast_params())
+    with pytest.raises(ValueError, match="zoom_pos"):
+        c.set_zoom_target(bad)
+    assert c.status().zoom_target_queued == -1
+    assert c.set_zoom_target(1e12) and c.status().zoom_target_queued == c.params.max_zoom_pos

@@ -617,7 +617,8 @@ class ViscaClient:
         self.counters: dict[str, int] = {k: 0 for k in (
             "packets_sent", "resends", "reply_timeouts", "completion_timeouts", "camera_errors",
             "buffer_full", "unexpected_replies", "foreign_replies", "zoom_replaced",
-            "queue_dropped", "probes", "completed", "failed", "network_changes")}
+            "queue_dropped", "probes", "completed", "failed", "network_changes",
+            "bad_socket_replies")}
 
     # ------------------------------------------------------------ requests
     @property
@@ -647,7 +648,14 @@ class ViscaClient:
         return item.cmd_id
 
     def set_zoom_target(self, zoom_pos: int) -> int:
-        """Latest-wins CAM_Zoom Direct target (clamped to 0..max_zoom_pos)."""
+        """Latest-wins CAM_Zoom Direct target (clamped to 0..max_zoom_pos).
+        ValueError for a NaN or infinite target (no position to clamp to)."""
+        try:
+            finite = math.isfinite(zoom_pos)
+        except TypeError:
+            finite = False
+        if not finite:
+            raise ValueError(f"zoom_pos={zoom_pos!r}: must be a finite number")
         pos = int(min(max(int(round(zoom_pos)), 0), self.params.max_zoom_pos))
         if self._zoom is not None:
             self.counters["zoom_replaced"] += 1
@@ -827,7 +835,13 @@ class ViscaClient:
         self._alive(t_s)
 
         if isinstance(r, Ack):
-            if exp is _Expect.ACK:
+            if not 1 <= r.socket <= N_SOCKETS:
+                # `z0 40 FF` / `z0 4F FF`: no camera socket has that number, so
+                # no command is executing; the one in flight keeps waiting
+                # for its real ACK (or its reply timeout and a resend)
+                self.counters["bad_socket_replies"] += 1
+                self._unexpected(r, t_s)
+            elif exp is _Expect.ACK:
                 old = self._executing.pop(r.socket, None)
                 if old is not None:
                     self._fail(old, t_s, "lost")
@@ -848,7 +862,7 @@ class ViscaClient:
         elif isinstance(r, Completion):
             if r.socket != 0 and r.socket in self._executing:
                 self._done(self._executing.pop(r.socket), t_s)
-            elif r.socket != 0 and exp is _Expect.ACK:
+            elif 1 <= r.socket <= N_SOCKETS and exp is _Expect.ACK:
                 pend.socket = r.socket          # its ACK was lost on the line
                 self._pending = None
                 self._done(pend, t_s)
