@@ -236,6 +236,13 @@ class TrackState:
     __slots__ = ("t_s", "pos_enu_m", "vel_enu_mps", "status", "last_fix_id", "t_last_fix_s",
                  "_p")
 
+    # the optical part (common/estimation/fusion.py FusedTrackState); a GPS-only
+    # track has none
+    optical_status = "none"
+    optical_since_s = NAN
+    bias_enu_m = (0.0, 0.0, 0.0)
+    bias_cov_m2 = (0.0,) * 9
+
     def __init__(self, t_s, pos, vel, p9, status, last_fix_id, t_last_fix_s):
         self.t_s = t_s
         self.pos_enu_m = pos

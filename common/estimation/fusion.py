@@ -186,13 +186,6 @@ class FusedTrackState(TrackState):
         return [c[k] + pb[k] for k in range(9)]
 
 
-# the GPS-only TrackState reports no optical part
-TrackState.optical_status = OPTICAL_NONE
-TrackState.optical_since_s = NAN
-TrackState.bias_enu_m = (0.0, 0.0, 0.0)
-TrackState.bias_cov_m2 = (0.0,) * 9
-
-
 def camera_axes_enu(dir_enu) -> tuple:
     """(right, up) unit axes of a level (no roll) camera looking along dir_enu."""
     x, y, z = dir_enu
