@@ -327,7 +327,9 @@ class LinkStats(Message):
 @message
 class TrackState(Message):
     """EKF track of the target, ENU at the ground station.
-    cov_m: 6x6 covariance of (pos, vel), row-major, m^2 / m^2/s / m^2/s^2."""
+    cov_m: 6x6 covariance of (pos, vel), row-major, m^2 / m^2/s / m^2/s^2.
+    With camera bearings fused (optical_status not "none") pos_enu_m is the
+    GPS track minus the estimated GPS bias and cov_m includes the bias's."""
 
     status: S = "initialising"      # initialising | tracking | coasting | lost
     pos_enu_m: V3 = (0.0, 0.0, 0.0)
@@ -339,6 +341,9 @@ class TrackState(Message):
     fix_t_sample_ns: I = 0
     fix_age_s: FN = NAN             # t_sample - last fused fix time
     fix_t_rx_ns: I = 0              # arrival time of the frame of the fix last fused (provenance)
+    optical_status: S = "none"      # none (no bearing fused yet) | locked | lost
+    optical_since_ns: I = 0         # capture time of the first bearing of the current lock (0: not locked)
+    gps_bias_enu_m: V3 = (0.0, 0.0, 0.0)   # GPS bias estimated from camera bearings (taken out of pos_enu_m)
 
 
 @message
@@ -346,7 +351,9 @@ class TrackEvent(Message):
     """Fix accepted/rejected (with the gate) and status transitions."""
 
     kind: S = ""        # fix_accepted | fix_rejected | status | fix_stale | fix_repeated | fix_late
+                        # | bearing_rejected | bias_reset | optical_status
     gate: S = ""        # mahalanobis | acceleration | range | invalid | beacon_id | ""
+                        # (bearings: nonfinite | future | stale | no_track | mahalanobis)
     value: FN = NAN
     threshold: FN = NAN
     status: S = ""

@@ -1,7 +1,8 @@
 """Estimator service: beacon fixes -> the target's track (ground 6-state EKF).
 
 Subscribes:
-    radio/fix       BeaconFix
+    radio/fix          BeaconFix
+    optical/detection  OpticalDetection   camera bearings (when `optical = true`)
 Publishes:
     track/state     TrackState   at once after each fused fix, and predicted at
                                  publish_rate_hz (100 Hz) in between
@@ -13,7 +14,13 @@ Publishes:
 The core is common/estimation/ekf.py (TrackFilter): Van Loan process noise,
 Mahalanobis / acceleration / range gates, HDOP- or accuracy-adaptive R,
 velocity fused, fixes fused at their own sample time with re-filtering of
-late ones, status initialising -> tracking -> coasting -> lost.
+late ones, status initialising -> tracking -> coasting -> lost. Camera
+bearings (optical/detection: the measured shaft angles at capture time
+through the mount model, composed with the target's offset in camera axes)
+feed a GPS-bias filter beside it (common/estimation/fusion.py): fused at
+their capture time, Mahalanobis-gated (rejections are track events), the
+bias taken out of the published track and kept through optical losses.
+Until the first bearing is fused the track is exactly the GPS-only one.
 
 Time of a fix (design.md section 4): v2 fixes carry GPS time (time_source
 "gps") and are fused at it; v1 fixes are stamped at arrival minus
@@ -29,7 +36,10 @@ Config ([estimator] table):
     v1_latency_s = 0.010    link latency subtracted from v1 arrival times
     publish_rate_hz = 100
     filter = {...}          EstimatorParams (docs/estimation-and-pointing.md)
-Live parameters: every filter field, and v1_latency_s.
+    optical = true          fuse optical/detection bearings
+    fusion = {...}          FusionParams: GPS-bias model, bearing gate, pivot (docs/estimation-and-pointing.md)
+    mount = {...}           the shared [mount] table (shaft angles -> directions)
+Live parameters: every filter field, fusion.<field>, and v1_latency_s.
 """
 
 from __future__ import annotations
@@ -44,8 +54,11 @@ from common import messages as M
 from common import topics as T
 from common.bus import Bus
 from common.config import check_range
-from common.estimation.ekf import ESTIMATOR_PARAM_RANGES, EstimatorParams, TrackFilter
+from common.estimation.ekf import ESTIMATOR_PARAM_RANGES, EstimatorParams
 from common.estimation.fixes import FixConverter
+from common.estimation.fusion import (FUSION_PARAM_RANGES, FusedTracker, FusionParams,
+                                      bearing_from_shafts)
+from common.pointing.mount import MountModel, MountParams
 from common.geodesy import Site
 from common.params import ParamRange
 from common.runtime import PacedLoop, ServiceContext, ServiceSpec
@@ -59,6 +72,9 @@ class EstimatorConfig:
     v1_latency_s: float = 0.010
     publish_rate_hz: float = 100.0
     filter: EstimatorParams = field(default_factory=EstimatorParams)
+    optical: bool = True
+    fusion: FusionParams = field(default_factory=FusionParams)
+    mount: MountParams = field(default_factory=MountParams)
 
     def __post_init__(self) -> None:
         check_range("beacon_id", self.beacon_id, -1, 65535)
@@ -68,7 +84,9 @@ class EstimatorConfig:
 
 _EVENT_KIND = {"rejected": "fix_rejected", "stale": "fix_stale", "repeated": "fix_repeated",
                "out_of_order": "fix_out_of_order", "status": "status",
-               "initialised": "initialised", "refilter_changed": "refilter_changed"}
+               "initialised": "initialised", "refilter_changed": "refilter_changed",
+               "bearing_rejected": "bearing_rejected", "bias_reset": "bias_reset",
+               "optical": "optical_status"}
 
 
 def _event_msg(ev, t_ns: int, pos=None) -> M.TrackEvent:
@@ -87,12 +105,16 @@ def state_msg(st, t_now_ns: int, updated: bool) -> M.TrackState:
         t_sample_ns=t_now_ns, status=st.status, pos_enu_m=tuple(st.pos_enu_m),
         vel_enu_mps=tuple(st.vel_enu_mps), cov_m=list(st.cov), updated=updated,
         fix_seq=fid[0], fix_frame_id=fid[1], fix_t_rx_ns=fid[2], fix_t_sample_ns=fid[3],
-        fix_age_s=st.fix_age_s)
+        fix_age_s=st.fix_age_s, optical_status=st.optical_status,
+        optical_since_ns=(int(st.optical_since_s * 1e9) if st.optical_since_s == st.optical_since_s
+                          else 0),
+        gps_bias_enu_m=tuple(st.bias_enu_m))
 
 
 def run(cfg: EstimatorConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceContext) -> None:
     status = ctx.status
-    kf = TrackFilter(cfg.filter)
+    kf = FusedTracker(cfg.filter, cfg.fusion)
+    mount = MountModel(cfg.mount)
     conv = FixConverter(cfg.site, cfg.v1_latency_s)
     lock = ctx.params.lock
     holder = {"filter": cfg.filter}
@@ -102,6 +124,7 @@ def run(cfg: EstimatorConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceCo
         kf.set_params(p)
 
     ctx.params.add_table(ESTIMATOR_PARAM_RANGES, lambda: holder["filter"], set_filter)
+    ctx.params.add_table(FUSION_PARAM_RANGES, lambda: kf.fusion, kf.set_fusion_params, "fusion.")
     ctx.params.add("v1_latency_s", lambda: conv.v1_latency_s,
                    lambda v: setattr(conv, "v1_latency_s", v),
                    ParamRange(0.0, 1.0, "s", "link latency subtracted from v1 arrival times"))
@@ -149,10 +172,31 @@ def run(cfg: EstimatorConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceCo
             for ev in res.events:
                 pub_event.put(_event_msg(ev, t_now_ns, fix.pos_enu_m))
 
+    nb = {"in": 0, "not_found": 0, "fused": 0, "rejected": 0}
+
+    def on_detection(m, _key: str) -> None:
+        """A detection with the target in it is a bearing, fused at its capture
+        time on arrival (the published track picks it up at the next tick)."""
+        with lock:
+            nb["in"] += 1
+            if not m.found:
+                nb["not_found"] += 1
+                return
+            t_now_ns = time.time_ns()
+            br = bearing_from_shafts(mount, m.t_sample_ns * 1e-9, m.el_shaft_rad, m.az_shaft_rad,
+                                     m.offset_x_rad, m.offset_y_rad, m.sigma_x_rad,
+                                     m.sigma_y_rad, m.frame_counter)
+            res = kf.update_bearing(br, t_now_ns * 1e-9)
+            nb["fused" if res.accepted else "rejected"] += 1
+            for ev in res.events:
+                pub_event.put(_event_msg(ev, t_now_ns))
+
     fixes = bus.subscribe(T.RADIO_FIX, on_fix, direct=True)
+    dets = bus.subscribe(T.OPTICAL_DETECTION, on_detection, direct=True) if cfg.optical else None
     status.loops.append(loop)
     status.state = "running"
     last_status = kf.status
+    last_optical = kf.optical_status
     while not stop.is_set():
         # between fixes: the prediction at publish_rate_hz, and the status clock
         if not loop.wait():
@@ -168,12 +212,26 @@ def run(cfg: EstimatorConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceCo
             if kf.status != last_status:
                 log.info("track %s -> %s", last_status, kf.status)
                 last_status = kf.status
+            if kf.optical_status != last_optical:
+                st_b = kf.state_at(t_now)
+                log.info("optical %s -> %s (GPS bias estimate %s m)", last_optical,
+                         kf.optical_status,
+                         "n/a" if st_b is None else "(%.2f, %.2f, %.2f)" % tuple(st_b.bias_enu_m))
+                last_optical = kf.optical_status
         status.counters.update(fixes_in=n["in"], fixes_accepted=n["accepted"],
                                fixes_rejected=n["rejected"], fixes_invalid=n["invalid"],
                                fixes_other_beacon=n["other_beacon"])
         status.info["track_status"] = kf.status
+        if dets is not None:
+            bc = kf.bearing_counters
+            status.counters.update(detections_in=nb["in"], detections_not_found=nb["not_found"],
+                                   bearings_fused=bc["fused"], bearings_rejected=bc["rejected"],
+                                   bearings_gated=bc["mahalanobis"], bias_resets=bc["bias_resets"])
+            status.info["optical_status"] = kf.optical_status
     fixes.undeclare()
+    if dets is not None:
+        dets.undeclare()
 
 
 SPEC = ServiceSpec(name="estimator", config_cls=EstimatorConfig, run=run, doc=__doc__,
-                   shared_sections=("site",))
+                   shared_sections=("site", "mount"))
