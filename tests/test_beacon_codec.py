@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 import struct
 
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -154,16 +155,17 @@ def test_bulk_decoder_matches_streaming():
 
 
 # ---- properties --------------------------------------------------------------
+# each frame is built with a timestamp the test chooses (1 s apart: the decoder
+# refuses a frame whose time steps back without being a reboot)
 frame_strategy = st.one_of(
-    st.builds(lambda fid, ts, lat, lon, alt: ("v1", fid, encode_v1(
+    st.builds(lambda fid, lat, lon, alt: ("v1", fid, lambda ts: encode_v1(
         frame_id=fid, timestamp_ms=ts, lat_deg=lat, lon_deg=lon, alt_msl_m=alt)),
-        st.integers(0, 65535), st.integers(0, 2**32 - 1), st.floats(-90, 90), st.floats(-180, 180),
+        st.integers(0, 65535), st.floats(-90, 90), st.floats(-180, 180),
         st.floats(-300, 300)),
-    st.builds(lambda bid, fid, ts, itow: ("v2", fid, encode_v2(
+    st.builds(lambda bid, fid, itow: ("v2", fid, lambda ts: encode_v2(
         beacon_id=bid, frame_id=fid, timestamp_ms=ts, itow_ms=itow, lat_deg=10, lon_deg=20,
         alt_hae_m=100, alt_msl_m=50)),
-        st.integers(0, 65535), st.integers(0, 65535), st.integers(0, 2**32 - 1),
-        st.integers(0, 604_799_999)),
+        st.integers(0, 65535), st.integers(0, 65535), st.integers(0, 604_799_999)),
 )
 
 
@@ -173,7 +175,8 @@ frame_strategy = st.one_of(
 def test_frames_in_noise_split_anywhere_are_all_recovered(items, cuts, data):
     stream = b""
     expected = []
-    for (ver, fid, fr), noise in items:
+    for k, ((ver, fid, build), noise) in enumerate(items):
+        fr = build(5000 + 1000 * k)
         # noise must not end with a partial sync that swallows the frame start; a real
         # decoder may legitimately lose a frame only if noise+frame forms a valid frame,
         # which the CRC makes vanishingly rare; we keep noise free of 0xAA to make the
@@ -200,3 +203,97 @@ def test_random_bytes_never_raise(chunks):
             assert f.version in (1, 2)
     assert d.bytes_discarded + d.pending_bytes + 34 * d.frames_v1 + 56 * d.frames_v2 <= \
         sum(map(len, chunks)) + 200
+
+
+# ---- hostile streams (issue #26) -------------------------------------------
+def _hv1(fid, ts, **kw):
+    args = dict(frame_id=fid, timestamp_ms=ts, lat_deg=47.4, lon_deg=8.5, alt_msl_m=400.0)
+    args.update(kw)
+    return encode_v1(**args)
+
+
+def _hv2(fid, ts, **kw):
+    args = dict(beacon_id=7, frame_id=fid, timestamp_ms=ts, itow_ms=100_000 + ts, lat_deg=47.4,
+                lon_deg=8.5, alt_hae_m=450.0, alt_msl_m=400.0)
+    args.update(kw)
+    return encode_v2(**args)
+
+
+def test_a_stray_v2_sync_does_not_hold_back_the_v1_frames_after_it():
+    d = FrameDecoder()
+    assert d.feed(b"\xaa\x56\xc8") == []                 # claims 200 bytes: wait ...
+    for k in range(5):
+        got = d.feed(_hv1(k, 1000 + 10 * k))
+        assert [f.frame_id for f in got] == [k], k    # ... but each v1 frame comes out as it completes
+    assert d.v2_waits_abandoned == 1 and d.frames_ok == 5 and d.crc_errors == 0
+
+
+def test_a_real_v2_frame_split_anywhere_is_still_awaited_and_delivered():
+    v2 = _hv2(3, 5000)
+    for cut in range(1, len(v2)):
+        d = FrameDecoder()
+        got = d.feed(v2[:cut]) + d.feed(v2[cut:])
+        assert [(f.version, f.frame_id) for f in got] == [(2, 3)]
+        assert d.v2_waits_abandoned == 0
+
+
+@pytest.mark.parametrize("frame,reason", [
+    (_hv1(1, 1000, lat_deg=95.0), "lat_lon"),
+    (_hv1(1, 1000, lon_deg=-180.5), "lat_lon"),
+    (_hv1(1, 1000, fix_type=7), "fix_type"),
+    (_hv2(1, 1000, fix_type=9), "fix_type"),
+    (_hv2(1, 1000, lat_deg=-91.0), "lat_lon"),
+    (_hv2(1, 1000, itow_ms=604_800_000), "itow"),
+])
+def test_crc_valid_but_implausible_frames_are_refused_and_counted(frame, reason):
+    d = FrameDecoder()
+    got = d.feed(frame + _hv1(2, 1100))
+    assert [f.frame_id for f in got] == [2]              # the next real frame is still found
+    assert d.frames_implausible == 1 and d.implausible[reason] == 1
+    assert d.frames_ok == 1 and d.crc_errors == 0
+
+
+def test_time_stepping_back_is_refused_except_as_a_reboot():
+    d = FrameDecoder()
+    got = d.feed(_hv1(10, 50_000) + _hv1(11, 49_500) + _hv1(12, 50_020))
+    assert [f.frame_id for f in got] == [10, 12]         # 11 went back 0.5 s: not plausible
+    assert d.implausible["time_backstep"] == 1
+    got = d.feed(_hv1(0, 300))                            # back by ~50 s: the beacon rebooted
+    assert [f.frame_id for f in got] == [0] and d.totals().reboots == 1
+    # a late frame (older id) carries an older time and is not refused
+    got = d.feed(_hv1(2, 320) + _hv1(1, 310))
+    assert [f.frame_id for f in got] == [2, 1] and d.implausible["time_backstep"] == 1
+    # the plain millis() wrap is forward time
+    d2 = FrameDecoder()
+    assert len(d2.feed(_hv1(1, 0xFFFFFFF0) + _hv1(2, 0x10))) == 2 and d2.frames_implausible == 0
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.lists(st.sampled_from(["v1", "v2", "stray2", "stray1", "junk"]), min_size=1, max_size=12),
+       st.lists(st.integers(1, 120), max_size=30), st.data())
+def test_decoded_frames_do_not_depend_on_how_the_stream_is_split(kinds, cuts, data):
+    parts = []
+    for k, kind in enumerate(kinds):
+        if kind == "v1":
+            parts.append(_hv1(k, 1000 + 10 * k))
+        elif kind == "v2":
+            parts.append(_hv2(k, 1000 + 10 * k))
+        elif kind == "stray2":
+            parts.append(b"\xaa\x56" + bytes([data.draw(st.integers(51, 200))]))
+        elif kind == "stray1":
+            parts.append(b"\xaa\x55")
+        else:
+            parts.append(data.draw(st.binary(max_size=40)))
+    stream = b"".join(parts)
+
+    def run(sizes):
+        d = FrameDecoder()
+        out, i, k = [], 0, 0
+        while i < len(stream):
+            n = sizes[k % len(sizes)] if sizes else len(stream)
+            out += [f.raw for f in d.feed(stream[i:i + n])]
+            i += n
+            k += 1
+        return out, d.frames_implausible
+
+    assert run(cuts) == run([]) == run([1])

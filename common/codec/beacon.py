@@ -211,6 +211,19 @@ class SequenceTracker:
         self._missing: set[int] = set()
         self._seen: dict[int, int] = {}  # frame_id -> timestamp_ms, last window ids
 
+    def steps_back(self, frame_id: int, timestamp_ms: int) -> bool:
+        """True if a frame with a newer frame id carries a timestamp up to
+        REBOOT_BACKSTEP_MS older than the newest frame's: time that steps
+        back without being a reboot (a longer step back is the reboot rule;
+        an older id is a late frame and may carry an older time)."""
+        if self._newest < 0:
+            return False
+        d = (frame_id - self._newest) & 0xFFFF
+        if d == 0 or d >= 0x8000:
+            return False
+        back_ms = (self._last_ts - timestamp_ms) & 0xFFFFFFFF
+        return 0 < back_ms <= REBOOT_BACKSTEP_MS
+
     def observe(self, frame_id: int, timestamp_ms: int) -> str:
         """Account one frame; returns 'new', 'late', 'duplicate' or 'reboot'."""
         c = self.c
@@ -268,14 +281,37 @@ class SequenceTracker:
                 self._missing.discard(k)
 
 
+FIX_TYPE_MAX = 5            # u-blox NAV-PVT: 0 none .. 5 time only
+ITOW_MS_MAX = 604_799_999   # one GPS week
+IMPLAUSIBLE_REASONS = ("lat_lon", "fix_type", "itow", "time_backstep")
+
+
+def implausible_reason(f: BeaconFrame) -> str:
+    """'' if a CRC-valid frame passes the cheap field checks, else which
+    failed (see IMPLAUSIBLE_REASONS). The time check needs the stream's
+    history: SequenceTracker.steps_back."""
+    if not (-90.0 <= f.lat_deg <= 90.0 and -180.0 <= f.lon_deg <= 180.0):
+        return "lat_lon"
+    if not 0 <= f.fix_type <= FIX_TYPE_MAX:
+        return "fix_type"
+    if f.version == 2 and not 0 <= f.itow_ms <= ITOW_MS_MAX:
+        return "itow"
+    return ""
+
+
 class FrameDecoder:
     """Streaming decoder for mixed v1/v2 byte streams.
 
     `feed(chunk)` returns the frames completed by this chunk, in stream
     order. Counters: frames_ok, frames_v1, frames_v2, crc_errors,
-    bytes_discarded (bytes skipped that were not part of a good frame), and
-    per beacon id a SequenceTracker (`trackers`). A frame whose id repeats
-    one just seen is returned with `.duplicate = True`.
+    bytes_discarded (bytes skipped that were not part of a good frame),
+    frames_implausible (CRC-valid frames refused by the plausibility checks,
+    by reason in `implausible`), v2_waits_abandoned (a v2 sync whose claimed
+    length was still arriving when a complete frame turned up inside it),
+    and per beacon id a SequenceTracker (`trackers`). A frame whose id
+    repeats one just seen is returned with `.duplicate = True`.
+
+    The output does not depend on how the stream is split into chunks.
     """
 
     def __init__(self) -> None:
@@ -286,6 +322,9 @@ class FrameDecoder:
         self.crc_errors = 0
         self.bytes_discarded = 0
         self.bytes_in = 0
+        self.frames_implausible = 0
+        self.implausible: dict[str, int] = {k: 0 for k in IMPLAUSIBLE_REASONS}
+        self.v2_waits_abandoned = 0
         self.trackers: dict[int, SequenceTracker] = {}
 
     # aggregate link counters over all beacons
@@ -338,6 +377,15 @@ class FrameDecoder:
                     continue
                 total = 3 + ln + 2
                 if n - i < total:
+                    # still arriving: wait, but only as long as no complete
+                    # frame shows up inside the span it claims (a stray
+                    # `AA 56 C8` must not hold back the v1 frames after it;
+                    # a real v2 frame contains a CRC-valid frame only by chance)
+                    if _complete_frame_in(buf, i + 1, n):
+                        self.v2_waits_abandoned += 1
+                        self.bytes_discarded += 1
+                        i += 1
+                        continue
                     break
                 end = i + 3 + ln
                 if crc_hqx(buf[i + 2:end], 0xFFFF) == (buf[end] | (buf[end + 1] << 8)) and buf[i + 3] == 2:
@@ -353,8 +401,25 @@ class FrameDecoder:
                 self.bytes_discarded += 1
                 i += 1
                 continue
-            self.frames_ok += 1
             tr = self.trackers.get(f.beacon_id)
+            why = implausible_reason(f)
+            if not why and tr is not None and tr.steps_back(f.frame_id, f.timestamp_ms):
+                why = "time_backstep"
+            if why:
+                # passed the 16-bit CRC by chance (or a beacon bug): refuse it,
+                # and look for a real frame from the next byte on
+                self.frames_implausible += 1
+                self.implausible[why] += 1
+                if f.version == 1:
+                    self.frames_v1 -= 1
+                    i -= V1_FRAME_LEN
+                else:
+                    self.frames_v2 -= 1
+                    i -= len(f.raw)
+                self.bytes_discarded += 1
+                i += 1
+                continue
+            self.frames_ok += 1
             if tr is None:
                 tr = self.trackers[f.beacon_id] = SequenceTracker()
             if tr.observe(f.frame_id, f.timestamp_ms) == "duplicate":
@@ -367,6 +432,22 @@ class FrameDecoder:
     @property
     def pending_bytes(self) -> int:
         return len(self._buf)
+
+
+def _complete_frame_in(buf, start: int, end: int) -> bool:
+    """Whether buf[start:end] holds a complete CRC-valid v1 or v2 frame."""
+    j = buf.find(0xAA, start, end)
+    while 0 <= j:
+        if end - j >= V1_FRAME_LEN and buf[j + 1] == 0x55 and \
+                crc_hqx(buf[j + 2:j + 32], 0xFFFF) == (buf[j + 32] | (buf[j + 33] << 8)):
+            return True
+        if end - j >= 3 and buf[j + 1] == 0x56 and V2_LEN_MIN <= buf[j + 2] <= V2_LEN_MAX:
+            e = j + 3 + buf[j + 2]
+            if e + 2 <= end and buf[j + 3] == 2 and \
+                    crc_hqx(buf[j + 2:e], 0xFFFF) == (buf[e] | (buf[e + 1] << 8)):
+                return True
+        j = buf.find(0xAA, j + 1, end)
+    return False
 
 
 # -- bulk decoding (log reading, benchmarks) ----------------------------

@@ -86,6 +86,7 @@ def run(cfg: IngestConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceConte
                 d = core.decoder
                 status.counters.update(
                     frames_ok=d.frames_ok, crc_errors=d.crc_errors,
+                    frames_implausible=d.frames_implausible,
                     bytes_discarded=d.bytes_discarded, lost_frames=stats.lost_frames,
                     duplicates=stats.duplicates, fixes_out=core.fixes_out,
                     frames_other_beacon=core.frames_other_beacon, port_opens=link.opens)
