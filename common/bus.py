@@ -67,42 +67,125 @@ MODES = ("client", "peer", "router")
 FAST_RETRY = "{period_init_ms: 100, period_max_ms: 500, period_increase_factor: 1.5}"
 
 
+ENDPOINT_RULE = (
+    "Where the endpoints and the mode come from, for each of connect, listen and mode: "
+    "an explicit value wins (--connect/--listen/--mode, else TRACKER_CONNECT for connect, "
+    "else the [bus] table of the service's config); else the Zenoh config file's own "
+    "(--zenoh-config); else the default (a client connecting to "
+    f"{DEFAULT_CONNECT}). Every command says at start which it uses and why.")
+
+
+def _zenoh_file_value(conf: "zenoh.Config", key: str, mode: str):
+    """The value `key` has in a Zenoh config file, or None when the file does
+    not set it (a mode-dependent value, {router: [...], peer: [...]}, is read
+    for `mode`)."""
+    try:
+        v = json.loads(conf.get_json(key))
+        default = json.loads(zenoh.Config().get_json(key))
+    except Exception:   # noqa: BLE001 - a key Zenoh does not know: the file cannot set it
+        return None
+    if v is None or v == default:
+        return None
+    if isinstance(v, dict):
+        v = v.get(mode)
+        return list(v) if isinstance(v, list) and v else None
+    return v
+
+
 @dataclass
 class BusConfig:
-    """How this process joins the Zenoh network."""
+    """How this process joins the Zenoh network.
+
+    `mode`, `connect` and `listen` left as None are taken from the Zenoh
+    config file when it sets them, else from the defaults (ENDPOINT_RULE);
+    after construction they always hold the values in use, and `origin`
+    says where each came from (for the start-up line, `describe()`)."""
 
     site: str = "sim"
     host: str = field(default_factory=lambda: socket.gethostname().split(".")[0] or "host")
-    mode: str = "client"
-    connect: list[str] = field(default_factory=lambda: [DEFAULT_CONNECT])
-    listen: list[str] = field(default_factory=list)
+    mode: str | None = None
+    connect: list[str] | None = None
+    listen: list[str] | None = None
     zenoh_config: str = ""          # path to a Zenoh JSON5 file, applied first
     multicast: bool = False
+    origin: dict = field(default_factory=dict, compare=False)   # key -> where its value came from
 
     def __post_init__(self) -> None:
+        for key in ("site", "host", "zenoh_config") + (("mode",) if self.mode is not None else ()):
+            v = getattr(self, key)
+            if not isinstance(v, str):
+                raise ValueError(f"bus.{key}={v!r}: expected a string")
+        if not isinstance(self.multicast, bool):
+            raise ValueError(f"bus.multicast={self.multicast!r}: expected true or false")
         T.check_name("bus.site", self.site)
         self.host = self.host.replace("_", "-") if self.host else "host"
         T.check_name("bus.host", self.host)
-        if self.mode not in MODES:
-            raise ValueError(f"bus.mode={self.mode!r}: allowed {MODES}")
-        for key in ("connect", "listen"):
-            eps = getattr(self, key)
-            if isinstance(eps, str):
-                eps = [e for e in eps.split(",") if e]
-                setattr(self, key, eps)
-            for ep in eps:
-                if "/" not in ep:
-                    raise ValueError(f"bus.{key} endpoint {ep!r}: expected <proto>/<address>, "
-                                     f"e.g. tcp/127.0.0.1:7447")
         if self.zenoh_config and not os.path.isfile(self.zenoh_config):
             raise ValueError(f"bus.zenoh_config={self.zenoh_config!r}: no such file")
+        file_conf = None
+        if self.zenoh_config:
+            try:
+                file_conf = zenoh.Config.from_file(self.zenoh_config)
+            except Exception as e:   # noqa: BLE001 - Zenoh's parser says what is wrong
+                raise ValueError(f"bus.zenoh_config={self.zenoh_config!r}: not a valid Zenoh "
+                                 f"config: {e}") from None
+        self._file_keys: set[str] = set()
+        from_file = f"the Zenoh config {self.zenoh_config}"
+        if self.mode is None:
+            v = _zenoh_file_value(file_conf, "mode", "") if file_conf else None
+            if isinstance(v, str):
+                self.mode, self.origin["mode"] = v, from_file
+                self._file_keys.add("mode")
+            else:
+                self.mode, self.origin["mode"] = "client", "default"
+        else:
+            self.origin.setdefault("mode", "configuration")
+        if self.mode not in MODES:
+            raise ValueError(f"bus.mode={self.mode!r} ({self.origin['mode']}): allowed {MODES}")
+        for key in ("connect", "listen"):
+            eps = getattr(self, key)
+            if eps is None:
+                v = _zenoh_file_value(file_conf, f"{key}/endpoints", self.mode) if file_conf else None
+                if isinstance(v, list) and v:
+                    eps = [str(e) for e in v]
+                    self.origin[key] = from_file
+                    self._file_keys.add(key)
+                else:
+                    eps = self._default_endpoints(key)
+                    self.origin[key] = "default"
+            else:
+                self.origin.setdefault(key, "configuration")
+            if isinstance(eps, str):
+                eps = [e for e in eps.split(",") if e]
+            if not isinstance(eps, (list, tuple)) or not all(isinstance(e, str) for e in eps):
+                raise ValueError(f"bus.{key}={eps!r}: expected a list of endpoints such as "
+                                 f"[\"{DEFAULT_CONNECT}\"]")
+            eps = list(eps)
+            setattr(self, key, eps)
+            for ep in eps:
+                if "/" not in ep:
+                    raise ValueError(f"bus.{key} endpoint {ep!r} ({self.origin[key]}): expected "
+                                     f"<proto>/<address>, e.g. {DEFAULT_CONNECT}")
+
+    def _default_endpoints(self, key: str) -> list[str]:
+        if key == "connect":
+            return [] if self.mode == "router" else [DEFAULT_CONNECT]
+        return [DEFAULT_CONNECT] if self.mode == "router" else []
+
+    def describe(self) -> str:
+        """One line: the mode and endpoints in use, and where each came from."""
+        def part(key: str) -> str:
+            eps = getattr(self, key)
+            return f"{key} {','.join(eps) if eps else 'none'} ({self.origin.get(key, '?')})"
+        return f"Zenoh {self.mode} ({self.origin.get('mode', '?')}), {part('connect')}, {part('listen')}"
 
     def zenoh_config_obj(self) -> zenoh.Config:
         conf = zenoh.Config.from_file(self.zenoh_config) if self.zenoh_config else zenoh.Config()
-        conf.insert_json5("mode", json.dumps(self.mode))
-        if self.connect:
+        if "mode" not in self._file_keys:
+            conf.insert_json5("mode", json.dumps(self.mode))
+        if "connect" not in self._file_keys and (self.connect or self.origin.get("connect") != "default"):
             conf.insert_json5("connect/endpoints", json.dumps(self.connect))
-        if self.listen:
+        if "listen" not in self._file_keys and self.listen:
             conf.insert_json5("listen/endpoints", json.dumps(self.listen))
         if not self.zenoh_config:
             conf.insert_json5("scouting/multicast/enabled", json.dumps(self.multicast))
@@ -113,29 +196,47 @@ class BusConfig:
 
 def add_bus_arguments(p: argparse.ArgumentParser) -> None:
     """The shared --connect/--listen/--zenoh-config/--mode/--site/--host options."""
-    g = p.add_argument_group("bus (Zenoh)")
+    g = p.add_argument_group("bus (Zenoh)", ENDPOINT_RULE)
     g.add_argument("--site", help="site name: keys live under tracker/<site>/ (default: config or 'sim')")
     g.add_argument("--host", help="this host's name in status keys (default: hostname)")
-    g.add_argument("--mode", choices=MODES, help="Zenoh mode (default client)")
+    g.add_argument("--mode", choices=MODES, help="Zenoh mode (default: the Zenoh config file's, else client)")
     g.add_argument("--connect", action="append", metavar="ENDPOINT",
-                   help=f"endpoint to connect to, repeatable (default {DEFAULT_CONNECT})")
-    g.add_argument("--listen", action="append", metavar="ENDPOINT", help="endpoint to listen on")
+                   help=f"endpoint to connect to, repeatable (default: the Zenoh config file's, "
+                        f"else {DEFAULT_CONNECT})")
+    g.add_argument("--listen", action="append", metavar="ENDPOINT",
+                   help="endpoint to listen on, repeatable (default: the Zenoh config file's, else none)")
     g.add_argument("--zenoh-config", metavar="FILE", help="Zenoh JSON5 config file")
 
 
-def bus_config_from_args(args: argparse.Namespace, base: dict | None = None) -> BusConfig:
-    """Merge a config-file [bus] table (`base`) with command-line overrides;
-    the environment variables TRACKER_SITE / TRACKER_CONNECT also apply."""
+_BUS_KEYS = {"site", "host", "mode", "connect", "listen", "zenoh_config", "multicast"}
+_ARG_ORIGIN = {"mode": "--mode", "connect": "--connect", "listen": "--listen"}
+
+
+def bus_config_from_args(args: argparse.Namespace, base: dict | None = None,
+                         base_origin: str = "the [bus] table") -> BusConfig:
+    """Merge a config-file [bus] table (`base`) with the environment
+    (TRACKER_SITE, TRACKER_CONNECT) and command-line options, later ones
+    winning; see ENDPOINT_RULE for endpoints the three leave unset."""
+    if base is not None and not isinstance(base, dict):
+        raise ValueError(f"bus: expected a table ([bus] with keys such as connect, site), "
+                         f"got {type(base).__name__} {base!r}")
     d = dict(base or {})
+    origin = {k: f"{base_origin} {k}" for k in ("mode", "connect", "listen") if k in d}
     if os.environ.get("TRACKER_SITE"):
         d["site"] = os.environ["TRACKER_SITE"]
     if os.environ.get("TRACKER_CONNECT"):
         d["connect"] = os.environ["TRACKER_CONNECT"].split(",")
+        origin["connect"] = "TRACKER_CONNECT"
     for k in ("site", "host", "mode", "connect", "listen", "zenoh_config"):
         v = getattr(args, k, None)
         if v:
             d[k] = v
-    return BusConfig(**d)
+            if k in _ARG_ORIGIN:
+                origin[k] = _ARG_ORIGIN[k]
+    unknown = sorted(set(d) - _BUS_KEYS)
+    if unknown:
+        raise ValueError(f"bus.{unknown[0]}: unknown key; allowed: {', '.join(sorted(_BUS_KEYS))}")
+    return BusConfig(**d, origin=origin)
 
 
 # Zenoh's runtime threads (read by Zenoh from the environment when the first
@@ -164,6 +265,7 @@ def open_session(cfg: BusConfig, *, stop: threading.Event | None = None,
     retrying (logging once every `retry_log_s`) until `stop` is set, then
     returns None. Without `stop`, one attempt; errors raise."""
     _configure_runtime()
+    log.info("%s", cfg.describe())
     conf = cfg.zenoh_config_obj()
     if stop is None:
         return zenoh.open(conf)
@@ -175,7 +277,8 @@ def open_session(cfg: BusConfig, *, stop: threading.Event | None = None,
         except zenoh.ZError as e:
             now = time.monotonic()
             if now - last_log >= retry_log_s:
-                log.warning("cannot reach Zenoh at %s (%s); retrying", ",".join(cfg.connect), e)
+                log.warning("cannot reach Zenoh at %s (%s, %s); retrying",
+                            ",".join(cfg.connect) or "(no endpoint)", cfg.origin.get("connect", "?"), e)
                 last_log = now
             stop.wait(delay)
             delay = min(delay * 1.5, 1.0)
@@ -542,7 +645,15 @@ def wait_until(pred: Callable[[], bool], timeout_s: float, poll_s: float = 0.02)
     return bool(pred())
 
 
-def router_config(listen: list[str], connect: list[str] | None = None,
+def router_config(listen: list[str] | None, connect: list[str] | None = None,
                   zenoh_config: str = "") -> BusConfig:
-    """Config for a router process (`tracker router`)."""
-    return BusConfig(mode="router", listen=listen, connect=connect or [], zenoh_config=zenoh_config)
+    """Config for a router process (`tracker router`): endpoints left None
+    come from the Zenoh config file, else the defaults (listen on
+    DEFAULT_CONNECT, connect to nobody)."""
+    origin = {"mode": "tracker router"}
+    if listen:
+        origin["listen"] = "--listen"
+    if connect:
+        origin["connect"] = "--connect"
+    return BusConfig(mode="router", listen=listen or None, connect=connect or None,
+                     zenoh_config=zenoh_config, origin=origin)

@@ -13,6 +13,8 @@ import sys
 import threading
 import time
 
+import zenoh
+
 from common import topics as T
 from common.bus import Bus, bus_config_from_args, open_session
 from common.messages import ServiceStatus
@@ -21,8 +23,18 @@ CLOCK_WARN_MS = 5.0
 
 
 def _open(args) -> Bus:
-    cfg = bus_config_from_args(args)
-    session = open_session(cfg)
+    try:
+        cfg = bus_config_from_args(args)
+    except ValueError as e:
+        print(f"configuration error: {e}", file=sys.stderr)
+        raise SystemExit(2) from None
+    print(f"tracker {getattr(args, 'cmd', '') or ''}: {cfg.describe()}", file=sys.stderr)
+    try:
+        session = open_session(cfg)
+    except zenoh.ZError as e:
+        print(f"cannot reach Zenoh at {','.join(cfg.connect) or '(no endpoint)'} "
+              f"({cfg.origin.get('connect', '?')}): {e}", file=sys.stderr)
+        raise SystemExit(1) from None
     return Bus(session, cfg, "")
 
 

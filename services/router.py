@@ -13,7 +13,7 @@ import argparse
 import logging
 import threading
 
-from common.bus import DEFAULT_CONNECT, BusConfig, open_session
+from common.bus import DEFAULT_CONNECT, open_session, router_config
 from common.runtime import install_stop_handlers, setup_logging
 
 log = logging.getLogger("router")
@@ -21,21 +21,21 @@ log = logging.getLogger("router")
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--listen", action="append", metavar="ENDPOINT",
-                   help=f"endpoint to listen on, repeatable (default {DEFAULT_CONNECT})")
+                   help=f"endpoint to listen on, repeatable (default: the --zenoh-config file's, "
+                        f"else {DEFAULT_CONNECT})")
     p.add_argument("--connect", action="append", metavar="ENDPOINT", default=[],
-                   help="another host's router to connect to, repeatable")
+                   help="another host's router to connect to, repeatable (default: the --zenoh-config "
+                        "file's, else none)")
     p.add_argument("--zenoh-config", metavar="FILE",
                    help="Zenoh JSON5 router config (TLS, access control, ...); "
-                        "--listen/--connect still override its endpoints")
+                        "--listen/--connect, when given, override its endpoints")
     p.add_argument("--log-level", default=None)
 
 
 def main(args: argparse.Namespace) -> int:
     setup_logging("router", args.log_level)
-    listen = args.listen or ([] if args.zenoh_config else [DEFAULT_CONNECT])
     try:
-        cfg = BusConfig(mode="router", listen=listen, connect=args.connect or [],
-                        zenoh_config=args.zenoh_config or "")
+        cfg = router_config(args.listen, args.connect, args.zenoh_config or "")
     except ValueError as e:
         log.error("configuration error: %s", e)
         return 2
@@ -44,9 +44,9 @@ def main(args: argparse.Namespace) -> int:
     try:
         session = open_session(cfg)
     except Exception as e:
-        log.error("cannot start the router on %s: %s", ",".join(listen) or "(config file)", e)
+        log.error("cannot start the router on %s: %s", ",".join(cfg.listen) or "(no endpoint)", e)
         return 1
-    log.info("router %s listening on %s%s", session.info.zid(), ",".join(listen) or "(config file)",
+    log.info("router %s listening on %s%s", session.info.zid(), ",".join(cfg.listen) or "(no endpoint)",
              f", connecting to {','.join(cfg.connect)}" if cfg.connect else "")
     try:
         stop.wait()

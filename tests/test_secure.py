@@ -14,6 +14,7 @@ with a [secure] table runs its router and services over mutual TLS."""
 from __future__ import annotations
 
 import json
+import sys
 import os
 import shutil
 import signal
@@ -347,3 +348,78 @@ set = ["port={slave}"]
         rc = up.stop(20)
         os.close(master)
     assert rc == 0, up.output()
+
+
+# ---- the documented operator and viewer commands (docs/security.md), as written ----------
+def _tracker(*args: str, timeout_s: float = 30.0) -> subprocess.CompletedProcess:
+    env = {k: v for k, v in os.environ.items() if k not in ("TRACKER_CONNECT", "TRACKER_SITE")}
+    return subprocess.run([sys.executable, "-m", "services.cli", *args], capture_output=True,
+                          text=True, timeout=timeout_s, env=env, cwd=ROOT)
+
+
+def _client_config_as_documented(certs: Path, role: str, ep: str, out: Path) -> Path:
+    subprocess.run([sys.executable, "-m", "services.supervisor.secure", "client", "--role", role,
+                    "--certs-dir", str(certs / "site"), "--connect", ep, "-o", str(out)],
+                   check=True, capture_output=True, cwd=ROOT)
+    return out
+
+
+def test_documented_commands_with_only_a_zenoh_config_reach_the_secure_router(secure_router, certs,
+                                                                              tmp_path, clients):
+    ep = secure_router[0]
+    operator = _client_config_as_documented(certs, "operator", ep, tmp_path / "operator.json5")
+    viewer = _client_config_as_documented(certs, "viewer", ep, tmp_path / "viewer.json5")
+    pointing = _client_config_as_documented(certs, "pointing", ep, tmp_path / "client-pointing.json5")
+    site = SITE
+    # a service started with only --zenoh-config connects (and says where the endpoint came from)
+    env = {"TRACKER_STATE_DIR": str(tmp_path / "state")}
+    svc = ChildProcess("pointing", ["run", "pointing", "--site", site, "--host", "tripod",
+                                    "--zenoh-config", str(pointing)],
+                       log_path=tmp_path / "pointing.log", env=env)
+    assert "TRACKER_CONNECT" not in os.environ
+    try:
+        watcher = clients.bus("operator", host="laptop")
+        assert watcher.wait_for_alive(["pointing"], 30), svc.output()
+        assert f"connect {ep} (the Zenoh config {pointing})" in svc.output()
+
+        # tracker status --site field --zenoh-config ~/operator.json5
+        r = _tracker("status", "--site", site, "--zenoh-config", str(operator))
+        assert r.returncode == 0, r.stdout + r.stderr
+        assert "pointing" in r.stdout and "tripod" in r.stdout
+        assert f"connect {ep} (the Zenoh config {operator})" in r.stderr
+
+        # tracker param get <host>/<instance>.<name> with the operator config
+        r = _tracker("param", "get", "tripod/pointing.latency_s", "--site", site,
+                     "--zenoh-config", str(operator))
+        assert r.returncode == 0, r.stdout + r.stderr
+        assert r.stdout.startswith("tripod/pointing.latency_s = ")
+
+        # tracker echo track/state --site field --zenoh-config ~/viewer.json5
+        est = clients.bus("estimator", "estimator", host="mast")
+        pub = est.publisher(T.TRACK_STATE)
+        echo = subprocess.Popen([sys.executable, "-m", "services.cli", "echo", "track/state",
+                                 "--site", site, "--zenoh-config", str(viewer), "-n", "1",
+                                 "--timeout", "30"], cwd=ROOT, stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True,
+                                env={k: v for k, v in os.environ.items() if k != "TRACKER_CONNECT"})
+        try:
+            assert pub.wait_for_subscribers(30), "tracker echo never subscribed"
+            deadline = time.monotonic() + 30
+            while echo.poll() is None and time.monotonic() < deadline:
+                pub.put(M.TrackState(status="tracking", fix_seq=7))
+                time.sleep(0.1)
+            out, err = echo.communicate(timeout=10)
+        finally:
+            if echo.poll() is None:
+                echo.kill()
+        assert echo.returncode == 0, out + err
+        assert "tracking" in out and f"(the Zenoh config {viewer})" in err
+
+        # an explicit --connect overrides the file's endpoints (here: a port nobody listens on)
+        dead = f"tls/127.0.0.1:{free_tcp_port()}"
+        r = _tracker("status", "--site", site, "--zenoh-config", str(operator), "--connect", dead)
+        assert r.returncode != 0
+        assert f"connect {dead} (--connect)" in r.stderr
+        assert "Traceback" not in r.stderr
+    finally:
+        svc.stop()
