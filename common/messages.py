@@ -424,13 +424,30 @@ class GimbalEvent(Message):
 
 @message
 class ZoomState(Message):
+    """The zoom, published at 2 Hz and at once on each zoom command sent.
+
+    t_sample_ns is the time the state describes (the command's send time for
+    a message published on a command). The move_* fields describe the
+    current zoom move as the lens model predicts it (start delay, then a
+    constant rate): from move_from_pos at move_t_start_ns to zoom_cmd_pos at
+    move_t_end_ns, so the FOV is known at any time (common/camera.py
+    zoom_pos_at_ns / hfov_at_ns), between the camera's reports and while it
+    zooms. -1 / 0 = not known yet."""
+
     zoom_cmd_pos: I = -1
     zoom_reported_pos: I = -1
-    fov_h_rad: FN = NAN
+    fov_h_rad: FN = NAN          # horizontal FOV at t_sample_ns (at zoom_est_pos)
     slant_range_m: FN = NAN
-    mode: S = "auto"      # auto | manual
+    mode: S = "auto"      # auto | manual | hold
     camera_ok: B = False
     detail: S = ""
+    fov_v_rad: FN = NAN          # vertical FOV at t_sample_ns (the camera's image aspect)
+    zoom_est_pos: FN = NAN       # the lens model's zoom position at t_sample_ns
+    t_cmd_ns: I = 0              # when zoom_cmd_pos was sent (0: none yet)
+    t_reported_ns: I = 0         # when zoom_reported_pos was read from the camera
+    move_from_pos: I = -1        # the current move starts here ...
+    move_t_start_ns: I = 0       # ... at this time (t_cmd_ns + the lens's start delay)
+    move_t_end_ns: I = 0         # and reaches zoom_cmd_pos at this time
 
 
 # ---- optical -----------------------------------------------------------------
@@ -506,6 +523,9 @@ class TruthState(Message):
     alt_hae_m: F = 0.0
     gps_bias_enu_m: V3N = (NAN, NAN, NAN)
     scenario: S = ""
+    # the true attitude quaternion, body -> NED, (w, x, y, z) as radio/attitude
+    # carries the measured one (BeaconAttitude.quat_wxyz)
+    quat_wxyz: FL = field(default_factory=lambda: [1.0, 0.0, 0.0, 0.0])
 
 
 @message

@@ -15,6 +15,7 @@ import serial
 from common import messages as M
 from common import topics as T
 from common.bus import wait_until
+from common.camera import zoom_pos_at_ns
 from common.codec import visca as V
 from common.models.camera_zoom import ZoomCamera
 from services.sim.camera import ViscaCamera
@@ -127,6 +128,14 @@ class _RangeFeeder:
         self.range_m = r1
 
 
+def _latest_before(states, t_ns):
+    best = None
+    for _, m in states:
+        if m.t_sample_ns <= t_ns and (best is None or m.t_sample_ns >= best.t_sample_ns):
+            best = m
+    return best
+
+
 def test_zoom_follows_range_without_storms_and_survives_a_silent_camera(procs, bus):
     from services.operator import param_query
 
@@ -151,6 +160,7 @@ def test_zoom_follows_range_without_storms_and_survives_a_silent_camera(procs, b
         # zoom follows a changing range
         n0 = c0["zoom_direct"]
         t_ramp = time.monotonic()
+        i_cam0 = len(cams)
         feeder.ramp(40.0, 300.0, 6.0)
         want = table.zoom_for_range(300.0)
         assert wait_until(lambda: abs(states[-1][1].zoom_cmd_pos - want) <= 130
@@ -158,7 +168,19 @@ def test_zoom_follows_range_without_storms_and_survives_a_silent_camera(procs, b
             (want, states[-1], cams[-1:], procs.dump())
         st = states[-1][1]
         assert st.mode == "auto" and abs(st.slant_range_m - 300.0) < 1e-6
-        assert abs(st.fov_h_rad - ZoomConfig().fov.fov_for_position(st.zoom_reported_pos)) < 1e-9
+        assert abs(st.fov_h_rad - ZoomConfig().fov.fov_for_position(st.zoom_est_pos)) < 1e-9
+        # a zoom/state on each command, stamped with its send time and the move it starts
+        on_cmd = [m for _, m in states if m.t_cmd_ns and m.t_sample_ns == m.t_cmd_ns]
+        assert len(on_cmd) >= 3, states[-5:]
+        assert all(m.move_t_start_ns >= m.t_cmd_ns and m.move_t_end_ns >= m.move_t_start_ns
+                   and m.move_from_pos >= 0 for m in on_cmd)
+        # the lens model predicts the simulator's true zoom between the 2 Hz reports
+        # (the truth is sampled at its own publish time; its rate is full travel / 3 s)
+        ramp_cams = [c for c in cams[i_cam0:] if _latest_before(states, c.t_sample_ns) is not None]
+        errs = [abs(zoom_pos_at_ns(_latest_before(states, c.t_sample_ns), c.t_sample_ns) - c.zoom_pos)
+                for c in ramp_cams]
+        moving = [c for c in ramp_cams if c.zoom_pos != ramp_cams[-1].zoom_pos]
+        assert len(moving) >= 5 and max(errs) <= 300, (errs, len(moving))
         time.sleep(1.2)           # one more status from the simulator
         elapsed = time.monotonic() - t_ramp
         c1 = statuses["sim-camera"].counters

@@ -152,6 +152,12 @@ class ZoomCamera:
         self._t_end = t_s + dur
         return self._t_end
 
+    def reset(self, t_s: float, position: float) -> None:
+        """At rest at `position` from t_s on (e.g. re-synchronised to a report)."""
+        p = float(min(max(position, 0), self.lens.max_position))
+        self._from = self._to = p
+        self._t_cmd = self._t_start = self._t_end = float(t_s)
+
     def cancel(self, t_s: float) -> int:
         """Stop where the zoom is at t_s; returns that position."""
         here = self._pos(t_s)

@@ -47,7 +47,7 @@ from dataclasses import dataclass, replace
 from common.params import ParamRange, validate_params
 from common.filters import WN_DT_MAX_PER_STEP, WN_MAX_RAD_S, WN_MIN_RAD_S, CriticallyDampedFilter
 from common.pointing.mount import TWO_PI as _TWO_PI
-from common.pointing.mount import MountModel, TravelLimits
+from common.pointing.mount import MountModel, TravelLimits, camera_to_gimbal_base
 
 NAN = float("nan")
 _PI = math.pi
@@ -292,7 +292,7 @@ class PointingLaw:
                    *r, ks_el, ks_az, el_off, az_off, period,
                    p.el_zenith_rad, p.zenith_az_rate_rad_s,
                    lim.el_min_rad, lim.el_max_rad, lim.az_min_rad, lim.az_max_rad,
-                   bool(p.rate_feedforward), p.gimbal_lag_s)
+                   bool(p.rate_feedforward), p.gimbal_lag_s, self._mount.camera_offset)
 
     def set_params(self, params: PointingParams) -> None:
         self.params = params
@@ -368,7 +368,7 @@ class PointingLaw:
             return self._hold(t, "hold-no-track", "no track sample yet")
         (stale_s, lead_fixed, latency, piv_e, piv_n, piv_u, min_rng, follow_init,
          r0, r1, r2, r3, r4, r5, r6, r7, r8, ks_el, ks_az, el_off, az_off, period,
-         el_zen, zen_rate, el_min, el_max, az_min, az_max, ff, lag) = self._k
+         el_zen, zen_rate, el_min, el_max, az_min, az_max, ff, lag, cam) = self._k
         age = t - s.t_s
         st = s.status
         if age > stale_s:
@@ -412,6 +412,10 @@ class PointingLaw:
         else:
             az_b_rate = 0.0
             el_b_rate = 0.0
+        if cam is not None:
+            # the camera's boresight offset (mount.py): aim the camera, not the
+            # gimbal axis; the offsets are small, the rates are the same to first order
+            el_b, az_b = camera_to_gimbal_base(cam, el_b, az_b)
         # shafts (azimuth principal value: wrap_pi)
         el_t = ks_el * (el_b - el_off)
         w = math.fmod(az_b - az_off + _PI, _TWO_PI)

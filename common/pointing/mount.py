@@ -27,6 +27,26 @@ elevation shaft reads 0. Signs: +1 when the shaft angle grows with azimuth
 (clockwise seen from above) / with elevation (up), -1 otherwise. Scales:
 encoder counts per true radian, as a ratio (1 = exact).
 
+The camera on the gimbal (its boresight offset from the gimbal's pointing
+axis, two small angles, default 0)::
+
+    gimbal axes at the shafts (base el_b = e, az_b = a):
+        forward f = (ce sa, ce ca, se), right r = (ca, -sa, 0), up u = r x f
+    camera boresight = cos(cp) sin(cy) r + cos(cp) cos(cy) f + sin(cp) u
+        cy = cam_az_offset_rad  (> 0: the camera looks right of the gimbal axis)
+        cp = cam_el_offset_rad  (> 0: the camera looks above the gimbal axis)
+
+i.e. the camera is the gimbal's frame turned by cam_az_offset_rad about its
+up axis, then by cam_el_offset_rad about its new right axis (rotations, not
+angles added to the shafts; `camera_axes` gives the camera's frame in ENU).
+`direction_to_shafts` and `shafts_to_direction` are about the CAMERA
+boresight: the shafts that put the camera's boresight on a direction, and
+the camera's boresight at given shafts, so pointing aims the camera. With
+both offsets 0 (the default) the arithmetic is exactly the gimbal axis's
+(bit-identical to a mount without a camera offset). With an offset the
+boresight cannot reach within about |cam_az_offset_rad| of the base
+zenith; there the elevation is clamped.
+
 `direction_to_shafts` and `shafts_to_direction` are exact inverses for base
 elevations within [-pi/2, pi/2] (azimuth modulo one shaft turn,
 2 pi az_scale). Straight up the base azimuth is undefined; the principal
@@ -118,6 +138,10 @@ MOUNT_PARAM_RANGES: dict[str, ParamRange] = {
     "el_sign": ParamRange(-1, 1, "", "+1: elevation shaft grows upwards", "choice", (-1, 1)),
     "az_scale": ParamRange(0.5, 2.0, "", "azimuth encoder scale (shaft reading per true radian)"),
     "el_scale": ParamRange(0.5, 2.0, "", "elevation encoder scale (shaft reading per true radian)"),
+    "cam_az_offset_rad": ParamRange(-0.2, 0.2, "rad",
+                                    "camera boresight right of the gimbal axis (about the gimbal's up axis)"),
+    "cam_el_offset_rad": ParamRange(-0.2, 0.2, "rad",
+                                    "camera boresight above the gimbal axis (then about the camera's right axis)"),
 }
 
 
@@ -133,6 +157,8 @@ class MountParams:
     el_sign: int = 1
     az_scale: float = 1.0
     el_scale: float = 1.0
+    cam_az_offset_rad: float = 0.0
+    cam_el_offset_rad: float = 0.0
 
     PARAM_RANGES = MOUNT_PARAM_RANGES
 
@@ -143,7 +169,7 @@ class MountParams:
 class MountModel:
     """World direction (unit ENU) <-> shaft angles, for one `MountParams`."""
 
-    __slots__ = ("params", "_r", "_ks_el", "_ks_az", "az_period_rad")
+    __slots__ = ("params", "_r", "_ks_el", "_ks_az", "az_period_rad", "_cam")
 
     def __init__(self, params: MountParams | None = None):
         self.params = p = params or MountParams()
@@ -156,6 +182,7 @@ class MountModel:
         self._ks_el = p.el_sign * p.el_scale
         self._ks_az = p.az_sign * p.az_scale
         self.az_period_rad = TWO_PI * p.az_scale
+        self._cam = camera_offset_constants(p.cam_az_offset_rad, p.cam_el_offset_rad)
 
     # -- frames ------------------------------------------------------------
     def enu_to_base(self, v) -> tuple:
@@ -187,19 +214,63 @@ class MountModel:
         return (p.el_offset_rad + el_shaft_rad / self._ks_el,
                 p.az_offset_rad + az_shaft_rad / self._ks_az)
 
+    @property
+    def camera_offset(self):
+        """The camera offset constants (camera_offset_constants), None without one."""
+        return self._cam
+
+    def camera_to_gimbal_base(self, el_b_rad: float, az_b_rad: float) -> tuple:
+        """Base (el, az) the CAMERA boresight should have -> base (el, az) of
+        the gimbal axis that puts it there (identity without a camera offset)."""
+        return camera_to_gimbal_base(self._cam, el_b_rad, az_b_rad)
+
+    def gimbal_to_camera_base(self, el_b_rad: float, az_b_rad: float) -> tuple:
+        """Base (el, az) of the gimbal axis -> base (el, az) of the camera
+        boresight (identity without a camera offset)."""
+        if self._cam is None:
+            return el_b_rad, az_b_rad
+        fx, fy, fz = _camera_forward_base(self._cam, el_b_rad, az_b_rad)
+        return math.atan2(fz, math.hypot(fx, fy)), math.atan2(fx, fy)
+
     def direction_to_shafts(self, unit_enu) -> tuple:
-        """Direction (ENU, any length > 0) -> (el_shaft_rad, az_shaft_rad).
+        """Direction (ENU, any length > 0) -> (el_shaft_rad, az_shaft_rad)
+        that put the camera boresight on it.
 
         The azimuth is the principal value, |az| <= pi * az_scale; the
         pointing law unwraps it."""
         bx, by, bz = self.enu_to_base(unit_enu)
-        return self.base_to_shafts(math.atan2(bz, math.hypot(bx, by)), math.atan2(bx, by))
+        el_b, az_b = math.atan2(bz, math.hypot(bx, by)), math.atan2(bx, by)
+        if self._cam is not None:
+            el_b, az_b = camera_to_gimbal_base(self._cam, el_b, az_b)
+        return self.base_to_shafts(el_b, az_b)
 
     def shafts_to_direction(self, el_shaft_rad: float, az_shaft_rad: float) -> tuple:
-        """Shaft angles -> unit direction in ENU."""
+        """Shaft angles -> unit direction (ENU) of the camera boresight."""
         el_b, az_b = self.shafts_to_base(el_shaft_rad, az_shaft_rad)
+        if self._cam is not None:
+            return self.base_to_enu(_camera_forward_base(self._cam, el_b, az_b))
         ce = math.cos(el_b)
         return self.base_to_enu((ce * math.sin(az_b), ce * math.cos(az_b), math.sin(el_b)))
+
+    def camera_axes(self, el_shaft_rad: float, az_shaft_rad: float) -> tuple:
+        """The camera's axes in ENU at the given shafts: (right, up, forward),
+        three unit 3-tuples (x right and y up in the image, forward = the
+        boresight); right-handed: right x forward = up."""
+        el_b, az_b = self.shafts_to_base(el_shaft_rad, az_shaft_rad)
+        ce, se = math.cos(el_b), math.sin(el_b)
+        ca, sa = math.cos(az_b), math.sin(az_b)
+        f = (ce * sa, ce * ca, se)
+        r = (ca, -sa, 0.0)
+        u = (-se * sa, -se * ca, ce)
+        if self._cam is not None:
+            cy, sy, cp, sp = self._cam[0], self._cam[1], self._cam[2], self._cam[3]
+            # turn by cy about u (to the right), then by cp about the new right axis (up)
+            r1 = (cy * r[0] - sy * f[0], cy * r[1] - sy * f[1], cy * r[2] - sy * f[2])
+            f1 = (sy * r[0] + cy * f[0], sy * r[1] + cy * f[1], sy * r[2] + cy * f[2])
+            f = (cp * f1[0] + sp * u[0], cp * f1[1] + sp * u[1], cp * f1[2] + sp * u[2])
+            u = (-sp * f1[0] + cp * u[0], -sp * f1[1] + cp * u[1], -sp * f1[2] + cp * u[2])
+            r = r1
+        return self.base_to_enu(r), self.base_to_enu(u), self.base_to_enu(f)
 
     def base_el_az_and_rates(self, d_enu, d_rate_enu) -> tuple:
         """For a line of sight d (ENU, m) moving at d_rate (m/s): base
@@ -232,3 +303,41 @@ class MountModel:
         p = self.params
         return (self._r, self._ks_el, self._ks_az, p.el_offset_rad, p.az_offset_rad,
                 self.az_period_rad)
+
+
+# ---- the camera's boresight offset (module docstring) -------------------------
+def camera_offset_constants(cam_az_offset_rad: float, cam_el_offset_rad: float):
+    """(cos cy, sin cy, cos cp, sin cp, A, phi) for the offset chain, or None
+    when both offsets are 0 (then the camera is the gimbal axis, exactly)."""
+    if cam_az_offset_rad == 0.0 and cam_el_offset_rad == 0.0:
+        return None
+    cy, sy = math.cos(cam_az_offset_rad), math.sin(cam_az_offset_rad)
+    cp, sp = math.cos(cam_el_offset_rad), math.sin(cam_el_offset_rad)
+    # the boresight's up component at gimbal elevation e: cp cy sin e + sp cos e = A sin(e + phi)
+    return (cy, sy, cp, sp, math.hypot(cp * cy, sp), math.atan2(sp, cp * cy))
+
+
+def _camera_forward_base(cam, el_b: float, az_b: float) -> tuple:
+    cy, sy, cp, sp = cam[0], cam[1], cam[2], cam[3]
+    ce, se = math.cos(el_b), math.sin(el_b)
+    # in the gimbal's azimuth frame (x right of the azimuth, y along it, z up)
+    x = cp * sy
+    y = cp * cy * ce - sp * se
+    z = cp * cy * se + sp * ce
+    ca, sa = math.cos(az_b), math.sin(az_b)
+    return (ca * x + sa * y, -sa * x + ca * y, z)
+
+
+def camera_to_gimbal_base(cam, el_b_rad: float, az_b_rad: float) -> tuple:
+    """Wanted base (el, az) of the camera boresight -> base (el, az) of the
+    gimbal axis that puts it there (cam from camera_offset_constants; None =
+    identity). The principal solution; beyond the reachable elevation the
+    elevation is clamped."""
+    if cam is None:
+        return el_b_rad, az_b_rad
+    cy, sy, cp, sp, amp, phi = cam
+    s = math.sin(el_b_rad) / amp
+    s = 1.0 if s > 1.0 else -1.0 if s < -1.0 else s
+    el_g = math.asin(s) - phi
+    ce, se = math.cos(el_g), math.sin(el_g)
+    return el_g, az_b_rad - math.atan2(cp * sy, cp * cy * ce - sp * se)

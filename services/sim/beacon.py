@@ -155,7 +155,8 @@ class BeaconSim:
             vel_enu_mps=tuple(float(x) for x in np.asarray(st.vel_enu_mps).reshape(3)),
             acc_enu_mps2=tuple(float(x) for x in np.asarray(st.acc_enu_mps2).reshape(3)),
             lat_deg=float(lat), lon_deg=float(lon), alt_hae_m=float(hae),
-            gps_bias_enu_m=self.last_bias, scenario=self.sc.name)
+            gps_bias_enu_m=self.last_bias, scenario=self.sc.name,
+            quat_wxyz=[float(x) for x in np.asarray(self.traj.attitude_quat(t_s)).reshape(4)])
 
 
 def main(args) -> int:

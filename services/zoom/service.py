@@ -10,11 +10,14 @@ Reads (on request, not subscribed):
                                        all 200 a second; a reply older than
                                        range_timeout_s = no range: hold
 Publishes:
-    zoom/state         ZoomState       at publish_rate_hz (2 Hz): commanded and reported
-                                       zoom position, the horizontal FOV at the reported
-                                       position (commanded until the camera reports),
-                                       the slant range used, mode (auto | manual | hold)
-                                       and camera_ok
+    zoom/state         ZoomState       at publish_rate_hz (2 Hz) AND at once on each zoom
+                                       command sent (stamped with its send time):
+                                       commanded and reported zoom position, the lens
+                                       model's position and horizontal/vertical FOV at
+                                       t_sample_ns, the current move (move_from_pos,
+                                       move_t_start_ns, move_t_end_ns: the FOV at any
+                                       time, common/camera.py hfov_at_ns), the slant
+                                       range used, mode (auto | manual | hold), camera_ok
     svc/<host>/<instance>/status, .../params
 
 Start-up: Address Set and IF_Clear (broadcast), then a zoom position inquiry
@@ -42,6 +45,12 @@ Config ([zoom] table; docs/zoom.md):
     fov_table = []          [[zoom_pos, hfov_deg], ...] of the camera; empty: the default
                             20x table (common.zoom.DEFAULT_20X_FOV_TABLE)
     max_zoom_pos = 16384    0x4000, the optical tele end
+    full_travel_s = 3.0, start_delay_s = 0.05
+                            the lens's zoom motion (common/models/camera_zoom.py): wide ->
+                            tele in full_travel_s after start_delay_s; predicts the zoom
+                            between the camera's reports (re-synchronised on each report
+                            while the model says the lens is at rest)
+    image_width_px = 640, image_height_px = 360   the video's aspect, for fov_v_rad
     wn_rad_s = 2.0, max_rate_hz = 2.0, threshold_pos = 128, manual_zoom_pos = -1
                             scheduler (live parameters; manual_zoom_pos >= 0 fixes the zoom)
     rate_hz = 50            loop rate (also woken by every reply)
@@ -67,7 +76,9 @@ from common import messages as M
 from common import topics as T
 from common.bus import Bus
 from common.codec import visca as V
+from common.camera import CameraModel
 from common.config import check_range
+from common.models.camera_zoom import MAKI_ULTRA_20X, ZoomLens
 from common.runtime import PacedLoop, ServiceContext, ServiceSpec
 from common.serialport import SerialLink
 from common.zoom import (DEFAULT_20X_FOV_TABLE, ZOOM_PARAM_RANGES, ZoomAnchorTable, ZoomFovTable,
@@ -99,6 +110,10 @@ class ZoomConfig:
     n_anchors: int = 16
     fov_table: list = field(default_factory=list)
     max_zoom_pos: int = V.ZOOM_POS_OPTICAL_MAX
+    full_travel_s: float = MAKI_ULTRA_20X.full_travel_s
+    start_delay_s: float = MAKI_ULTRA_20X.start_delay_s
+    image_width_px: int = 640
+    image_height_px: int = 360
     # scheduler (live)
     wn_rad_s: float = 2.0
     max_rate_hz: float = 2.0
@@ -128,6 +143,14 @@ class ZoomConfig:
             raise ValueError(f"max_zoom_pos={self.max_zoom_pos!r}: allowed 1..65535 (0x4000 optical tele)")
         self._fov = self._build_fov_table()
         self._anchors = self._build_anchor_table()
+        check_range("full_travel_s", self.full_travel_s, 0.1, 60.0)
+        check_range("start_delay_s", self.start_delay_s, 0.0, 5.0)
+        check_range("image_width_px", self.image_width_px, 16, 8192)
+        check_range("image_height_px", self.image_height_px, 16, 8192)
+        self._camera = CameraModel(int(self.image_width_px), int(self.image_height_px),
+                                   ZoomLens(name="configured", fov=self._fov,
+                                            full_travel_s=float(self.full_travel_s),
+                                            start_delay_s=float(self.start_delay_s)))
         self.scheduler_params()     # validates the live parameters
         self.client_params()        # validates the VISCA timing
 
@@ -154,6 +177,11 @@ class ZoomConfig:
     @property
     def fov(self) -> ZoomFovTable:
         return self._fov
+
+    @property
+    def camera(self) -> CameraModel:
+        """The camera model (FOV table, zoom motion, image aspect)."""
+        return self._camera
 
     @property
     def anchor_table(self) -> ZoomAnchorTable:
@@ -207,9 +235,59 @@ def run(cfg: ZoomConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceContext
     th = threading.Thread(target=reader, name="zoom-reader", daemon=True)
     th.start()
 
+    lens = cfg.camera.zoom_motion(0, time.monotonic())   # the lens's motion, monotonic s
+    lens_known = False          # False until a report or a command fixes where it is
+    move = {"from": -1, "t_cmd": 0.0, "t_start": 0.0, "t_end": 0.0}
+    t_rep_mono = [0.0]
+
+    clock = {"off_ns": 0}       # Unix ns - monotonic ns, refreshed per message (one per message)
+
+    def mono_to_ns(t_mono: float) -> int:
+        return clock["off_ns"] + int(round(t_mono * 1e9))
+
+    def lens_command(t_mono: float, target: int) -> None:
+        nonlocal lens_known
+        if not lens_known:      # never reported: assume it is where it was last sent (or wide)
+            lens.cancel(t_mono)
+        here = lens.position_at(t_mono)
+        t_end = lens.command(t_mono, target)
+        dur = t_end - t_mono
+        move.update({"from": here, "t_cmd": t_mono,
+                     "t_start": t_mono + (cfg.camera.lens.start_delay_s if dur > 0 else 0.0),
+                     "t_end": t_end})
+        lens_known = True
+
+    def lens_report(t_mono: float, pos: int) -> None:
+        nonlocal lens_known
+        t_rep_mono[0] = t_mono
+        if not lens.moving(t_mono) and abs(lens.position_at(t_mono) - pos) > 0:
+            lens.reset(t_mono, pos)
+            move.update({"from": pos, "t_start": t_mono, "t_end": t_mono})
+        lens_known = True
+
+    def publish_state(t_mono: float, camera_ok: bool) -> None:
+        rep_pos = client.last_zoom_pos
+        cmd = sched.last_sent_pos
+        est = float(lens.position_at(t_mono)) if lens_known else (
+            float(rep_pos) if rep_pos >= 0 else float(cmd) if cmd >= 0 else math.nan)
+        fov = cfg.camera.hfov_rad(est) if math.isfinite(est) else math.nan
+        clock["off_ns"] = time.time_ns() - int(round(time.monotonic() * 1e9))
+        t_ns = mono_to_ns(t_mono)
+        has_move = move["from"] >= 0 and cmd >= 0
+        pub_state.put(M.ZoomState(
+            t_sample_ns=t_ns, zoom_cmd_pos=cmd, zoom_reported_pos=rep_pos, fov_h_rad=fov,
+            fov_v_rad=cfg.camera.vfov_for_hfov(fov) if math.isfinite(fov) else math.nan,
+            zoom_est_pos=est, slant_range_m=cur_range, mode=decision_mode, camera_ok=camera_ok,
+            t_cmd_ns=mono_to_ns(move["t_cmd"]) if move["t_cmd"] > 0 else 0,
+            t_reported_ns=mono_to_ns(t_rep_mono[0]) if t_rep_mono[0] > 0 else 0,
+            move_from_pos=int(move["from"]) if has_move else -1,
+            move_t_start_ns=mono_to_ns(move["t_start"]) if has_move else 0,
+            move_t_end_ns=mono_to_ns(move["t_end"]) if has_move else 0,
+            detail="; ".join(status.problems.values())[:200]))
+
     counts = {k: 0 for k in ("zoom_sends", "zoom_done", "zoom_failed", "zoom_resends",
                              "zoom_refused", "camera_lost", "camera_recovered", "write_failures",
-                             "inquiries")}
+                             "inquiries", "states_on_command")}
     client.queue_init()
     t0 = time.monotonic()
     started = False                 # scheduler running (camera reported, or start timeout)
@@ -235,6 +313,7 @@ def run(cfg: ZoomConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceContext
             events += client.take_events()
             for ev in events:
                 if isinstance(ev, V.ZoomPositionReported):
+                    lens_report(t, ev.zoom_pos)
                     if not started:
                         with lock:
                             sched.reset(ev.zoom_pos, t)
@@ -279,6 +358,7 @@ def run(cfg: ZoomConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceContext
                     resend_due = True
                 last_opens = link.opens
 
+            sent_now = False
             setpoints.poll(t)
             sp = setpoints.latest
             with lock:
@@ -295,6 +375,7 @@ def run(cfg: ZoomConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceContext
                         counts["zoom_sends"] += 1
                         client.set_zoom_target(d.target_pos)
                         resend_due = False
+                        sent_now = True
                     elif (resend_due and client.answering and sched.last_sent_pos >= 0
                           and client.status().zoom_target_queued < 0
                           and t - t_last_resend >= 1.0 / sched.params.max_rate_hz):
@@ -302,6 +383,7 @@ def run(cfg: ZoomConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceContext
                         client.set_zoom_target(sched.last_sent_pos)
                         resend_due = False
                         t_last_resend = t
+                        sent_now = True
             if t >= t_next_inq:
                 t_next_inq = t + cfg.inquiry_interval_s
                 if client.answering:        # while not answering the client probes by itself
@@ -312,15 +394,13 @@ def run(cfg: ZoomConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceContext
                 counts["write_failures"] += 1
 
             camera_ok = bool(client.answering) and link.is_open
+            if sent_now:
+                lens_command(t, sched.last_sent_pos)
+                counts["states_on_command"] += 1
+                publish_state(t, camera_ok)
             if t >= t_next_pub:
                 t_next_pub = t + 1.0 / cfg.publish_rate_hz
-                rep = client.last_zoom_pos
-                cmd = sched.last_sent_pos
-                fov = cfg.fov.fov_for_position(rep if rep >= 0 else cmd) if max(rep, cmd) >= 0 else math.nan
-                pub_state.put(M.ZoomState(
-                    zoom_cmd_pos=cmd, zoom_reported_pos=rep, fov_h_rad=fov, slant_range_m=cur_range,
-                    mode=decision_mode, camera_ok=camera_ok,
-                    detail="; ".join(status.problems.values())[:200]))
+                publish_state(t, camera_ok)
             if t >= t_next_status:
                 t_next_status = t + 0.5
                 st = client.status()
