@@ -95,7 +95,7 @@ FaultEvent AxisFaultMachine::step(uint32_t t, float vel, float angle, LineSink* 
           arm_angle_ = angle;
         } else if (static_cast<uint32_t>(t - arm_t_us_) >= cfg_.runaway_time_us &&
                    std::fabs(static_cast<double>(angle) - static_cast<double>(arm_angle_)) >
-                       cfg_.runaway_travel_rad) {
+                       static_cast<double>(cfg_.runaway_travel_rad)) {  // in double, as the model
           if (runaways_ < 0xFF) ++runaways_;
           line.str("RUNAWAY [").ch(label_).str("] #").u32(runaways_);
           emit(out, line);

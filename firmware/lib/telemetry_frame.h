@@ -36,7 +36,7 @@ constexpr size_t kV2FrameSize = 56;
 constexpr uint8_t kV2Length = 51;  // bytes from offset 3 up to the CRC
 constexpr uint8_t kV2Version = 2;
 constexpr int16_t kAltSaturatedCm = 32767;  // +-32767 means "saturated"
-constexpr float kQuatScale = 32767.0f;
+constexpr double kQuatScale = 32767.0;  // the quantisation runs in double
 constexpr uint8_t kV2FlagGnssFixOk = 0x01;
 constexpr uint8_t kV2FlagGpsFresh = 0x02;
 

@@ -22,6 +22,9 @@ using namespace tfw;
 
 namespace {
 
+// M_PI is POSIX, not C++17: newlib does not declare it under -std=c++17.
+constexpr double kPi = 3.14159265358979323846;
+
 int g_passed = 0, g_failed = 0;
 const char* g_test = "";
 
@@ -154,15 +157,15 @@ TEST(geodesy_known_values) {
   const geo::Vec3d e = geo::geodetic_to_ecef({0.0, 0.0, 0.0});
   CHECK_NEAR(e.x, geo::kWgs84A, 1e-6);
   CHECK_NEAR(e.y, 0.0, 1e-6);
-  const geo::Vec3d pole = geo::geodetic_to_ecef({M_PI / 2, 0.0, 100.0});
+  const geo::Vec3d pole = geo::geodetic_to_ecef({kPi / 2, 0.0, 100.0});
   CHECK_NEAR(pole.z, geo::kWgs84A * (1 - geo::kWgs84F) + 100.0, 1e-6);
   const geo::Geodetic gp = geo::ecef_to_geodetic(pole);
-  CHECK_NEAR(gp.lat_rad, M_PI / 2, 1e-12);
+  CHECK_NEAR(gp.lat_rad, kPi / 2, 1e-12);
   CHECK_NEAR(gp.h_hae_m, 100.0, 1e-6);
   Lcg r(1);
   double worst_h = 0.0, worst_lat = 0.0;
   for (int i = 0; i < 2000; ++i) {
-    const geo::Geodetic g{(r.uniform() - 0.5) * M_PI * 0.999, (r.uniform() - 0.5) * 2 * M_PI,
+    const geo::Geodetic g{(r.uniform() - 0.5) * kPi * 0.999, (r.uniform() - 0.5) * 2 * kPi,
                           -1000.0 + r.uniform() * 50000.0};
     const geo::Geodetic b = geo::ecef_to_geodetic(geo::geodetic_to_ecef(g));
     worst_h = std::fmax(worst_h, std::fabs(b.h_hae_m - g.h_hae_m));
@@ -303,7 +306,7 @@ TEST(notch_response) {
   n.reset(0.0);
   double peak = 0.0;
   for (int i = 0; i < 40000; ++i) {
-    const double y = n.step(std::sin(2 * M_PI * 4.85 * i / 2000.0));
+    const double y = n.step(std::sin(2 * kPi * 4.85 * i / 2000.0));
     if (i > 30000) peak = std::fmax(peak, std::fabs(y));
   }
   CHECK(peak < 0.01);
