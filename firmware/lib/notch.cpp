@@ -39,6 +39,13 @@ void BiquadNotch::reset(double x) {
 }
 
 double BiquadNotch::step(double x) {
+  if (!std::isfinite(x)) {
+    // A non-finite reading would stay in z1/z2 for good (every later output
+    // NaN): pass it through, and restart from steady state at the next
+    // finite sample.
+    primed_ = false;
+    return x;
+  }
   if (!primed_) reset(x);
   const double y = b0_ * x + z1_;
   z1_ = b1_ * x - a1_ * y + z2_;

@@ -27,6 +27,8 @@ class BiquadNotch {
 
   // Start from a steady input `x` (no transient when the first sample is far from 0).
   void reset(double x = 0.0);
+  // A non-finite x is returned as is and un-primes the filter: the next
+  // finite sample restarts it from steady state (no NaN kept in the state).
   double step(double x);
   bool primed() const { return primed_; }
 

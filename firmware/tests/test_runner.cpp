@@ -314,6 +314,15 @@ TEST(notch_response) {
   double worst = 0.0;
   for (int i = 0; i < 100; ++i) worst = std::fmax(worst, std::fabs(c.step(1.25) - 1.25));
   CHECK(worst < 1e-12);
+  // A NaN reading passes through and does not stay in the state.
+  BiquadNotch r;
+  for (int i = 0; i < 100; ++i) r.step(0.5);
+  CHECK(std::isnan(r.step(NAN)) && !r.primed());
+  CHECK(std::isinf(r.step(INFINITY)));
+  CHECK(r.step(0.75) == 0.75);
+  double after = 0.0;
+  for (int i = 0; i < 100; ++i) after = r.step(0.75);
+  CHECK(std::fabs(after - 0.75) < 1e-12);
   BiquadNotch bad;
   CHECK(!bad.configure(1500.0, 1.0, 2000.0));
   CHECK(bad.step(3.0) == 3.0);
@@ -669,6 +678,20 @@ TEST(gimbal_core_loop) {
     now += kTick;
   }
   CHECK(cap.contains("GLITCH [E]: recovered after 2000ms\r\n"));
+  // Non-finite elevation readings: not driven meanwhile, and afterwards the
+  // loop runs on finite values again (nothing non-finite kept in the notches
+  // or the PI state).
+  bool undriven = true, finite_after = true;
+  for (int i = 0; i < 200; ++i) {
+    const float bad = i < 5 ? NAN : ang[0];
+    const gimbal::AxisMeasurement m[2] = {{bad, i < 5 ? NAN : 0.0f}, {ang[1], 0.0f}};
+    const gimbal::TickOutput t = core.tick(now, m);
+    if (i < 5) undriven = undriven && !t.driven[0] && t.vq_v[0] == 0.0f;
+    if (i >= 5) finite_after = finite_after && t.driven[0] && std::isfinite(t.vq_v[0]);
+    now += kTick;
+  }
+  CHECK(undriven);
+  CHECK(finite_after);
   // Out-of-travel commands clamp to the limits.
   const char* far = "E45\n";
   core.on_rx(reinterpret_cast<const uint8_t*>(far), 4);
