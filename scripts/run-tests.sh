@@ -5,6 +5,8 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 scripts/setup.sh test,viz
 export PYTHONDONTWRITEBYTECODE=1
+# setup.sh installed the ARM toolchain and QEMU: their absence is a failure here, not a skip.
+export TFW_REQUIRE_CROSS=1
 set +e
 .venv/bin/python -m pytest "$@"
 rc=$?

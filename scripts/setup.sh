@@ -24,6 +24,29 @@ if [ ${#need_apt[@]} -gt 0 ]; then
   fi
 fi
 
+# The firmware cross tests (tests/test_firmware_cross.py): the ARM embedded
+# toolchain and QEMU's Cortex-M7 board. The first install downloads ~330 MB
+# and takes ~2.5 GB on disk. A failed install stops the set-up.
+if [[ ",$extras," == *",test,"* ]]; then
+  need_cross=()
+  for p in gcc-arm-none-eabi libnewlib-arm-none-eabi libstdc++-arm-none-eabi-newlib; do
+    dpkg -s "$p" >/dev/null 2>&1 || need_cross+=("$p")
+  done
+  command -v qemu-system-arm >/dev/null 2>&1 || need_cross+=(qemu-system-arm)
+  if [ ${#need_cross[@]} -gt 0 ]; then
+    if [ "$(id -u)" = 0 ]; then
+      echo "setup: installing the firmware cross toolchain and QEMU (first time: ~330 MB download, ~2.5 GB on disk): ${need_cross[*]}"
+      if ! { apt-get update -qq >/dev/null && DEBIAN_FRONTEND=noninteractive \
+             apt-get install -y -qq --no-install-recommends "${need_cross[@]}" >/dev/null; }; then
+        echo "setup: error: could not install ${need_cross[*]} (needed by tests/test_firmware_cross.py)" >&2
+        exit 1
+      fi
+    else
+      echo "setup: warning: missing Debian packages ${need_cross[*]}: tests/test_firmware_cross.py will fail (run as root or install them)" >&2
+    fi
+  fi
+fi
+
 PY="${PYTHON:-python3}"
 if [ ! -x .venv/bin/python ]; then
   echo "setup: creating .venv"
