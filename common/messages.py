@@ -544,6 +544,46 @@ class SimCamera(Message):
     fov_h_rad: F = 1.0
 
 
+@message
+class SimFrame(Message):
+    """Truth of one rendered camera frame (the camera simulator; pair it with
+    the frame by frame_counter, which is also written into the frame's
+    top-left corner: common/models/camera_render.py). t_sample_ns =
+    t_capture_ns (mid-exposure); t_sent_ns when the frame left the video
+    transport (capture + the simulated latency and jitter). Pixels: (0, 0) =
+    centre of the top-left pixel, v down (docs/camera.md). The centroid, area
+    and size are of the target's VISIBLE silhouette (NaN centroid: nothing
+    visible); hidden_fraction = 1 - visible / whole silhouette (clouds, the
+    frame edge); target_u/v_px: the camera model's projection of the target
+    position; distractors_uv_px: [u0, v0, u1, v1, ...] of the distractors in
+    the frame, their kinds in distractor_kinds (bird | aircraft | sun)."""
+
+    frame_counter: I = 0
+    t_capture_ns: I = 0
+    t_sent_ns: I = 0
+    width_px: I = 0
+    height_px: I = 0
+    fov_h_rad: F = 1.0
+    zoom_pos: FN = NAN
+    el_shaft_rad: F = 0.0
+    az_shaft_rad: F = 0.0
+    range_m: FN = NAN
+    target_u_px: FN = NAN
+    target_v_px: FN = NAN
+    target_offset_x_rad: FN = NAN
+    target_offset_y_rad: FN = NAN
+    centroid_u_px: FN = NAN
+    centroid_v_px: FN = NAN
+    area_px: F = 0.0
+    size_px: F = 0.0
+    span_px: FN = NAN
+    hidden_fraction: F = 1.0
+    in_frame: B = False
+    motion_blur_px: F = 0.0
+    distractors_uv_px: FL = field(default_factory=list)
+    distractor_kinds: LS = field(default_factory=list)
+
+
 # ---- services --------------------------------------------------------------------
 @message
 class ServiceStatus(Message):

@@ -85,6 +85,8 @@ ZOOM_STATE = _t("zoom/state", m.ZoomState, 1.0, True, "data", "2 Hz")
 SIM_TRUTH = _t("sim/truth", m.TruthState, 0.05, True, "control", "simulation only, >= 100 Hz")
 SIM_GIMBAL = _t("sim/gimbal", m.SimGimbal, 0.05, True, "control", "true shaft angles (sim)")
 SIM_CAMERA = _t("sim/camera", m.SimCamera, 1.0, True, "data", "true zoom (sim)")
+SIM_FRAME = _t("sim/frame", m.SimFrame, 1.0, True, "data",
+               "truth of each rendered video frame (sim; paired by frame_counter)")
 OPTICAL_DETECTION = _t("optical/detection", m.OpticalDetection, 0.5, True, "data",
                        "one per video frame, detected or not (reliable: the estimator "
                        "fuses every detection)")
@@ -99,7 +101,7 @@ TOPICS: tuple[Topic, ...] = (
     RADIO_RAW, RADIO_FIX, RADIO_ATTITUDE, RADIO_LINK, TRACK_STATE, TRACK_EVENT,
     POINTING_SETPOINT, POINTING_MANUAL, GIMBAL_COMMAND, GIMBAL_FEEDBACK, GIMBAL_EVENT,
     ZOOM_STATE, OPTICAL_DETECTION, OPTICAL_PREVIEW, SIM_TRUTH, SIM_GIMBAL, SIM_CAMERA,
-    SVC_STATUS, SVC_PARAMS,
+    SIM_FRAME, SVC_STATUS, SVC_PARAMS,
 )
 BY_NAME: dict[str, Topic] = {t.name: t for t in TOPICS}
 

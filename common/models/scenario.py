@@ -30,6 +30,7 @@ import numpy as np
 
 from common.config import ConfigError, apply_overrides, build, load_toml
 from common.geodesy import HEIGHT_DATUMS, Site
+from common.models.camera_render import OpticalConfig
 from common.models.fault_machine import MODES as FAULT_MODES
 from common.models.fault_machine import FaultMachine
 from common.models.gimbal_plant import FIT_NAMES, GimbalPlant, GimbalPlantConfig
@@ -188,6 +189,7 @@ class Scenario:
     frames: FramesConfig = field(default_factory=FramesConfig)
     gimbal: GimbalSection = field(default_factory=GimbalSection)
     imu: ImuConfig = field(default_factory=ImuConfig)
+    optical: OpticalConfig = field(default_factory=OpticalConfig)
     truth_rate_hz: float = 100.0
     description: str = ""
 
@@ -241,7 +243,8 @@ class Scenario:
 
 
 _SECTIONS = {"site": SiteConfig, "gps": GpsErrorConfig, "link": LinkConfig,
-             "frames": FramesConfig, "gimbal": GimbalSection, "imu": ImuConfig}
+             "frames": FramesConfig, "gimbal": GimbalSection, "imu": ImuConfig,
+             "optical": OpticalConfig}
 _TOP_KEYS = ("name", "description", "seed", "duration_s", "truth_rate_hz", "trajectory", *_SECTIONS)
 
 
