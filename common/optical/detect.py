@@ -1,0 +1,307 @@
+"""Small-target detector (pure core, no I/O): find the aircraft in a grey frame.
+
+The pipeline, per frame (docs/optical.md, "The detector"):
+
+1. Frame checks (`frame_problem`): wrong size, blank, saturated, torn: the
+   frame gives "no detection" with that reason and is counted.
+2. Sky/background estimate at low resolution: the frame is averaged down by
+   `f` (4, or 8 for large expected targets) and a morphological *closing*
+   with a kernel wider than the largest expected target removes every dark
+   object smaller than the kernel while keeping the sky's gradient, clouds
+   and glare (a closing preserves a linear ramp exactly). Upsampled (linear)
+   it is the background the target is seen against.
+3. Local contrast: residual = background - frame (a dark-on-sky top-hat;
+   the bright polarity, frame - opening, is optional). The noise level is
+   the residual's robust spread (16/50/84 % points of its histogram,
+   refreshed every few frames).
+4. Blob extraction: the residual above `k_sigma` noise sigmas (and at least
+   `min_contrast_dn` grey levels) in 8-connected components; each blob's
+   sub-pixel centroid is the residual-weighted centroid of its support above
+   a lower hysteresis level (`k_sigma_low`), i.e. of the visible silhouette
+   weighted by its partial pixel coverage; its size is the support's larger
+   bounding-box side.
+5. Per blob, the measures the lock tracker decides with: area, fill,
+   elongation, peak contrast (grey levels and in noise sigmas), whether it
+   touches a saturated region (sun, glare) or the frame edge, and the
+   background's spread around it (a notch in a cloud edge is a "blob" whose
+   surroundings change by more than its own contrast) and its sharpness
+   (the steepest step between neighbouring pixels over its peak: an
+   aircraft's silhouette has hard edges at any size, a gap between clouds
+   is a soft valley).
+
+Masks: rectangles excluded from detection (the frame counter's pixels, an
+on-screen display) are filled with the background before anything else.
+
+Works on a region of interest too (`roi`): the tracker passes the gate
+window around its prediction while locked, which keeps the cost per frame
+well below a full-frame search.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from common.params import ParamRange, validate_params
+
+DETECTOR_PARAM_RANGES: dict[str, ParamRange] = {
+    "k_sigma": ParamRange(3.0, 30.0, "sigma", "detection threshold in noise sigmas"),
+    "k_sigma_low": ParamRange(1.0, 10.0, "sigma", "centroid support threshold (hysteresis)"),
+    "min_contrast_dn": ParamRange(1.0, 100.0, "DN", "minimum blob contrast, grey levels"),
+    "min_area_px": ParamRange(1, 1000, "px", "smallest blob area", "int"),
+    "max_size_px": ParamRange(8, 2000, "px", "largest blob size (bounding box side)"),
+    "search_size_px": ParamRange(4, 400, "px", "largest target size a search without a size hint covers"),
+    "max_candidates": ParamRange(1, 64, "", "blobs kept per frame (by contrast)", "int"),
+    "saturation_dn": ParamRange(128, 255, "DN", "grey level counted as saturated", "int"),
+    "noise_every": ParamRange(1, 100, "frames", "noise estimate refresh period", "int"),
+}
+
+POLARITIES = ("dark", "bright", "both")
+
+
+@dataclass(frozen=True)
+class DetectorParams:
+    k_sigma: float = 6.0
+    k_sigma_low: float = 2.0
+    min_contrast_dn: float = 6.0
+    min_area_px: int = 2
+    max_size_px: float = 320.0
+    search_size_px: float = 48.0
+    max_candidates: int = 12
+    saturation_dn: int = 250
+    noise_every: int = 5
+    polarity: str = "dark"
+    mask_rects: tuple = ()          # ((x0, y0, x1, y1), ...) pixel rectangles, end exclusive
+
+    PARAM_RANGES = DETECTOR_PARAM_RANGES
+
+    def __post_init__(self) -> None:
+        validate_params(self, DETECTOR_PARAM_RANGES)
+        if self.polarity not in POLARITIES:
+            raise ValueError(f"polarity={self.polarity!r}: allowed {', '.join(POLARITIES)}")
+        for r in self.mask_rects:
+            if len(r) != 4 or not all(isinstance(v, int) and v >= 0 for v in r) \
+                    or not (r[0] < r[2] and r[1] < r[3]):
+                raise ValueError(f"mask_rects entry {r!r}: must be (x0, y0, x1, y1) integers, x0<x1, y0<y1")
+
+
+@dataclass(slots=True)
+class Blob:
+    """One candidate: full-frame pixel coordinates (u right, v down; the
+    centre of the top-left pixel is (0, 0))."""
+
+    x_px: float
+    y_px: float
+    size_px: float            # larger bounding-box side of the support
+    area_px: int              # pixels above the detection threshold
+    support_px: int           # pixels above the hysteresis level
+    peak_dn: float            # peak residual (grey levels)
+    snr: float                # peak residual / noise sigma
+    fill: float               # support / bounding-box area
+    elongation: float         # major/minor axis ratio (>= 1)
+    polarity: int             # +1 dark on the background, -1 bright
+    near_saturation: bool     # touches a saturated region (sun, glare)
+    at_edge: bool             # touches the frame (or ROI) edge: truncated
+    bbox: tuple               # (x0, y0, x1, y1) end exclusive
+    bg_range_dn: float = 0.0  # background's spread around the blob (a cloud edge: large)
+    sharpness: float = 1.0    # steepest residual step between neighbours / peak (soft cloud gaps: low)
+
+
+@dataclass(slots=True)
+class FrameResult:
+    blobs: list = field(default_factory=list)
+    noise_dn: float = math.nan
+    background_dn: float = math.nan
+    problem: str = ""          # "" or why the frame cannot be used
+    roi: tuple = ()            # the window searched (x0, y0, x1, y1)
+
+
+def frame_problem(gray: np.ndarray, width_px: int, height_px: int, saturation_dn: int = 250) -> str:
+    """'' if the frame is usable, else the reason: wrong_size, blank,
+    saturated, torn (a truncated frame's bottom rows are one flat grey)."""
+    if gray is None or gray.ndim != 2 or gray.dtype != np.uint8:
+        return "wrong_size"
+    h, w = gray.shape
+    if w != width_px or h != height_px:
+        return "wrong_size"
+    sub = gray[::8, ::8]
+    mean, std = cv2.meanStdDev(sub)
+    mean, std = float(mean[0, 0]), float(std[0, 0])
+    if np.count_nonzero(sub >= saturation_dn) > 0.6 * sub.size:
+        return "saturated"
+    if mean < 4.0 or std < 0.6:
+        return "blank"
+    # torn: the last rows identical and flat (a decoder fills a truncated
+    # JPEG's missing rows with one value) while the frame above is not
+    tail = gray[-max(8, h // 12):, ::4]
+    if int(tail.max()) == int(tail.min()) and std > 1.0:
+        top = gray[: h // 2: 4, ::4]
+        if int(top.max()) != int(top.min()):
+            return "torn"
+    return ""
+
+
+def _odd(n: float) -> int:
+    k = int(math.ceil(n))
+    return k if k % 2 else k + 1
+
+
+def _hist_sigma(res: np.ndarray) -> tuple:
+    """(median, sigma) of a uint8 residual from its histogram: sigma from the
+    84 % and 50 % points (the lower half is clipped at 0)."""
+    hist = cv2.calcHist([res], [0], None, [256], [0, 256]).ravel()
+    c = np.cumsum(hist)
+    n = c[-1]
+    p50 = float(np.searchsorted(c, 0.50 * n))
+    p84 = float(np.searchsorted(c, 0.8413 * n))
+    return p50, max(p84 - p50, 0.7)
+
+
+class Detector:
+    """Stateful only for the noise estimate's refresh (per video source)."""
+
+    def __init__(self, params: DetectorParams | None = None):
+        self.params = params or DetectorParams()
+        self._noise = {}            # polarity -> (median, sigma)
+        self._n = 0
+
+    def detect(self, gray: np.ndarray, roi: tuple | None = None,
+               size_hint_px: float = math.nan) -> FrameResult:
+        """Candidates in a grey uint8 frame (already checked with
+        frame_problem). roi: (x0, y0, x1, y1) window to search, None = all.
+        size_hint_px: the expected target size (sets the background scale)."""
+        p = self.params
+        h, w = gray.shape
+        if roi is None:
+            x0, y0, x1, y1 = 0, 0, w, h
+        else:
+            x0, y0 = max(0, int(roi[0])), max(0, int(roi[1]))
+            x1, y1 = min(w, int(roi[2])), min(h, int(roi[3]))
+        smax = p.search_size_px if not (size_hint_px > 0) else \
+            min(max(1.6 * size_hint_px, 12.0), p.max_size_px)
+        # the closing must not fit inside the silhouette: wider than its
+        # thickness (wing chord, fuselage: well under half the span), and
+        # for small targets wider than the whole blob
+        kcore = min(1.6 * smax, 0.45 * smax + 24.0)
+        f = 4 if kcore <= 88 else 8
+        kfull = kcore + 2 * f
+        need = int(min(max(3.0 * kfull, 32), max(w, h)))
+        if x1 - x0 < need:
+            c = (x0 + x1) // 2
+            x0, x1 = max(0, min(c - need // 2, w - need)), min(w, max(c - need // 2, 0) + need)
+        if y1 - y0 < need:
+            c = (y0 + y1) // 2
+            y0, y1 = max(0, min(c - need // 2, h - need)), min(h, max(c - need // 2, 0) + need)
+        x1 = x0 + max(f, (x1 - x0) // f * f)
+        y1 = y0 + max(f, (y1 - y0) // f * f)
+        win = gray[y0:y1, x0:x1]
+        if p.mask_rects:
+            win = win.copy()
+            for (mx0, my0, mx1, my1) in p.mask_rects:
+                ax0, ay0 = max(mx0 - x0, 0), max(my0 - y0, 0)
+                ax1, ay1 = min(mx1 - x0, win.shape[1]), min(my1 - y0, win.shape[0])
+                if ax0 < ax1 and ay0 < ay1:
+                    # fill with the row just below/beside the mask (sky)
+                    src_y = ay1 if ay1 < win.shape[0] else max(ay0 - 1, 0)
+                    win[ay0:ay1, ax0:ax1] = win[src_y:src_y + 1, ax0:ax1]
+        hh, ww = win.shape
+        small = cv2.resize(win, (ww // f, hh // f), interpolation=cv2.INTER_AREA)
+        k = max(3, _odd(kfull / f))
+        kern = cv2.getStructuringElement(cv2.MORPH_RECT, (k, k))
+        out = FrameResult(roi=(x0, y0, x1, y1))
+        self._n += 1
+        refresh = roi is None or (self._n % p.noise_every == 0)
+        sat = None
+        pols = ((1,) if p.polarity == "dark" else (-1,) if p.polarity == "bright" else (1, -1))
+        blobs = []
+        # extend the small image by odd reflection (2 edge - mirror) so a sky
+        # gradient stays a ramp across the border and the closing keeps it
+        b = k // 2 + 1
+        sm = small.astype(np.int16)
+        ext = cv2.copyMakeBorder(sm, b, b, b, b, cv2.BORDER_REFLECT_101)
+        edge = cv2.copyMakeBorder(sm, b, b, b, b, cv2.BORDER_REPLICATE)
+        ext = np.clip(2 * edge - ext, 0, 255).astype(np.uint8)
+        for pol in pols:
+            op = cv2.MORPH_CLOSE if pol > 0 else cv2.MORPH_OPEN
+            bg_small = cv2.morphologyEx(ext, op, kern)[b:-b, b:-b]
+            bg = cv2.resize(bg_small, (ww, hh), interpolation=cv2.INTER_LINEAR)
+            res = cv2.subtract(bg, win) if pol > 0 else cv2.subtract(win, bg)
+            if refresh or pol not in self._noise:
+                self._noise[pol] = _hist_sigma(res[::2, ::2])
+            med, sigma = self._noise[pol]
+            out.noise_dn = sigma
+            out.background_dn = float(bg_small.mean())
+            thr = med + max(p.k_sigma * sigma, p.min_contrast_dn)
+            thr_lo = med + p.k_sigma_low * sigma
+            _, mask = cv2.threshold(res, thr, 255, cv2.THRESH_BINARY)
+            # external contours: far cheaper than labelling on a sparse mask
+            contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+            if not contours:
+                continue
+            if len(contours) > 4 * p.max_candidates:
+                contours = sorted(contours, key=len, reverse=True)[: 4 * p.max_candidates]
+            for cnt in contours:
+                bx, by, bw, bh = cv2.boundingRect(cnt)
+                if max(bw, bh) > p.max_size_px:
+                    continue
+                a = cv2.countNonZero(mask[by:by + bh, bx:bx + bw])
+                if a < p.min_area_px:
+                    continue
+                pad = 2
+                ax0, ay0 = max(bx - pad, 0), max(by - pad, 0)
+                ax1, ay1 = min(bx + bw + pad, ww), min(by + bh + pad, hh)
+                r = res[ay0:ay1, ax0:ax1].astype(np.float32)
+                own = np.zeros((ay1 - ay0, ax1 - ax0), np.uint8)
+                cv2.drawContours(own, [cnt], -1, 1, thickness=cv2.FILLED, offset=(-ax0, -ay0))
+                # support: above the low level and connected to this blob
+                # (its dilated outline), so a neighbour does not pull it
+                own = cv2.dilate(own, np.ones((5, 5), np.uint8))
+                wgt = (r - med) * ((r > thr_lo) & (own > 0))
+                s = float(wgt.sum())
+                if s <= 0:
+                    continue
+                ys, xs = np.mgrid[ay0:ay1, ax0:ax1]
+                cx = float((wgt * xs).sum() / s)
+                cy = float((wgt * ys).sum() / s)
+                sup = wgt > 0
+                nsup = int(np.count_nonzero(sup))
+                syx = np.nonzero(sup)
+                sx0, sx1 = int(syx[1].min()), int(syx[1].max())
+                sy0, sy1 = int(syx[0].min()), int(syx[0].max())
+                size = float(max(sx1 - sx0 + 1, sy1 - sy0 + 1))
+                dx, dy = xs - cx, ys - cy
+                mxx = float((wgt * dx * dx).sum() / s)
+                myy = float((wgt * dy * dy).sum() / s)
+                mxy = float((wgt * dx * dy).sum() / s)
+                tr, det = mxx + myy, mxx * myy - mxy * mxy
+                disc = math.sqrt(max(tr * tr / 4 - det, 0.0))
+                l1, l2 = tr / 2 + disc, max(tr / 2 - disc, 1e-6)
+                peak = float(r.max()) - med
+                gx = np.abs(np.diff(r, axis=1)).max() if r.shape[1] > 1 else 0.0
+                gy = np.abs(np.diff(r, axis=0)).max() if r.shape[0] > 1 else 0.0
+                sharp = float(max(gx, gy)) / max(peak, 1e-6)
+                bb = (x0 + ax0 + sx0, y0 + ay0 + sy0, x0 + ax0 + sx1 + 1, y0 + ay0 + sy1 + 1)
+                if sat is None:
+                    sat = win >= p.saturation_dn
+                near_sat = bool(sat[max(by - 3, 0):by + bh + 3, max(bx - 3, 0):bx + bw + 3].any())
+                at_edge = (ax0 + sx0 == 0 and x0 == 0) or (ay0 + sy0 == 0 and y0 == 0) or \
+                    (ax0 + sx1 >= ww - 1 and x1 == w) or (ay0 + sy1 >= hh - 1 and y1 == h) or \
+                    (ax0 + sx0 == 0 and x0 > 0) or (ay0 + sy0 == 0 and y0 > 0) or \
+                    (ax0 + sx1 >= ww - 1 and x1 < w) or (ay0 + sy1 >= hh - 1 and y1 < h)
+                # the background's spread around the blob (small image)
+                sx_c, sy_c = cx / f, cy / f
+                rr = max(2, int(math.ceil(0.5 * size / f)) + 1)
+                bgn = bg_small[max(int(sy_c) - rr, 0):int(sy_c) + rr + 1,
+                               max(int(sx_c) - rr, 0):int(sx_c) + rr + 1]
+                bg_rng = float(int(bgn.max()) - int(bgn.min())) if bgn.size else 0.0
+                blobs.append(Blob(
+                    x_px=x0 + cx, y_px=y0 + cy, size_px=size, area_px=a, support_px=nsup,
+                    peak_dn=peak, snr=peak / sigma, fill=nsup / float((sx1 - sx0 + 1) * (sy1 - sy0 + 1)),
+                    elongation=math.sqrt(l1 / l2), polarity=pol, near_saturation=near_sat,
+                    at_edge=bool(at_edge), bbox=bb, bg_range_dn=bg_rng, sharpness=sharp))
+        blobs.sort(key=lambda b: -b.peak_dn * math.sqrt(b.support_px))
+        out.blobs = blobs[: p.max_candidates]
+        return out

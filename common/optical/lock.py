@@ -1,0 +1,544 @@
+"""The optical lock (pure core, no I/O): one decision per frame, detected or not.
+
+`OpticalTracker.process(FrameIn)` runs the detector (common/optical/detect.py)
+on the frame, in the window its prediction allows, and decides whether one
+candidate is the aircraft. It never guesses: with no candidate, several
+equally plausible ones, or one that fails a test, the answer is "no
+detection" with a reason (docs/optical.md).
+
+Geometry (common/camera.py): a candidate's pixel centroid -> its offset
+from the camera boresight (x right, y up, rad) at the FOV of the capture
+time -> its world direction through the mount model at the gimbal's
+measured shaft angles at the capture time. Decisions are made on world
+directions in a local tangent plane (d_east-ish = d_az cos(el), d_el), so
+the gimbal's own motion between frames does not look like target motion.
+Without gimbal feedback the tracker works in camera axes (as if the gimbal
+stood still) and never uses the track prior.
+
+The prediction (prior and gate):
+  * locked, with a track prior: the track predicted to the capture time
+    plus the optical-minus-track offset learned while locked (the GPS bias
+    seen from the ground varies slowly, so this carries the target's motion
+    from the track and its position from the camera);
+  * locked, no track: the last detected direction advanced at the measured
+    angular rate;
+  * not locked, with a track: the track's direction, gated by its
+    uncertainty plus `prior_bias_rad` (the GPS bias allowance);
+  * nothing: the whole frame.
+The gate starts at `gate_sigma` predicted sigmas (at least `min_gate_px`),
+widens at `widen_rate_rad_s` with the time since the last detection up to
+`max_gate_rad`, and narrows again at the next confirmed detection.
+
+Lock states: searching (no lock, nothing remembered), tracking (detected
+this frame or in the last `hold_s`), coasting (locked, missed up to
+`coast_s`), lost (the lock has gone; the remembered offset still centres a
+widening gate until `memory_s`, then searching). Taking the lock needs
+`acquire_frames` consecutive detections of one candidate that stay
+consistent (with the track: a constant offset from it; without: a smooth
+path) and no competitor; reacquiring inside the remembered gate needs
+`reacquire_frames`.
+
+Distractor tests on every candidate: below `min_elevation_rad` (horizon,
+ground), touching a saturated region (the sun, glare), truncated by the
+frame edge, a size far from the expected one (the wingspan at the track's
+range, or the locked size: a bird merging into the blob makes it jump),
+extreme elongation (cloud edges), polarity other than the lock's.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from common.camera import CameraModel, direction_from_offset, offset_of_direction
+from common.optical.detect import Detector, DetectorParams, frame_problem
+from common.optical.error_model import ErrorModel
+from common.params import ParamRange, validate_params
+from common.pointing.mount import MountModel, wrap_pi
+
+NAN = math.nan
+
+LOCK_PARAM_RANGES: dict[str, ParamRange] = {
+    "gate_sigma": ParamRange(2.0, 20.0, "sigma", "gate radius in predicted sigmas while locked"),
+    "min_gate_px": ParamRange(2.0, 200.0, "px", "smallest gate radius"),
+    "max_gate_rad": ParamRange(0.005, 1.0, "rad", "largest gate radius after a loss"),
+    "widen_rate_rad_s": ParamRange(0.0, 1.0, "rad/s", "gate growth per second since the last detection"),
+    "prior_bias_rad": ParamRange(0.0, 0.5, "rad", "GPS bias allowance of the track prior before the lock"),
+    "max_rate_rad_s": ParamRange(0.0, 3.0, "rad/s", "largest target angular rate a new candidate may have (no track)"),
+    "min_acquire_snr": ParamRange(3.0, 100.0, "sigma", "contrast a candidate needs to start a lock (tracking may go lower)"),
+    "min_sharpness": ParamRange(0.0, 2.0, "", "blobs softer than this are cloud gaps, not aircraft"),
+    "rate_sigma_rad_s": ParamRange(0.0, 1.0, "rad/s", "unmodelled target angular rate (prediction growth, no track)"),
+    "bias_rate_sigma_rad_s": ParamRange(0.0, 1.0, "rad/s", "drift of the optical-minus-track offset (prediction growth)"),
+    "coast_s": ParamRange(0.0, 10.0, "s", "locked without a detection before the lock counts as lost"),
+    "hold_s": ParamRange(0.0, 2.0, "s", "a miss shorter than this keeps the state 'tracking'"),
+    "memory_s": ParamRange(0.0, 120.0, "s", "the lost target's offset is remembered this long"),
+    "acquire_frames": ParamRange(1, 50, "frames", "consistent detections to take the lock", "int"),
+    "reacquire_frames": ParamRange(1, 50, "frames", "consistent detections to retake it in the remembered gate", "int"),
+    "assoc_px": ParamRange(0.5, 50.0, "px", "frame-to-frame consistency of a candidate (plus 0.3 x its size)"),
+    "ambiguity_ratio": ParamRange(1.0, 10.0, "", "the runner-up must be this much farther than the best"),
+    "size_ratio_max": ParamRange(1.2, 20.0, "", "candidate size vs expected size, either way"),
+    "size_jump_max": ParamRange(1.1, 10.0, "", "candidate size vs the locked size, either way"),
+    "area_jump_max": ParamRange(1.1, 10.0, "", "candidate area above the locked area (a bird merging into it)"),
+    "max_elongation": ParamRange(1.0, 100.0, "", "blobs more elongated than this are edges, not aircraft"),
+    "max_bg_range_ratio": ParamRange(0.1, 100.0, "", "background spread around a blob vs its contrast (cloud edge)"),
+    "min_elevation_rad": ParamRange(-0.5, 0.5, "rad", "candidates below this elevation are horizon/ground"),
+    "wingspan_m": ParamRange(0.1, 50.0, "m", "the target's span (expected apparent size)"),
+    "time_sigma_s": ParamRange(0.0, 0.2, "s", "capture-time uncertainty (times the gimbal rate into sigma)"),
+}
+
+STATES = ("searching", "tracking", "coasting", "lost")
+
+
+@dataclass(frozen=True)
+class LockParams:
+    gate_sigma: float = 5.0
+    min_gate_px: float = 6.0
+    max_gate_rad: float = 0.15
+    widen_rate_rad_s: float = 0.02
+    prior_bias_rad: float = 0.07
+    max_rate_rad_s: float = 0.3
+    min_sharpness: float = 0.5
+    min_acquire_snr: float = 10.0
+    rate_sigma_rad_s: float = 0.03
+    bias_rate_sigma_rad_s: float = 0.006
+    coast_s: float = 1.0
+    hold_s: float = 0.25
+    memory_s: float = 20.0
+    acquire_frames: int = 3
+    reacquire_frames: int = 2
+    assoc_px: float = 4.0
+    ambiguity_ratio: float = 2.5
+    size_ratio_max: float = 4.0
+    size_jump_max: float = 1.4
+    area_jump_max: float = 1.3
+    max_elongation: float = 14.0
+    max_bg_range_ratio: float = 1.0
+    min_elevation_rad: float = 0.01
+    wingspan_m: float = 2.0
+    time_sigma_s: float = 0.005
+
+    PARAM_RANGES = LOCK_PARAM_RANGES
+
+    def __post_init__(self) -> None:
+        validate_params(self, LOCK_PARAM_RANGES)
+
+
+@dataclass(slots=True)
+class FrameIn:
+    """One frame and what was known at its capture time."""
+
+    t_ns: int
+    frame_counter: int
+    gray: np.ndarray
+    az_shaft_rad: float = NAN      # interpolated measured shafts at t_ns (NaN: unknown)
+    el_shaft_rad: float = NAN
+    az_rate_rad_s: float = 0.0
+    el_rate_rad_s: float = 0.0
+    hfov_rad: float = NAN          # FOV at t_ns (NaN: unknown)
+    zoom_pos: int = -1
+    zooming: bool = False
+    fov_rel_sigma: float = 0.0     # relative FOV uncertainty (while zooming)
+    prior: object = None           # common.optical.prior.TrackPrior or None
+
+
+@dataclass(slots=True)
+class FrameOut:
+    """The decision, in the fields of optical/detection, plus what a preview draws."""
+
+    frame_counter: int
+    t_ns: int
+    found: bool = False
+    centroid_x_px: float = NAN
+    centroid_y_px: float = NAN
+    size_px: float = NAN
+    az_shaft_rad: float = NAN
+    el_shaft_rad: float = NAN
+    offset_x_rad: float = NAN
+    offset_y_rad: float = NAN
+    sigma_x_rad: float = NAN
+    sigma_y_rad: float = NAN
+    confidence: float = 0.0
+    lock_state: str = "searching"
+    zoom_pos: int = -1
+    fov_h_rad: float = NAN
+    fov_v_rad: float = NAN
+    zooming: bool = False
+    reason: str = ""
+    track_seq: int = -1
+    pred_x_px: float = NAN
+    pred_y_px: float = NAN
+    gate_px: float = NAN
+    bbox: tuple = ()
+    n_candidates: int = 0
+    rejected: dict = field(default_factory=dict)
+
+
+def _az_el(d) -> tuple:
+    return math.atan2(d[0], d[1]), math.atan2(d[2], math.hypot(d[0], d[1]))
+
+
+def _tangent(a: tuple, b: tuple) -> tuple:
+    """(az, el) a minus (az, el) b as small angles (d_az cos el, d_el)."""
+    return wrap_pi(a[0] - b[0]) * math.cos(0.5 * (a[1] + b[1])), a[1] - b[1]
+
+
+def _add_tangent(b: tuple, t: tuple) -> tuple:
+    c = math.cos(b[1] + 0.5 * t[1])
+    return b[0] + (t[0] / c if abs(c) > 1e-6 else 0.0), b[1] + t[1]
+
+
+def _dir_of(az_el: tuple) -> tuple:
+    ce = math.cos(az_el[1])
+    return ce * math.sin(az_el[0]), ce * math.cos(az_el[0]), math.sin(az_el[1])
+
+
+class _Tentative:
+    __slots__ = ("key", "size", "n", "t_ns", "pol", "first_key", "t_first_ns", "cand", "vel")
+
+    def __init__(self, key, size, t_ns, pol):
+        self.key = key
+        self.first_key = key
+        self.size = size
+        self.n = 1
+        self.t_ns = t_ns
+        self.t_first_ns = t_ns
+        self.pol = pol
+        self.cand = None
+        self.vel = (0.0, 0.0)
+
+
+class OpticalTracker:
+    """Per video source: the detector and the lock."""
+
+    def __init__(self, camera: CameraModel, mount: MountModel | None = None,
+                 params: LockParams | None = None, detector: DetectorParams | None = None,
+                 error_model: ErrorModel | None = None):
+        self.camera = camera
+        self.mount = mount or MountModel()
+        self.params = params or LockParams()
+        self.detector = Detector(detector)
+        self.error_model = error_model or ErrorModel.load()
+        self.state = "searching"
+        self.counts: dict = {}
+        self._reset_memory()
+        self._mode = None
+
+    # -- state ----------------------------------------------------------------
+    def _reset_memory(self) -> None:
+        self._locked = False
+        self._last = None            # (az, el) of the last detection (world or camera frame)
+        self._rate = (0.0, 0.0)      # tangent rate, rad/s
+        self._bias = None            # optical minus track prior (tangent), or None
+        self._size_rad = NAN         # locked apparent size (rad) and area (sr): zoom-independent
+        self._area_sr = NAN
+        self._pol = 0
+        self._sigma = NAN            # last measurement's 1-sigma (rad)
+        self._innov2 = NAN           # mean square prediction error while locked (rad^2)
+        self._t_last_ns = 0
+        self._tent: list = []
+
+    def _count(self, what: str) -> None:
+        self.counts[what] = self.counts.get(what, 0) + 1
+
+    # -- one frame --------------------------------------------------------------
+    def process(self, fr: FrameIn) -> FrameOut:
+        p = self.params
+        cam = self.camera
+        out = FrameOut(frame_counter=fr.frame_counter, t_ns=fr.t_ns, zoom_pos=fr.zoom_pos,
+                       zooming=fr.zooming)
+        have_shafts = math.isfinite(fr.az_shaft_rad) and math.isfinite(fr.el_shaft_rad)
+        mode = "world" if have_shafts else "camera"
+        if mode != self._mode:
+            if self._mode is not None:
+                self._reset_memory()
+                self.state = "searching"
+            self._mode = mode
+        if have_shafts:
+            out.az_shaft_rad, out.el_shaft_rad = fr.az_shaft_rad, fr.el_shaft_rad
+        az_s, el_s = (fr.az_shaft_rad, fr.el_shaft_rad) if have_shafts else (0.0, 0.0)
+        mount = self.mount if have_shafts else None
+        prior = fr.prior if have_shafts else None
+        hfov = fr.hfov_rad
+        self._age_state(fr.t_ns)
+        problem = frame_problem(fr.gray, cam.width_px, cam.height_px, self.detector.params.saturation_dn)
+        if not problem and not (math.isfinite(hfov) and 0.0 < hfov < math.pi):
+            problem = "no_fov"
+        if problem:
+            self._count(problem)
+            out.reason = problem
+            out.lock_state = self.state
+            return out
+        out.fov_h_rad = hfov
+        out.fov_v_rad = cam.vfov_for_hfov(hfov)
+        f_px = cam.focal_px(hfov)
+        t = fr.t_ns
+        dt_last = (t - self._t_last_ns) * 1e-9 if self._t_last_ns else math.inf
+
+        # ---- the prediction and its gate -----------------------------------
+        pred = None
+        rate_sigma = p.rate_sigma_rad_s
+        if prior is not None:
+            out.track_seq = prior.track_seq
+            prior_ae = _az_el(prior.direction_enu)
+        if self._last is not None and self._bias is not None and prior is not None:
+            pred = _add_tangent(prior_ae, self._bias)
+            rate_sigma = p.bias_rate_sigma_rad_s
+        elif self._last is not None and math.isfinite(dt_last):
+            pred = _add_tangent(self._last, (self._rate[0] * dt_last, self._rate[1] * dt_last))
+        if pred is not None:
+            sig = math.sqrt((self._sigma if math.isfinite(self._sigma) else 2.0 / f_px) ** 2
+                            + (self._innov2 if math.isfinite(self._innov2) else 0.0)
+                            + (rate_sigma * min(dt_last, 5.0)) ** 2)
+            gate = max(p.gate_sigma * sig, p.min_gate_px / f_px)
+            if not self.state == "tracking":
+                gate += p.widen_rate_rad_s * max(dt_last - p.hold_s, 0.0)
+            gate = min(gate, p.max_gate_rad)
+        elif prior is not None:
+            pred = prior_ae
+            gate = min(p.prior_bias_rad + 3.0 * prior.sigma_pos_m / prior.range_m, 1.0)
+        else:
+            gate = math.inf
+        exp_size = NAN
+        if math.isfinite(self._size_rad):
+            exp_size = self._size_rad * f_px
+        elif prior is not None:
+            exp_size = p.wingspan_m / prior.range_m * f_px
+        roi = None
+        if pred is not None:
+            ox, oy = offset_of_direction(az_s, el_s, _dir_of(pred), mount)
+            if math.isfinite(ox):
+                u, v = cam.pixel_of_offset(ox, oy, hfov)
+                out.pred_x_px, out.pred_y_px = float(u), float(v)
+                out.gate_px = gate * f_px
+                half = gate * f_px + (2.0 * exp_size if math.isfinite(exp_size) else 48.0) + 8.0
+                if half < 0.5 * max(cam.width_px, cam.height_px):
+                    roi = (int(u - half), int(v - half), int(u + half) + 1, int(v + half) + 1)
+                    if roi[2] <= 0 or roi[3] <= 0 or roi[0] >= cam.width_px or roi[1] >= cam.height_px:
+                        roi = "outside"
+
+        if roi == "outside":
+            blobs = []
+        else:
+            res = self.detector.detect(fr.gray, roi=roi, size_hint_px=exp_size)
+            blobs = res.blobs
+        out.n_candidates = len(blobs)
+
+        # ---- per-candidate tests -------------------------------------------
+        cands = []   # (dist_rad or nan, blob, az_el, ox, oy)
+        rej = out.rejected
+        for b in blobs:
+            ox, oy = cam.offset_of_pixel(b.x_px, b.y_px, hfov)
+            ox, oy = float(ox), float(oy)
+            d = direction_from_offset(az_s, el_s, ox, oy, mount)
+            ae = _az_el(d)
+            why = ""
+            if have_shafts and ae[1] < p.min_elevation_rad:
+                why = "horizon"
+            elif b.near_saturation:
+                why = "glare"
+            elif b.at_edge:
+                why = "edge"
+            elif b.elongation > p.max_elongation:
+                why = "shape"
+            elif b.bg_range_dn > p.max_bg_range_ratio * b.peak_dn:
+                why = "cloud_edge"
+            elif b.sharpness < p.min_sharpness:
+                why = "soft"
+            elif math.isfinite(exp_size) and not (
+                    exp_size / p.size_ratio_max - 2.0 <= b.size_px <= exp_size * p.size_ratio_max + 3.0):
+                why = "size"
+            elif self._pol and b.polarity != self._pol:
+                why = "polarity"
+            dist = NAN
+            if pred is not None:
+                tx, ty = _tangent(ae, pred)
+                dist = math.hypot(tx, ty)
+                if not why and dist > gate:
+                    why = "gated"
+            if why:
+                rej[why] = rej.get(why, 0) + 1
+                continue
+            cands.append((dist, b, ae, ox, oy))
+
+        choice, reason = self._decide(cands, t, prior, f_px, pred, gate, dt_last)
+        if choice is None:
+            if not reason:
+                reason = ("no_candidate" if not blobs else
+                          max(rej, key=rej.get) if rej else "no_candidate")
+            out.reason = reason
+            self._count("no_detection")
+            out.lock_state = self.state
+            return out
+
+        dist, b, ae, ox, oy = choice
+        sig_px = self.error_model.sigma_px(b.size_px, b.snr)
+        s_x = math.hypot(sig_px / f_px, fr.fov_rel_sigma * abs(ox),
+                         fr.az_rate_rad_s * math.cos(fr.el_shaft_rad if have_shafts else 0.0) * p.time_sigma_s)
+        s_y = math.hypot(sig_px / f_px, fr.fov_rel_sigma * abs(oy), fr.el_rate_rad_s * p.time_sigma_s)
+        self._sigma = math.hypot(s_x, s_y) / math.sqrt(2.0)
+        out.found = True
+        out.centroid_x_px, out.centroid_y_px, out.size_px = b.x_px, b.y_px, b.size_px
+        out.offset_x_rad, out.offset_y_rad = ox, oy
+        out.sigma_x_rad, out.sigma_y_rad = s_x, s_y
+        margin = 1.0 if not math.isfinite(dist) or not math.isfinite(gate) else max(0.0, 1.0 - dist / gate)
+        out.confidence = float(min(1.0, 0.5 + 0.5 * min(1.0, b.snr / 20.0)) * (0.6 + 0.4 * margin))
+        out.bbox = b.bbox
+        out.lock_state = self.state
+        self._count("found")
+        return out
+
+    # -- decisions -----------------------------------------------------------------
+    def _age_state(self, t_ns: int) -> None:
+        p = self.params
+        if not self._locked and self._last is None:
+            self.state = "searching"
+            return
+        dt = (t_ns - self._t_last_ns) * 1e-9
+        if self._locked:
+            if dt <= p.hold_s:
+                self.state = "tracking"
+            elif dt <= p.coast_s:
+                self.state = "coasting"
+            else:
+                self._locked = False
+                self._tent = []
+                self.state = "lost"
+                self._count("lock_lost")
+        if not self._locked:
+            if dt > p.memory_s:
+                self._reset_memory()
+                self.state = "searching"
+            else:
+                self.state = "lost"
+
+    def _key(self, ae: tuple, prior) -> tuple:
+        """What stays constant for the real target: its offset from the track
+        prior (when there is one) or its direction."""
+        if prior is not None:
+            return _tangent(ae, _az_el(prior.direction_enu))
+        return ae
+
+    def _decide(self, cands: list, t: int, prior, f_px: float, pred, gate: float, dt_last: float):
+        p = self.params
+        if self._locked:
+            if not cands:
+                return None, ""
+            cands.sort(key=lambda c: c[0])
+            best = cands[0]
+            if len(cands) > 1:
+                d1, d2 = best[0], cands[1][0]
+                if not d2 >= p.ambiguity_ratio * max(d1, 1.0 / f_px):
+                    return None, "ambiguous"
+            b = best[1]
+            size, area = self._size_rad * f_px, self._area_sr * f_px * f_px
+            if math.isfinite(size) and not (
+                    size / p.size_jump_max - 1.5 <= b.size_px <= size * p.size_jump_max + 2.0):
+                return None, "size_jump"
+            if math.isfinite(area) and b.support_px > area * p.area_jump_max + 4.0:
+                return None, "size_jump"
+            if pred is not None and math.isfinite(best[0]):
+                e2 = best[0] * best[0] / 2.0   # per axis
+                self._innov2 = e2 if not math.isfinite(self._innov2) else 0.9 * self._innov2 + 0.1 * e2
+            self._update_lock(best, t, prior, f_px)
+            return best, ""
+        # not locked: tentatives (consistent candidates over frames)
+        need = p.reacquire_frames if self._last is not None else p.acquire_frames
+        if prior is None:
+            need = max(need, 3)     # two points make any path: a third must lie on it
+        keys = [(self._key(c[2], prior), c) for c in cands if c[1].snr >= p.min_acquire_snr]
+        new_tent = []
+        used = set()
+        for tent in self._tent:
+            dt = (t - tent.t_ns) * 1e-9
+            if dt > 0.5:
+                continue
+            # the next position: on its path once it has one, else anywhere
+            # within the largest plausible motion (none with a track: the
+            # real target keeps a constant offset from it)
+            kp = (tent.key[0] + tent.vel[0] * dt, tent.key[1] + tent.vel[1] * dt)
+            tol = (p.assoc_px + 0.3 * tent.size) / f_px
+            if prior is None and tent.n == 1:
+                tol += p.max_rate_rad_s * dt
+            best_i, best_d = -1, math.inf
+            for i, (k, c) in enumerate(keys):
+                if i in used or c[1].polarity != tent.pol \
+                        or not tent.size / 1.6 - 2.0 <= c[1].size_px <= tent.size * 1.6 + 2.0:
+                    continue
+                dd = math.hypot(*_tangent(k, kp))
+                if dd < best_d:
+                    best_i, best_d = i, dd
+            if best_i >= 0 and best_d <= tol:
+                k, c = keys[best_i]
+                used.add(best_i)
+                if prior is None and dt > 0:
+                    dk = _tangent(k, tent.key)
+                    v = (dk[0] / dt, dk[1] / dt)
+                    tent.vel = v if tent.n == 1 else (0.5 * tent.vel[0] + 0.5 * v[0], 0.5 * tent.vel[1] + 0.5 * v[1])
+                tent.key, tent.t_ns = k, t
+                tent.size = 0.6 * tent.size + 0.4 * c[1].size_px
+                tent.n += 1
+                tent.cand = c
+                new_tent.append(tent)
+            else:
+                tent.cand = None
+                new_tent.append(tent)
+        for i, (k, c) in enumerate(keys):
+            if i not in used:
+                tnew = _Tentative(k, c[1].size_px, t, c[1].polarity)
+                tnew.cand = c
+                new_tent.append(tnew)
+        self._tent = new_tent[:16]
+        ready = [x for x in self._tent if x.n >= need and x.t_ns == t]
+        if not ready:
+            return None, "acquiring" if cands else ""
+        if len([x for x in self._tent if x.t_ns == t and x.n >= 2]) > 1:
+            # two persistent candidates: pick one only if the prediction clearly prefers it
+            live = sorted((x for x in self._tent if x.t_ns == t and x.n >= 2),
+                          key=lambda x: x.cand[0] if math.isfinite(x.cand[0]) else math.inf)
+            d1, d2 = live[0].cand[0], live[1].cand[0]
+            if not (math.isfinite(d1) and d2 >= p.ambiguity_ratio * max(d1, 2.0 / f_px)) \
+                    or live[0].n < need:
+                return None, "ambiguous"
+            ready = [live[0]]
+        tent = ready[0]
+        c = tent.cand
+        # the lock: the path from the first to this detection gives the rate
+        self._locked = True
+        self._tent = []
+        self._size_rad = tent.size / f_px
+        self._area_sr = c[1].support_px / (f_px * f_px)
+        self._pol = tent.pol
+        self.state = "tracking"
+        if self._last is None or prior is not None:
+            self._rate = (0.0, 0.0)
+        if prior is None:
+            self._rate = tent.vel
+        self._last = c[2]
+        self._bias = self._key(c[2], prior) if prior is not None else None
+        self._t_last_ns = t
+        self._count("lock_acquired")
+        return c, ""
+
+    def _update_lock(self, cand, t: int, prior, f_px: float) -> None:
+        _, b, ae, _, _ = cand
+        dt = (t - self._t_last_ns) * 1e-9
+        if self._last is not None and 0.0 < dt < 1.0:
+            meas_rate = _tangent(ae, self._last)
+            mr = (meas_rate[0] / dt, meas_rate[1] / dt)
+            self._rate = (0.6 * self._rate[0] + 0.4 * mr[0], 0.6 * self._rate[1] + 0.4 * mr[1])
+        self._last = ae
+        if prior is not None:
+            k = self._key(ae, prior)
+            if self._bias is None:
+                self._bias = k
+            else:
+                self._bias = (0.5 * self._bias[0] + 0.5 * k[0], 0.5 * self._bias[1] + 0.5 * k[1])
+        else:
+            self._bias = None
+        s_rad, a_sr = b.size_px / f_px, b.support_px / (f_px * f_px)
+        self._size_rad = 0.7 * self._size_rad + 0.3 * s_rad if math.isfinite(self._size_rad) else s_rad
+        self._area_sr = 0.7 * self._area_sr + 0.3 * a_sr if math.isfinite(self._area_sr) else a_sr
+        self._t_last_ns = t
+        self.state = "tracking"
