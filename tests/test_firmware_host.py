@@ -12,7 +12,7 @@ Cross-language vectors:
 - gimbal feedback: C++ frames (v1, v2) parse with gimbal_link.FeedbackParser,
   also amid the firmware's text lines; v2 bytes are identical;
 - fault machine: C++ == common.models.fault_machine, tick by tick, states
-  and printed lines, in both modes;
+  and printed lines, in both of our modes (isolated, board_halt);
 - airborne EKF: fed common.models.imu traces (accelerometer, attitude,
   barometer from the simulator's truth), it converges and rejects spikes;
 - WGS-84: C++ conversions == pymap3d / common.geodesy.
@@ -771,7 +771,7 @@ def cpp_fault_run(fw, mode: int, t_s, vel, ang, vq):
     return se, sa, lines
 
 
-@pytest.mark.parametrize("mode", ["isolated", "original"])
+@pytest.mark.parametrize("mode", ["isolated", "board_halt"])
 @pytest.mark.parametrize("seed", [1, 2, 3])
 def test_fault_machine_agrees_with_simulator_tick_by_tick(fw, seed, mode):
     t_s, vel, ang, vq = fault_trace(seed, 40.0)
@@ -802,7 +802,7 @@ def test_fault_machine_agrees_on_random_traces_and_clock_wrap(fw, seed, t0_s):
 
 
 def test_fault_isolation_keeps_the_other_axis_running(fw):
-    """Eleven spikes halt elevation: the whole board in `original` mode, only
+    """Eleven spikes halt elevation: the whole board in `board_halt` mode, only
     elevation in `isolated` mode."""
     n = 11 * 4400 + 100
     t_s = np.arange(n) / 2000.0

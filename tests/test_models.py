@@ -130,13 +130,17 @@ def test_frame_schedules():
     t, fresh, idx = sc.frames.schedule(10.0)
     assert len(t) == 100 and fresh.all()
     assert np.allclose(np.diff(t), 0.1) and np.array_equal(idx, np.arange(100))
-    t, fresh, idx = load_scenario("hover").frames.schedule(10.0)
+    t, fresh, idx = load_scenario("waypoints").frames.schedule(10.0)  # ours, 112 Hz
     assert len(t) == 1120 and np.allclose(np.diff(t), 1 / 112)
     f = np.flatnonzero(fresh)
-    assert np.all(np.diff(f) == 25) and f[0] == 25  # frame 0 is before the first fix
-    assert np.all(np.diff(idx[f]) > 0)  # each fresh frame carries a newer fix
+    assert f.size == 100 and f[0] == 4  # the first frame after the first fix (30 ms)
+    assert np.all(np.diff(idx[f]) == 1)  # each fresh frame carries the next fix
     assert np.all(idx[f] / 10.0 <= t[f] - 0.03 + 1e-9)  # never a fix from the future
-    assert np.all(idx[f[0]:f[0] + 25] == idx[f[0]])  # attitude frames repeat it
+    assert np.all(idx[f[0]:f[1]] == idx[f[0]])  # attitude frames repeat it
+    t, fresh, idx = load_scenario("hover").frames.schedule(10.0)  # the original's two streams
+    assert (~fresh).sum() == 1120 and fresh.sum() == 100
+    assert np.allclose(t[fresh], np.arange(100) * 0.1)
+    assert np.all(idx[fresh][1:] / 10.0 <= t[fresh][1:] - 0.03 + 1e-9) and idx[fresh][0] == -1
 
 
 def test_same_seed_identical_truth_and_gps_link_seed_does_not_touch_gps():

@@ -1,4 +1,6 @@
-"""Fault state machine: each tier on scripted velocity traces, in both modes."""
+"""Fault state machine: each tier on scripted velocity traces, in both of our
+firmware's modes (isolated, board_halt); the original firmware's machine:
+tests/test_original_boards.py."""
 
 from __future__ import annotations
 
@@ -45,7 +47,7 @@ def spikes(t_spikes_s, vel=50.0):
     return f
 
 
-@pytest.mark.parametrize("mode", ["original", "isolated"])
+@pytest.mark.parametrize("mode", ["board_halt", "isolated"])
 def test_spike_glitch_hold_then_recovery(mode):
     t, fm, tr = run(mode, 4.0, vel_el=spikes([1.0]), angle_el=0.0)
     lines = lines_of(tr)
@@ -69,7 +71,7 @@ def test_glitch_hold_extends_while_moving_and_reports_resume_angle():
         v[int(round(1.0 / DT_S))] = 45.0
         return v
 
-    fm = FaultMachine("original")
+    fm = FaultMachine("board_halt")
     got = []
     t = np.arange(0.0, 6.0, DT_S)
     v = vel(t)
@@ -85,7 +87,7 @@ def test_glitch_hold_extends_while_moving_and_reports_resume_angle():
     assert resumed[1]["el"] == pytest.approx(ang[-1])
 
 
-@pytest.mark.parametrize("mode", ["original", "isolated"])
+@pytest.mark.parametrize("mode", ["board_halt", "isolated"])
 def test_runaway_needs_time_and_travel(mode):
     # 20 rad/s from 1 s: armed at 1.0, travel > 1 rad long before 0.5 s -> runaway at 1.5 s
     t, fm, tr = run(mode, 6.0, vel_az=lambda t: np.where((t >= 1.0) & (t < 3.0), 20.0, 0.0))
@@ -99,13 +101,13 @@ def test_runaway_needs_time_and_travel(mode):
 
 def test_runaway_waits_for_one_radian_of_travel():
     # 16 rad/s measured, but the shaft creeps at 1.5 rad/s: travel > 1 rad after 0.667 s
-    t, fm, tr = run("original", 3.0, vel_el=lambda t: np.where(t >= 1.0, 16.0, 0.0),
+    t, fm, tr = run("board_halt", 3.0, vel_el=lambda t: np.where(t >= 1.0, 16.0, 0.0),
                     angle_el=lambda t: np.where(t >= 1.0, 1.5 * (t - 1.0), 0.0))
     assert t[first_tick(tr, "RUNAWAY [E] #1")] == pytest.approx(1.0 + 1.0 / 1.5, abs=1.5 * DT_S)
 
 
 def test_high_speed_without_travel_is_a_glitch_not_a_runaway():
-    t, fm, tr = run("original", 3.0, vel_el=lambda t: np.where(t >= 0.5, 30.0, 0.0), angle_el=0.2)
+    t, fm, tr = run("board_halt", 3.0, vel_el=lambda t: np.where(t >= 0.5, 30.0, 0.0), angle_el=0.2)
     assert lines_of(tr) == []
     assert fm.el.armed and np.all(tr.el_state == FaultState.RUNNING)
 
@@ -117,7 +119,7 @@ def test_watchdog_disarms_when_speed_drops():
         v[(np.round((t - 1.0) / DT_S).astype(int) % 400 == 399)] = 10.0
         return v
 
-    t, fm, tr = run("original", 5.0, vel_el=vel)
+    t, fm, tr = run("board_halt", 5.0, vel_el=vel)
     assert lines_of(tr) == [] and fm.el.runaways == 0
 
 
@@ -135,7 +137,7 @@ def test_exact_threshold_inequalities():
         assert fm.tick(5.0 + k * DT_S, 0.0, 0.0, 15.0, k * 0.015).lines == []
 
 
-@pytest.mark.parametrize("mode,az_halted", [("original", True), ("isolated", False)])
+@pytest.mark.parametrize("mode,az_halted", [("board_halt", True), ("isolated", False)])
 def test_tier3_runaways(mode, az_halted):
     # four runaways on elevation: the fourth halts
     def vel(t):
@@ -153,7 +155,7 @@ def test_tier3_runaways(mode, az_halted):
     assert np.all(tr.el_state[i:] == FaultState.HALTED)
 
 
-@pytest.mark.parametrize("mode", ["original", "isolated"])
+@pytest.mark.parametrize("mode", ["board_halt", "isolated"])
 def test_tier3_spikes(mode):
     t_sp = [1.0 + 2.5 * k for k in range(11)]  # each after the previous hold has recovered
     t, fm, tr = run(mode, 30.0, vel_az=spikes(t_sp, vel=-60.0), angle_az=0.0)
@@ -163,13 +165,13 @@ def test_tier3_spikes(mode):
     assert "HALT [A]: spikes > 10" in lines
     assert t[first_tick(tr, "HALT [A]")] == pytest.approx(t_sp[-1])
     assert fm.az.state == FaultState.HALTED
-    if mode == "original":
+    if mode == "board_halt":
         assert fm.el.state == FaultState.HALTED and "HALT [E]: board halted by [A]" in lines
     else:
         assert fm.el.state == FaultState.RUNNING
 
 
-@pytest.mark.parametrize("mode", ["original", "isolated"])
+@pytest.mark.parametrize("mode", ["board_halt", "isolated"])
 def test_tier3_thirty_seconds_in_glitch_hold(mode):
     def vel(t):
         v = np.where(t > 1.0, 4.0, 0.0)  # never slows below 3 rad/s after the spike
@@ -180,12 +182,12 @@ def test_tier3_thirty_seconds_in_glitch_hold(mode):
     lines = lines_of(tr)
     assert lines.count("GLITCH [E]: hold extended, vel 4.000") == 14
     assert t[first_tick(tr, "HALT [E]: glitch hold > 30s")] == pytest.approx(31.0)
-    assert (fm.az.state == FaultState.HALTED) == (mode == "original")
+    assert (fm.az.state == FaultState.HALTED) == (mode == "board_halt")
 
 
 @settings(max_examples=40, deadline=None)
 @given(st.lists(st.floats(-80.0, 80.0, allow_nan=False), min_size=1, max_size=400),
-       st.sampled_from(["original", "isolated"]))
+       st.sampled_from(["board_halt", "isolated"]))
 def test_property_states_valid_and_halt_absorbing(vels, mode):
     fm = FaultMachine(mode)
     halted = {"el": False, "az": False}
@@ -203,7 +205,7 @@ def test_property_states_valid_and_halt_absorbing(vels, mode):
                 assert state == FaultState.HALTED  # a halt is permanent
             halted[name] = state == FaultState.HALTED
             assert fm.axis(name).enabled == (state == FaultState.RUNNING)
-        if mode == "original":
+        if mode == "board_halt":
             assert halted["el"] == halted["az"]  # the board halts as a whole
         for ln in r.lines:
             assert ln.startswith(("SPIKE [", "RUNAWAY [", "GLITCH [", "HALT [", "=FAULT DUMP [")) or \

@@ -17,6 +17,8 @@ import struct
 from binascii import crc_hqx
 from dataclasses import dataclass
 
+import numpy as np
+
 SYNC_V1 = b"\xaa\x55"
 SYNC_V2 = b"\xaa\x56"
 V1_FRAME_LEN = 34
@@ -29,7 +31,11 @@ _V2_BODY = struct.Struct("<BBHHIIiiiihhhHHHhhhBBBB")  # 52 bytes (len .. num_sv)
 _CRC = struct.Struct("<H")
 assert _V1_BODY.size == 30 and _V2_BODY.size == 52
 
-ALT_SATURATED_CM = 32767
+# v1 altitude clamp: the int16 extremes (the original clamps there; so do we).
+# Only these two values mean "clamped": -32767 cm (-327.67 m) is a real reading.
+ALT_SATURATED_HIGH_CM = 32767
+ALT_SATURATED_LOW_CM = -32768
+QUANTISE_MODES = ("ours", "original")
 FIX_VALID_TYPES = (3, 4)
 V2_FLAG_GNSS_FIX_OK = 0x01
 V2_FLAG_GPS_FRESH = 0x02
@@ -55,20 +61,57 @@ def _u16(x: float) -> int:
     return _clamp(int(round(x)), 0, 65535)
 
 
+def _trunc_i16(x) -> int:
+    """C's (long) cast (toward zero), then clamped to int16, as the original does."""
+    return _clamp(int(x), -32768, 32767)
+
+
 def encode_v1(*, frame_id: int, timestamp_ms: int, lat_deg: float, lon_deg: float,
               alt_msl_m: float, vel_ned_mps=(0.0, 0.0, 0.0), quat_xyz=(0.0, 0.0, 0.0),
-              fix_type: int = 3, hdop: float = 1.0, gps_fresh: bool = True) -> bytes:
-    """Build a v1 frame. The altitude clamps to +-327.67 m as the firmware does."""
-    alt_cm = _clamp(int(round(alt_msl_m * 100.0)), -ALT_SATURATED_CM, ALT_SATURATED_CM)
-    hdop_x2 = _clamp(int(round(hdop * 2.0)), 0, 15)
+              fix_type: int = 3, hdop: float = 1.0, gps_fresh: bool = True,
+              quantise: str = "ours", h_acc_m: float | None = None) -> bytes:
+    """Build a v1 frame.
+
+    quantise='ours' (our firmware): every field rounded to the nearest LSB,
+    HDOP x 2 rounded from `hdop`. quantise='original' (the original
+    firmware): the receiver's integers first (lat/lon 1e-7 deg, height and
+    velocity in mm and mm/s, hAcc in mm, each rounded as the receiver
+    reports them), then as the original converts them: alt_cm = hMSL_mm / 10
+    truncated toward zero; velocity (long)(float(v_mm / 1000.0f) * 100.0f),
+    toward zero; quaternion (long)(q * 32767.0f), toward zero, clamped to
+    +-32767; the HDOP nibble min((int)(hAcc_m / 3.0f * 2.0f), 15) from
+    `h_acc_m` (required; `hdop` is not used), all in single precision.
+    Both clamp the altitude to the int16 range (-32768..32767)."""
+    if quantise not in QUANTISE_MODES:
+        raise ValueError(f"quantise={quantise!r}: allowed {', '.join(QUANTISE_MODES)}")
+    lat7, lon7 = int(round(lat_deg * 1e7)), int(round(lon_deg * 1e7))
+    if quantise == "ours":
+        alt_cm = _clamp(int(round(alt_msl_m * 100.0)), ALT_SATURATED_LOW_CM, ALT_SATURATED_HIGH_CM)
+        hdop_x2 = _clamp(int(round(hdop * 2.0)), 0, 15)
+        vel = [_i16(v * 100.0) for v in vel_ned_mps]
+        quat = [_i16(q * QUAT_SCALE) for q in quat_xyz]
+    else:
+        if h_acc_m is None or not h_acc_m >= 0.0:
+            raise ValueError(f"h_acc_m={h_acc_m!r}: quantise='original' derives HDOP from hAcc (m, >= 0)")
+        f32 = np.float32
+        msl_mm = int(round(alt_msl_m * 1000.0))
+        alt_cm = _clamp(_c_div(msl_mm, 10), ALT_SATURATED_LOW_CM, ALT_SATURATED_HIGH_CM)
+        vel = [_trunc_i16(float(f32(f32(int(round(v * 1000.0))) / f32(1000.0)) * f32(100.0)))
+               for v in vel_ned_mps]
+        quat = [_clamp(int(float(f32(q) * f32(QUAT_SCALE))), -32767, 32767) for q in quat_xyz]
+        hacc_mm = min(int(round(h_acc_m * 1000.0)), 0xFFFFFFFF)
+        hdop_x2 = min(int(float(f32(f32(f32(hacc_mm) / f32(1000.0)) / f32(3.0)) * f32(2.0))), 15)
     body = _V1_BODY.pack(
-        frame_id & 0xFFFF, timestamp_ms & 0xFFFFFFFF,
-        int(round(lat_deg * 1e7)), int(round(lon_deg * 1e7)), alt_cm,
-        _i16(vel_ned_mps[0] * 100.0), _i16(vel_ned_mps[1] * 100.0), _i16(vel_ned_mps[2] * 100.0),
-        _i16(quat_xyz[0] * QUAT_SCALE), _i16(quat_xyz[1] * QUAT_SCALE), _i16(quat_xyz[2] * QUAT_SCALE),
+        frame_id & 0xFFFF, timestamp_ms & 0xFFFFFFFF, lat7, lon7, alt_cm, *vel, *quat,
         ((fix_type & 0x0F) << 4) | hdop_x2, 1 if gps_fresh else 0,
     )
     return SYNC_V1 + body + _CRC.pack(crc_hqx(body, 0xFFFF))
+
+
+def _c_div(a: int, b: int) -> int:
+    """C integer division (truncates toward zero)."""
+    q = abs(a) // abs(b)
+    return q if (a >= 0) == (b > 0) else -q
 
 
 def encode_v2(*, beacon_id: int, frame_id: int, timestamp_ms: int, itow_ms: int,
@@ -147,7 +190,7 @@ def _quat_w(qx: float, qy: float, qz: float) -> float:
 
 def _frame_v1(raw: bytes, off: int) -> BeaconFrame:
     (fid, ts, lat7, lon7, alt_cm, vn, ve, vd, qx, qy, qz, fix, fresh) = _V1_BODY.unpack_from(raw, off + 2)
-    sat = alt_cm >= ALT_SATURATED_CM or alt_cm <= -ALT_SATURATED_CM
+    sat = alt_cm == ALT_SATURATED_HIGH_CM or alt_cm == ALT_SATURATED_LOW_CM
     qx /= QUAT_SCALE
     qy /= QUAT_SCALE
     qz /= QUAT_SCALE

@@ -32,7 +32,9 @@ from common.config import ConfigError, apply_overrides, build, load_toml
 from common.geodesy import HEIGHT_DATUMS, Site
 from common.models.camera_render import OpticalConfig
 from common.models.fault_machine import MODES as FAULT_MODES
-from common.models.fault_machine import FaultMachine
+from common.models.fault_machine import make_fault_machine
+from common.models.gimbal_board import FIRMWARES as BOARD_FIRMWARES
+from common.models.gimbal_board import BoardConfig, GimbalBoard
 from common.models.gimbal_plant import FIT_NAMES, GimbalPlant, GimbalPlantConfig
 from common.models.gps_error import GpsErrorConfig, GpsErrorModel
 from common.models.imu import ImuConfig
@@ -43,6 +45,8 @@ SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
 DEFAULT_SCENARIO = "circle"
 FRAME_VERSIONS = (1, 2)
 FRAME_PATTERNS = ("10hz", "112hz")
+BEACON_FIRMWARES = ("ours", "original")
+ORIGINAL_BEACON_LOOP_S = 0.004  # the original airborne firmware's main loop (250 Hz)
 
 
 def _is_num(v) -> bool:
@@ -93,15 +97,24 @@ class TrajectoryConfig:
 
 @dataclass(frozen=True)
 class FramesConfig:
-    """[frames]: beacon frame version and rate pattern.
+    """[frames]: the beacon's firmware, frame version and rate pattern.
 
-    pattern '10hz': one frame per GPS fix (every 100 ms), all fresh;
-    '112hz': attitude frames at attitude_rate_hz, every `fresh_every`-th
-    marked fresh and carrying the latest fix (the others repeat it).
+    firmware 'ours' (firmware/airborne): pattern '10hz': one frame per GPS
+    fix (every 100 ms), all fresh; '112hz': attitude frames at
+    attitude_rate_hz, the first frame after each new fix marked fresh (the
+    others repeat it). Frames are rounded to the nearest LSB.
+    firmware 'original' (the original airborne firmware; v1 only, `pattern`
+    not used): its 4 ms main loop sends two streams sharing one frame-id
+    counter: an attitude frame (gps_fresh = 0) in the first loop after each
+    IMU sample (attitude_rate_hz), and a gps_fresh = 1 frame every
+    `fresh_every` loops (25: every 100 ms) with whatever GPS data it holds,
+    new or not, fix or none; both carry the latest GPS data; fields are
+    truncated toward zero and HDOP comes from hAcc (common/codec/beacon.py).
     fix_age_s: delay from a GPS epoch to the first frame able to carry it."""
 
     version: int = 2
     pattern: str = "10hz"
+    firmware: str = "ours"
     beacon_id: int = 1
     fix_age_s: float = 0.03
     attitude_rate_hz: float = 112.0
@@ -112,6 +125,10 @@ class FramesConfig:
             raise ValueError(f"version={self.version!r}: allowed 1, 2")
         if self.pattern not in FRAME_PATTERNS:
             raise ValueError(f"pattern={self.pattern!r}: allowed {', '.join(FRAME_PATTERNS)}")
+        if self.firmware not in BEACON_FIRMWARES:
+            raise ValueError(f"firmware={self.firmware!r}: allowed {', '.join(BEACON_FIRMWARES)}")
+        if self.firmware == "original" and self.version != 1:
+            raise ValueError(f"version={self.version!r}: the original beacon firmware sends only v1 frames")
         if not isinstance(self.beacon_id, int) or not 0 <= self.beacon_id <= 0xFFFF:
             raise ValueError(f"beacon_id={self.beacon_id!r}: allowed integer 0..65535")
         if not 0.0 <= self.fix_age_s <= 0.099:
@@ -122,8 +139,31 @@ class FramesConfig:
             raise ValueError(f"fresh_every={self.fresh_every!r}: allowed integer 1..1000")
 
     def schedule(self, duration_s: float, gps_rate_hz: float = 10.0):
-        """Frame send times over [0, duration_s): (t_s, fresh, fix_index) arrays.
-        fix_index is the GPS fix each frame carries (-1: none yet)."""
+        """Frame send times over [0, duration_s): (t_s, fresh, fix_index) arrays,
+        in send order (the index is the frame id). fix_index is the GPS fix each
+        frame carries (-1: none yet)."""
+        def latest_fix(t):
+            idx = np.floor((t - self.fix_age_s) * gps_rate_hz + 1e-9).astype(int)
+            idx[t < self.fix_age_s] = -1
+            return idx
+
+        if self.firmware == "original":
+            loop_s = ORIGINAL_BEACON_LOOP_S
+            n_loops = int(math.ceil(duration_s / loop_s - 1e-9))
+            k = np.arange(int(math.ceil(duration_s * self.attitude_rate_hz - 1e-9)))
+            # the loop that first sees IMU sample k (new_IMU_aval is a flag: one frame per loop)
+            att_loops = np.unique(np.ceil(k / self.attitude_rate_hz / loop_s - 1e-9).astype(int))
+            att_loops = att_loops[att_loops < n_loops]
+            fresh_loops = np.arange(0, n_loops, self.fresh_every)
+            loops = np.concatenate([att_loops, fresh_loops])
+            fresh = np.concatenate([np.zeros(att_loops.size, bool), np.ones(fresh_loops.size, bool)])
+            order = np.lexsort((fresh, loops))  # same loop: the attitude frame goes first
+            loops, fresh = loops[order], fresh[order]
+            t = loops * loop_s
+            # the attitude frame is sent before this loop's read_gps(): it carries the
+            # data read in the previous loop; the fresh frame the data read in this one
+            idx = latest_fix(np.where(fresh, t, t - loop_s))
+            return t, fresh, idx
         if self.pattern == "10hz":
             k = np.arange(int(math.ceil(duration_s * gps_rate_hz - 1e-9)))
             t = k / gps_rate_hz + self.fix_age_s
@@ -131,34 +171,49 @@ class FramesConfig:
             return t[keep], np.ones(int(keep.sum()), dtype=bool), k[keep]
         j = np.arange(int(math.ceil(duration_s * self.attitude_rate_hz - 1e-9)))
         t = j / self.attitude_rate_hz
-        fresh = (j % self.fresh_every) == 0
-        latest = np.floor((t - self.fix_age_s) * gps_rate_hz + 1e-9).astype(int)
-        latest[t < self.fix_age_s] = -1
-        idx = np.where(fresh, latest, -1)
-        # attitude-only frames repeat the last fresh frame's fix
-        last = np.maximum.accumulate(np.where(fresh, np.arange(j.size), 0))
-        idx = idx[last]
-        return t, fresh & (idx >= 0), idx
+        idx = latest_fix(t)
+        # fresh on the first frame after each new fix (our firmware's on_gps -> next frame)
+        fresh = (idx >= 0) & (idx != np.concatenate([[-1], idx[:-1]]))
+        return t, fresh, idx
 
 
 @dataclass(frozen=True)
 class GimbalSection:
     """[gimbal]: plant fit ('fast' | 'slow'), hold noise, 4.9 Hz resonance,
-    fault-machine mode ('original' | 'isolated')."""
+    the simulated controller's firmware ('ours' | 'original',
+    common/models/gimbal_board.py), its fault-machine mode (ours: 'isolated' |
+    'board_halt', default 'isolated'; the original: 'original', the default
+    for it) and the original's encoder readings at power-on (boot_el_rad,
+    boot_az_rad, 0 <= x < 2 pi)."""
 
     fit: str = "fast"
     hold_noise: bool = True
     resonance: bool = False
-    fault_mode: str = "original"
+    firmware: str = "ours"
+    fault_mode: str | None = None
+    boot_el_rad: float = 0.0
+    boot_az_rad: float = 0.0
     seed: int | None = None
 
     def __post_init__(self):
         if self.fit not in FIT_NAMES:
             raise ValueError(f"fit={self.fit!r}: allowed {', '.join(FIT_NAMES)}")
+        if self.firmware not in BOARD_FIRMWARES:
+            raise ValueError(f"firmware={self.firmware!r}: allowed {', '.join(BOARD_FIRMWARES)}")
+        if self.fault_mode is None:
+            object.__setattr__(self, "fault_mode", "original" if self.firmware == "original" else "isolated")
         if self.fault_mode not in FAULT_MODES:
             raise ValueError(f"fault_mode={self.fault_mode!r}: allowed {', '.join(FAULT_MODES)}")
+        if (self.fault_mode == "original") != (self.firmware == "original"):
+            raise ValueError(f"fault_mode={self.fault_mode!r} with firmware={self.firmware!r}: the "
+                             "original firmware has fault mode 'original', ours 'isolated' or 'board_halt'")
+        self.board_config(1)  # validates the boot angles, naming the key
         if self.seed is not None and (not isinstance(self.seed, int) or self.seed < 0):
             raise ValueError(f"seed={self.seed!r}: must be an integer >= 0 (or absent)")
+
+    def board_config(self, feedback_version: int) -> BoardConfig:
+        return BoardConfig(firmware=self.firmware, feedback_version=feedback_version,
+                           boot_el_rad=self.boot_el_rad, boot_az_rad=self.boot_az_rad)
 
 
 @dataclass(frozen=True)
@@ -223,8 +278,14 @@ class Scenario:
             fit=g.fit, hold_noise=g.hold_noise, resonance=g.resonance,
             seed=self.seed if g.seed is None else g.seed, el0_rad=el0_rad, az0_rad=az0_rad))
 
-    def make_fault_machine(self) -> FaultMachine:
-        return FaultMachine(self.gimbal.fault_mode)
+    def make_fault_machine(self):
+        return make_fault_machine(self.gimbal.fault_mode)
+
+    def make_gimbal_board(self, feedback_version: int = 1) -> GimbalBoard:
+        """The simulated gimbal controller (plant + fault machine + firmware)."""
+        cfg = self.gimbal.board_config(feedback_version)
+        el0, az0 = GimbalBoard.true_boot_angles(cfg)
+        return GimbalBoard(cfg, self.make_gimbal_plant(el0, az0), self.make_fault_machine())
 
     # -- truth ------------------------------------------------------------
     def truth_times(self) -> np.ndarray:

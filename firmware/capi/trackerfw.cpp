@@ -278,7 +278,7 @@ size_t tfw_feedback_encode_v2(const tfw_feedback_v2* f, uint8_t* out, size_t cap
 }
 
 void* tfw_fault_new(int mode) {
-  return new (std::nothrow) FaultHandle(mode == 0 ? gimbal::FaultMode::Original
+  return new (std::nothrow) FaultHandle(mode == 0 ? gimbal::FaultMode::BoardHalt
                                                   : gimbal::FaultMode::Isolated);
 }
 void tfw_fault_free(void* h) { delete static_cast<FaultHandle*>(h); }
@@ -318,7 +318,7 @@ size_t tfw_fault_run(int mode, size_t n, const uint32_t* t_us, const float* vel_
                      const float* angle_az, const float* vq_az, uint8_t* state_el,
                      uint8_t* state_az, char* lines_out, size_t lines_cap) {
   std::unique_ptr<FaultHandle> h(new (std::nothrow) FaultHandle(
-      mode == 0 ? gimbal::FaultMode::Original : gimbal::FaultMode::Isolated));
+      mode == 0 ? gimbal::FaultMode::BoardHalt : gimbal::FaultMode::Isolated));
   if (!h) return 0;
   FaultHandle& f = *h;
   for (size_t i = 0; i < n; ++i) {
@@ -462,7 +462,7 @@ void tfw_slew_run(float rate, float dt, float initial, const float* in, float* o
 void* tfw_gimbal_new(int feedback_version, int fault_mode) {
   gimbal::GimbalConfig cfg;
   cfg.feedback_version = static_cast<uint8_t>(feedback_version == 1 ? 1 : 2);
-  cfg.fault_mode = fault_mode == 0 ? gimbal::FaultMode::Original : gimbal::FaultMode::Isolated;
+  cfg.fault_mode = fault_mode == 0 ? gimbal::FaultMode::BoardHalt : gimbal::FaultMode::Isolated;
   return new (std::nothrow) GimbalHandle(cfg);
 }
 

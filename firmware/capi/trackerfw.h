@@ -94,7 +94,7 @@ size_t tfw_feedback_encode_v1(uint32_t timestamp_us, float el_rad, float az_rad,
                               float vq_az_v, uint8_t* out, size_t cap);
 size_t tfw_feedback_encode_v2(const tfw_feedback_v2* f, uint8_t* out, size_t cap);
 
-/* Fault state machine (mode 0 original, 1 isolated); semantics: the SPEC in
+/* Fault state machine (mode 0 board_halt (our whole-board build), 1 isolated); semantics: the SPEC in
  * common/models/fault_machine.py. Times are absolute tick times in us. */
 typedef struct {
   uint8_t state, halt_reason, runaways, watchdog_armed;

@@ -159,7 +159,7 @@ void FaultMachine::step(uint32_t t_us, const float vel[2], const float angle[2],
     ax.push(vel[i], angle[i], vq[i]);
     bool halted_now = false;
     ev[i] = ax.step(t_us, vel[i], angle[i], lines, &halted_now);
-    if (halted_now && mode_ == FaultMode::Original) {
+    if (halted_now && mode_ == FaultMode::BoardHalt) {
       for (int j = 0; j < 2; ++j) {
         AxisFaultMachine& other = axes_[j];
         if (j == i || other.state_ == FaultState::Halted) continue;

@@ -15,7 +15,7 @@
 //                  began halts; else the hold is extended by 2 s.
 //   RUNAWAY_PAUSE  t >= pause_until resumes (holding the current angle).
 //   HALTED         permanent.
-//   Original mode: a halt halts every other axis too ("board halted by"),
+//   BoardHalt mode: a halt halts every other axis too ("board halted by"),
 //   and an axis halted that way is not processed further in that tick.
 //   Isolated mode: only the faulted axis halts.
 //
@@ -44,7 +44,7 @@ enum class HaltReason : uint8_t {
   Runaways = 1,    // more than max_runaways
   Spikes = 2,      // more than max_spikes
   GlitchHold = 3,  // a glitch hold reached 30 s
-  OtherAxis = 4,   // Original mode: the other axis halted the board
+  OtherAxis = 4,   // BoardHalt mode: the other axis halted the board
 };
 
 // The most significant thing that happened to an axis in one tick.
@@ -58,7 +58,10 @@ enum class FaultEvent : uint8_t {
   Halted = 6,
 };
 
-enum class FaultMode : uint8_t { Original = 0, Isolated = 1 };
+// BoardHalt: our firmware built with GIMBAL_FAULT_ISOLATED=0 (a halt stops both axes).
+// The original firmware's own fault logic is not here (it is not our firmware):
+// common/models/fault_machine.py OriginalFaultMachine models it for the simulator.
+enum class FaultMode : uint8_t { BoardHalt = 0, Isolated = 1 };
 
 struct FaultConfig {
   float spike_rad_s = 40.0f;

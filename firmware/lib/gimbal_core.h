@@ -4,7 +4,7 @@
 //
 // Per control tick (2 kHz):
 //   1. the fault state machine steps on the raw shaft velocity and angle
-//      (per-axis isolation or the original's whole-board halt) and prints
+//      (per-axis isolation, or a whole-board halt like the original's) and prints
 //      the firmware's text lines (SPIKE / GLITCH / RUNAWAY / HALT and the
 //      "=FAULT DUMP [E]: vel\tangle\tVq" block of the last 8 samples, with
 //      the Vq applied during the previous tick); an axis whose reading is

@@ -55,7 +55,7 @@ V1Body make_v1(uint16_t frame_id, uint32_t timestamp_ms, const NavPvt& pvt, cons
   b.lat_deg7 = pvt.lat_deg7;
   b.lon_deg7 = pvt.lon_deg7;
   b.alt_cm = static_cast<int16_t>(
-      clamp_i32(div_round(pvt.height_msl_mm, 10), -kAltSaturatedCm, kAltSaturatedCm));
+      clamp_i32(div_round(pvt.height_msl_mm, 10), kAltSaturatedLowCm, kAltSaturatedHighCm));
   b.vel_n_cms = clamp_i16(div_round(pvt.vel_n_mms, 10));
   b.vel_e_cms = clamp_i16(div_round(pvt.vel_e_mms, 10));
   b.vel_d_cms = clamp_i16(div_round(pvt.vel_d_mms, 10));

@@ -35,7 +35,10 @@ constexpr size_t kV1FrameSize = 34;
 constexpr size_t kV2FrameSize = 56;
 constexpr uint8_t kV2Length = 51;  // bytes from offset 3 up to the CRC
 constexpr uint8_t kV2Version = 2;
-constexpr int16_t kAltSaturatedCm = 32767;  // +-32767 means "saturated"
+// v1 altitude clamp: the int16 extremes, as the original clamps; only
+// +32767 and -32768 mean "saturated" (-327.67 m is a real reading).
+constexpr int16_t kAltSaturatedHighCm = 32767;
+constexpr int16_t kAltSaturatedLowCm = -32768;
 constexpr double kQuatScale = 32767.0;  // the quantisation runs in double
 constexpr uint8_t kV2FlagGnssFixOk = 0x01;
 constexpr uint8_t kV2FlagGpsFresh = 0x02;

@@ -139,7 +139,9 @@ TEST(beacon_quantisation) {
   CHECK(b.quat_z == 23170);  // +0.7071 * 32767
   CHECK(b.gps_fix == 0x32);
   p.height_msl_mm = -400000;
-  CHECK(beacon::make_v1(1, 2, p, q, true).alt_cm == -32767);
+  CHECK(beacon::make_v1(1, 2, p, q, true).alt_cm == -32768);  // the int16 extreme: "clamped"
+  p.height_msl_mm = -327670;
+  CHECK(beacon::make_v1(1, 2, p, q, true).alt_cm == -32767);  // a real -327.67 m
   const beacon::V2Body c = beacon::make_v2(9, 1, 2, p, q, false);
   CHECK(c.hdop_x10 == 8 && c.flags == beacon::kV2FlagGnssFixOk);
   CHECK(c.h_acc_mm == 2500 && c.height_hae_mm == 447000);
@@ -485,7 +487,7 @@ TEST(fault_tier3) {
 
 TEST(fault_isolation) {
   for (int mode = 0; mode < 2; ++mode) {
-    OneAxis o(mode == 0 ? gimbal::FaultMode::Original : gimbal::FaultMode::Isolated);
+    OneAxis o(mode == 0 ? gimbal::FaultMode::BoardHalt : gimbal::FaultMode::Isolated);
     for (int k = 0; k < 11; ++k) {
       o.step(50.0f, 0.0f);
       for (int i = 0; i < ticks(2.0) && k < 10; ++i) o.step(0.0f, 0.0f);

@@ -3,8 +3,11 @@
 A thin real-time shell over the pure model cores (common/models/): the
 scenario's trajectory, GPS error model and radio link model, all stepped
 with scenario time = seconds since this process started. Frames follow the
-scenario's pattern (one per 100 ms, or attitude frames at ~112 Hz with every
-25th fresh); v2 frames carry GPS time (iTOW from this host's clock).
+scenario's [frames] (our firmware: one per 100 ms, or attitude frames at
+~112 Hz with the first after each new fix fresh; the original firmware: its
+two streams sharing one frame-id counter, attitude frames at ~112 Hz and
+fresh frames every 100 ms, truncated as it truncates, HDOP from hAcc); v2
+frames carry GPS time (iTOW from this host's clock).
 The radio link model adds latency, jitter, random and burst loss,
 duplicates, late frames and corrupted bytes; writes are paced to the baud
 rate (a pty does not pace itself). Ground truth is published on sim/truth
@@ -93,7 +96,12 @@ class BeaconSim:
         if q[0] < 0:
             q = -q
         ts_ms = BOOT_MS + int(round(t * 1000.0))
-        if idx < 0:
+        if idx < 0 and fr.firmware == "original":
+            # no NAV-PVT yet: the original sends its zero-initialised GPS data (fix type 0)
+            lat, lon, hae, vel, hdop, fix_type, ok, hacc, vacc, sacc, nsv = (
+                0.0, 0.0, self.site.geoid_sep_m, (0.0, 0.0, 0.0), 0.0, 0, False, 0.0, 0.0, 0.0, 0)
+            itow = 0
+        elif idx < 0:
             # no fix yet: a frame with no fix (fix type 0)
             lat, lon, hae, vel, hdop, fix_type, ok, hacc, vacc, sacc, nsv = (
                 self.site.lat_deg, self.site.lon_deg, self.site.alt_hae_m, (0.0, 0.0, 0.0), 99.0,
@@ -113,7 +121,8 @@ class BeaconSim:
         if fr.version == 1:
             return encode_v1(frame_id=j, timestamp_ms=ts_ms, lat_deg=lat, lon_deg=lon, alt_msl_m=msl,
                              vel_ned_mps=vel, quat_xyz=(q[1], q[2], q[3]), fix_type=fix_type,
-                             hdop=hdop, gps_fresh=fresh)
+                             hdop=hdop, gps_fresh=fresh, h_acc_m=hacc,
+                             quantise="original" if fr.firmware == "original" else "ours")
         return encode_v2(beacon_id=fr.beacon_id, frame_id=j, timestamp_ms=ts_ms, itow_ms=itow,
                          lat_deg=lat, lon_deg=lon, alt_hae_m=hae, alt_msl_m=msl, vel_ned_mps=vel,
                          h_acc_m=hacc, v_acc_m=vacc, s_acc_mps=sacc, quat_xyz=(q[1], q[2], q[3]),

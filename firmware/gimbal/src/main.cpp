@@ -18,7 +18,7 @@
 #define GIMBAL_FEEDBACK_VERSION 2  // 1 = the original's 21-byte frame, for old ground stations
 #endif
 #ifndef GIMBAL_FAULT_ISOLATED
-#define GIMBAL_FAULT_ISOLATED 1  // 0 = the original's whole-board halt
+#define GIMBAL_FAULT_ISOLATED 1  // 0 = a whole-board halt (our text; the original's fault logic differs: docs/wire/gimbal-link.md)
 #endif
 
 namespace {
@@ -60,7 +60,7 @@ tfw::gimbal::GimbalConfig make_config() {
   tfw::gimbal::GimbalConfig cfg;
   cfg.feedback_version = GIMBAL_FEEDBACK_VERSION;
   cfg.fault_mode = GIMBAL_FAULT_ISOLATED ? tfw::gimbal::FaultMode::Isolated
-                                         : tfw::gimbal::FaultMode::Original;
+                                         : tfw::gimbal::FaultMode::BoardHalt;
   cfg.nominal_tick_us = kTickUs;
   return cfg;
 }
