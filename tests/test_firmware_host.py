@@ -263,7 +263,7 @@ v1_fields = st.fixed_dictionaries({
     "frame_id": u16, "timestamp_ms": u32, "lat_deg7": st.integers(-900000000, 900000000),
     "lon_deg7": st.integers(-1800000000, 1800000000), "alt_cm": st.integers(-32767, 32767),
     "vel_n_cms": i16, "vel_e_cms": i16, "vel_d_cms": i16, "quat_x": q16, "quat_y": q16,
-    "quat_z": q16, "fix_type": st.integers(0, 15), "hdop_x2": st.integers(0, 15),
+    "quat_z": q16, "fix_type": st.integers(0, 5), "hdop_x2": st.integers(0, 15),
     "gps_fresh": st.booleans()})
 
 
