@@ -245,7 +245,7 @@ def command_vectors(v: Vectors, n: int) -> None:
 def fault_vectors(v: Vectors, seed: int, seconds: float, mode: str):
     t_s, vel, ang, vq = fault_trace(seed, seconds, rate_hz=1000.0)
     t_us = np.round(t_s * 1e6).astype(np.int64)
-    v.add(f"fr {0 if mode == 'original' else 1}", outputs=0)
+    v.add(f"fr {0 if mode == 'board_halt' else 1}", outputs=0)
     for i in range(len(t_s)):
         v.lines.append(f"ft {t_us[i]} {f32x(vel[0, i])} {f32x(ang[0, i])} {f32x(vq[0, i])} "
                        f"{f32x(vel[1, i])} {f32x(ang[1, i])} {f32x(vq[1, i])}")
@@ -315,7 +315,7 @@ def vector_runs(cross, tmp_path_factory):
     feedback_vectors(v, 150)
     command_vectors(v, 200)
     n_fixed = v.outputs
-    faults = [fault_vectors(v, seed, 12.0, mode) for seed, mode in ((4, "isolated"), (5, "original"))]
+    faults = [fault_vectors(v, seed, 12.0, mode) for seed, mode in ((4, "isolated"), (5, "board_halt"))]
     gimbal_ticks = gimbal_run_vectors(v, 3.0, 2)
     beacon_imu, beacon_fixes = beacon_run_vectors(v, 4.0, 2)
     path = tmp_path_factory.mktemp("vectors") / "vectors.txt"

@@ -295,7 +295,7 @@ bool handle(char* line) {
     put_f64(r == gimbal::LineResult::Ok ? c.angle_rad : 0.0);
     std::printf("\n");
   } else if (std::strcmp(tag, "fr") == 0) {
-    const gimbal::FaultMode mode = f.i() == 0 ? gimbal::FaultMode::Original : gimbal::FaultMode::Isolated;
+    const gimbal::FaultMode mode = f.i() == 0 ? gimbal::FaultMode::BoardHalt : gimbal::FaultMode::Isolated;
     g_fault = new (g_fault_mem) gimbal::FaultMachine(mode);
     g_fault_ticks = 0;
     g_fault_state[0] = g_fault_state[1] = 0xFF;
@@ -327,7 +327,7 @@ bool handle(char* line) {
   } else if (std::strcmp(tag, "gr") == 0) {
     gimbal::GimbalConfig cfg;
     cfg.feedback_version = static_cast<uint8_t>(f.i());
-    cfg.fault_mode = f.i() == 0 ? gimbal::FaultMode::Original : gimbal::FaultMode::Isolated;
+    cfg.fault_mode = f.i() == 0 ? gimbal::FaultMode::BoardHalt : gimbal::FaultMode::Isolated;
     g_stream_len = 0;
     g_gimbal = new (g_gimbal_mem) gimbal::GimbalCore(cfg, g_sink);
     g_gimbal_ticks = 0;
