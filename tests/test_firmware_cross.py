@@ -19,11 +19,13 @@ scripts/run-tests.sh, so CI fails loudly instead).
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import shutil
 import struct
 import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -445,12 +447,21 @@ def test_beacon_core_run_on_the_m7(vector_runs):
     assert all(math.isfinite(a) for a in x) and abs(x[2]) < 50  # the EKF ran and stayed sane
 
 
-def test_measured_stack_of_the_loops(vector_runs):
-    """Stack high-water marks on the M7 (painted stack): recorded for the README."""
-    s = vector_runs["m7_stack"]
-    assert set(s) >= {"GimbalCore::tick", "GimbalCore::on_rx", "BeaconCore::on_imu",
-                      "BeaconCore::on_gps"}
-    assert all(0 < s[k] < 4096 for k in s), s
+def test_measured_stack_agrees_with_the_static_estimate(vector_runs, cross):
+    """The README's worst-case stack (cross/report.py: -fstack-usage frames
+    along the call graph, our code only) against the high-water mark painted
+    on the M7 stack during the runs (which includes libm and libgcc calls
+    and the harness's byte sink): they agree to within the 128-byte
+    resolution of the measurement, so the static figure misses no big frame."""
+    r = subprocess.run([sys.executable, str(FW / "cross" / "report.py"), str(cross), "--json"],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    static = {k.split(": ", 1)[1]: v["bytes"] for k, v in json.loads(r.stdout)["stack"].items()}
+    measured = vector_runs["m7_stack"]
+    for name in ("GimbalCore::tick", "GimbalCore::on_rx", "BeaconCore::on_imu",
+                 "BeaconCore::on_gps", "BeaconCore::on_baro"):
+        assert 0 < static[name] and abs(measured[name] - static[name]) <= 160, \
+            (name, measured[name], static[name])
 
 
 # -- the sketches against the stubs: the same bytes on both ISAs -----------------------
