@@ -151,11 +151,91 @@ def bench_reader(files, n_records: int) -> None:
           f"{inf.records:,d} records)")
 
 
+# ---- hostile files: resynchronisation must stay linear in the file size
+HOSTILE_KINDS = {
+    "fitting_headers": "record headers back to back, each claiming the rest of the file (CRC fails)",
+    "dense": "C1 E5 00 00 repeated: a candidate every 4 bytes, each claiming 57 KiB",
+    "magics": "MRSLOG03 + version 1 repeated: a file-header candidate every 10 bytes",
+    "random": "random bytes",
+    "alternating": "fake header claiming 1 MiB, then a valid 40-byte record, repeated",
+}
+
+
+def hostile_file(path, kind: str, size: int, tail_records=(), seed: int = 26) -> None:
+    """A valid header, `size` bytes of adversarial damage, then intact
+    records (topic id, t_recv_ns, payload)."""
+    import random
+    import struct
+    t0 = 1_718_000_000_000_000_000
+    topics = (lf.TopicEntry(0, "radio/raw", "RawFrame", 1), lf.TopicEntry(1, "radio/fix", "BeaconFix", 1),
+              lf.TopicEntry(7, "track/state", "TrackState", 2))
+    head = lf.LogHeader(site="s", t_start_ns=t0, gps_week=2318, host="h", writer="w",
+                        topics=topics).encode()
+    tail = b"".join(lf.encode_record(*r) for r in tail_records)
+    if kind == "fitting_headers":
+        body = bytearray()
+        while len(body) < size:
+            left = size - len(body) + len(tail) - lf.REC_OVERHEAD
+            body += struct.pack("<HHqI", lf.SYNC_U16, 1, t0, max(0, left))
+    elif kind == "dense":
+        body = b"\xc1\xe5\x00\x00" * (size // 4 + 1)
+    elif kind == "magics":
+        body = (lf.MAGIC + b"\x01\x00") * (size // 10 + 1)
+    elif kind == "random":
+        body = random.Random(seed).randbytes(size)
+    elif kind == "alternating":
+        unit = struct.pack("<HHqI", lf.SYNC_U16, 1, t0, 1 << 20) + lf.encode_record(1, t0, bytes(20))
+        body = unit * (size // len(unit) + 1)
+    else:
+        raise ValueError(f"kind={kind!r}: one of {', '.join(HOSTILE_KINDS)}")
+    with open(path, "wb") as f:
+        f.write(head + bytes(body[:size]) + tail)
+
+
+def bench_hostile(tmp: str, sizes_kib: list[int], kinds: list[str]) -> None:
+    print("  resynchronisation on hostile files (LogReader iteration, then read_bulk; "
+          "seconds per MiB should not grow with the size):")
+    print(f"  {'kind':16s} {'size':>9s} {'reader s':>9s} {'s/MiB':>7s} {'bulk s':>8s} {'s/MiB':>7s}  records")
+    for kind in kinds:
+        for kib in sizes_kib:
+            p = os.path.join(tmp, f"hostile_{kind}_{kib}.mrslog")
+            hostile_file(p, kind, kib * 1024, [(1, 0, b"intact")])
+            mib = os.path.getsize(p) / 2**20
+            t0 = time.perf_counter()
+            with lf.LogReader(p) as r:
+                n = sum(1 for _ in r)
+            t_it = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            nb = len(lf.read_bulk(p))
+            t_bulk = time.perf_counter() - t0
+            os.unlink(p)
+            print(f"  {kind:16s} {kib:6d} KiB {t_it:9.3f} {t_it / mib:7.3f} {t_bulk:8.3f} "
+                  f"{t_bulk / mib:7.3f}  {n}/{nb}", flush=True)
+    print("  (the pre-fix reader took 0.02 / 0.08 / 0.32 / 1.2 / 5.2 s for 64..1024 KiB of "
+          "fitting_headers: quadratic)")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--records", type=int, default=1_000_000)
     ap.add_argument("--dir", default=None, help="where to write (default: a temp dir, removed after)")
+    ap.add_argument("--hostile", action="store_true",
+                    help="only the resynchronisation timings on adversarial files")
+    ap.add_argument("--hostile-sizes", default="64,128,256,512,1024,16384",
+                    help="KiB of damage per hostile file (default: %(default)s)")
+    ap.add_argument("--hostile-kinds", default=",".join(HOSTILE_KINDS),
+                    help=f"comma-separated: {', '.join(HOSTILE_KINDS)}")
     args = ap.parse_args(argv)
+    if args.hostile:
+        tmp = args.dir or tempfile.mkdtemp(prefix="bench_logfile_")
+        print(f"MRSLOG03 hostile-file benchmark\n  machine: {machine_info()}")
+        try:
+            bench_hostile(tmp, [int(x) for x in args.hostile_sizes.split(",")],
+                          [k.strip() for k in args.hostile_kinds.split(",")])
+        finally:
+            if args.dir is None:
+                shutil.rmtree(tmp, ignore_errors=True)
+        return 0
     print(f"MRSLOG03 benchmark, {args.records:,d} records")
     print(f"  machine: {machine_info()}")
     tmp = args.dir or tempfile.mkdtemp(prefix="bench_logfile_")

@@ -27,7 +27,11 @@ A record is valid iff its sync matches, payload_len <= 16 MiB, it fits in
 the file and its CRC matches. On an invalid record the reader searches for
 the sync marker from the next byte on and takes the first candidate that is
 itself a valid record: a corrupt record costs only itself; invalid bytes
-with no valid record after them are a torn tail.
+with no valid record after them are a torn tail. Linear in the file size
+on any input (a candidate's CRC comes from prefix-CRC checkpoints, not from
+its claimed length). A damaged file header is read as far as it parses and
+reported, never fatal; the header of a file concatenated onto this one
+names the records after it.
 
 Writer policy: records go into a memory buffer; it is written when it holds
 `flush_bytes` or its oldest record is `flush_interval_s` old, and fsync'd
@@ -111,6 +115,11 @@ class LogHeader:
     gps_leap_s: int = GPS_UTC_LEAP_S
     format_version: int = FORMAT_VERSION
     extra: dict = field(default_factory=dict)   # unknown header keys, kept
+    # reading only (never written): what was wrong with this header, if
+    # anything ("" = intact), and the file offset it starts at (0 for the
+    # file's own header; > 0 for a header of a file concatenated onto it)
+    damage: str = ""
+    offset: int = 0
 
     def topic_by_id(self) -> dict[int, TopicEntry]:
         return {t.id: t for t in self.topics}
@@ -130,43 +139,174 @@ class LogHeader:
 
 
 class LogFormatError(ValueError):
-    """Not an MRSLOG03 file, or its header is damaged (records are not read)."""
+    """Not an MRSLOG03 file (too short, not its magic, a format version
+    this reader does not know). A damaged header is not this error: the
+    reader reads the records anyway and says what was damaged."""
 
 
 _KNOWN_HEADER_KEYS = {"site", "t_start_ns", "gps_week", "gps_leap_s", "host", "writer",
                       "session", "file_index", "topics"}
+MAGIC_MAX_BIT_ERRORS = 2       # a file header whose magic is this close is a damaged one
+HEADER_PARSE_CAP = 64 * 1024   # bytes a damaged header map is parsed over, at most
+_INT64_MIN, _INT64_MAX = -(1 << 63), (1 << 63) - 1
+
+
+def _bit_errors(a: bytes, b: bytes) -> int:
+    return sum(bin(x ^ y).count("1") for x, y in zip(a, b))
+
+
+def _header_from_map(d, version: int, damage: list[str], offset: int) -> LogHeader:
+    """A LogHeader from a (possibly damaged or hostile) header map: every
+    field type-checked; a bad one is noted in `damage` and defaulted."""
+    if not isinstance(d, dict):
+        damage.append(f"header map is a {type(d).__name__}, not a map")
+        d = {}
+
+    def get(key, kind, default, required=False):
+        if key not in d:
+            if required:
+                damage.append(f"header field {key!r} missing")
+            return default
+        v = d[key]
+        ok = (type(v) is int and _INT64_MIN <= v <= _INT64_MAX) if kind is int else type(v) is kind
+        if not ok:
+            damage.append(f"header field {key!r}: bad value {v!r:.40}")
+            return default
+        return v
+
+    topics: list[TopicEntry] = []
+    raw_topics = d.get("topics", None)
+    if raw_topics is None:
+        damage.append("header has no topic table (records are named by topic id)")
+        raw_topics = []
+    elif not isinstance(raw_topics, (list, tuple)):
+        damage.append(f"header topic table is a {type(raw_topics).__name__}, not a list")
+        raw_topics = []
+    seen: set[int] = set()
+    for k, t in enumerate(raw_topics):
+        e = _topic_from_map(t)
+        if e is None:
+            damage.append(f"topic table entry {k} unreadable: {t!r:.60}")
+        elif e.id in seen:
+            damage.append(f"topic table entry {k}: id {e.id} repeats (first kept)")
+        else:
+            seen.add(e.id)
+            topics.append(e)
+    return LogHeader(
+        site=get("site", str, "", True), t_start_ns=get("t_start_ns", int, 0, True),
+        gps_week=get("gps_week", int, -1, True), host=get("host", str, ""),
+        writer=get("writer", str, ""), topics=tuple(topics), session=get("session", str, ""),
+        file_index=get("file_index", int, 0), gps_leap_s=get("gps_leap_s", int, GPS_UTC_LEAP_S),
+        format_version=version,
+        extra={k: v for k, v in d.items() if k not in _KNOWN_HEADER_KEYS and type(k) is str},
+        damage="; ".join(damage), offset=offset)
+
+
+def _topic_from_map(t) -> TopicEntry | None:
+    if not isinstance(t, dict):
+        return None
+    tid, key, typ, ver = t.get("id"), t.get("key"), t.get("type"), t.get("schema_version")
+    logged = t.get("logged", True)
+    if not (type(tid) is int and 0 <= tid < META_TOPIC_ID and type(key) is str
+            and type(typ) is str and type(ver) is int and type(logged) is bool):
+        return None
+    return TopicEntry(tid, key, typ, ver, logged)
+
+
+def _lenient_map(buf, start: int, stop: int) -> tuple[dict, int, str]:
+    """Parse a damaged header map at buf[start:stop] as far as it goes:
+    (the fields read, the map's length in bytes or -1 if it did not parse
+    to its end, what went wrong). Topic entries after the damage are lost;
+    those before it are kept."""
+    up = msgpack.Unpacker(raw=False, strict_map_key=False, max_buffer_size=HEADER_PARSE_CAP + 16)
+    up.feed(bytes(buf[start:min(stop, start + HEADER_PARSE_CAP)]))
+    d: dict = {}
+    try:
+        n = up.read_map_header()
+        for _ in range(n):
+            key = up.unpack()
+            if key == "topics":
+                topics = []
+                d["topics"] = topics
+                m = up.read_array_header()
+                for _ in range(m):
+                    topics.append(up.unpack())
+            else:
+                val = up.unpack()
+                if isinstance(key, str):
+                    d[key] = val
+        return d, up.tell(), ""
+    except Exception as e:
+        return d, -1, f"header map unreadable after {up.tell()} bytes ({type(e).__name__})"
+
+
+def parse_header_at(buf, pos: int, where: str = "", *, crc_range=None,
+                    first: bool = True) -> tuple[LogHeader, int] | None:
+    """A file header at `pos`: (header, offset where its records should
+    start). The file's own header (first=True) is read even when damaged
+    (header.damage says how); raises LogFormatError only if this is not an
+    MRSLOG03 file at all. A header inside a file (first=False: one file
+    concatenated onto another) must have the exact magic and version and
+    either its CRC or a map that parses with a topic table; None if not.
+    `crc_range(a, b)` computes CRC-32 of buf[a:b] (the scanner's, O(1 KiB))."""
+    w = f"{where}: " if where else ""
+    size = len(buf)
+    if size - pos < _PREAMBLE.size + 4:
+        if first:
+            raise LogFormatError(f"{w}file too short for an MRSLOG03 header ({size} bytes)")
+        return None
+    magic, version, hlen = _PREAMBLE.unpack_from(buf, pos)
+    magic = bytes(magic)
+    damage: list[str] = []
+    if magic != MAGIC:
+        if not first or _bit_errors(magic, MAGIC) > MAGIC_MAX_BIT_ERRORS:
+            if first:
+                raise LogFormatError(f"{w}bad magic {magic!r}, expected {MAGIC!r}: not an MRSLOG03 file")
+            return None
+        damage.append(f"magic damaged ({magic!r})")
+    end = pos + _PREAMBLE.size + hlen
+    fits = hlen <= MAX_HEADER_LEN and end + 4 <= size
+    if fits:
+        crc = crc_range(pos, end) if crc_range is not None else zlib.crc32(memoryview(buf)[pos:end])
+        crc_ok = crc == _U32.unpack_from(buf, end)[0]
+    else:
+        crc_ok = False
+    if crc_ok:
+        if version != FORMAT_VERSION:
+            if first:
+                raise LogFormatError(f"{w}format version {version}, this reader knows {FORMAT_VERSION}")
+            return None
+        try:
+            d = msgpack.unpackb(bytes(buf[pos + _PREAMBLE.size:end]), raw=False, strict_map_key=False)
+        except Exception as e:   # a CRC-valid map that does not parse: a hostile or buggy writer
+            d, _, why = _lenient_map(buf, pos + _PREAMBLE.size, end)
+            damage.append(why or f"header map unreadable ({type(e).__name__})")
+        return _header_from_map(d, version, damage, pos), end + 4
+    if version != FORMAT_VERSION:
+        if not first:
+            return None
+        damage.append(f"format version field damaged ({version})")
+    if not fits:
+        damage.append(f"header length {hlen} damaged (runs past the end of the file)")
+    damage.append("header CRC mismatch: header fields may be wrong")
+    d, maplen, why = _lenient_map(buf, pos + _PREAMBLE.size, size)
+    if why:
+        damage.append(why)
+    if not first and not isinstance(d.get("topics"), list):
+        return None
+    if maplen >= 0:
+        start = pos + _PREAMBLE.size + maplen + 4
+    else:
+        start = end + 4 if fits else pos + _PREAMBLE.size
+    return _header_from_map(d, version, damage, pos), min(start, size)
 
 
 def decode_header(buf: bytes | memoryview | mmap.mmap, where: str = "") -> tuple[LogHeader, int]:
-    """Parse the file header; returns it and the offset of the first record."""
-    w = f"{where}: " if where else ""
-    if len(buf) < _PREAMBLE.size + 4:
-        raise LogFormatError(f"{w}file too short for an MRSLOG03 header ({len(buf)} bytes)")
-    magic, version, hlen = _PREAMBLE.unpack_from(buf, 0)
-    if magic != MAGIC:
-        raise LogFormatError(f"{w}bad magic {bytes(magic)!r}, expected {MAGIC!r}")
-    if version != FORMAT_VERSION:
-        raise LogFormatError(f"{w}format version {version}, this reader knows {FORMAT_VERSION}")
-    end = _PREAMBLE.size + hlen
-    if hlen > MAX_HEADER_LEN or end + 4 > len(buf):
-        raise LogFormatError(f"{w}header length {hlen} runs past the end of the file")
-    (crc,) = _U32.unpack_from(buf, end)
-    if zlib.crc32(memoryview(buf)[:end]) != crc:
-        raise LogFormatError(f"{w}header CRC mismatch")
-    try:
-        d = msgpack.unpackb(bytes(buf[_PREAMBLE.size:end]), raw=False, strict_map_key=False)
-        topics = tuple(TopicEntry(int(t["id"]), str(t["key"]), str(t["type"]),
-                                  int(t["schema_version"]), bool(t.get("logged", True)))
-                       for t in d["topics"])
-        header = LogHeader(
-            site=str(d["site"]), t_start_ns=int(d["t_start_ns"]), gps_week=int(d["gps_week"]),
-            host=str(d.get("host", "")), writer=str(d.get("writer", "")), topics=topics,
-            session=str(d.get("session", "")), file_index=int(d.get("file_index", 0)),
-            gps_leap_s=int(d.get("gps_leap_s", GPS_UTC_LEAP_S)), format_version=version,
-            extra={k: v for k, v in d.items() if k not in _KNOWN_HEADER_KEYS})
-    except Exception as e:  # msgpack and key/type errors: a damaged header
-        raise LogFormatError(f"{w}header map unreadable ({type(e).__name__}: {e})") from None
-    return header, end + 4
+    """Parse the file header; returns it and the offset where its records
+    should start. A damaged header is read as far as it goes
+    (`header.damage` says what was wrong); LogFormatError only for a file
+    that is not MRSLOG03 at all."""
+    return parse_header_at(buf, 0, where, first=True)
 
 
 def encode_record(topic_id: int, t_recv_ns: int, payload: bytes) -> bytes:
@@ -586,6 +726,7 @@ class LogRecord:
     t_recv_ns: int
     payload: bytes
     offset: int              # file offset of the record's sync marker
+    section: int = 0         # which file header names its topic: index into LogReader.headers
 
 
 @dataclass
@@ -596,16 +737,87 @@ class ReadStats:
     corrupt_regions: int = 0         # invalid spans followed by a valid record
     corrupt_bytes: int = 0
     torn_tail_bytes: int = 0         # invalid bytes at the end (power cut mid-record)
+    headers: int = 1                 # file headers read (> 1: files concatenated)
+    header_damage: list[str] = field(default_factory=list)   # per damaged header, what
+    bad_meta_records: int = 0        # meta records (valid CRC) whose content is unreadable
     warnings: list[str] = field(default_factory=list)
 
     def _warn(self, msg: str) -> None:
-        log.warning("%s", msg)
-        if len(self.warnings) < 100:
+        n = len(self.warnings)
+        if n < WARNINGS_MAX:
+            log.warning("%s", msg)
             self.warnings.append(msg)
+        elif n == WARNINGS_MAX:
+            log.warning("%s (further warnings about this file not shown; the counts go on)", msg)
+            self.warnings.append("... further warnings not shown")
+
+
+WARNINGS_MAX = 100       # per read pass: a hostile file must not flood the log
+
+
+# --- CRC-32 of any byte range in O(1 KiB), for linear-time resynchronisation.
+# crc32(A + B) = shift(crc32(A), len(B)) ^ crc32(B), where shift(c, L) is the
+# CRC register advanced over L zero bytes without conditioning (a linear map,
+# zlib's crc32_combine). With the CRC of every prefix buf[:k * _CK] kept as a
+# checkpoint, crc32(buf[a:b]) = P(b) ^ shift(P(a), b - a): a range costs two
+# short CRCs (< _CK bytes each) and one shift, however long it is.
+_CK = 256
+_SHIFT_LEVELS = 27               # shifts up to 2^27 bytes (records and headers are <= 16 MiB)
+_shift_tables: list | None = None
+
+
+def _shift_tables_build() -> list:
+    """Per power of two 2^k: the shift-by-2^k map as four 256-entry byte
+    tables (one per byte of the register)."""
+    f = 0xFFFFFFFF
+    cols = [zlib.crc32(b"\0", (1 << i) ^ f) ^ f for i in range(32)]   # shift by one byte
+
+    def apply(cs, v):
+        r = i = 0
+        while v:
+            if v & 1:
+                r ^= cs[i]
+            v >>= 1
+            i += 1
+        return r
+
+    tables = []
+    for _ in range(_SHIFT_LEVELS):
+        level = []
+        for j in range(4):
+            t = [0] * 256
+            for v in range(1, 256):
+                low = v & -v
+                t[v] = t[v ^ low] ^ cols[8 * j + low.bit_length() - 1]
+            level.append(t)
+        tables.append(tuple(level))
+        cols = [apply(cols, c) for c in cols]                         # shift by twice as much
+    return tables
+
+
+def crc32_shift(crc: int, nbytes: int) -> int:
+    """shift(crc, nbytes) above: crc32(A + B) == crc32_shift(crc32(A), len(B)) ^ crc32(B)."""
+    global _shift_tables
+    tb = _shift_tables
+    if tb is None:
+        tb = _shift_tables = _shift_tables_build()
+    k = 0
+    while nbytes:
+        if nbytes & 1:
+            t0, t1, t2, t3 = tb[k]
+            crc = t0[crc & 255] ^ t1[(crc >> 8) & 255] ^ t2[(crc >> 16) & 255] ^ t3[crc >> 24]
+        nbytes >>= 1
+        k += 1
+    return crc
+
+
+DIRECT_CRC_MAX = 4096   # a range up to this long is CRC'd directly, longer ones by checkpoints
 
 
 class _Scanner:
-    """Validation and resynchronisation over a file image."""
+    """Validation and resynchronisation over a file image, linear in its size
+    on any input: every record candidate costs O(DIRECT_CRC_MAX) however long
+    it claims to be, and each is tested at most once per pass."""
 
     def __init__(self, buf, start: int, where: str, stats: ReadStats):
         self.buf = buf
@@ -614,7 +826,29 @@ class _Scanner:
         self.end = len(buf)
         self.where = where
         self.stats = stats
+        self._ckpt = [0]                     # crc32(buf[:k * _CK])
+        self._hdr_from = -1                  # next_header cache: searched from here ...
+        self._hdr_at = -1                    # ... and found this (-1: none up to the end)
+        self._hdr_cache: dict[int, tuple[LogHeader, int] | None] = {}
 
+    # ---- CRC of a range
+    def _prefix_crc(self, x: int) -> int:
+        ck = self._ckpt
+        k = x // _CK
+        if k >= len(ck):
+            mv, c = self.mv, ck[-1]
+            for j in range(len(ck), k + 1):
+                c = zlib.crc32(mv[(j - 1) * _CK:j * _CK], c)
+                ck.append(c)
+        base = k * _CK
+        return zlib.crc32(self.mv[base:x], ck[k]) if x > base else ck[k]
+
+    def crc_range(self, a: int, b: int) -> int:
+        if b - a <= DIRECT_CRC_MAX:
+            return zlib.crc32(self.mv[a:b])
+        return self._prefix_crc(b) ^ crc32_shift(self._prefix_crc(a), b - a)
+
+    # ---- records
     def valid_at(self, pos: int) -> int:
         """End offset of a valid record at pos, or -1."""
         end = self.end
@@ -624,30 +858,97 @@ class _Scanner:
         rec_end = pos + REC_OVERHEAD + n
         if sync != SYNC_U16 or n > MAX_PAYLOAD_LEN or rec_end > end:
             return -1
-        if zlib.crc32(self.mv[pos:rec_end - 4]) != _U32.unpack_from(self.buf, rec_end - 4)[0]:
+        if self.crc_range(pos, rec_end - 4) != _U32.unpack_from(self.buf, rec_end - 4)[0]:
             return -1
         return rec_end
 
+    # ---- headers of concatenated files
+    def header_at(self, pos: int) -> tuple[LogHeader, int] | None:
+        """(header, first record offset) of a file header at pos, or None."""
+        got = self._hdr_cache.get(pos, False)
+        if got is False:
+            got = parse_header_at(self.buf, pos, self.where, crc_range=self.crc_range, first=False)
+            if len(self._hdr_cache) > 64:
+                self._hdr_cache.clear()
+            self._hdr_cache[pos] = got
+        return got
+
+    def next_header(self, pos: int) -> int:
+        """Offset of the first file header at or after pos, or -1. Cached:
+        reading goes forward, so the file is searched once per pass."""
+        if 0 <= self._hdr_from <= pos and (self._hdr_at < 0 or self._hdr_at >= pos):
+            return self._hdr_at
+        q = pos
+        find = self.buf.find
+        while True:
+            q = find(MAGIC, q, self.end)
+            if q < 0 or self.header_at(q) is not None:
+                break
+            q += 1
+        self._hdr_from, self._hdr_at = pos, q
+        return q
+
     def resync(self, bad_pos: int) -> int:
-        """Offset of the next valid record after an invalid one at bad_pos,
-        or -1 (then the rest is a torn tail). Updates the stats."""
+        """Offset of the next valid record (or file header) after an invalid
+        record at bad_pos, or -1 (then the rest is a torn tail). Updates the
+        stats."""
         find = self.buf.find
         pos = bad_pos + 1
+        h = self.next_header(pos)
+        limit = h if h >= 0 else self.end
         while True:
-            p = find(SYNC, pos, self.end)
+            p = find(SYNC, pos, limit)
             if p < 0:
+                p = h
                 break
             if self.valid_at(p) >= 0:
-                self.stats.corrupt_regions += 1
-                self.stats.corrupt_bytes += p - bad_pos
-                self.stats._warn(f"{self.where}: skipped {p - bad_pos} corrupt bytes at offset "
-                                 f"{bad_pos} (resynchronised at {p})")
-                return p
+                break
             pos = p + 1
+        if p >= 0:
+            self.stats.corrupt_regions += 1
+            self.stats.corrupt_bytes += p - bad_pos
+            self.stats._warn(f"{self.where}: skipped {p - bad_pos} corrupt bytes at offset "
+                             f"{bad_pos} (resynchronised at {p}"
+                             + (", a file header)" if p == h else ")"))
+            return p
         self.stats.torn_tail_bytes += self.end - bad_pos
         self.stats._warn(f"{self.where}: torn tail of {self.end - bad_pos} bytes at offset {bad_pos} "
                          f"skipped")
         return -1
+
+    def first_record(self, header: LogHeader, start: int) -> int:
+        """Where reading starts after a file header: `start`, unless the
+        header is damaged and no record starts there; then the first valid
+        record (or file header) after the header's magic, or the end."""
+        if not header.damage or start >= self.end or self.valid_at(start) >= 0:
+            return start
+        base = header.offset + _PREAMBLE.size
+        find = self.buf.find
+        h = self.next_header(header.offset + 1)
+        limit = h if h >= 0 else self.end
+        pos = base
+        while True:
+            p = find(SYNC, pos, limit)
+            if p < 0:
+                return h if h >= 0 else self.end
+            if self.valid_at(p) >= 0:
+                return p
+            pos = p + 1
+
+    def enter_header(self, hdr: LogHeader, start: int, headers: list) -> int:
+        """Account a file header met while reading; returns where its records start."""
+        st = self.stats
+        if hdr.offset > 0:
+            st.headers += 1
+            st._warn(f"{self.where}: another file's header at offset {hdr.offset} "
+                     f"(files concatenated): its records use its own topic table")
+        headers.append(hdr)
+        first = self.first_record(hdr, start)
+        if hdr.damage:
+            st.header_damage.append(f"offset {hdr.offset}: {hdr.damage}")
+            st._warn(f"{self.where}: damaged file header at offset {hdr.offset}: {hdr.damage}; "
+                     f"{len(hdr.topics)} topic(s) read from it, records read from offset {first}")
+        return first
 
     def close(self) -> None:
         self.mv.release()
@@ -656,8 +957,12 @@ class _Scanner:
 class LogReader:
     """Read one MRSLOG03 file. `header`, iterate records, `stats` after.
 
-    Never raises on record-level damage (skipped, counted, warned); raises
-    LogFormatError if the file header itself is unreadable."""
+    Never raises on damage: damaged records are skipped, counted and warned
+    about; a damaged file header is read as far as it goes and said so
+    (`header.damage`, `stats.header_damage`). A file with another file
+    concatenated onto it is read with each file's own topic table
+    (`headers`, `LogRecord.section`). Raises LogFormatError only for a file
+    that is not MRSLOG03 at all."""
 
     def __init__(self, path: str | os.PathLike):
         self.path = str(path)
@@ -667,12 +972,16 @@ class LogReader:
             if size == 0:
                 raise LogFormatError(f"{self.path}: empty file")
             self._buf = mmap.mmap(self._f.fileno(), 0, access=mmap.ACCESS_READ)
-            self.header, self.data_offset = decode_header(self._buf, self.path)
+            self.header, self._start = decode_header(self._buf, self.path)
         except Exception:
             self.close()
             raise
-        self._topics = self.header.topic_by_id()
+        self.headers: list[LogHeader] = [self.header]
         self.stats = ReadStats()
+
+    @property
+    def data_offset(self) -> int:
+        return self._start
 
     def close(self) -> None:
         buf = getattr(self, "_buf", None)
@@ -695,21 +1004,31 @@ class LogReader:
     def __iter__(self) -> Iterator[LogRecord]:
         return self.records()
 
+    def topic_table(self, rec: LogRecord) -> dict[int, TopicEntry]:
+        """The topic table that names `rec`'s topic id."""
+        return self._tables[rec.section]
+
     def records(self, include_meta: bool = False) -> Iterator[LogRecord]:
-        """Every valid record in file order (resets `stats`)."""
+        """Every valid record in file order (resets `stats` and `headers`)."""
         self.stats = st = ReadStats()
-        sc = _Scanner(self._buf, self.data_offset, self.path, st)
+        headers: list[LogHeader] = []
+        self.headers = headers
+        self._tables = tables = []
+        sc = _Scanner(self._buf, self._start, self.path, st)
         buf, mv, end = self._buf, sc.mv, sc.end
-        topics = self._topics
+        pos = sc.enter_header(self.header, self._start, headers)
+        topics = self.header.topic_by_id()
+        tables.append(topics)
+        section = 0
         unpack, u32, crc32 = _REC_HDR.unpack_from, _U32.unpack_from, zlib.crc32
-        pos = self.data_offset
         try:
             while pos < end:
                 if end - pos >= REC_OVERHEAD:
                     sync, tid, t_ns, n = unpack(buf, pos)
                     body_end = pos + REC_HEADER_LEN + n
                     if (sync == SYNC_U16 and n <= MAX_PAYLOAD_LEN and body_end + 4 <= end
-                            and crc32(mv[pos:body_end]) == u32(buf, body_end)[0]):
+                            and (crc32(mv[pos:body_end]) if n <= DIRECT_CRC_MAX
+                                 else sc.crc_range(pos, body_end)) == u32(buf, body_end)[0]):
                         st.records += 1
                         if tid == META_TOPIC_ID:
                             st.meta_records += 1
@@ -718,8 +1037,16 @@ class LogReader:
                                 continue
                         elif tid not in topics:
                             st.unknown_topic_records += 1
-                        yield LogRecord(tid, t_ns, buf[pos + REC_HEADER_LEN:body_end], pos)
+                        yield LogRecord(tid, t_ns, buf[pos + REC_HEADER_LEN:body_end], pos, section)
                         pos = body_end + 4
+                        continue
+                if buf[pos:pos + 8] == MAGIC:
+                    got = sc.header_at(pos)
+                    if got is not None:
+                        pos = sc.enter_header(got[0], got[1], headers)
+                        topics = got[0].topic_by_id()
+                        tables.append(topics)
+                        section += 1
                         continue
                 pos = sc.resync(pos)
                 if pos < 0:
@@ -728,14 +1055,16 @@ class LogReader:
             sc.close()
 
     def read_bulk(self) -> "RecordBatch":
-        return _bulk(bytes(self._buf), self.data_offset, self.path, self._topics)
+        return _bulk(bytes(self._buf), self.header, self._start, self.path)
 
 
 @dataclass
 class RecordBatch:
     """Columnar view of a file's valid records (meta records excluded).
     `data` holds the whole file image; payload i is
-    data[payload_offset[i] : payload_offset[i] + payload_len[i]]."""
+    data[payload_offset[i] : payload_offset[i] + payload_len[i]].
+    `headers[section[i]]` is the file header whose topic table names
+    record i's topic (one header unless files were concatenated)."""
 
     header: LogHeader
     topic_id: np.ndarray          # uint16
@@ -744,7 +1073,9 @@ class RecordBatch:
     payload_len: np.ndarray       # uint32
     data: bytes
     stats: ReadStats
-    meta: list[dict] = field(default_factory=list)   # decoded writer meta records
+    meta: list[dict] = field(default_factory=list)   # decoded writer meta records (maps only)
+    headers: list[LogHeader] = field(default_factory=list)
+    section: np.ndarray | None = None                # uint32, per record
 
     def __len__(self) -> int:
         return len(self.topic_id)
@@ -758,44 +1089,81 @@ class RecordBatch:
         idx = range(len(off)) if indices is None else indices
         return [d[off[i]:off[i] + ln[i]] for i in idx]
 
-    def indices_of(self, topic_id: int) -> np.ndarray:
-        return np.flatnonzero(self.topic_id == topic_id)
+    def indices_of(self, topic_id: int, section: int | None = None) -> np.ndarray:
+        m = self.topic_id == topic_id
+        if section is not None and self.section is not None:
+            m &= self.section == section
+        return np.flatnonzero(m)
 
 
-def _bulk(data: bytes, start: int, where: str, topics: dict) -> RecordBatch:
+def _meta_map(payload: bytes, where: str, offset: int, st: ReadStats) -> dict | None:
+    """A meta record's map, or None (counted, warned) if its payload is not
+    a msgpack map with a str `event`."""
+    try:
+        m = msgpack.unpackb(payload, raw=False, strict_map_key=False)
+    except Exception as e:
+        why = f"not msgpack ({type(e).__name__})"
+    else:
+        if isinstance(m, dict) and type(m.get("event")) is str:
+            return m
+        why = f"payload is a {type(m).__name__}" if not isinstance(m, dict) else "no str 'event'"
+    st.bad_meta_records += 1
+    st._warn(f"{where}: meta record at offset {offset} unreadable: {why}")
+    return None
+
+
+def meta_dropped_records(m: dict) -> int | None:
+    """The record count of a `dropped` meta record, None if the field is
+    missing or not a count (a non-negative int)."""
+    v = m.get("records")
+    return v if type(v) is int and 0 <= v < (1 << 63) else None
+
+
+def _bulk(data: bytes, header: LogHeader, start: int, where: str) -> RecordBatch:
     st = ReadStats()
     sc = _Scanner(data, start, where, st)
     mv, end = sc.mv, sc.end
     unpack, u32, crc32 = _REC_HDR.unpack_from, _U32.unpack_from, zlib.crc32
+    headers: list[LogHeader] = []
     # the loop only validates and keeps each record's offset; the columns are
     # then gathered from the file image with numpy
     offs: list[int] = []
+    sec_starts: list[int] = []       # index of the first record of each header's section
     meta: list[dict] = []
     a_off = offs.append
-    pos = start
+    pos = sc.enter_header(header, start, headers)
+    sec_starts.append(0)
+    n_meta = 0
     try:
         while pos < end:
             if end - pos >= REC_OVERHEAD:
                 sync, tid, _t, n = unpack(data, pos)
                 body_end = pos + REC_HEADER_LEN + n
                 if (sync == SYNC_U16 and n <= MAX_PAYLOAD_LEN and body_end + 4 <= end
-                        and crc32(mv[pos:body_end]) == u32(data, body_end)[0]):
+                        and (crc32(mv[pos:body_end]) if n <= DIRECT_CRC_MAX
+                             else sc.crc_range(pos, body_end)) == u32(data, body_end)[0]):
                     if tid == META_TOPIC_ID:
-                        try:
-                            meta.append(msgpack.unpackb(data[pos + REC_HEADER_LEN:body_end], raw=False))
-                        except Exception:
-                            meta.append({"event": "undecodable"})
+                        n_meta += 1
+                        m = _meta_map(data[pos + REC_HEADER_LEN:body_end], where, pos, st)
+                        if m is not None:
+                            meta.append(m)
                     else:
                         a_off(pos)
                     pos = body_end + 4
+                    continue
+            if data[pos:pos + 8] == MAGIC:
+                got = sc.header_at(pos)
+                if got is not None:
+                    pos = sc.enter_header(got[0], got[1], headers)
+                    sec_starts.append(len(offs))
                     continue
             pos = sc.resync(pos)
             if pos < 0:
                 break
     finally:
         sc.close()
-    st.meta_records = len(meta)
-    st.records = len(offs) + len(meta)
+    st.meta_records = n_meta
+    st.records = len(offs) + n_meta
     rec_off = np.array(offs, dtype=np.int64)
     img = np.frombuffer(data, dtype=np.uint8)
     heads = img[rec_off[:, None] + np.arange(REC_HEADER_LEN)] if len(offs) else np.zeros((0, 16), np.uint8)
@@ -803,21 +1171,26 @@ def _bulk(data: bytes, start: int, where: str, topics: dict) -> RecordBatch:
     tid_arr = heads[:, 2:4].copy().view("<u2").ravel().astype(np.uint16)
     t_arr = heads[:, 4:12].copy().view("<i8").ravel().astype(np.int64)
     len_arr = heads[:, 12:16].copy().view("<u4").ravel().astype(np.uint32)
-    if topics:
-        known = np.isin(tid_arr, np.fromiter(topics, dtype=np.uint16))
-        st.unknown_topic_records = int(len(tid_arr) - known.sum())
-    header = decode_header(data, where)[0]
-    return RecordBatch(header, tid_arr, t_arr, rec_off + REC_HEADER_LEN, len_arr, data, st, meta)
+    section = (np.searchsorted(np.array(sec_starts, dtype=np.int64), np.arange(len(offs)),
+                               side="right") - 1).astype(np.uint32)
+    known = np.array([(k << 16) | t.id for k, h in enumerate(headers) for t in h.topics],
+                     dtype=np.int64)
+    st.unknown_topic_records = int(len(offs) - np.isin(
+        (section.astype(np.int64) << 16) | tid_arr.astype(np.int64), known).sum())
+    return RecordBatch(header, tid_arr, t_arr, rec_off + REC_HEADER_LEN, len_arr, data, st, meta,
+                       headers, section)
 
 
 def read_bulk(path: str | os.PathLike) -> RecordBatch:
     """Fast path: read a whole file into columns (topic id, time, payload
-    offset/length). Same validation and resync rules as LogReader."""
+    offset/length). Same validation, resync and header rules as LogReader."""
     p = str(path)
     with open(p, "rb") as f:
         data = f.read()
+    if not data:
+        raise LogFormatError(f"{p}: empty file")
     header, start = decode_header(data, p)
-    return _bulk(data, start, p, header.topic_by_id())
+    return _bulk(data, header, start, p)
 
 
 # ---------------------------------------------------------------- info
@@ -859,21 +1232,32 @@ class LogInfo:
     writer_dropped_records: int      # from the writer's meta records
     gaps_counted: bool               # a seq extractor was given
     warnings: list[str]
+    headers: int = 1                 # file headers read (more than files: files concatenated)
+    header_damage: list[str] = field(default_factory=list)   # what was damaged, per header
+    bad_meta_records: int = 0        # meta records with unreadable content
 
     def format(self) -> str:
         """Human-readable summary (what `tracker log info` prints)."""
-        t0 = datetime.fromtimestamp(self.t_start_ns / 1e9, tz=timezone.utc)
+        try:
+            start = datetime.fromtimestamp(self.t_start_ns / 1e9, tz=timezone.utc).isoformat()
+        except (OverflowError, OSError, ValueError):
+            start = f"t_start_ns={self.t_start_ns} (out of range)"
         lines = [
             f"files      {len(self.paths)}: {', '.join(os.path.basename(p) for p in self.paths)}",
             f"site       {self.site}   host {self.host}",
-            f"start      {t0.isoformat()}   GPS week {self.gps_week}",
+            f"start      {start}   GPS week {self.gps_week}",
             f"duration   {self.duration_s:.3f} s   records {self.records}",
             f"damage     corrupt regions {self.corrupt_regions} ({self.corrupt_bytes} B), "
             f"torn tail {self.torn_tail_bytes} B, unknown topic {self.unknown_topic_records}, "
-            f"writer dropped {self.writer_dropped_records}",
-            f"{'topic':32s} {'count':>9s} {'rate_hz':>9s} {'bytes':>11s}"
-            + (f" {'pubs':>5s} {'gaps':>7s} {'restarts':>8s}" if self.gaps_counted else ""),
+            f"writer dropped {self.writer_dropped_records}, bad meta {self.bad_meta_records}",
         ]
+        if self.headers > len(self.paths):
+            lines.append(f"headers    {self.headers} file headers in {len(self.paths)} file(s): "
+                         f"files concatenated (each read with its own topic table)")
+        for d in self.header_damage:
+            lines.append(f"header     DAMAGED {d}")
+        lines.append(f"{'topic':32s} {'count':>9s} {'rate_hz':>9s} {'bytes':>11s}"
+                     + (f" {'pubs':>5s} {'gaps':>7s} {'restarts':>8s}" if self.gaps_counted else ""))
         for key in sorted(self.topics):
             ti = self.topics[key]
             row = f"{key:32s} {ti.count:9d} {ti.rate_hz:9.2f} {ti.bytes:11d}"
@@ -894,27 +1278,41 @@ def info(paths: str | os.PathLike | Sequence[str | os.PathLike],
     topics: dict[str, TopicInfo] = {}
     last_seq: dict[tuple[str, Hashable], int] = {}
     pubs: dict[str, set] = {}
-    agg = ReadStats()
+    agg = ReadStats(headers=0)
     dropped = 0
     first_header: LogHeader | None = None
     t_first, t_last = None, None
     for p in plist:
         b = read_bulk(p)
-        h = b.header
-        first_header = first_header or h
+        first_header = first_header or b.header
         for name in ("records", "meta_records", "unknown_topic_records", "corrupt_regions",
-                     "corrupt_bytes", "torn_tail_bytes"):
+                     "corrupt_bytes", "torn_tail_bytes", "headers", "bad_meta_records"):
             setattr(agg, name, getattr(agg, name) + getattr(b.stats, name))
+        agg.header_damage.extend(f"{os.path.basename(p)} {d}" for d in b.stats.header_damage)
         agg.warnings.extend(b.stats.warnings)
-        dropped += sum(int(m.get("records", 0)) for m in b.meta if m.get("event") == "dropped")
+        for m in b.meta:
+            if m.get("event") != "dropped":
+                continue
+            n = meta_dropped_records(m)
+            if n is None:
+                agg.bad_meta_records += 1
+                agg.warnings.append(f"{p}: 'dropped' meta record with records={m.get('records')!r:.40}: "
+                                    f"not a count, ignored")
+            else:
+                dropped += n
         if len(b) == 0:
             continue
         t_first = int(b.t_recv_ns.min()) if t_first is None else min(t_first, int(b.t_recv_ns.min()))
         t_last = int(b.t_recv_ns.max()) if t_last is None else max(t_last, int(b.t_recv_ns.max()))
-        by_id = h.topic_by_id()
-        for tid in np.unique(b.topic_id).tolist():
-            idx = b.indices_of(tid)
-            te = by_id.get(tid)
+        tables = [h.topic_by_id() for h in b.headers]
+        keys = (b.section.astype(np.int64) << 16) | b.topic_id.astype(np.int64)
+        order = np.argsort(keys, kind="stable")
+        uniq, first_idx = np.unique(keys[order], return_index=True)
+        bounds = first_idx.tolist() + [len(order)]
+        for j, k in enumerate(uniq.tolist()):
+            idx = order[bounds[j]:bounds[j + 1]]          # file order within one (section, topic)
+            sec, tid = k >> 16, k & 0xFFFF
+            te = tables[sec].get(tid)
             key = te.key if te else f"?{tid}"
             ti = topics.get(key)
             if ti is None:
@@ -935,15 +1333,15 @@ def info(paths: str | os.PathLike | Sequence[str | os.PathLike],
                     continue
                 pub, seq = got
                 pubs.setdefault(key, set()).add(pub)
-                k = (key, pub)
-                prev = last_seq.get(k)
+                k2 = (key, pub)
+                prev = last_seq.get(k2)
                 if prev is not None:
                     if seq > prev + 1:
                         ti.gaps += seq - prev - 1
                         ti.gap_events += 1
                     elif seq <= prev:
                         ti.seq_restarts += 1
-                last_seq[k] = seq
+                last_seq[k2] = seq
     for key, ti in topics.items():
         span = (ti.t_last_ns - ti.t_first_ns) / 1e9
         ti.rate_hz = (ti.count - 1) / span if span > 0 and ti.count > 1 else 0.0
@@ -958,7 +1356,8 @@ def info(paths: str | os.PathLike | Sequence[str | os.PathLike],
                    corrupt_bytes=agg.corrupt_bytes, torn_tail_bytes=agg.torn_tail_bytes,
                    unknown_topic_records=agg.unknown_topic_records,
                    writer_dropped_records=dropped, gaps_counted=seq_of is not None,
-                   warnings=agg.warnings)
+                   warnings=agg.warnings, headers=agg.headers, header_damage=agg.header_damage,
+                   bad_meta_records=agg.bad_meta_records)
 
 
 def list_log_files(directory: str | os.PathLike, prefix: str | None = None) -> list[str]:

@@ -170,12 +170,9 @@ def test_bad_headers_raise_format_error(tmp_path):
             LogReader(p)
     w = write_all(tmp_path / "d", sample_records(3))
     data = bytearray(open(w.files[0], "rb").read())
-    data[20] ^= 0x55                                 # inside the header map
-    p.write_bytes(data)
-    with pytest.raises(LogFormatError, match="CRC"):
-        LogReader(p)
-    data = bytearray(open(w.files[0], "rb").read())
-    data[8] = 9                                      # unknown format version
+    data[8] = 9                                      # unknown format version (a real one:
+    _, first = decode_header(bytes(open(w.files[0], "rb").read()))   # its header CRC matches)
+    data[first - 4:first] = struct.pack("<I", zlib.crc32(bytes(data[:first - 4])))
     p.write_bytes(data)
     with pytest.raises(LogFormatError, match="version 9"):
         read_bulk(p)
@@ -457,3 +454,184 @@ def test_info_counts_rates_and_gaps_through_the_hook(tmp_path):
     assert "radio/fix" in text and "track/state" in text
     no_hook = info(w.files[0])
     assert not no_hook.gaps_counted and no_hook.topics["radio/fix"].gaps == 0
+
+
+# ------------------------------------------------------------ hostile files (issue #26)
+def _meta(payload_obj=None, raw: bytes | None = None) -> bytes:
+    payload = raw if raw is not None else msgpack.packb(payload_obj)
+    return encode_record(lf.META_TOPIC_ID, T0_NS, payload)
+
+
+def _file_with_tail(tmp_path, name, tail: bytes, n=9):
+    w = write_all(tmp_path / name, sample_records(n))
+    with open(w.files[0], "ab") as f:
+        f.write(tail)
+    return w.files[0]
+
+
+def test_info_survives_meta_records_that_are_not_maps_or_have_odd_values(tmp_path, capsys):
+    from services import cli
+    tail = b"".join([
+        _meta([1, 2, 3]),                                   # CRC-valid, payload a list
+        _meta("dropped"), _meta(7), _meta(raw=b"\xc1\xc1"),  # a str, an int, not msgpack
+        _meta({"event": 5}),                                # event not a str
+        _meta({"event": "dropped", "records": "abc"}), _meta({"event": "dropped", "records": [1]}),
+        _meta({"event": "dropped", "records": 1e30}), _meta({"event": "dropped", "records": True}),
+        _meta({"event": "dropped", "records": -4}), _meta({"event": "dropped"}),
+        _meta({"event": "dropped", "records": 12}),          # the one good drop report
+    ]) + encode_record(1, T0_NS + 10**9, b"after")
+    p = _file_with_tail(tmp_path, "m", tail)
+    li = info(p)
+    assert li.writer_dropped_records == 12
+    assert li.bad_meta_records == 5 + 6
+    assert li.records == 10
+    assert cli.main(["log", "info", p]) == 0
+    out = capsys.readouterr().out
+    assert "writer dropped 12, bad meta 11" in out
+    b = read_bulk(p)
+    assert all(isinstance(m, dict) for m in b.meta) and b.stats.bad_meta_records == 5
+
+
+def test_header_values_of_the_wrong_type_are_damage_not_a_crash(tmp_path):
+    h = lf.LogHeader(site="s", t_start_ns=T0_NS, gps_week=2318, host="h", writer="w", topics=tuple(TOPICS))
+    d = h.to_map()
+    d.update(t_start_ns=1e300, gps_week="x", site=None, topics=[d["topics"][0], [1], {"id": True}])
+    body = msgpack.packb(d)
+    head = struct.pack("<8sHI", lf.MAGIC, 1, len(body)) + body
+    p = tmp_path / "odd.mrslog"
+    p.write_bytes(head + struct.pack("<I", zlib.crc32(head)) + encode_record(0, T0_NS, b"x"))
+    got = info(str(p))
+    assert got.records == 1 and "t_start_ns" in got.header_damage[0]
+    assert "topic table entry 1 unreadable" in got.header_damage[0]
+    assert got.topics["radio/raw"].count == 1
+    assert "DAMAGED" in got.format()
+
+
+def test_crc_of_a_range_by_checkpoints_equals_the_direct_crc():
+    import random
+    rng = random.Random(1)
+    data = bytes(rng.randrange(256) for _ in range(300_000))
+    sc = lf._Scanner(data, 0, "x", lf.ReadStats())
+    for _ in range(300):
+        a = rng.randrange(len(data))
+        b = rng.randrange(a, len(data) + 1)
+        assert sc.crc_range(a, b) == zlib.crc32(data[a:b]), (a, b)
+    a1, b1 = b"hello " * 999, b"world" * 12345
+    assert lf.crc32_shift(zlib.crc32(a1), len(b1)) ^ zlib.crc32(b1) == zlib.crc32(a1 + b1)
+    sc.close()
+
+
+class _CountingZlib:
+    """zlib with crc32 counting the bytes it is given (the work a reader does)."""
+
+    def __init__(self):
+        self.nbytes = 0
+
+    def crc32(self, data, value=0):
+        self.nbytes += len(data)
+        return zlib.crc32(data, value)
+
+
+@pytest.mark.parametrize("kind", ["fitting_headers", "dense", "magics", "alternating"])
+def test_resynchronisation_work_is_linear_in_the_file_size(tmp_path, monkeypatch, kind):
+    from bench.bench_logfile import hostile_file
+    lf.crc32_shift(1, 1)                                    # build the shift tables first
+    recs = sample_records(6)
+    per_byte = []
+    for size in (96 * 1024, 384 * 1024):          # both past the dense candidates' 57 KiB reach
+        p = str(tmp_path / f"{kind}{size}.mrslog")
+        hostile_file(p, kind, size, recs)
+        z = _CountingZlib()
+        monkeypatch.setattr(lf, "zlib", z)
+        got, stats = read_all(p)
+        n_bulk = len(read_bulk(p))
+        monkeypatch.setattr(lf, "zlib", zlib)
+        # every intact record after the damage ("alternating" has its own among the damage)
+        assert got[-len(recs):] == recs and n_bulk == len(got)
+        assert kind == "alternating" or len(got) == len(recs)
+        assert stats.corrupt_regions + stats.torn_tail_bytes >= 1
+        per_byte.append(z.nbytes / os.path.getsize(p))
+    # CRC work per file byte does not grow with the size (quadratic would be 4x)
+    assert per_byte[1] < 1.5 * per_byte[0] + 50, per_byte
+    assert per_byte[1] < 5000, per_byte
+
+
+def _big_log(tmp_path, n=1000):
+    recs = [((0, 1, 7)[i % 3], T0_NS + i * 1_000_000, msgpack.packb({"seq": i})) for i in range(n)]
+    w = write_all(tmp_path / "big", recs)
+    return w.files[0], recs
+
+
+def test_one_flipped_bit_anywhere_in_the_file_header_keeps_every_record(tmp_path):
+    path, recs = _big_log(tmp_path)
+    data = open(path, "rb").read()
+    _, first = decode_header(data)
+    p = tmp_path / "flipped.mrslog"
+    for pos in range(first):
+        for bit in (0, 5) if pos < 18 else (pos % 8,):
+            bad = bytearray(data)
+            bad[pos] ^= 1 << bit
+            p.write_bytes(bad)
+            with LogReader(p) as r:
+                got = [(x.topic_id, x.t_recv_ns, x.payload) for x in r]
+                assert got == recs, (pos, bit)
+                assert r.header.damage and r.stats.header_damage, (pos, bit)
+                assert r.stats.corrupt_regions == 0 and r.stats.torn_tail_bytes == 0
+            assert len(read_bulk(p)) == len(recs)
+
+
+def test_damaged_header_topics_as_far_as_it_parses_else_by_id(tmp_path):
+    path, recs = _big_log(tmp_path)
+    data = bytearray(open(path, "rb").read())
+    i = data.index(b"track/state")
+    data[i - 1] = 0xC1                      # a never-used msgpack byte inside the last topic entry
+    p = tmp_path / "half.mrslog"
+    p.write_bytes(data)
+    li = info(str(p))
+    assert li.records == 1000 and li.header_damage
+    assert li.topics["radio/raw"].count == 334 and li.topics["radio/fix"].count == 333
+    assert li.topics["?7"].count == 333 and li.unknown_topic_records == 333
+    data[10:14] = struct.pack("<I", 0xFFFFFFF0)          # and a length that runs past the end
+    data[14] = 0xC1                                      # and a map that does not parse at all
+    p.write_bytes(data)
+    li = info(str(p))
+    assert li.records == 1000 and set(li.topics) == {"?0", "?1", "?7"}
+    assert "header length" in li.header_damage[0] and "DAMAGED" in li.format()
+
+
+def test_not_a_log_file_is_still_an_error(tmp_path):
+    p = tmp_path / "x.mrslog"
+    p.write_bytes(b"MRSLOGXY" + bytes(200))          # 7 bits off the magic: not ours
+    with pytest.raises(LogFormatError, match="not an MRSLOG03 file"):
+        LogReader(p)
+
+
+def _log_with_topics(directory, topics, records):
+    w = LogWriter(LogWriterParams(directory=str(directory)), site="s2", topics=topics, host="hostB",
+                  wall_clock_ns=lambda: T0_NS)
+    for r in records:
+        w.append(*r)
+    w.close()
+    return open(w.files[0], "rb").read()
+
+
+@pytest.mark.parametrize("torn", [False, True])
+def test_a_concatenated_second_file_is_read_with_its_own_topic_table(tmp_path, torn):
+    a = _log_with_topics(tmp_path / "a", TOPICS, [(1, T0_NS + i, b"fix%d" % i) for i in range(5)])
+    other = [TopicEntry(1, "gimbal/feedback", "GimbalFeedback", 1), TopicEntry(3, "zoom/state", "ZoomState", 1)]
+    b = _log_with_topics(tmp_path / "b", other, [(1, T0_NS + 100 + i, b"fb%d" % i) for i in range(7)]
+                         + [(3, T0_NS + 200, b"z")])
+    if torn:
+        a = a[:-7]                                   # the first file's last record torn
+    p = tmp_path / "cat.mrslog"
+    p.write_bytes(a + b)
+    with LogReader(p) as r:
+        got = [(r.headers[x.section].topic_by_id()[x.topic_id].key, x.payload) for x in r]
+        assert r.stats.headers == 2 and r.headers[1].host == "hostB"
+    n_a = 4 if torn else 5
+    assert got == ([("radio/fix", b"fix%d" % i) for i in range(n_a)]
+                   + [("gimbal/feedback", b"fb%d" % i) for i in range(7)] + [("zoom/state", b"z")])
+    li = info(str(p))
+    assert li.topics["radio/fix"].count == n_a and li.topics["gimbal/feedback"].count == 7
+    assert li.topics["zoom/state"].count == 1 and li.unknown_topic_records == 0
+    assert li.headers == 2 and "files concatenated" in li.format()

@@ -89,9 +89,11 @@ class ReadSummary:
     corrupt_regions: int = 0
     corrupt_bytes: int = 0
     torn_tail_bytes: int = 0
+    header_damage: list[str] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
 
     def add_stats(self, st: lf.ReadStats) -> None:
+        self.header_damage += st.header_damage
         self.corrupt_regions += st.corrupt_regions
         self.corrupt_bytes += st.corrupt_bytes
         self.torn_tail_bytes += st.torn_tail_bytes
@@ -107,6 +109,8 @@ class ReadSummary:
              f"{self.undecodable} undecodable, {self.unknown_topic} of unknown topics; "
              f"damage skipped: {self.corrupt_regions} corrupt region(s) ({self.corrupt_bytes} B), "
              f"torn tail {self.torn_tail_bytes} B")
+        for d in self.header_damage:
+            s += f"\ndamaged file header: {d}"
         return s
 
 
@@ -140,13 +144,12 @@ class LogSet:
         for p in self.paths:
             s.files += 1
             with lf.LogReader(p) as r:
-                table = r.header.topic_by_id()
                 for rec in r.records():
                     s.records += 1
-                    e = table.get(rec.topic_id)
+                    e = r.topic_table(rec).get(rec.topic_id)   # a concatenated file: its own table
                     if e is None:
                         s.unknown_topic += 1
-                    yield e, rec, r.header
+                    yield e, rec, r.headers[rec.section]
                 s.add_stats(r.stats)
 
     def decoded(self, names: set[str] | None = None) -> Iterator[Decoded]:
