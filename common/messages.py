@@ -200,6 +200,8 @@ def peek_seq(payload: bytes) -> int | None:
     if payload[i:i + 4] != _SEQ_KEY:
         return None
     i += 4
+    if i >= n:
+        return None
     v = payload[i]
     if v < 0x80:
         seq = v
