@@ -283,12 +283,7 @@ def test_beacon_v1_bytes_identical(fw, f):
         quat_xyz=(f["quat_x"] / 32767, f["quat_y"] / 32767, f["quat_z"] / 32767),
         fix_type=f["fix_type"], hdop=f["hdop_x2"] / 2, gps_fresh=f["gps_fresh"])
     assert cpp == py
-    dec = beacon.FrameDecoder()
-    got = dec.feed(cpp)
-    if f["fix_type"] > beacon.FIX_TYPE_MAX:  # CRC-valid, but no such fix type: refused, counted
-        assert got == [] and dec.implausible["fix_type"] == 1
-        return
-    (fr,) = got
+    (fr,) = beacon.FrameDecoder().feed(cpp)
     assert (fr.version, fr.frame_id, fr.timestamp_ms, fr.fix_type) == \
         (1, f["frame_id"], f["timestamp_ms"], f["fix_type"])
     assert round(fr.lat_deg * 1e7) == f["lat_deg7"] and fr.gps_fresh == f["gps_fresh"]
