@@ -565,9 +565,10 @@ class Bus:
         self._entities: list = []
 
     # -- publish / subscribe -------------------------------------------------
-    def publisher(self, topic: T.Topic) -> TypedPublisher:
-        """A topic marked latest_on_request is also served on request."""
-        key = topic.key(self.site, host=self.host, instance=self.instance)
+    def publisher(self, topic: T.Topic, *, source: str | None = None) -> TypedPublisher:
+        """A topic marked latest_on_request is also served on request. A
+        per-source topic is published under `source` (common/topics.py)."""
+        key = topic.key(self.site, host=self.host, instance=self.instance, source=source)
         p = TypedPublisher(self, topic, key)
         self._entities.append(p)
         return p
@@ -584,8 +585,9 @@ class Bus:
                   decode: bool = True, direct: bool = False) -> TypedSubscriber:
         """raw: hand over (msg, payload). decode=False: (Peeked(seq), payload)
         without decoding (validation then happens where it is read back).
-        direct: run the callback on Zenoh's receive thread (see the module doc)."""
-        key = topic.key(self.site, host=host, instance=instance)
+        direct: run the callback on Zenoh's receive thread (see the module doc).
+        A per-source topic is subscribed for every source."""
+        key = topic.key(self.site, host=host, instance=instance, source="*")
         s = TypedSubscriber(self, topic, key, callback, queue_len, wake, raw, decode, direct)
         self._entities.append(s)
         return s

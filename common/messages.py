@@ -13,7 +13,10 @@ message's schema version. `decode()` validates: a payload that is not a
 map, has a different schema version, misses a field, has a wrong type or a
 non-finite value where one is not allowed raises `DecodeError`, which the
 bus layer counts and reports (it never reaches a service loop). Unknown
-extra fields are ignored (tolerant of additions within a version).
+extra fields are ignored (tolerant of additions within a version). A field
+added within a version is listed in the class's ADDED_FIELDS: a payload
+written before it existed (an older publisher, an older flight log) decodes
+with the field's default.
 
 Field kinds are declared with `typing.Annotated` markers:
     F   finite float            FN  float, NaN allowed (NaN = unknown)
@@ -132,7 +135,9 @@ class Message:
     """Base of every bus message. Subclasses set SCHEMA_VERSION."""
 
     SCHEMA_VERSION: ClassVar[int] = 1
+    ADDED_FIELDS: ClassVar[tuple] = ()   # fields added within the version: default when absent
     _SPEC: ClassVar[tuple] = ()
+    _ADDED: ClassVar[dict] = {}
 
     seq: I = 0
     t_sample_ns: I = 0
@@ -158,6 +163,9 @@ class Message:
             try:
                 x = d[name]
             except KeyError:
+                if name in cls._ADDED:
+                    kw[name] = cls._ADDED[name]
+                    continue
                 raise DecodeError(f"{cls.__name__}: missing field {name!r}") from None
             kw[name] = _check(kind, name, x)
         return cls(**kw)
@@ -246,6 +254,11 @@ def message(cls):
             raise TypeError(f"{cls.__name__}.{f.name}: annotate with a field kind (F, FN, I, ...)")
         spec.append((f.name, kinds[0].name))
     cls._SPEC = tuple(spec)
+    defaults = {f.name: f.default for f in fields(cls)}
+    for name in cls.ADDED_FIELDS:
+        if name not in defaults or not isinstance(defaults[name], (int, float, str, bool)):
+            raise TypeError(f"{cls.__name__}.{name}: an added field needs a scalar default")
+    cls._ADDED = {name: defaults[name] for name in cls.ADDED_FIELDS}
     MESSAGE_TYPES[cls.__name__] = cls
     return cls
 
@@ -258,10 +271,14 @@ def now_ns() -> int:
 @message
 class RawFrame(Message):
     """The exact bytes of one intact radio frame (for raw replay).
-    t_sample_ns = receive time of the frame's last byte."""
+    t_sample_ns = receive time of the frame's last byte. source: which
+    decoder the bytes are for ("mrs" beacon frame, "mavlink" message,
+    "adsb" Beast frame or SBS line)."""
 
+    ADDED_FIELDS = ("source",)
     frame: BY = b""
     frame_version: I = 1
+    source: S = "mrs"
 
 
 @message
@@ -270,8 +287,15 @@ class BeaconFix(Message):
 
     t_sample_ns: GPS time of the fix (v2, time_source "gps") or the arrival
     time (v1, time_source "arrival": the estimator subtracts its configured
-    link latency). Velocity is ENU (from the frame's NED)."""
+    link latency), the autopilot's boot clock mapped to ours ("boot", MAVLink)
+    or the receiver's clock ("receiver", ADS-B). Velocity is ENU (from the
+    frame's NED).
 
+    source / target_id / target_name name the target: "mrs" with the v2
+    beacon id ("" for v1), "mavlink" with the system id, "adsb" with the
+    ICAO address (6 lower-case hex digits) and the flight number."""
+
+    ADDED_FIELDS = ("source", "target_id", "target_name")
     beacon_id: I = -1
     frame_id: I = 0
     frame_version: I = 1
@@ -292,21 +316,30 @@ class BeaconFix(Message):
     v_acc_m: FN = NAN
     s_acc_mps: FN = NAN
     num_sv: I = -1
+    source: S = "mrs"
+    target_id: S = ""
+    target_name: S = ""
 
 
 @message
 class BeaconAttitude(Message):
-    """Beacon attitude quaternion (body -> NED, w >= 0) of every frame."""
+    """Target attitude quaternion (body -> NED, w >= 0): every beacon frame,
+    every MAVLink ATTITUDE_QUATERNION / ATTITUDE."""
 
+    ADDED_FIELDS = ("source", "target_id")
     beacon_id: I = -1
     frame_id: I = 0
     quat_wxyz: FL = field(default_factory=lambda: [1.0, 0.0, 0.0, 0.0])
+    source: S = "mrs"
+    target_id: S = ""
 
 
 @message
 class LinkStats(Message):
     """Radio link statistics, once a second (counters since start; rates
-    over the last window)."""
+    over the last window). source: "mrs", "mavlink", "adsb"."""
+
+    ADDED_FIELDS = ("source", "unknown_messages", "refused")
 
     port: S = ""
     port_open: B = False
@@ -323,6 +356,36 @@ class LinkStats(Message):
     reboots: I = 0
     frames_other_beacon: I = 0
     age_last_frame_s: FN = NAN
+    source: S = "mrs"
+    unknown_messages: I = 0     # intact messages of a kind/dialect we do not read
+    refused: I = 0              # decoded but refused (position 0/0 or out of range, bad values)
+
+
+@message
+class TargetInfo(Message):
+    """One target an ingest service sees (MAVLink vehicle, ADS-B aircraft,
+    beacon), once a second per target: what `tracker targets` lists.
+    lat/lon/alt are the last position (NaN before one); ages in seconds
+    from t_sample_ns; loss counted from the source's sequence numbers
+    where it has them (MAVLink: per system and component, across the
+    8-bit wrap)."""
+
+    source: S = ""
+    target_id: S = ""
+    target_name: S = ""       # ADS-B flight number; MAVLink: ""
+    kind: S = ""              # vehicle type (MAVLink HEARTBEAT type, ADS-B category)
+    state: S = ""             # MAVLink system status / armed; ADS-B: airborne | ground
+    lat_deg: FN = NAN
+    lon_deg: FN = NAN
+    alt_msl_m: FN = NAN
+    position_age_s: FN = NAN
+    age_s: FN = NAN           # since the last message of any kind
+    msg_rate_hz: F = 0.0
+    fix_rate_hz: F = 0.0
+    messages: I = 0
+    lost: I = 0
+    loss_ratio: FN = NAN      # over the last window
+    h_acc_m: FN = NAN
 
 
 # ---- track ------------------------------------------------------------------

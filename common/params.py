@@ -18,7 +18,9 @@ from typing import Any, NamedTuple
 class ParamRange(NamedTuple):
     """Allowed range of one live-tunable parameter.
 
-    ``kind`` is "float", "int", "bool" or "choice" (then ``choices``)."""
+    ``kind`` is "float", "int", "bool", "choice" (then ``choices``) or "str"
+    (a name: letters, digits, '_', '-', '.', at most ``hi`` characters; ""
+    allowed when ``lo`` is 0)."""
 
     lo: float
     hi: float
@@ -50,6 +52,14 @@ def coerce_param(ranges: dict, name: str, value: Any) -> Any:
                               and _num_or_none(value) == c):
                 return c
         raise ValueError(f"{name}={value!r}: allowed {', '.join(map(repr, r.choices))}")
+    if r.kind == "str":
+        if isinstance(value, bool) or not isinstance(value, (str, int)):
+            raise ValueError(f"{name}={value!r}: must be a name ({r.doc})")
+        s = str(value).strip()
+        if len(s) > r.hi or (not s and r.lo > 0) or not all(c.isalnum() or c in "_-." for c in s):
+            raise ValueError(f"{name}={value!r}: must be a name of at most {int(r.hi)} letters, "
+                             f"digits, '_', '-', '.' ({r.doc})")
+        return s
     if isinstance(value, bool):
         raise ValueError(f"{name}={value!r}: must be a number in {r.lo}..{r.hi} {r.unit}")
     try:

@@ -48,6 +48,7 @@ def frame_to_fix(f: BeaconFrame, t_rx_ns: int, t_ref_unix_ns: int,
         alt_msl_m=f.alt_msl_m, alt_hae_m=f.alt_hae_m, alt_saturated=f.alt_saturated,
         vel_enu_mps=(ve, vn, -vd), fix_type=f.fix_type, fix_valid=f.fix_valid, hdop=f.hdop,
         h_acc_m=f.h_acc_m, v_acc_m=f.v_acc_m, s_acc_mps=f.s_acc_mps, num_sv=f.num_sv,
+        source="mrs", target_id=str(f.beacon_id) if f.beacon_id != NO_BEACON_ID else "",
     )
 
 
@@ -90,8 +91,10 @@ class RadioIngestCore:
             if f.duplicate:
                 self.duplicates_dropped += 1
                 continue
-            out.attitudes.append(BeaconAttitude(t_sample_ns=t_rx_ns, beacon_id=f.beacon_id,
-                                                frame_id=f.frame_id, quat_wxyz=list(f.quat_wxyz)))
+            out.attitudes.append(BeaconAttitude(
+                t_sample_ns=t_rx_ns, beacon_id=f.beacon_id, frame_id=f.frame_id,
+                quat_wxyz=list(f.quat_wxyz), source="mrs",
+                target_id=str(f.beacon_id) if f.beacon_id != NO_BEACON_ID else ""))
             if f.gps_fresh:
                 out.fixes.append(frame_to_fix(f, t_rx_ns, ref, self.leap_s))
                 self.fixes_out += 1

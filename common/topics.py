@@ -19,6 +19,15 @@ name the host and the service instance:
 The logger, the viewer, staleness checks and ``tracker status`` read this
 registry instead of repeating key strings.
 
+A topic marked ``per_source`` (the radio/* topics) is published by each
+ingest service under its source: the MRS beacon on the topic's own key
+(``radio/fix``), any other source under a sub-key named by it
+(``radio/fix/mavlink``, ``radio/fix/adsb``), so ingest processes with
+different sources run at once, each with its own sequence numbers; the
+messages also name their source and target in fields (a flight log keeps
+those, not keys). Subscribers get every source (``radio/fix/**`` matches
+``radio/fix`` itself).
+
 A topic marked ``latest_on_request`` is also answered on a Zenoh get of its
 key, with the last message put (common/bus.py: its publishers serve it, a
 ``LatestReader`` asks for it): for readers that need only a recent value of
@@ -45,29 +54,48 @@ class Topic:
     qos: str                  # "control" | "data" | "bulk"
     doc: str = ""
     latest_on_request: bool = False   # its publishers answer a get with the last message
+    per_source: bool = False          # published per ingest source (see the module doc)
 
     @property
     def is_per_service(self) -> bool:
         return "{" in self.name
 
-    def key(self, site: str, *, host: str | None = None, instance: str | None = None) -> str:
+    def key(self, site: str, *, host: str | None = None, instance: str | None = None,
+            source: str | None = None) -> str:
         """The full key expression for this topic at `site`. For per-service
-        topics pass host and instance, or leave them out for a wildcard."""
+        topics pass host and instance, or leave them out for a wildcard. For
+        a per-source topic pass the publisher's source ("mrs" or None: the
+        topic's own key), or `source="*"` for every source."""
         name = self.name
         if self.is_per_service:
             name = name.replace("{host}", host or "*").replace("{instance}", instance or "*")
+        if source is not None and self.per_source:
+            if source == "*":
+                name += "/**"
+            elif source != MRS_SOURCE:
+                name += "/" + check_name("source", source)
         return f"{ROOT}/{site}/{name}"
 
 
-def _t(name, msg, max_interval_s, logged, qos, doc="", latest_on_request=False):
-    return Topic(name, msg, max_interval_s, logged, qos, doc, latest_on_request)
+MRS_SOURCE = "mrs"     # the beacon: publishes on the per-source topics' own keys
 
 
-RADIO_RAW = _t("radio/raw", m.RawFrame, 0.5, True, "data", "exact bytes of each intact frame")
+def _t(name, msg, max_interval_s, logged, qos, doc="", latest_on_request=False, per_source=False):
+    return Topic(name, msg, max_interval_s, logged, qos, doc, latest_on_request, per_source)
+
+
+RADIO_RAW = _t("radio/raw", m.RawFrame, 0.5, True, "data", "exact bytes of each intact frame",
+               per_source=True)
 RADIO_FIX = _t("radio/fix", m.BeaconFix, 0.5, True, "control",
-               "fresh GPS fix (10 Hz, ~4.5 Hz in the 112 Hz pattern)")
-RADIO_ATTITUDE = _t("radio/attitude", m.BeaconAttitude, 0.5, True, "control", "every frame")
-RADIO_LINK = _t("radio/link", m.LinkStats, 2.0, True, "data", "1 Hz link statistics")
+               "fresh GPS fix (beacon 10 Hz, ~4.5 Hz in the 112 Hz pattern; MAVLink 5-10 Hz; "
+               "ADS-B ~1-2 Hz per aircraft)", per_source=True)
+RADIO_ATTITUDE = _t("radio/attitude", m.BeaconAttitude, 0.5, True, "control", "every frame",
+                    per_source=True)
+RADIO_LINK = _t("radio/link", m.LinkStats, 2.0, True, "data", "1 Hz link statistics",
+                per_source=True)
+RADIO_TARGET = _t("radio/target", m.TargetInfo, 0.0, True, "data",
+                  "1 Hz per target seen (MAVLink vehicle, ADS-B aircraft): `tracker targets`",
+                  per_source=True)
 TRACK_STATE = _t("track/state", m.TrackState, 0.05, True, "control", "100 Hz + on each fused fix")
 TRACK_EVENT = _t("track/event", m.TrackEvent, 0.0, True, "data", "fix accepted/rejected, status")
 POINTING_SETPOINT = _t("pointing/setpoint", m.GimbalSetpoint, 0.02, True, "control",
@@ -102,6 +130,7 @@ TOPICS: tuple[Topic, ...] = (
     POINTING_SETPOINT, POINTING_MANUAL, GIMBAL_COMMAND, GIMBAL_FEEDBACK, GIMBAL_EVENT,
     ZOOM_STATE, OPTICAL_DETECTION, OPTICAL_PREVIEW, SIM_TRUTH, SIM_GIMBAL, SIM_CAMERA,
     SIM_FRAME, SVC_STATUS, SVC_PARAMS,
+    RADIO_TARGET,
 )
 BY_NAME: dict[str, Topic] = {t.name: t for t in TOPICS}
 
@@ -135,6 +164,10 @@ def topic_for_key(key: str) -> tuple[str, Topic] | None:
     t = BY_NAME.get(name)
     if t is not None:
         return site, t
+    if len(rest) == 3:
+        t = BY_NAME.get("/".join(rest[:2]))
+        if t is not None and t.per_source:
+            return site, t
     if len(rest) == 4 and rest[0] == "svc":
         t = BY_NAME.get(f"svc/{{host}}/{{instance}}/{rest[3]}")
         if t is not None:

@@ -8,6 +8,7 @@
     tracker status                    every live service on the network and its health
     tracker echo <topic>              print live messages of a topic, decoded
     tracker param get|set <instance>.<name> [value]   live parameters
+    tracker targets                   every target the ingest services hear (beacon, MAVLink, ADS-B)
     tracker log info|replay|export    flight logs (MRSLOG03)
     tracker align ...                 field set-up: survey, sightings, alignment solve
     tracker point ...                 manual pointing
@@ -40,6 +41,7 @@ EXTRA_COMMANDS = {
     "sim": ("services.sim.cli", "the simulated system, or one hardware simulator on a pty"),
     "up": ("services.supervisor.service", "supervise this host's router and services from a profile"),
     "log": ("services.logtools.cli", "flight logs: info, replay, export"),
+    "targets": ("services.targets", "every target the ingest services hear, with distance and bearing"),
     "align": ("services.align.cli", "field set-up: survey the site, sightings, alignment solve"),
     "point": ("services.manual.cli", "manual pointing: --az/--el, jog, release"),
     "bench": ("bench.cli", "benchmarks (print figures, never pass/fail)"),

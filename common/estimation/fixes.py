@@ -3,7 +3,8 @@
 The one place where a fix from the bus becomes an EKF measurement in the
 site's ENU frame: exact WGS-84 at the site, the height's datum applied
 once, the fix's sample time chosen (GPS time for v2, arrival minus the
-configured link latency for v1), velocity rotated exactly from the beacon's
+configured link latency for v1, the stamp ingest gave for the other time
+sources: "boot" for MAVLink, "receiver" for ADS-B), velocity rotated exactly from the beacon's
 local frame into the site's. Used by the estimator service, log replay and
 the benchmarks.
 
@@ -60,11 +61,12 @@ class FixConverter:
             v_acc = SATURATED_V_ACC_M
         else:
             e, n, u = self._g2e(lat, lon, alt_hae)
-        gps = m.time_source == "gps"
-        if gps:
-            t_s = m.t_sample_ns * 1e-9
-        else:
+        src = m.time_source
+        if src == "arrival":
             t_s = m.t_rx_ns * 1e-9 - self.v1_latency_s
+        else:       # "gps", "boot" (MAVLink boot clock mapped), "receiver" (stamped at ingest)
+            t_s = m.t_sample_ns * 1e-9
+        gps = src == "gps" or src == "boot"     # exact source stamps: a repeat has the same time
         ve, vn, vu = m.vel_enu_mps
         v = self._ned(lat, lon, vn, ve, -vu)
         return FixInput(

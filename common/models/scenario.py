@@ -177,6 +177,44 @@ class FramesConfig:
         return t, fresh, idx
 
 
+SOURCE_KINDS = ("mrs", "mavlink", "adsb")
+
+
+@dataclass(frozen=True)
+class SourceSection:
+    """[source]: which telemetry the target sends (`tracker sim` starts that
+    simulator and points the ingest service at it).
+
+    kind 'mrs': the beacon radio ([frames]); 'mavlink': an autopilot's
+    MAVLink telemetry (services/sim/mavlink.py): GLOBAL_POSITION_INT at
+    rate_hz, GPS_RAW_INT, attitude and heartbeats, as system `system_id`,
+    with a second vehicle (`second_vehicle`) on the same link; 'adsb': the
+    aircraft's ADS-B as a dump1090-style receiver serves it (services/sim/adsb.py),
+    positions at rate_hz, with `other_aircraft` more aircraft in range.
+    baud: the telemetry radio's serial rate (mavlink)."""
+
+    kind: str = "mrs"
+    rate_hz: float = 5.0
+    system_id: int = 1
+    second_vehicle: bool = True
+    baud: int = 57600
+    other_aircraft: int = 3
+
+    def __post_init__(self):
+        if self.kind not in SOURCE_KINDS:
+            raise ValueError(f"kind={self.kind!r}: allowed {', '.join(SOURCE_KINDS)}")
+        if not _is_num(self.rate_hz) or not 0.2 <= self.rate_hz <= 50.0:
+            raise ValueError(f"rate_hz={self.rate_hz!r}: allowed 0.2..50")
+        if isinstance(self.system_id, bool) or not isinstance(self.system_id, int) \
+                or not 1 <= self.system_id <= 250:
+            raise ValueError(f"system_id={self.system_id!r}: allowed integer 1..250")
+        if isinstance(self.baud, bool) or not isinstance(self.baud, int) or not 1200 <= self.baud <= 4_000_000:
+            raise ValueError(f"baud={self.baud!r}: allowed integer 1200..4000000")
+        if isinstance(self.other_aircraft, bool) or not isinstance(self.other_aircraft, int) \
+                or not 0 <= self.other_aircraft <= 50:
+            raise ValueError(f"other_aircraft={self.other_aircraft!r}: allowed integer 0..50")
+
+
 @dataclass(frozen=True)
 class GimbalSection:
     """[gimbal]: plant fit ('fast' | 'slow'), hold noise, 4.9 Hz resonance,
@@ -245,6 +283,7 @@ class Scenario:
     gimbal: GimbalSection = field(default_factory=GimbalSection)
     imu: ImuConfig = field(default_factory=ImuConfig)
     optical: OpticalConfig = field(default_factory=OpticalConfig)
+    source: SourceSection = field(default_factory=SourceSection)
     truth_rate_hz: float = 100.0
     description: str = ""
 
@@ -305,7 +344,8 @@ class Scenario:
 
 _SECTIONS = {"site": SiteConfig, "gps": GpsErrorConfig, "link": LinkConfig,
              "frames": FramesConfig, "gimbal": GimbalSection, "imu": ImuConfig,
-             "optical": OpticalConfig}
+             "optical": OpticalConfig,
+             "source": SourceSection}
 _TOP_KEYS = ("name", "description", "seed", "duration_s", "truth_rate_hz", "trajectory", *_SECTIONS)
 
 

@@ -1,7 +1,8 @@
-"""Estimator service: beacon fixes -> the target's track (ground 6-state EKF).
+"""Estimator service: the target's fixes -> its track (ground 6-state EKF).
 
 Subscribes:
-    radio/fix          BeaconFix
+    radio/fix          BeaconFix          of every source (radio/fix/**); only the
+                                          configured target's are fused
     optical/detection  OpticalDetection   camera bearings (when `optical = true`)
 Publishes:
     track/state     TrackState   at once after each fused fix, and predicted at
@@ -32,14 +33,19 @@ horizontally only.
 Config ([estimator] table):
     site = {lat_deg, lon_deg, height_m, height_datum = "hae"|"msl", geoid_sep_m}
                             (or the shared top-level [site] table)
-    beacon_id = -1          track only this v2 beacon id (-1: any)
+    target_source = "mrs"   whose fixes are fused: "mrs" | "mavlink" | "adsb"
+    target_id = ""          mrs: beacon id; mavlink: system id; adsb: ICAO address or
+                            flight number; "" = the first target of the source heard
+                            (common/estimation/target.py)
+    beacon_id = -1          mrs: track only this v2 beacon id (-1: any)
     v1_latency_s = 0.010    link latency subtracted from v1 arrival times
     publish_rate_hz = 100
     filter = {...}          EstimatorParams (docs/estimation-and-pointing.md)
     optical = true          fuse optical/detection bearings
     fusion = {...}          FusionParams: GPS-bias model, bearing gate, pivot (docs/estimation-and-pointing.md)
     mount = {...}           the shared [mount] table (shaft angles -> directions)
-Live parameters: every filter field, fusion.<field>, and v1_latency_s.
+Live parameters: every filter field, fusion.<field>, v1_latency_s,
+target_source and target_id (a change of target restarts the track).
 """
 
 from __future__ import annotations
@@ -56,11 +62,13 @@ from common.bus import Bus
 from common.config import check_range
 from common.estimation.ekf import ESTIMATOR_PARAM_RANGES, EstimatorParams
 from common.estimation.fixes import FixConverter
+from common.estimation.target import SOURCES as TARGET_SOURCES
+from common.estimation.target import TargetSelector
 from common.estimation.fusion import (FUSION_PARAM_RANGES, FusedTracker, FusionParams,
                                       bearing_from_shafts)
 from common.pointing.mount import MountModel, MountParams
 from common.geodesy import Site
-from common.params import ParamRange
+from common.params import ParamRange, coerce_param
 from common.runtime import PacedLoop, ServiceContext, ServiceSpec
 
 log = logging.getLogger("estimator")
@@ -68,6 +76,8 @@ log = logging.getLogger("estimator")
 @dataclass
 class EstimatorConfig:
     site: Site = field(default_factory=lambda: Site(0.0, 0.0, 0.0))
+    target_source: str = "mrs"
+    target_id: str | int = ""      # a number is taken as its digits (a system id)
     beacon_id: int = -1
     v1_latency_s: float = 0.010
     publish_rate_hz: float = 100.0
@@ -78,8 +88,17 @@ class EstimatorConfig:
 
     def __post_init__(self) -> None:
         check_range("beacon_id", self.beacon_id, -1, 65535)
+        coerce_param(TARGET_PARAM_RANGES, "target_source", self.target_source)
+        self.target_id = coerce_param(TARGET_PARAM_RANGES, "target_id", self.target_id)
         check_range("v1_latency_s", self.v1_latency_s, 0.0, 1.0)
         check_range("publish_rate_hz", self.publish_rate_hz, 1.0, 1000.0)
+
+
+TARGET_PARAM_RANGES = {
+    "target_source": ParamRange(0, 0, "", "whose fixes are fused", "choice", TARGET_SOURCES),
+    "target_id": ParamRange(0, 32, "", "beacon id, MAVLink system id, ICAO address or flight "
+                            "number; empty: the first heard", "str"),
+}
 
 
 _EVENT_KIND = {"rejected": "fix_rejected", "stale": "fix_stale", "repeated": "fix_repeated",
@@ -124,26 +143,44 @@ def run(cfg: EstimatorConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceCo
         kf.set_params(p)
 
     ctx.params.add_table(ESTIMATOR_PARAM_RANGES, lambda: holder["filter"], set_filter)
-    ctx.params.add_table(FUSION_PARAM_RANGES, lambda: kf.fusion, kf.set_fusion_params, "fusion.")
+    ctx.params.add_table(FUSION_PARAM_RANGES, lambda: kf.fusion, lambda p: kf.set_fusion_params(p),
+                         "fusion.")   # kf is replaced when the target changes
     ctx.params.add("v1_latency_s", lambda: conv.v1_latency_s,
                    lambda v: setattr(conv, "v1_latency_s", v),
                    ParamRange(0.0, 1.0, "s", "link latency subtracted from v1 arrival times"))
+    target = TargetSelector(cfg.target_source, cfg.target_id, cfg.beacon_id)
+
+    def set_target(source: str, target_id: str) -> None:
+        nonlocal kf
+        if (source, target_id) == (target.source, target.target_id):
+            return
+        target.select(source, target_id)
+        kf = FusedTracker(holder["filter"], kf.fusion)   # a new target: its own track from its first fix
+        log.info("following %s (track restarted)", target.label)
+
+    ctx.params.add("target_source", lambda: target.source,
+                   lambda v: set_target(v, target.target_id), TARGET_PARAM_RANGES["target_source"])
+    ctx.params.add("target_id", lambda: target.target_id,
+                   lambda v: set_target(target.source, v), TARGET_PARAM_RANGES["target_id"])
     ctx.params.load_saved()
     ctx.params.serve()
+    log.info("following %s", target.label)
 
     pub_state = bus.publisher(T.TRACK_STATE)
     pub_event = bus.publisher(T.TRACK_EVENT)
     loop = PacedLoop(cfg.publish_rate_hz, stop=stop)
-    n = {"in": 0, "accepted": 0, "rejected": 0, "other_beacon": 0, "invalid": 0}
+    n = {"in": 0, "accepted": 0, "rejected": 0, "other_beacon": 0, "invalid": 0, "other_target": 0}
 
     def on_fix(m: M.BeaconFix, _key: str) -> None:
         """A fix is fused the moment it arrives (on the bus's thread, under the
         lock) and the new state published at once, before its events."""
         with lock:
             n["in"] += 1
-            if cfg.beacon_id >= 0 and m.beacon_id >= 0 and m.beacon_id != cfg.beacon_id:
-                n["other_beacon"] += 1
+            if not target.matches(m.source, m.target_id, m.target_name, m.beacon_id):
+                n["other_beacon" if m.source == target.source == "mrs" else "other_target"] += 1
                 return
+            if target.just_locked:
+                log.info("following %s (the first %s target heard)", target.label, target.source)
             t_now_ns = time.time_ns()
             if not m.fix_valid:
                 n["invalid"] += 1
@@ -220,7 +257,8 @@ def run(cfg: EstimatorConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceCo
                 last_optical = kf.optical_status
         status.counters.update(fixes_in=n["in"], fixes_accepted=n["accepted"],
                                fixes_rejected=n["rejected"], fixes_invalid=n["invalid"],
-                               fixes_other_beacon=n["other_beacon"])
+                               fixes_other_beacon=n["other_beacon"],
+                               fixes_other_target=n["other_target"])
         status.info["track_status"] = kf.status
         if dets is not None:
             bc = kf.bearing_counters
@@ -228,6 +266,7 @@ def run(cfg: EstimatorConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceCo
                                    bearings_fused=bc["fused"], bearings_rejected=bc["rejected"],
                                    bearings_gated=bc["mahalanobis"], bias_resets=bc["bias_resets"])
             status.info["optical_status"] = kf.optical_status
+        status.info["target"] = target.label
     fixes.undeclare()
     if dets is not None:
         dets.undeclare()

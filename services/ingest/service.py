@@ -1,20 +1,37 @@
-"""Radio ingest service: the beacon radio's serial port -> the bus.
+"""Radio ingest service: a target's telemetry link -> the bus.
 
-Owns one serial port (device path or pyserial URL, 230 400 baud default),
-decodes the v1/v2 telemetry frames (common/codec/beacon.py) and publishes:
+One ingest process reads one link of one source (`source`):
 
-    radio/raw       RawFrame        every intact frame, with its receive time
-    radio/fix       BeaconFix       each fresh fix (duplicates dropped)
-    radio/attitude  BeaconAttitude  every frame
+    "mrs"      the MRS beacon radio: v1/v2 telemetry frames (common/codec/beacon.py,
+               docs/wire/beacon-frames.md); the default
+    "mavlink"  an ArduPilot / PX4 autopilot's MAVLink telemetry, MAVLink 1 or 2
+               (common/codec/mavlink_source.py, docs/wire/mavlink.md); every
+               vehicle on the link is published, named by its system id
+
+and publishes (the MRS beacon on the topics' own keys, any other source on a
+sub-key named by it, e.g. radio/fix/mavlink, so two ingest processes with
+different sources run at once; every message also names its source and
+target):
+
+    radio/raw       RawFrame        every intact frame / MAVLink message, with its receive time
+    radio/fix       BeaconFix       each fresh fix (beacon duplicates dropped; MAVLink: one
+                                    per GLOBAL_POSITION_INT, or per GPS_RAW_INT)
+    radio/attitude  BeaconAttitude  every beacon frame; MAVLink ATTITUDE_QUATERNION / ATTITUDE
     radio/link      LinkStats       once a second: rates, loss, CRC errors, age
+    radio/target    TargetInfo      once a second per target seen (`tracker targets`)
     svc/<host>/<instance>/status    ServiceStatus once a second
 
 Config ([ingest] table; see docs/services.md):
-    port = "/dev/ttyUSB0"   device path or pyserial URL (socket://, rfc2217://, loop://)
-    baud = 230400
-    beacon_id = -1          only this v2 beacon id is published (-1: all)
+    source = "mrs"          "mrs" | "mavlink"
+    port = "/dev/ttyUSB0"   the link: a device path, socket://HOST:PORT or tcp:HOST:PORT
+                            (TCP client), udpin:HOST:PORT (UDP listen), udpout:HOST:PORT
+                            (UDP to a server), or a pyserial URL
+    baud = 230400           serial links (a SiK telemetry radio: 57600)
+    beacon_id = -1          mrs: only this v2 beacon id is published (-1: all)
     reopen_interval_s = 1.0 how often a missing/unplugged port is retried
-    leap_seconds = 18       GPS-UTC offset used to stamp v2 fixes
+    leap_seconds = 18       mrs: GPS-UTC offset used to stamp v2 fixes
+    mavlink = {fix_message = "global_position_int" | "gps_raw_int", latency_s = 0.05,
+               boot_min_latency_s = 0.0, gcs_heartbeat = true, gcs_system_id = 255}
 
 A missing port is reported (log + status) and retried forever; bad bytes are
 counted, never fatal.
@@ -25,30 +42,57 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from common import topics as T
 from common.bus import Bus
-from common.config import check_range
+from common.codec.mavlink_source import FIX_MESSAGES, MavlinkIngestCore, MavlinkWriter
+from common.config import check_choice, check_range
+from common.links import check_link_spec, open_link
+from common.messages import TargetInfo
 from common.radio import RadioIngestCore
 from common.runtime import ServiceContext, ServiceSpec
-from common.serialport import SerialLink
 
 log = logging.getLogger("ingest")
+
+SOURCES = ("mrs", "mavlink")
+NETWORK_PREFIXES = ("udpin:", "udpout:", "tcp:", "socket://")
+TARGET_MAX_AGE_S = 60.0      # a target silent this long leaves radio/target
+
+
+@dataclass
+class MavlinkSourceConfig:
+    """[ingest.mavlink]: what feeds the estimator and how it is stamped."""
+
+    fix_message: str = "global_position_int"
+    latency_s: float = 0.05          # subtracted from arrival when a message carries no time
+    boot_min_latency_s: float = 0.0  # the link's fastest delivery, subtracted from boot-mapped stamps
+    gps_raw_max_age_s: float = 3.0   # a GPS_RAW_INT's accuracy applies this long
+    gcs_heartbeat: bool = True       # UDP/TCP links: a 1 Hz GCS HEARTBEAT (servers then stream to us)
+    gcs_system_id: int = 255
+
+    def __post_init__(self) -> None:
+        check_choice("fix_message", self.fix_message, FIX_MESSAGES)
+        check_range("latency_s", self.latency_s, 0.0, 2.0)
+        check_range("boot_min_latency_s", self.boot_min_latency_s, 0.0, 1.0)
+        check_range("gps_raw_max_age_s", self.gps_raw_max_age_s, 0.1, 60.0)
+        check_range("gcs_system_id", self.gcs_system_id, 1, 255)
 
 
 @dataclass
 class IngestConfig:
+    source: str = "mrs"
     port: str = "/dev/ttyUSB0"
     baud: int = 230400
     beacon_id: int = -1
     reopen_interval_s: float = 1.0
     leap_seconds: int = 18
     link_stats_period_s: float = 1.0
+    mavlink: MavlinkSourceConfig = field(default_factory=MavlinkSourceConfig)
 
     def __post_init__(self) -> None:
-        if not self.port:
-            raise ValueError("port='': give a device path or pyserial URL, e.g. /dev/ttyUSB0")
+        check_choice("source", self.source, SOURCES)
+        check_link_spec(self.port, "port")
         check_range("baud", self.baud, 300, 4_000_000)
         check_range("beacon_id", self.beacon_id, -1, 65535)
         check_range("reopen_interval_s", self.reopen_interval_s, 0.05, 60.0)
@@ -56,22 +100,109 @@ class IngestConfig:
         check_range("link_stats_period_s", self.link_stats_period_s, 0.1, 60.0)
 
 
+class _MrsSource:
+    """The beacon: RadioIngestCore plus a TargetInfo per beacon id."""
+
+    name = "mrs"
+
+    def __init__(self, cfg: IngestConfig):
+        self.core = RadioIngestCore(beacon_id=cfg.beacon_id, leap_s=cfg.leap_seconds)
+        self._last: dict[str, tuple] = {}     # target id -> (fix, t_rx_ns, fixes in window)
+
+    def feed(self, t_rx_ns: int, data: bytes):
+        out = self.core.feed(t_rx_ns, data)
+        for f in out.fixes:
+            prev = self._last.get(f.target_id)
+            self._last[f.target_id] = (f, t_rx_ns, (prev[2] if prev else 0) + 1)
+        return out
+
+    def link_stats(self, t_ns: int, port: str, is_open: bool):
+        return self.core.link_stats(t_ns, port, is_open)
+
+    def targets(self, t_ns: int, window_s: float) -> list[TargetInfo]:
+        out = []
+        for tid, (f, t_rx, n) in list(self._last.items()):
+            age = (t_ns - t_rx) * 1e-9
+            if age > TARGET_MAX_AGE_S:
+                del self._last[tid]
+                continue
+            out.append(TargetInfo(t_sample_ns=t_ns, source="mrs", target_id=tid, kind="beacon",
+                                  state="fix" if f.fix_valid else "no fix", lat_deg=f.lat_deg,
+                                  lon_deg=f.lon_deg, alt_msl_m=f.alt_msl_m, position_age_s=age,
+                                  age_s=age, fix_rate_hz=n / window_s if window_s > 0 else 0.0,
+                                  h_acc_m=f.h_acc_m))
+            self._last[tid] = (f, t_rx, 0)
+        return out
+
+    def counters(self, stats) -> dict:
+        d, c = self.core.decoder, self.core
+        return dict(frames_ok=d.frames_ok, crc_errors=d.crc_errors,
+                    frames_implausible=d.frames_implausible, bytes_discarded=d.bytes_discarded,
+                    lost_frames=stats.lost_frames, duplicates=stats.duplicates, fixes_out=c.fixes_out,
+                    frames_other_beacon=c.frames_other_beacon)
+
+    def heartbeat(self) -> bytes:
+        return b""
+
+
+class _MavlinkSource:
+    name = "mavlink"
+
+    def __init__(self, cfg: IngestConfig):
+        mc = cfg.mavlink
+        self.core = MavlinkIngestCore(mc.fix_message, mc.latency_s, mc.boot_min_latency_s,
+                                      mc.gps_raw_max_age_s)
+        self._gcs = MavlinkWriter(mc.gcs_system_id, 190) if mc.gcs_heartbeat else None
+
+    def feed(self, t_rx_ns: int, data: bytes):
+        return self.core.feed(t_rx_ns, data)
+
+    def link_stats(self, t_ns: int, port: str, is_open: bool):
+        return self.core.link_stats(t_ns, port, is_open)
+
+    def targets(self, t_ns: int, window_s: float) -> list[TargetInfo]:
+        return self.core.targets(t_ns, window_s, TARGET_MAX_AGE_S)
+
+    def counters(self, stats) -> dict:
+        c = self.core
+        return dict(frames_ok=c.messages_ok, crc_errors=c.crc_errors, bytes_discarded=c.bytes_discarded,
+                    lost_frames=c.lost_total, fixes_out=c.fixes_out, unknown_messages=c.unknown_messages,
+                    refused=c.refused, vehicles=len(c.vehicles))
+
+    def heartbeat(self) -> bytes:
+        if self._gcs is None:
+            return b""
+        from pymavlink.dialects.v20 import common as m2
+        return self._gcs.msg("heartbeat", m2.MAV_TYPE_GCS, m2.MAV_AUTOPILOT_INVALID, 0, 0,
+                             m2.MAV_STATE_ACTIVE)
+
+
+def make_source(cfg: IngestConfig):
+    return {"mrs": _MrsSource, "mavlink": _MavlinkSource}[cfg.source](cfg)
+
+
 def run(cfg: IngestConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceContext) -> None:
     status = ctx.status
-    core = RadioIngestCore(beacon_id=cfg.beacon_id, leap_s=cfg.leap_seconds)
-    pub_raw = bus.publisher(T.RADIO_RAW)
-    pub_fix = bus.publisher(T.RADIO_FIX)
-    pub_att = bus.publisher(T.RADIO_ATTITUDE)
-    pub_link = bus.publisher(T.RADIO_LINK)
-    link = SerialLink(cfg.port, cfg.baud, reopen_interval_s=cfg.reopen_interval_s, name="radio")
+    src = make_source(cfg)
+    name = src.name
+    pub_raw = bus.publisher(T.RADIO_RAW, source=name)
+    pub_fix = bus.publisher(T.RADIO_FIX, source=name)
+    pub_att = bus.publisher(T.RADIO_ATTITUDE, source=name)
+    pub_link = bus.publisher(T.RADIO_LINK, source=name)
+    pub_target = bus.publisher(T.RADIO_TARGET, source=name)
+    link = open_link(cfg.port, cfg.baud, reopen_interval_s=cfg.reopen_interval_s, name="radio")
     status.state = "running"
-    next_stats = time.monotonic() + cfg.link_stats_period_s
+    period = cfg.link_stats_period_s
+    next_stats = time.monotonic() + period
+    seen: set[str] = set()
+    network = cfg.port.startswith(NETWORK_PREFIXES)   # heartbeats only where a server needs them
+    log.info("source %s on %s", name, cfg.port)
     try:
         while not stop.is_set():
             data = link.read_some()
             if data:
                 t_rx = time.time_ns()
-                out = core.feed(t_rx, data)
+                out = src.feed(t_rx, data)
                 for m in out.fixes:
                     pub_fix.put(m)
                 for m in out.raw:
@@ -80,18 +211,22 @@ def run(cfg: IngestConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceConte
                     pub_att.put(m)
             now = time.monotonic()
             if now >= next_stats:
-                next_stats = now + cfg.link_stats_period_s
-                stats = core.link_stats(time.time_ns(), cfg.port, link.is_open)
+                next_stats = now + period
+                t_ns = time.time_ns()
+                stats = src.link_stats(t_ns, cfg.port, link.is_open)
                 pub_link.put(stats)
-                d = core.decoder
-                status.counters.update(
-                    frames_ok=d.frames_ok, crc_errors=d.crc_errors,
-                    frames_implausible=d.frames_implausible,
-                    bytes_discarded=d.bytes_discarded, lost_frames=stats.lost_frames,
-                    duplicates=stats.duplicates, fixes_out=core.fixes_out,
-                    frames_other_beacon=core.frames_other_beacon, port_opens=link.opens)
-                status.info.update(port=cfg.port, port_open=link.is_open,
-                                   frame_rate_hz=round(stats.frame_rate_hz, 2))
+                targets = src.targets(t_ns, period)
+                for ti in targets:
+                    pub_target.put(ti)
+                    if ti.target_id not in seen:
+                        seen.add(ti.target_id)
+                        log.info("new target %s:%s (%s)", name, ti.target_id, ti.kind or "?")
+                hb = src.heartbeat() if network else b""
+                if hb and link.is_open:
+                    link.write(hb)
+                status.counters.update(port_opens=link.opens, **src.counters(stats))
+                status.info.update(source=name, port=cfg.port, port_open=link.is_open,
+                                   frame_rate_hz=round(stats.frame_rate_hz, 2), targets=len(targets))
                 status.problem("port", link.last_error or None)
     finally:
         link.close()

@@ -9,14 +9,17 @@ Modes
             --serial PATH   written into a serial port (e.g. a pty the ingest
                             service reads); the ingest then stamps them with its
                             own host clock;
-            default         fed through the ingest path in-process
-                            (common/radio.py RadioIngestCore) with each frame's
-                            logged receive time, so the GPS week of v2 fixes is
+            default         fed through the ingest path in-process (the
+                            record's source names it: common/radio.py
+                            RadioIngestCore for the beacon,
+                            common/codec/mavlink_source.py for MAVLink)
+                            with each frame's logged receive time, so the GPS week of v2 fixes is
                             resolved from the log's own times (the header's
                             gps_week), not from the host clock: last month's
                             flight fuses its fixes at their own times. radio/raw,
                             radio/fix, radio/attitude and radio/link are
-                            published as the ingest would. --retime shifts every
+                            published as the ingest would (each source on its
+                            own sub-key). --retime shifts every
                             time by (now - log start) after the week is resolved,
                             for a live estimator that judges fix age by its clock.
 
@@ -45,6 +48,7 @@ import msgpack
 from common import messages as M
 from common import topics as T
 from common.bus import Bus, TypedPublisher, bus_config_from_args, open_session
+from common.codec.mavlink_source import MavlinkIngestCore
 from common.progress import Progress
 from common.radio import RadioIngestCore
 from common.runtime import install_stop_handlers
@@ -137,6 +141,21 @@ def _first_last(logs: LogSet, names: set[str] | None) -> tuple[int, int, int]:
     return (t_first or 0), (t_last or 0), n
 
 
+def _source_name(topic: T.Topic, source: str) -> str:
+    """The relative key a per-source topic of `source` is published on."""
+    return topic.key("", source=source)[len(T.ROOT) + 2:]
+
+
+def _peek_source(payload: bytes) -> str:
+    try:
+        d = msgpack.unpackb(payload, raw=False)
+        src = d.get("source", T.MRS_SOURCE) if isinstance(d, dict) else T.MRS_SOURCE
+        T.check_name("source", src)
+        return src
+    except Exception:
+        return T.MRS_SOURCE
+
+
 def run_replay(args, stop: threading.Event | None = None) -> ReplayResult:
     logs = LogSet(args.files)
     h = logs.header
@@ -192,6 +211,7 @@ def run_replay(args, stop: threading.Event | None = None) -> ReplayResult:
         elif not args.serial:
             for t in (T.RADIO_RAW, T.RADIO_FIX, T.RADIO_ATTITUDE, T.RADIO_LINK):
                 pub_for(t, t.name)
+
         else:
             link = SerialLink(args.serial, args.baud, name="replay")
             if not link.ensure_open():
@@ -205,7 +225,7 @@ def run_replay(args, stop: threading.Event | None = None) -> ReplayResult:
         t_first, t_last, total = _first_last(logs, names)
         res.log_span_s = (t_last - t_first) * 1e-9
         clock = _Clock(t_first, args.speed, args.fast, stop)
-        core = RadioIngestCore(leap_s=h.gps_leap_s)
+        cores = {T.MRS_SOURCE: RadioIngestCore(leap_s=h.gps_leap_s)}
         offset_ns = (time.time_ns() - t_first) if args.retime else 0
         t_next_link = None
         t_start = time.monotonic()
@@ -223,7 +243,9 @@ def run_replay(args, stop: threading.Event | None = None) -> ReplayResult:
                 topic = T.BY_NAME.get(e.key)
                 if args.mode == "topics":
                     name = e.key
-                    if topic.is_per_service:
+                    if topic.per_source:
+                        name = _source_name(topic, _peek_source(payload))
+                    elif topic.is_per_service:
                         try:
                             d = msgpack.unpackb(payload, raw=False)
                         except Exception:
@@ -244,10 +266,18 @@ def run_replay(args, stop: threading.Event | None = None) -> ReplayResult:
                     res.published["serial"] = res.published.get("serial", 0) + 1
                     continue
                 t_rx = raw.t_sample_ns or rec.t_recv_ns
-                out = core.feed(t_rx, raw.frame, t_ref_unix_ns=t_rx)
+                src = raw.source
+                core = cores.get(src)
+                if core is None:
+                    if src != "mavlink":
+                        res.published["unknown_source"] = res.published.get("unknown_source", 0) + 1
+                        continue
+                    core = cores[src] = MavlinkIngestCore()
+                out = (core.feed(t_rx, raw.frame, t_ref_unix_ns=t_rx) if src == T.MRS_SOURCE
+                       else core.feed(t_rx, raw.frame))
                 for group, topic_ in ((out.raw, T.RADIO_RAW), (out.fixes, T.RADIO_FIX),
                                       (out.attitudes, T.RADIO_ATTITUDE)):
-                    p = pubs[topic_.name]
+                    p = pub_for(topic_, _source_name(topic_, src))
                     for m in group:
                         if offset_ns:
                             _shift(m, offset_ns)
@@ -258,11 +288,12 @@ def run_replay(args, stop: threading.Event | None = None) -> ReplayResult:
                     t_next_link = t_rx + 1_000_000_000
                 elif t_rx >= t_next_link:
                     t_next_link = t_rx + 1_000_000_000
-                    ls = core.link_stats(t_rx, port=f"replay:{logs.paths[0]}")
-                    if offset_ns:
-                        ls.t_sample_ns += offset_ns
-                    pubs[T.RADIO_LINK.name].put(ls)
-                    res.published[T.RADIO_LINK.name] = res.published.get(T.RADIO_LINK.name, 0) + 1
+                    for src_, core_ in cores.items():
+                        ls = core_.link_stats(t_rx, port=f"replay:{logs.paths[0]}")
+                        if offset_ns:
+                            ls.t_sample_ns += offset_ns
+                        pub_for(T.RADIO_LINK, _source_name(T.RADIO_LINK, src_)).put(ls)
+                        res.published[T.RADIO_LINK.name] = res.published.get(T.RADIO_LINK.name, 0) + 1
         finally:
             prog.close()
         res.elapsed_s = time.monotonic() - t_start

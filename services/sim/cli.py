@@ -7,6 +7,8 @@
     tracker sim beacon  --scenario NAME   the beacon radio on a pty (v1/v2 frames)
     tracker sim gimbal                    the gimbal controller on a pty
     tracker sim camera                    the VISCA zoom camera on a pty
+    tracker sim mavlink --scenario NAME   an autopilot's MAVLink telemetry (two vehicles) on a pty
+    tracker sim --source mavlink          the whole system following a MAVLink vehicle
 
 Each simulator creates a pty pair and prints the path the real service
 should open (or writes to a device given with --device), and publishes its
@@ -22,11 +24,12 @@ SIMULATORS = {
     "beacon": "services.sim.beacon",
     "gimbal": "services.sim.gimbal",
     "camera": "services.sim.camera",
+    "mavlink": "services.sim.mavlink",
 }
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    sub = p.add_subparsers(dest="simulator", metavar="[beacon|gimbal|camera]")
+    sub = p.add_subparsers(dest="simulator", metavar="[beacon|gimbal|camera|mavlink]")
     for name, mod in SIMULATORS.items():
         m = importlib.import_module(mod)
         sp = sub.add_parser(name, help=(m.__doc__ or "").strip().splitlines()[0],
