@@ -84,11 +84,12 @@ def test_unit_tests_pass_on_the_m7_with_the_host_counts(cross):
 def test_a_failing_check_fails_the_m7_run(cross, tmp_path):
     """The exit status crosses semihosting: a harness error makes QEMU exit non-zero."""
     bad = tmp_path / "bad.txt"
-    bad.write_text("b1 1 2 3 4 5 6 7 8 9 10 11 52 1\nzz 1\n")
+    bad.write_text("b1 1 2 3 4 5 6 7 8 9 10 11 52 1\nzz 1\nf1 100 3f800000\n")
     r = run_m7(cross / "vector_harness.elf", str(bad))
     lines = r.stdout.decode().splitlines()
-    assert r.returncode == 1 and lines[-1] == "end 1"
+    assert r.returncode == 1 and lines[-1] == "end 2"
     assert lines[0].startswith("b1 aa55") and "unknown or out-of-order vector tag 'zz'" in lines[1]
+    assert "vector 'f1' has too few fields" in lines[3]
 
 
 # -- the shared vectors --------------------------------------------------------------

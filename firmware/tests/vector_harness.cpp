@@ -395,6 +395,10 @@ bool handle(char* line) {
     std::printf("error unknown or out-of-order vector tag '%s'\n", tag);
     return false;
   }
+  if (!f.ok) {
+    std::printf("error vector '%s' has too few fields\n", tag);
+    return false;
+  }
   return true;
 }
 
