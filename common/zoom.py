@@ -19,6 +19,11 @@ Pieces, in the order the zoom service uses them:
 - `ZoomScheduler`: its own critically damped filter on the zoom position,
   sends at most `max_rate_hz` and only when the change is at least
   `threshold_pos`; a manual override pins a fixed position.
+- `LockedZoom`: while the camera has the target locked, a floor on the zoom
+  position: the tightest FOV that keeps the aircraft in frame given the
+  pointing error the detections measure (their offsets from the
+  boresight), up to the tele end; gone when the lock is (the scheduler's
+  filter then backs off smoothly to the range table).
 """
 
 from __future__ import annotations
@@ -417,7 +422,9 @@ class ZoomScheduler:
         if t_s is not None:
             self._t_last_s = t_s
 
-    def update(self, t_s: float, slant_range_m: float) -> ZoomDecision:
+    def update(self, t_s: float, slant_range_m: float, floor_pos: float | None = None) -> ZoomDecision:
+        """floor_pos: in automatic mode, zoom in at least this far (the locked
+        camera's `LockedZoom.floor_pos`); None: the table alone."""
         p = self._params
         dt_s = 0.0 if self._t_last_s is None else t_s - self._t_last_s
         if dt_s < 0.0:      # time went backwards: no filter step, keep the rate limit sane
@@ -435,6 +442,8 @@ class ZoomScheduler:
             mode = "manual"
         else:
             d = self._table.zoom_for_range(slant_range_m)
+            if floor_pos is not None and floor_pos > d:
+                d = floor_pos
             mode = "auto"
             if math.isfinite(d):
                 self._desired = d
@@ -461,3 +470,112 @@ class ZoomScheduler:
             self._last_sent = target
             self.sends += 1
         return ZoomDecision(target, send, desired, mode)
+
+
+# ----------------------------------------------------- zoom while locked
+LOCKED_ZOOM_PARAM_RANGES: dict[str, ParamRange] = {
+    "enabled": ParamRange(0, 1, "", "zoom in beyond the range table while the camera is locked", "bool"),
+    "k_sigma": ParamRange(1.0, 10.0, "", "the frame's half height covers k_sigma x the measured RMS pointing error (per axis)"),
+    "err_tau_s": ParamRange(0.1, 60.0, "s", "time constant of the measured pointing error's running mean square"),
+    "err_floor_rad": ParamRange(0.0, 0.1, "rad", "floor on the measured RMS pointing error per axis"),
+    "span_margin": ParamRange(0.0, 2.0, "", "plus this fraction of the target's half span (so the whole aircraft stays in)"),
+    "target_span_m": ParamRange(0.1, 100.0, "m", "the aircraft's span"),
+    "aspect": ParamRange(0.5, 4.0, "", "frame width / height"),
+    "lock_timeout_s": ParamRange(0.05, 10.0, "s", "no tracked detection for this long: not locked"),
+    "min_detections": ParamRange(1, 1000, "", "tracked detections before the floor applies", "int"),
+}
+
+
+@dataclass(frozen=True)
+class LockedZoomParams:
+    """`LockedZoom` configuration (ranges and units in LOCKED_ZOOM_PARAM_RANGES)."""
+
+    enabled: bool = True
+    k_sigma: float = 2.2
+    err_tau_s: float = 3.0
+    err_floor_rad: float = 0.002
+    span_margin: float = 0.5
+    target_span_m: float = 2.0
+    aspect: float = 16.0 / 9.0
+    lock_timeout_s: float = 0.5
+    min_detections: int = 10
+
+    PARAM_RANGES = LOCKED_ZOOM_PARAM_RANGES
+
+    def __post_init__(self) -> None:
+        validate_params(self, LOCKED_ZOOM_PARAM_RANGES)
+
+
+class LockedZoom:
+    """While locked, the zoom floor that keeps the aircraft in frame.
+
+    `on_detection(t_s, found, tracking, offset_x_rad, offset_y_rad)` for every
+    detection (in arrival order): a found, tracked detection's offset from the
+    boresight is the pointing error at its capture time; its running mean
+    square per axis (time constant err_tau_s) is the measured error.
+    `floor_pos(t_s, slant_range_m)`: None unless locked (a tracked detection
+    within lock_timeout_s, and min_detections since the lock began); else
+    the zoom position of the narrowest FOV with
+
+        half width  >= k_sigma * rms_x + span_margin * span / 2 / range
+        half height >= k_sigma * rms_y + span_margin * span / 2 / range
+
+    (height = width / aspect), at most the table's tele end. On loss the floor
+    disappears and the scheduler's own filter glides back to the range table."""
+
+    def __init__(self, params: LockedZoomParams | None = None,
+                 fov_table: ZoomFovTable | None = None) -> None:
+        self.params = params or LockedZoomParams()
+        self.fov_table = fov_table or DEFAULT_20X_FOV_TABLE
+        self._ms = [0.0, 0.0]
+        self._t_last = -math.inf
+        self._t_lock = math.nan
+        self._n = 0
+
+    def set_params(self, params: LockedZoomParams) -> None:
+        self.params = params
+
+    def reset(self) -> None:
+        self._ms = [0.0, 0.0]
+        self._t_last = -math.inf
+        self._n = 0
+
+    def on_detection(self, t_s: float, found: bool, tracking: bool, offset_x_rad: float,
+                     offset_y_rad: float) -> None:
+        if not (found and tracking and math.isfinite(offset_x_rad) and math.isfinite(offset_y_rad)):
+            return
+        p = self.params
+        if t_s - self._t_last > p.lock_timeout_s:
+            # a new lock: start from the first offsets (no memory of the last lock)
+            self._ms = [offset_x_rad * offset_x_rad, offset_y_rad * offset_y_rad]
+            self._n = 0
+            self._t_lock = t_s
+        else:
+            g = min(1.0, max(0.0, t_s - self._t_last) / p.err_tau_s)
+            self._ms[0] += g * (offset_x_rad * offset_x_rad - self._ms[0])
+            self._ms[1] += g * (offset_y_rad * offset_y_rad - self._ms[1])
+        self._n += 1
+        self._t_last = t_s
+
+    def locked(self, t_s: float) -> bool:
+        p = self.params
+        return p.enabled and self._n >= p.min_detections and t_s - self._t_last <= p.lock_timeout_s
+
+    def rms_err_rad(self) -> tuple:
+        f = self.params.err_floor_rad
+        return (max(math.sqrt(self._ms[0]), f), max(math.sqrt(self._ms[1]), f))
+
+    def locked_hfov_rad(self, slant_range_m: float) -> float:
+        """The narrowest horizontal FOV that keeps the aircraft in frame."""
+        p = self.params
+        ex, ey = self.rms_err_rad()
+        half_span = p.span_margin * p.target_span_m / 2.0 / max(slant_range_m, 1.0)
+        half_w = math.tan(p.k_sigma * ex + half_span)
+        half_h = math.tan(p.k_sigma * ey + half_span)
+        return 2.0 * math.atan(max(half_w, half_h * p.aspect))
+
+    def floor_pos(self, t_s: float, slant_range_m: float) -> float | None:
+        if not self.locked(t_s) or not math.isfinite(slant_range_m):
+            return None
+        hfov = max(self.locked_hfov_rad(slant_range_m), self.fov_table.tele_hfov_rad)
+        return self.fov_table.position_for_fov(hfov)

@@ -272,3 +272,73 @@ def test_params_from_toml_table_forms():
     assert p.anchors == ((20.0, 0.0), (300.0, float(0x3800)))
     s = ZoomScheduler(p)
     assert s.table.zoom_for_range(160.0) == pytest.approx(0x3800 / 2)
+
+
+# ------------------------------------------------------------ zoom while locked
+def _locked(err_deg, n=50, t0=0.0, rate_hz=25.0, seed=0):
+    import numpy as np
+    from common.zoom import LockedZoom
+    lz = LockedZoom()
+    rng = np.random.default_rng(seed)
+    for i in range(n):
+        ox, oy = rng.normal(0.0, math.radians(err_deg), 2)
+        lz.on_detection(t0 + i / rate_hz, True, True, ox, oy)
+    return lz, t0 + (n - 1) / rate_hz
+
+
+def test_locked_zoom_tightens_as_far_as_the_measured_error_allows():
+    from common.zoom import DEFAULT_20X_FOV_TABLE, LockedZoom, required_hfov_rad
+    # GIVEN tracked detections with a 0.3 deg RMS pointing error, target at 100 m
+    lz, t = _locked(0.3, n=200)
+    p = lz.params
+    # THEN the floor's FOV keeps k_sigma x the error plus a margin inside the half height
+    fl = lz.floor_pos(t, 100.0)
+    hfov = DEFAULT_20X_FOV_TABLE.fov_for_position(fl)
+    half_h = math.atan(math.tan(hfov / 2) / p.aspect)
+    ex, ey = lz.rms_err_rad()
+    assert math.degrees(ey) == pytest.approx(0.3, rel=0.25)
+    assert half_h == pytest.approx(p.k_sigma * max(ex, ey) + p.span_margin * 1.0 / 100.0, rel=0.08)
+    # and it is tighter than the GPS-only rule (a 2 m aircraft a tenth of the frame)
+    assert hfov < 0.6 * required_hfov_rad(100.0, 2.0, 0.1)
+    # a larger error zooms in less
+    lz2, t2 = _locked(0.8, n=200)
+    assert lz2.floor_pos(t2, 100.0) < fl
+    # far away the tele end caps it
+    assert lz.floor_pos(t, 5000.0) == pytest.approx(DEFAULT_20X_FOV_TABLE.max_zoom_pos)
+
+
+def test_locked_zoom_needs_a_lock_and_lets_go_on_loss():
+    from common.zoom import LockedZoom, ZoomScheduler
+    lz = LockedZoom()
+    # not locked before min_detections tracked detections; searching ones don't count
+    for i in range(lz.params.min_detections - 1):
+        lz.on_detection(i * 0.04, True, True, 0.001, 0.001)
+        lz.on_detection(i * 0.04 + 0.01, True, False, 0.05, 0.05)
+    assert lz.floor_pos(0.4, 100.0) is None
+    lz.on_detection(0.4, True, True, 0.001, 0.001)
+    assert lz.floor_pos(0.41, 100.0) is not None
+    # NaN offsets are ignored, not a crash
+    lz.on_detection(0.42, True, True, math.nan, 0.0)
+    # the lock ends lock_timeout_s after the last tracked detection
+    assert lz.floor_pos(0.4 + lz.params.lock_timeout_s + 0.01, 100.0) is None
+    # the scheduler goes in with the floor and glides back without it: no jump
+    lz, t = _locked(0.3, n=100)
+    s = ZoomScheduler()
+    s.reset(s.table.zoom_for_range(100.0), 0.0)
+    tgt = []
+    for k in range(400):                       # 8 s at 50 Hz: locked for 4 s, then lost
+        tk = k * 0.02
+        floor = lz.floor_pos(t if tk < 4.0 else t + 10.0, 100.0)
+        d = s.update(tk, 100.0, floor)
+        tgt.append(d.target_pos)
+    table = s.table.zoom_for_range(100.0)
+    assert max(tgt[:200]) > table + 2000       # zoomed in beyond the table while locked
+    assert abs(tgt[-1] - table) < 300          # back near the table after the loss
+    steps = [abs(b - a) for a, b in zip(tgt, tgt[1:])]
+    assert max(steps) < 0.1 * (max(tgt) - table)   # smoothly, both ways
+
+
+def test_locked_zoom_params_are_validated():
+    from common.zoom import LockedZoomParams
+    with pytest.raises(ValueError, match="k_sigma"):
+        LockedZoomParams(k_sigma=0.0)

@@ -19,6 +19,13 @@ Publishes:
                                        time, common/camera.py hfov_at_ns), the slant
                                        range used, mode (auto | manual | hold), camera_ok
     svc/<host>/<instance>/status, .../params
+Subscribes (when `optical = true`):
+    optical/detection  OpticalDetection  while the camera has the target locked (tracked
+                                       detections), the zoom tightens beyond the range
+                                       table as far as the measured pointing error (the
+                                       detections' offsets from the boresight) allows,
+                                       up to the tele end (common/zoom.py LockedZoom);
+                                       on loss it glides back to the table
 
 Start-up: Address Set and IF_Clear (broadcast), then a zoom position inquiry
 (`ViscaClient.queue_init`); the scheduler starts from the reported position
@@ -53,6 +60,10 @@ Config ([zoom] table; docs/zoom.md):
     image_width_px = 640, image_height_px = 360   the video's aspect, for fov_v_rad
     wn_rad_s = 2.0, max_rate_hz = 2.0, threshold_pos = 128, manual_zoom_pos = -1
                             scheduler (live parameters; manual_zoom_pos >= 0 fixes the zoom)
+    optical = true          tighten while the camera is locked (optical/detection)
+    locked = {...}          LockedZoomParams: k_sigma, err_tau_s, err_floor_rad, span_margin,
+                            target_span_m, aspect, lock_timeout_s, min_detections (live:
+                            locked.<field>; docs/zoom.md)
     rate_hz = 50            loop rate (also woken by every reply)
     publish_rate_hz = 2.0, inquiry_interval_s = 1.0, range_timeout_s = 1.0,
     range_poll_s = 0.1      how often the latest setpoint is asked for
@@ -81,7 +92,8 @@ from common.config import check_range
 from common.models.camera_zoom import MAKI_ULTRA_20X, ZoomLens
 from common.runtime import PacedLoop, ServiceContext, ServiceSpec
 from common.serialport import SerialLink
-from common.zoom import (DEFAULT_20X_FOV_TABLE, ZOOM_PARAM_RANGES, ZoomAnchorTable, ZoomFovTable,
+from common.zoom import (DEFAULT_20X_FOV_TABLE, LOCKED_ZOOM_PARAM_RANGES, ZOOM_PARAM_RANGES,
+                         LockedZoom, LockedZoomParams, ZoomAnchorTable, ZoomFovTable,
                          ZoomScheduler, ZoomSchedulerParams, apparent_size_anchor_table)
 
 log = logging.getLogger("zoom")
@@ -119,6 +131,9 @@ class ZoomConfig:
     max_rate_hz: float = 2.0
     threshold_pos: float = 128.0
     manual_zoom_pos: int = -1
+    # zoom while the camera is locked (optical/detection)
+    optical: bool = True
+    locked: LockedZoomParams = field(default_factory=LockedZoomParams)
     # VISCA client
     reply_timeout_s: float = 0.5
     completion_timeout_s: float = 10.0
@@ -213,6 +228,9 @@ def run(cfg: ZoomConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceContext
         sched.set_params(p)
 
     ctx.params.add_table(ZOOM_PARAM_RANGES, lambda: holder["p"], set_sched)
+    locked_zoom = LockedZoom(cfg.locked, cfg._fov)
+    ctx.params.add_table(LOCKED_ZOOM_PARAM_RANGES, lambda: locked_zoom.params,
+                         locked_zoom.set_params, "locked.")
     ctx.params.load_saved()
     ctx.params.serve()
 
@@ -222,6 +240,16 @@ def run(cfg: ZoomConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceContext
                       read_timeout_s=0.05)
     pub_state = bus.publisher(T.ZOOM_STATE)
     setpoints = bus.latest_reader(T.POINTING_SETPOINT, cfg.range_poll_s)
+    n_det = {"in": 0}
+
+    def on_detection(m, _key: str) -> None:
+        with lock:
+            n_det["in"] += 1
+            locked_zoom.on_detection(time.monotonic(), m.found, m.lock_state == "tracking",
+                                     m.offset_x_rad, m.offset_y_rad)
+
+    dets = bus.subscribe(T.OPTICAL_DETECTION, on_detection, direct=True) if cfg.optical else None
+    was_locked = False
     wake = threading.Event()
     rx: deque = deque()
 
@@ -369,7 +397,15 @@ def run(cfg: ZoomConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceContext
                     log.warning("no zoom position from the camera after %.1f s: starting anyway",
                                 cfg.start_timeout_s)
                 if started:
-                    d = sched.update(t, cur_range)
+                    floor = locked_zoom.floor_pos(t, cur_range)
+                    if (floor is not None) != was_locked:
+                        was_locked = floor is not None
+                        ex, ey = locked_zoom.rms_err_rad()
+                        log.info("camera %s: %s", "locked" if was_locked else "not locked",
+                                 f"zoom floor 0x{int(floor):04X} (measured pointing error "
+                                 f"{math.degrees(ex):.2f}/{math.degrees(ey):.2f} deg RMS)"
+                                 if was_locked else "zoom back to the range table")
+                    d = sched.update(t, cur_range, floor)
                     decision_mode = d.mode
                     if d.send:
                         counts["zoom_sends"] += 1
@@ -405,17 +441,21 @@ def run(cfg: ZoomConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceContext
                 t_next_status = t + 0.5
                 st = client.status()
                 status.counters.update(counts, setpoints_in=setpoints.received,
+                                       detections_in=n_det["in"],
                                        visca_garbage_bytes=client.parser_stats.garbage_bytes,
                                        **{f"visca_{k}": v for k, v in st.counters.items()})
                 status.info.update(port=cfg.port, port_open=link.is_open, address=cfg.address,
                                    camera_ok=camera_ok, mode=decision_mode,
                                    zoom_cmd_pos=sched.last_sent_pos, zoom_reported_pos=st.last_zoom_pos,
-                                   in_camera=client.in_camera(), awaiting=st.awaiting)
+                                   in_camera=client.in_camera(), awaiting=st.awaiting,
+                                   optical_locked=was_locked)
                 status.problem("port", link.last_error or None)
     finally:
         stop.set()
         th.join(timeout=1.0)
         link.close()
+        if dets is not None:
+            dets.undeclare()
 
 
 SPEC = ServiceSpec(name="zoom", config_cls=ZoomConfig, run=run, doc=__doc__)
