@@ -32,7 +32,8 @@ CODE_FILES = (
     "common/geodesy.py", "common/gpstime.py",
     "common/models/__init__.py", "common/models/scenario.py", "common/models/trajectory.py",
     "common/models/gps_error.py", "common/models/radio_link.py", "common/models/gimbal_plant.py",
-    "common/models/camera_zoom.py",
+    "common/models/camera_zoom.py", "common/estimation/fusion.py", "bench/tracking/optical.py",
+    "common/optical/error_model.json",
 )
 # from the beacon simulator only the frame generator the composer runs; from
 # the suite module only the runner of one (scenario, seed) (not the tables)

@@ -10,6 +10,10 @@
                                            default run then shows the oracle original)
     tracker bench tracking --real          a subset through the real multi-process system
                                            (tracker sim), compared with the fast path
+    tracker bench tracking --optical       the camera in the loop (optical fusion, locked zoom)
+                                           vs GPS-only and the l1l5 reference, on the seven
+                                           scenarios and the optical ones (clouds, sun, birds,
+                                           a second aircraft), with the latency-jitter sensitivity
     options: --seeds N, --jobs N, --scenarios a,b, --fits fast,slow, --gps l1|l1l5,
              --plots DIR (default out/bench-tracking), --no-plots, --markdown FILE,
              --fresh (ignore the cache)
@@ -43,6 +47,8 @@ OUT_DIR = ROOT / "out" / "bench-tracking"
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--sweep", action="store_true", help="run the sweeps (the original's lead, our parameters)")
     p.add_argument("--real", action="store_true", help="compare the fast path with the real system (tracker sim)")
+    p.add_argument("--optical", action="store_true",
+                   help="the camera in the loop (optical fusion) vs GPS-only, with the optical scenarios")
     p.add_argument("--real-scenarios", default="circle,flyby", help="scenarios for --real (default circle,flyby)")
     p.add_argument("--seeds", type=int, default=U.N_SEEDS, help=f"seeds per scenario (default {U.N_SEEDS})")
     p.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
@@ -202,6 +208,9 @@ def run_real(args) -> int:
 
 
 def main(args) -> int:
+    if args.optical:
+        from bench.tracking import optical_report
+        return optical_report.run(args)
     if args.sweep:
         return run_sweep(args)
     if args.real:

@@ -24,10 +24,12 @@ import math
 from dataclasses import asdict, dataclass, field, replace
 
 from common.estimation.ekf import EstimatorParams
+from common.estimation.fusion import FusionParams
 from common.pointing.law import PointingParams
 from common.pointing.safety_gate import SafetyParams
+from common.zoom import LockedZoomParams
 
-KINDS = ("tracker", "gimbal_floor")
+KINDS = ("tracker", "gimbal_floor", "optical")
 GEOMETRIES = ("wgs84", "flat")
 
 
@@ -49,7 +51,9 @@ class TrackerConfig:
     scenario's); geometry: "wgs84" (exact, common.geodesy.Site) or "flat"
     (the original's flat earth, FlatEarthSite); v1_latency_s: what the
     estimator subtracts from v1 arrival times; estimator / pointing /
-    safety: the cores' parameters; kind: "tracker" or "gimbal_floor"."""
+    safety: the cores' parameters; kind: "tracker", "gimbal_floor" or
+    "optical" (the camera in the loop, bench/tracking/optical.py; fusion,
+    locked_zoom and scene_overrides apply to it)."""
 
     name: str
     label: str
@@ -60,6 +64,9 @@ class TrackerConfig:
     pointing: PointingParams = field(default_factory=PointingParams)
     safety: SafetyParams = field(default_factory=lambda: SafetyParams(start_armed=True))
     kind: str = "tracker"
+    fusion: FusionParams | None = None
+    locked_zoom: LockedZoomParams | None = None
+    scene_overrides: tuple = ()      # (("stamp_jitter_s", 0.02), ...) on the scenario's OpticalScene
 
     def __post_init__(self):
         if self.kind not in KINDS:
@@ -134,6 +141,16 @@ def original(lead_s: float, name: str | None = None, label: str | None = None) -
         frames_version=1, geometry="flat", v1_latency_s=0.0,
         estimator=ORIGINAL_ESTIMATOR, pointing=original_pointing(lead_s),
         safety=SafetyParams(start_armed=True))
+
+
+def optical(name: str = "optical", label: str = "ours + camera (optical fusion, locked zoom)",
+            *, fusion: FusionParams | None = None, locked_zoom: LockedZoomParams | None = None,
+            **scene_overrides) -> TrackerConfig:
+    """Our defaults with the camera in the loop: the GPS-bias filter fed by the
+    detector's bearings and the zoom floor while locked (common/ defaults)."""
+    return replace(ours(), name=name, label=label, kind="optical",
+                   fusion=fusion or FusionParams(), locked_zoom=locked_zoom or LockedZoomParams(),
+                   scene_overrides=tuple(sorted(scene_overrides.items())))
 
 
 def gimbal_floor() -> TrackerConfig:

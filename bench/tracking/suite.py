@@ -23,6 +23,7 @@ from common.progress import Progress
 from bench.tracking import cache
 from bench.tracking import composer as C
 from bench.tracking import scoring as S
+from bench.tracking import optical as O
 from bench.tracking.configs import TrackerConfig
 
 FITS = ("fast", "slow")
@@ -44,9 +45,12 @@ class ScenarioSpec:
     dynamic: bool = False
     note: str = ""
     overrides: tuple = ()
+    scene: O.OpticalScene = O.OpticalScene()   # what the camera sees (optical configurations)
+    sun_on_target: bool = False                # put the sun where the target is at t = 0
+    base: str = ""                             # the bundled scenario, when the name is new
 
     def load(self):
-        sc = load_scenario(self.name, list(self.overrides))
+        sc = load_scenario(self.base or self.name, list(self.overrides))
         if self.duration_s is not None:
             sc = replace(sc, duration_s=float(self.duration_s))
         return sc
@@ -63,6 +67,27 @@ SUITE = (
 )
 SUITE_BY_NAME = {s.name: s for s in SUITE}
 
+# The optical scenarios: the camera's troubles on top of a scenario of the suite
+# (the GPS, link and gimbal are the base scenario's, seed for seed).
+OPTICAL_EXTRA = (
+    ScenarioSpec("cloud_5s", 60.0, dynamic=True, base="circle",
+                 note="the circle; a cloud hides the target for 5 s at t = 30 s",
+                 scene=O.OpticalScene(clouds=((30.0, 5.0),))),
+    ScenarioSpec("cloud_20s", 60.0, dynamic=True, base="circle",
+                 note="the circle; a cloud hides the target for 20 s at t = 30 s",
+                 scene=O.OpticalScene(clouds=((30.0, 20.0),))),
+    ScenarioSpec("sun", base="hover", note="hover with the sun behind the target (glare)",
+                 sun_on_target=True, scene=O.OpticalScene(sun_radius_deg=3.0)),
+    ScenarioSpec("birds", 60.0, dynamic=True, base="circle",
+                 note="the circle; 2 % of frames report a bird somewhere in the frame",
+                 scene=O.OpticalScene(birds_p=0.02)),
+    ScenarioSpec("second_aircraft", base="flyby", dynamic=True,
+                 note="the flyby; a second aircraft crosses the target's image at t = 20 s",
+                 scene=O.OpticalScene(second_t_s=20.0)),
+)
+OPTICAL_SUITE = SUITE + OPTICAL_EXTRA
+SUITE_BY_NAME.update({s.name: s for s in OPTICAL_EXTRA})
+
 # The same suite with a dual-frequency (L1/L5) receiver: CEP 0.6 m, of which
 # 0.5 m per axis is white, so the slowly varying bias (what no ground
 # software removes) is ~0.1 m instead of ~2 m. Not one of the issue's
@@ -70,7 +95,7 @@ SUITE_BY_NAME = {s.name: s for s in SUITE}
 # hides in the main suite.
 L1L5_OVERRIDES = ("gps.cep_m=0.6", "gps.white_sigma_m=0.5")
 SUITE_L1L5 = tuple(replace(s, overrides=s.overrides + L1L5_OVERRIDES) for s in SUITE)
-SUITES = {"l1": SUITE, "l1l5": SUITE_L1L5}
+SUITES = {"l1": SUITE, "l1l5": SUITE_L1L5, "optical": OPTICAL_SUITE}
 DYNAMIC = tuple(s.name for s in SUITE if s.dynamic)
 
 
@@ -85,7 +110,7 @@ GPS_FLOOR = "floor-gps"
 def _versions(sc, configs) -> set:
     out = set()
     for c in configs:
-        if c.kind == "tracker":
+        if c.kind in ("tracker", "optical"):
             out.add(c.frames_version or sc.frames.version)
     return out
 
@@ -116,16 +141,37 @@ def run_group(task) -> list[dict]:
         out.append(res)
     configs = [c for c in configs if c is not None]
     streams = {v: C.beacon_stream(sc, v) for v in _versions(sc, configs)}
+    errs = {}
     for cfg in configs:
         t0 = time.perf_counter()
-        stream = streams.get(cfg.frames_version or sc.frames.version) if cfg.kind == "tracker" else None
-        ch = C.run_chain(sc, cfg, stream, truth_pos=pos)
-        hfov = C.hfov_rad(ch.zoom_pos)
+        stream = (streams.get(cfg.frames_version or sc.frames.version)
+                  if cfg.kind in ("tracker", "optical") else None)
+        chains = {}
+        if cfg.kind == "optical":
+            scene = _scene(spec, sc, pos, cfg)
+            em = O.load_error_model()
+            for fit in fits:
+                chains[fit] = O.run_chain_optical(sc, cfg, stream, fit, pos, scene, em)
+        else:
+            ch = C.run_chain(sc, cfg, stream, truth_pos=pos)
         t_chain = time.perf_counter() - t0
         for fit in fits:
-            el, az = C.run_plant(sc, fit, ch)
+            if cfg.kind == "optical":
+                ch = chains[fit]
+                el, az = ch.el_true, ch.az_true
+            else:
+                el, az = C.run_plant(sc, fit, ch)
+            hfov = C.hfov_rad(ch.zoom_pos)
             r = S.score(t, pos, el, az, ch.cmd_el_rad, ch.cmd_az_rad, hfov, dt=dt,
-                        gps_bias=bias, with_series=with_series)
+                        gps_bias=bias, with_series=True)
+            errs[(cfg.name, fit)] = (r["series"]["err_deg"], ch)
+            if not with_series:
+                r.pop("series")
+            if cfg.kind == "optical":
+                r.update(_optical_figures(t, pos, el, az, ch, em, scene))
+            else:
+                gf = O.apparent_fraction(pos[m], hfov[m])
+                r["apparent_mean"] = float(np.mean(gf))
             series = r.pop("series", None)
             if series is not None:
                 series = {k: v[::SERIES_DECIMATE] for k, v in series.items()}
@@ -134,9 +180,88 @@ def run_group(task) -> list[dict]:
                      t_chain_s=t_chain)
             if stream is not None:
                 r["link"] = {k: int(v) for k, v in stream.link_stats.items()}
-            cache.store(cache.entry_key(code, sc, seed, cfg.key(), fit), r, series)
+            r["_series"] = series
             out.append(r)
+    _occlusion_figures(spec, t, pos, errs, out)
+    for r in out:
+        if r["config"] == GPS_FLOOR:
+            continue
+        cfg = next(c for c in configs if c.name == r["config"])
+        series = r.pop("_series", None)
+        cache.store(cache.entry_key(code, sc, seed, cfg.key(), r["fit"]), r, series)
     return out
+
+
+def _scene(spec, sc, pos, cfg) -> "O.OpticalScene":
+    scene = spec.scene
+    if spec.sun_on_target:
+        p = pos[0]
+        scene = replace(scene, sun_az_deg=float(np.degrees(np.arctan2(p[0], p[1]))),
+                        sun_el_deg=float(np.degrees(np.arctan2(p[2], np.hypot(p[0], p[1])))))
+    if cfg.scene_overrides:
+        scene = replace(scene, **dict(cfg.scene_overrides))
+    return scene
+
+
+def _optical_figures(t, pos, el, az, ch, em, scene) -> dict:
+    """In frame at today's GPS-only zoom table, the apparent size at the commanded
+    zoom vs that table, time locked, the detector model used."""
+    m = t >= S.WARMUP_S
+    hf = C.hfov_rad(ch.zoom_pos)[m]
+    hg = C.hfov_rad(ch.zoom_pos_gps)[m]
+    bore = S.shafts_to_dirs(el[m], az[m])
+    d = pos[m]
+    u = d / np.linalg.norm(d, axis=-1, keepdims=True)
+    b_az, b_el = S._az_el(bore)
+    a_cmd = O.apparent_fraction(d, hf)
+    a_gps = O.apparent_fraction(d, hg)
+    return {"in_fov_gps_table": float(np.mean(S.in_fov(b_az, b_el, u, hg))),
+            "apparent_mean": float(np.mean(a_cmd)), "apparent_gps_mean": float(np.mean(a_gps)),
+            "apparent_ratio": float(np.mean(a_cmd) / np.mean(a_gps)),
+            "locked_frac": float(np.mean(ch.locked[m])), "error_model": em.name,
+            "frame_rate_hz": scene.frame_rate_hz}
+
+
+def _occlusion_figures(spec, t, pos, errs, out) -> None:
+    """For a scenario with clouds: per optical run, the largest setpoint step
+    within 0.2 s around the occlusion (the command's error vector against the true
+    direction, so the target's own motion is not a step), and how long into the
+    occlusion its error stays below the GPS-only run's (1 s RMS windows)."""
+    if not spec.scene.clouds:
+        return
+    m = t >= S.WARMUP_S
+    tt = t[m]
+    d = pos[m]
+    u_true = d / np.linalg.norm(d, axis=-1, keepdims=True)
+    lag = int(round(0.2 * C.TICK_HZ))
+    for r in out:
+        key = (r["config"], r["fit"])
+        if key not in errs:
+            continue
+        err, ch = errs[key]
+        u_cmd = S.shafts_to_dirs(np.asarray(ch.cmd_el_rad)[m], np.asarray(ch.cmd_az_rad)[m])
+        e = u_cmd - u_true
+        a0, dur = spec.scene.clouds[0]
+        w = (tt >= a0 - 0.2) & (tt <= a0 + dur + 2.0)
+        idx = np.nonzero(w)[0]
+        idx = idx[idx + lag < len(tt)]
+        step = np.linalg.norm(e[idx + lag] - e[idx], axis=-1)
+        r["occl_step_max_deg"] = float(np.degrees(step.max()))
+        gps = errs.get(("ours", r["fit"]))
+        if gps is None or r["config"] == "ours":
+            continue
+        eg = gps[0]
+        below = 0.0
+        for j in range(int(dur)):
+            ww = (tt >= a0 + j) & (tt < a0 + j + 1)
+            if np.sqrt(np.mean(err[ww] ** 2)) < np.sqrt(np.mean(eg[ww] ** 2)):
+                below = j + 1.0
+            else:
+                break
+        r["occl_below_gps_s"] = below
+        ww = (tt >= a0) & (tt < a0 + dur)
+        r["occl_rms_deg"] = float(np.sqrt(np.mean(err[ww] ** 2)))
+        r["occl_gps_rms_deg"] = float(np.sqrt(np.mean(eg[ww] ** 2)))
 
 
 def plan(configs: list[TrackerConfig], specs=SUITE, n_seeds: int = N_SEEDS, fits=FITS,
@@ -237,5 +362,21 @@ def aggregate(results: list[dict]) -> dict:
                 a[k] = float(np.mean([r[k] for r in rs]))
         if "in_fov" in rs[0]:
             a["in_fov_min"] = float(np.min([r["in_fov"] for r in rs]))
+        # the optical configuration's own figures
+        for k in ("in_fov_gps_table", "apparent_ratio", "apparent_mean", "apparent_gps_mean",
+                  "locked_frac", "occl_rms_deg", "occl_gps_rms_deg"):
+            if all(k in r for r in rs):
+                a[k] = float(np.mean([r[k] for r in rs]))
+        if all("in_fov_gps_table" in r for r in rs):
+            a["in_fov_gps_table_min"] = float(np.min([r["in_fov_gps_table"] for r in rs]))
+        if all("occl_step_max_deg" in r for r in rs):
+            a["occl_step_max_deg"] = float(np.max([r["occl_step_max_deg"] for r in rs]))
+        if all("occl_below_gps_s" in r for r in rs):
+            a["occl_below_gps_s_min"] = float(np.min([r["occl_below_gps_s"] for r in rs]))
+            a["occl_below_gps_s_mean"] = float(np.mean([r["occl_below_gps_s"] for r in rs]))
+        for k in ("distractor", "distractor_fused", "false", "false_fused", "bearings_fused",
+                  "bearings_rejected", "bearing_bias_resets"):
+            if all(k in r.get("counters", {}) for r in rs):
+                a["n_" + k] = int(sum(r["counters"][k] for r in rs))
         out[key] = a
     return out

@@ -1,0 +1,364 @@
+"""The optical configuration's fast path: the camera in the loop, in simulated time.
+
+    ... the GPS chain of composer.py ... ─▶ FusedTracker (GPS track + GPS-bias filter)
+      ─▶ PointingLaw ─▶ SafetyGate ─▶ GimbalPlant (stepped in the loop: the camera
+         sees where the gimbal really points)
+      ─▶ camera (frames at frame_rate_hz, capture at the tick): the true target's offset
+         from the TRUE boresight in camera axes, at the zoom camera's FOV; in frame?
+         hidden by a cloud? glare? a bird or a second aircraft taken instead?
+      ─▶ detector error model (centroid sigma vs size and blur, misses, false detections;
+         its reported sigma is its calibrated sigma)
+      ─▶ the detection reports the ENCODER angles interpolated at its stamped capture time
+         (stamp = true capture + video-latency jitter) and arrives 50-150 ms later
+      ─▶ FusedTracker.update_bearing (via bearing_from_shafts, as the estimator service)
+      ─▶ LockedZoom (the zoom service's floor while locked) ─▶ ZoomScheduler ─▶ ZoomCamera
+
+The cores are the services' own (common/); this module only schedules them
+and plays the camera and the detector. The detector's error model is
+PROVISIONAL (`PROVISIONAL_ERROR_MODEL`, a plausible model written for this
+benchmark, not a measured one) until the optical service's benchmark writes
+its calibrated model to common/optical/error_model.json; `load_error_model`
+then uses that file.
+
+The gimbal plant is stepped per tick here (the camera closes a loop through
+it), so each gimbal fit runs its own chain.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from common.estimation.fusion import (FusedTracker, FusionParams, bearing_from_shafts,
+                                      camera_axes_enu)
+from common.models import rng_stream
+from common.models.camera_zoom import MAKI_ULTRA_20X, ZoomCamera, fov_for_position
+from common.estimation.fixes import FixConverter
+from common.pointing.law import PointingLaw, TrackSample
+from common.pointing.mount import MountModel, TravelLimits
+from common.pointing.safety_gate import SafetyGate
+from common.zoom import LockedZoom, LockedZoomParams, ZoomScheduler
+
+from bench.tracking import composer as C
+
+ROOT = Path(__file__).resolve().parents[2]
+ERROR_MODEL_PATH = ROOT / "common" / "optical" / "error_model.json"
+ASPECT = 16.0 / 9.0
+
+
+# -- the detector's error model ------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class ErrorModel:
+    """What the detector gets wrong, per frame.
+
+    centroid 1-sigma (px) = sigma_px + blur_coeff x motion blur (px) (x zoom_factor
+    while zooming; x glare_sigma_factor in glare); misses: p_miss for targets
+    >= min_size_px, p_miss_small between small_size_px and min_size_px, never
+    detected below small_size_px; false detections anywhere in the frame with
+    p_false per frame; glare (target within sun_radius of the sun): p_miss_glare."""
+
+    name: str = "provisional"
+    sigma_px: float = 0.35
+    blur_coeff: float = 0.3
+    zoom_factor: float = 2.0
+    min_size_px: float = 4.0
+    small_size_px: float = 3.0
+    p_miss: float = 0.005
+    p_miss_small: float = 0.5
+    p_false: float = 0.001
+    p_miss_glare: float = 0.5
+    glare_sigma_factor: float = 3.0
+    exposure_s: float = 0.01
+
+
+PROVISIONAL_ERROR_MODEL = ErrorModel()
+
+
+def load_error_model(path: Path = ERROR_MODEL_PATH) -> ErrorModel:
+    """The optical service's calibrated model when its file exists (the fields
+    this model knows are read from it), else the provisional one."""
+    if not path.exists():
+        return PROVISIONAL_ERROR_MODEL
+    try:
+        d = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return PROVISIONAL_ERROR_MODEL
+    known = {k: float(v) for k, v in d.items() if k in ErrorModel.__dataclass_fields__
+             and k != "name" and isinstance(v, (int, float))}
+    if not known:
+        return PROVISIONAL_ERROR_MODEL
+    return replace(PROVISIONAL_ERROR_MODEL, name=f"calibrated ({path.name})", **known)
+
+
+# -- the camera and the scene ------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class OpticalScene:
+    """What the camera sees besides the target, and the video timing.
+
+    clouds: ((start_s, duration_s), ...) windows when a cloud hides the target;
+    sun_az_deg / sun_el_deg / sun_radius_deg: the sun and its glare (None: no sun);
+    birds_p: per frame, probability that the detector reports a bird in the frame
+    instead of the target; second aircraft: crosses the target's image at
+    second_t_s, second_rate_deg_s across, second_miss_deg below it, taken
+    instead of the target with probability second_p per frame while in frame."""
+
+    frame_rate_hz: float = 25.0
+    image_width_px: int = 1280
+    target_span_m: float = 2.0
+    latency_min_s: float = 0.05         # capture -> detection at the estimator
+    latency_max_s: float = 0.15
+    stamp_jitter_s: float = 0.0         # 1-sigma error of the capture-time stamp (video latency jitter)
+    clouds: tuple = ()
+    sun_az_deg: float | None = None
+    sun_el_deg: float | None = None
+    sun_radius_deg: float = 3.0
+    birds_p: float = 0.0
+    second_t_s: float | None = None
+    second_rate_deg_s: float = 2.0
+    second_miss_deg: float = 0.3
+    second_p: float = 0.3
+
+    def key(self) -> dict:
+        return asdict(self)
+
+
+@dataclass
+class OpticalChainResult(C.ChainResult):
+    """ChainResult plus the true shaft angles (the plant ran in the loop), the
+    shadow GPS-only zoom (the range table alone, for in-frame at today's table and
+    the apparent-size ratio) and the optical counters."""
+
+    el_true: np.ndarray = None
+    az_true: np.ndarray = None
+    zoom_pos_gps: np.ndarray = None
+    locked: np.ndarray = None
+
+
+def _interp(t_hist: np.ndarray, v: np.ndarray, k_max: int, t: float) -> float:
+    """v at t from the per-tick history v[0..k_max] (linear; clamped)."""
+    x = t * C.TICK_HZ
+    i = int(math.floor(x))
+    if i < 0:
+        return float(v[0])
+    if i >= k_max:
+        return float(v[k_max])
+    f = x - i
+    return float(v[i] * (1.0 - f) + v[i + 1] * f)
+
+
+def run_chain_optical(sc, cfg, stream, fit: str, truth_pos: np.ndarray, scene: OpticalScene,
+                      err: ErrorModel, el0_rad: float = 0.0, az0_rad: float = 0.0):
+    """The whole loop for one gimbal fit. cfg: a TrackerConfig of kind "optical"."""
+    n = C.n_ticks(sc)
+    dt = 1.0 / C.TICK_HZ
+    t_ticks = np.arange(n) * dt
+    mount = MountModel()
+    limits = TravelLimits()
+    gate = SafetyGate(cfg.safety, limits)
+    out = C._Downstream(n, gate, el0_rad, az0_rad)
+    locked_zoom = LockedZoom(cfg.locked_zoom)
+    shadow = ZoomScheduler(C.zoom_params())
+    shadow.reset(0, 0.0)
+    shadow_cam = ZoomCamera(MAKI_ULTRA_20X, position=0, t_s=0.0)
+    plant = C.with_seed_fit(sc, fit=fit).make_gimbal_plant(el0_rad, az0_rad)
+    site = sc.site_obj
+    conv = FixConverter(site, cfg.v1_latency_s)
+    kf = FusedTracker(cfg.estimator, cfg.fusion)
+    law = PointingLaw(cfg.pointing, mount, limits)
+    law.set_measured_position(el0_rad, az0_rad)
+    rng = rng_stream(sc.seed, "optical.detector")
+    rng_lat = rng_stream(sc.seed, "optical.latency")
+    rng_scene = rng_stream(sc.seed, "optical.scene")
+    counters = {"fixes_in": 0, "fixes_invalid": 0, "fixes_accepted": 0, "fixes_rejected": 0,
+                "frames": 0, "in_frame": 0, "hidden": 0, "detections": 0, "false": 0,
+                "distractor": 0, "distractor_fused": 0, "false_fused": 0, "bearings_fused": 0,
+                "bearings_rejected": 0}
+    el_true = np.empty(n)
+    az_true = np.empty(n)
+    el_meas = np.empty(n)
+    az_meas = np.empty(n)
+    zpos_gps = np.empty(n)
+    locked = np.zeros(n, dtype=bool)
+    frame_every = max(1, int(round(C.TICK_HZ / scene.frame_rate_hz)))
+    sun = None
+    if scene.sun_az_deg is not None:
+        sa, se = math.radians(scene.sun_az_deg), math.radians(scene.sun_el_deg)
+        sun = np.array([math.cos(se) * math.sin(sa), math.cos(se) * math.cos(sa), math.sin(se)])
+    cos_sun = math.cos(math.radians(scene.sun_radius_deg))
+    pending = []   # (t_arrival, t_stamp, found, ox, oy, sigma, kind)
+    t_rx = stream.t_rx_s
+    fixes = stream.fixes
+    nf = len(fixes)
+    fi = 0
+    seq = 0
+    last_range = math.nan
+    from_state = TrackSample.from_track_state
+    prev_cmd = (el0_rad, az0_rad)
+    prev_bore = None
+    frame_no = 0
+    for k in range(n):
+        t = k * dt
+        # the plant: state at t before this tick's command (the previous one is applied)
+        smp = plant.step(t, *prev_cmd) if k > 0 else plant.step(t)
+        el_true[k], az_true[k] = smp.el_rad, smp.az_rad
+        el_meas[k], az_meas[k] = smp.el_meas_rad, smp.az_meas_rad
+        # a frame captured now
+        if k % frame_every == 0:
+            frame_no += 1
+            counters["frames"] += 1
+            f = np.asarray(mount.shafts_to_direction(smp.el_rad, smp.az_rad))
+            r, u = camera_axes_enu(tuple(f))
+            r, u = np.asarray(r), np.asarray(u)
+            p = truth_pos[k]
+            rng_m = float(np.linalg.norm(p))
+            d = p / rng_m
+            zf = d @ f
+            ox = math.atan2(d @ r, zf)
+            oy = math.atan2(d @ u, zf)
+            hfov = out.cam.fov_at(t)
+            vfov = 2.0 * math.atan(math.tan(hfov / 2.0) / ASPECT)
+            inside = zf > 0 and abs(ox) <= hfov / 2.0 and abs(oy) <= vfov / 2.0
+            px_rad = hfov / scene.image_width_px
+            size_px = scene.target_span_m / rng_m / px_rad
+            hidden = any(a <= t < a + b for a, b in scene.clouds)
+            glare = sun is not None and float(d @ sun) >= cos_sun
+            # motion blur: the target's angular motion relative to the camera in the exposure
+            if prev_bore is not None:
+                rel = (ox - prev_bore[0], oy - prev_bore[1])
+                blur_px = math.hypot(*rel) / (frame_every * dt) * err.exposure_s / px_rad
+            else:
+                blur_px = 0.0
+            prev_bore = (ox, oy)
+            sig_px = err.sigma_px + err.blur_coeff * blur_px
+            if out.cam.moving(t):
+                sig_px *= err.zoom_factor
+            if glare:
+                sig_px *= err.glare_sigma_factor
+            sig = sig_px * px_rad
+            det = None
+            if inside:
+                counters["in_frame"] += 1
+            if inside and hidden:
+                counters["hidden"] += 1
+            u_draw = rng.random(4)
+            gx, gy = rng.normal(0.0, 1.0, 2)
+            if inside and not hidden and size_px >= err.small_size_px:
+                pm = err.p_miss if size_px >= err.min_size_px else err.p_miss_small
+                if glare:
+                    pm = max(pm, err.p_miss_glare)
+                if u_draw[0] >= pm:
+                    det = (ox + gx * sig, oy + gy * sig, sig, "target")
+            # distractors taken instead of the target
+            if scene.second_t_s is not None:
+                sx = math.radians(scene.second_rate_deg_s * (t - scene.second_t_s))
+                sy = -math.radians(scene.second_miss_deg)
+                s_ox, s_oy = ox + sx, oy + sy
+                if abs(s_ox) <= hfov / 2.0 and abs(s_oy) <= vfov / 2.0 and u_draw[1] < scene.second_p:
+                    det = (s_ox + gx * sig, s_oy + gy * sig, sig, "distractor")
+            if scene.birds_p > 0.0 and u_draw[2] < scene.birds_p:
+                bx, by = rng_scene.uniform(-0.5, 0.5, 2)
+                det = (bx * hfov, by * vfov, err.sigma_px * px_rad, "distractor")
+            if u_draw[3] < err.p_false:
+                bx, by = rng_scene.uniform(-0.5, 0.5, 2)
+                det = (bx * hfov, by * vfov, err.sigma_px * px_rad, "false")
+            t_stamp = t + (rng_lat.normal(0.0, scene.stamp_jitter_s) if scene.stamp_jitter_s > 0 else 0.0)
+            t_arr = t + rng_lat.uniform(scene.latency_min_s, scene.latency_max_s)
+            if det is not None:
+                counters["detections"] += 1
+                if det[3] != "target":
+                    counters[det[3]] += 1
+            pending.append((max(t_arr, t_stamp + 0.01), t_stamp, det, frame_no))
+        # fixes that arrived since the last tick
+        while fi < nf and t_rx[fi] <= t:
+            tf = t_rx[fi]
+            m = fixes[fi]
+            fi += 1
+            counters["fixes_in"] += 1
+            if not m.fix_valid:
+                counters["fixes_invalid"] += 1
+                continue
+            st_pred = kf.state_at(tf) if kf.has_state else None
+            fix = conv.convert(m, st_pred.pos_enu_m[2] if st_pred is not None else None)
+            fix = replace(fix, t_sample_s=fix.t_sample_s - C.T0_S)
+            res = kf.update_fix(fix, tf)
+            if not res.accepted:
+                counters["fixes_rejected"] += 1
+                continue
+            counters["fixes_accepted"] += 1
+            st = kf.state_at(tf)
+            if st is None:
+                continue
+            seq += 1
+            sp = law.on_track(from_state(st, seq), tf)
+            if sp is not None:
+                gate.on_setpoint(tf, sp)
+                last_range = sp.slant_range_m
+                out.gate_tick(tf)
+        # detections that arrived since the last tick (estimator and zoom service)
+        while pending and pending[0][0] <= t:
+            t_arr, t_stamp, det, fno = pending.pop(0)
+            if det is None:
+                locked_zoom.on_detection(t_arr, False, False, math.nan, math.nan)
+                continue
+            kmax = min(k, n - 1)
+            e_s = _interp(t_ticks, el_meas, kmax, t_stamp)
+            a_s = _interp(t_ticks, az_meas, kmax, t_stamp)
+            br = bearing_from_shafts(mount, t_stamp, e_s, a_s, det[0], det[1], det[2], det[2], fno)
+            res = kf.update_bearing(br, t_arr)
+            if res.accepted:
+                counters["bearings_fused"] += 1
+                if det[3] == "distractor":
+                    counters["distractor_fused"] += 1
+                elif det[3] == "false":
+                    counters["false_fused"] += 1
+            else:
+                counters["bearings_rejected"] += 1
+            locked_zoom.on_detection(t_arr, True, True, det[0], det[1])
+        if k % C.ESTIMATOR_EVERY == 0 and kf.has_state:
+            kf.predict_to(t)
+            seq += 1
+            sp = law.on_track(from_state(kf.state_at(t), seq), t)
+        else:
+            sp = law.tick(t)
+        if sp is not None:
+            gate.on_setpoint(t, sp)
+            last_range = sp.slant_range_m
+        # downstream: the gate and the zoom (with the locked floor), and the shadow zoom
+        if not out.started:
+            gate.on_feedback(t, el0_rad, az0_rad)
+        out.gate_tick(t)
+        out.cmd_el[k], out.cmd_az[k] = out.cur
+        prev_cmd = out.cur
+        if k % C.ZOOM_EVERY == 0:
+            floor = locked_zoom.floor_pos(t, last_range)
+            dz = out.zoom.update(t, last_range, floor)
+            if dz.send:
+                out.cam.command(t + C.VISCA_DELAY_S, dz.target_pos)
+            ds = shadow.update(t, last_range)
+            if ds.send:
+                shadow_cam.command(t + C.VISCA_DELAY_S, ds.target_pos)
+        out.zpos[k] = out.cam.position_at(t)
+        zpos_gps[k] = shadow_cam.position_at(t)
+        locked[k] = locked_zoom.locked(t)
+    counters.update(kf.counters)
+    counters.update({f"bearing_{k}": v for k, v in kf.bearing_counters.items()})
+    return OpticalChainResult(t_ticks, out.cmd_el, out.cmd_az, out.zpos, counters,
+                              el_true, az_true, zpos_gps, locked)
+
+
+def apparent_fraction(truth_pos: np.ndarray, hfov: np.ndarray, span_m: float = 2.0) -> np.ndarray:
+    """Fraction of the frame width a span_m target at the true range spans."""
+    r = np.linalg.norm(truth_pos, axis=-1)
+    return span_m / (2.0 * r * np.tan(hfov / 2.0))
+
+
+def hfov_rad(zoom_pos: np.ndarray) -> np.ndarray:
+    return np.asarray(fov_for_position(zoom_pos, MAKI_ULTRA_20X))

@@ -1,0 +1,160 @@
+"""`tracker bench tracking --optical`: the camera in the loop vs GPS-only, on the
+suite's seven scenarios and the optical ones, against issue 16's targets.
+
+Runs (cached like the rest of the benchmark): ours (GPS-only) and optical on
+the optical suite (the seven + clouds 5 s / 20 s, sun, birds, a second
+aircraft); ours on the dual-frequency suite (the reference: what perfect
+position knowledge gives); the latency-jitter sensitivity on the circle."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+from bench.machine import machine_line
+from bench.tracking import optical as O
+from bench.tracking import suite as U
+from bench.tracking.configs import optical, ours
+from bench.tracking.report import _f
+
+SEVEN = tuple(s.name for s in U.SUITE)
+JITTERS_S = (0.0, 0.01, 0.02, 0.05)
+LATENCIES_S = ((0.05, 0.15), (0.15, 0.35))
+RATIO_SCENARIOS = ("hover", "circle", "flyby")
+
+
+def jitter_configs():
+    out = []
+    for j in JITTERS_S:
+        if j:
+            out.append(optical(name=f"optical[jitter={j}]", label=f"stamp jitter {j * 1000:.0f} ms",
+                               stamp_jitter_s=j))
+    for lo, hi in LATENCIES_S[1:]:
+        out.append(optical(name=f"optical[latency={lo}-{hi}]",
+                           label=f"detection latency {lo * 1000:.0f}-{hi * 1000:.0f} ms",
+                           latency_min_s=lo, latency_max_s=hi))
+    out.append(optical(name="optical[12.5fps]", label="12.5 frames/s", frame_rate_hz=12.5))
+    return out
+
+
+def run(args) -> int:
+    fits = tuple(f for f in args.fits.split(",") if f)
+    names = [s.strip() for s in args.scenarios.split(",") if s.strip()] if args.scenarios else None
+    specs = tuple(s for s in U.OPTICAL_SUITE if names is None or s.name in names)
+    l1l5 = tuple(s for s in U.SUITE_L1L5 if s.name in {x.name for x in specs})
+    t0 = time.monotonic()
+    res = U.run([ours(), optical()], specs, args.seeds, fits, jobs=args.jobs, label="optical",
+                fresh=args.fresh)
+    agg = U.aggregate(res)
+    ref = U.aggregate(U.run([ours()], l1l5, args.seeds, fits, jobs=args.jobs, label="l1l5 reference",
+                            gps_floor=False, fresh=args.fresh)) if l1l5 else {}
+    jit_specs = tuple(s for s in specs if s.name == "circle")
+    jit = U.aggregate(U.run(jitter_configs(), jit_specs, args.seeds, fits, jobs=args.jobs,
+                            label="jitter", gps_floor=False, fresh=args.fresh)) if jit_specs else {}
+    em = O.load_error_model()
+    md: list[str] = []
+
+    def p(x=""):
+        print(x)
+        md.append(x)
+
+    p(f"# optical fusion ({len(specs)} scenarios x {args.seeds} seeds x {len(fits)} gimbal fits)")
+    p(f"{machine_line()}; run {time.monotonic() - t0:.0f} s (jobs {args.jobs}; cached results reused)")
+    p(f"detector error model: {em.name}" + (
+        " -- PROVISIONAL (bench/tracking/optical.py), not the optical service's calibrated model"
+        if em.name == "provisional" else ""))
+    p()
+    p("## RMS pointing error vs truth, degrees (pooled over seeds), and in frame")
+    p()
+    p("| scenario | fit | GPS-only ° | l1l5 ref ° | **optical** ° | target ° | optical / GPS-only | "
+      "in frame, GPS-only table %: l1l5 / optical (worst seed) | in frame at commanded zoom % | "
+      "apparent size vs GPS-only rule | locked % | distractor bearings fused |")
+    p("|" + "---|" * 12)
+    targets = []
+    for spec in specs:
+        for fit in fits:
+            g = agg.get((spec.name, "ours", fit), {})
+            o = agg.get((spec.name, "optical", fit), {})
+            r = ref.get((spec.name, "ours", fit), {})
+            tgt = 1.15 * max(0.65, r["rms_deg"]) if r else None
+            if spec.name in SEVEN and o and r:
+                targets.append((o["rms_deg"] <= tgt,
+                                f"{spec.name}/{fit}: optical {o['rms_deg']:.2f}° <= 1.15 x max(0.65, "
+                                f"l1l5 {r['rms_deg']:.2f}) = {tgt:.2f}°"))
+                need = min(0.995, r["in_fov"] - 0.005)
+                targets.append((o["in_fov_gps_table"] >= need,
+                                f"{spec.name}/{fit}: in frame at the GPS-only table "
+                                f"{100 * o['in_fov_gps_table']:.2f} % >= {100 * need:.2f} %"))
+                targets.append((o["in_fov"] >= 0.99,
+                                f"{spec.name}/{fit}: in frame at the commanded zoom "
+                                f"{100 * o['in_fov']:.2f} % >= 99 %"))
+            if spec.name in RATIO_SCENARIOS and o:
+                targets.append((o["apparent_ratio"] >= 2.0,
+                                f"{spec.name}/{fit}: apparent size {o['apparent_ratio']:.2f}x the "
+                                f"GPS-only rule's >= 2x"))
+            if not o:
+                continue
+            p(f"| {spec.name} | {fit} | {_f(g.get('rms_deg'))} | {_f(r.get('rms_deg'))} | "
+              f"**{_f(o['rms_deg'])}** | {_f(tgt)} | {_f(o['rms_deg'] / g['rms_deg']) if g else '—'} | "
+              f"{_f(100 * r['in_fov'], 1) if r else '—'} / {_f(100 * o['in_fov_gps_table'], 1)} "
+              f"({_f(100 * o['in_fov_gps_table_min'], 1)}) | {_f(100 * o['in_fov'], 1)} "
+              f"({_f(100 * o['in_fov_min'], 1)}) | {_f(o['apparent_ratio'])}x | "
+              f"{_f(100 * o['locked_frac'], 1)} | {o.get('n_distractor_fused', 0)} of "
+              f"{o.get('n_distractor', 0)} (+{o.get('n_false_fused', 0)} of {o.get('n_false', 0)} false) |")
+    p()
+    occl = [s for s in specs if s.scene.clouds]
+    if occl:
+        p("## Occlusions (clouds)")
+        p()
+        p("| scenario | fit | largest setpoint step in 0.2 s °: optical (GPS-only) | error in the "
+          "occlusion, RMS °: optical / GPS-only | optical below GPS-only for, s: min / mean over seeds |")
+        p("|---|---|---|---|---|")
+        for spec in occl:
+            a0, dur = spec.scene.clouds[0]
+            for fit in fits:
+                o = agg.get((spec.name, "optical", fit), {})
+                g = agg.get((spec.name, "ours", fit), {})
+                if not o:
+                    continue
+                p(f"| {spec.name} | {fit} | {_f(o.get('occl_step_max_deg'))} "
+                  f"({_f(g.get('occl_step_max_deg'))}) | {_f(o.get('occl_rms_deg'))} / "
+                  f"{_f(o.get('occl_gps_rms_deg'))} | {_f(o.get('occl_below_gps_s_min'), 0)} / "
+                  f"{_f(o.get('occl_below_gps_s_mean'), 1)} of {dur:.0f} |")
+                if dur <= 6:
+                    targets.append((o.get("occl_step_max_deg", 99) <= 1.0,
+                                    f"{spec.name}/{fit}: no setpoint step above 1° within 0.2 s "
+                                    f"(largest {o.get('occl_step_max_deg', float('nan')):.2f}°)"))
+                else:
+                    targets.append((o.get("occl_below_gps_s_min", 0) >= 10,
+                                    f"{spec.name}/{fit}: error below GPS-only for >= 10 s of the "
+                                    f"occlusion (every seed; worst {o.get('occl_below_gps_s_min', 0):.0f} s)"))
+        p()
+    for spec in specs:
+        for fit in fits:
+            o = agg.get((spec.name, "optical", fit), {})
+            if o:
+                targets.append((o.get("n_distractor_fused", 0) == 0,
+                                f"{spec.name}/{fit}: no distractor bearing fused "
+                                f"({o.get('n_distractor_fused', 0)})"))
+    if jit:
+        p("## Sensitivity: capture-time stamp jitter, detection latency, frame rate (circle)")
+        p()
+        p("| configuration | fit | RMS ° | in frame at commanded zoom % | apparent size ratio |")
+        p("|---|---|---|---|---|")
+        rows = [("optical (defaults: no stamp jitter, 50-150 ms, 25 fps)", "optical")] + \
+            [(c.label, c.name) for c in jitter_configs()]
+        for label, name in rows:
+            for fit in fits:
+                a = (agg if name == "optical" else jit).get(("circle", name, fit))
+                if a:
+                    p(f"| {label} | {fit} | {_f(a['rms_deg'])} | {_f(100 * a['in_fov'], 1)} | "
+                      f"{_f(a['apparent_ratio'])}x |")
+        p()
+    p("## Targets (issue 16)")
+    p()
+    for ok, text in targets:
+        p(f"- [{'x' if ok else ' '}] {text}")
+    if args.markdown:
+        Path(args.markdown).write_text("\n".join(md) + "\n")
+        print(f"\nmarkdown: {args.markdown}")
+    return 0
