@@ -16,7 +16,7 @@ import pytest
 from common import messages as M
 from common import topics as T
 from common.bus import wait_until
-from common.estimation.fusion import camera_axes_enu
+from common.camera import offset_of_direction
 from common.geodesy import Site
 from common.pointing.mount import MountModel
 
@@ -69,11 +69,7 @@ def test_estimator_fuses_detections_and_gates_a_wrong_one(procs, bus, tmp_path):
             frame += 1
             # the boresight a little off the target; the offset says where it is
             el_b, az_b = el + 0.004, az - 0.006
-            bore = np.array(mount.shafts_to_direction(el_b, az_b))
-            r, u = camera_axes_enu(tuple(bore))
-            d = TRUE_POS / np.linalg.norm(TRUE_POS)
-            ox = math.atan2(float(d @ np.array(r)), float(d @ bore))
-            oy = math.atan2(float(d @ np.array(u)), float(d @ bore))
+            ox, oy = offset_of_direction(az_b, el_b, tuple(TRUE_POS), mount)
             pub_det.put(M.OpticalDetection(
                 t_sample_ns=time.time_ns() - 80_000_000, frame_counter=frame, found=True,
                 az_shaft_rad=az_b, el_shaft_rad=el_b, offset_x_rad=ox, offset_y_rad=oy,

@@ -10,10 +10,18 @@ import numpy as np
 import pytest
 
 from common.estimation.ekf import EstimatorParams, FixInput, TrackFilter
+from common.camera import direction_from_offset, offset_of_direction
 from common.estimation.fusion import (FusedTracker, FusionParams, BearingInput, OPTICAL_LOCKED,
-                                      OPTICAL_LOST, OPTICAL_NONE, bearing_from_shafts,
-                                      camera_axes_enu, compose_offset)
+                                      OPTICAL_LOST, OPTICAL_NONE, bearing_from_shafts)
 from common.pointing.mount import MountModel, MountParams
+
+MOUNT = MountModel()
+
+
+def bearing_toward(t, d, ox=0.0, oy=0.0, sigma=3e-4, bid=None):
+    """The bearing of a detection at offset (ox, oy) from a boresight pointed along d."""
+    el, az = MOUNT.direction_to_shafts(tuple(float(x) for x in d))
+    return bearing_from_shafts(MOUNT, t, el, az, ox, oy, sigma, sigma, bid)
 
 GPS_DT = 0.1
 
@@ -40,12 +48,8 @@ def gps_fix(k, traj, bias, rng, white=0.5):
 def true_bearing(t, traj, rng=None, sigma=3e-4, bid=None):
     p, _ = traj(t)
     d = p / np.linalg.norm(p)
-    r, u = camera_axes_enu(tuple(d))
-    if rng is not None:
-        d = d + rng.normal(0.0, sigma) * np.array(r) + rng.normal(0.0, sigma) * np.array(u)
-        d = d / np.linalg.norm(d)
-        r, u = camera_axes_enu(tuple(d))
-    return BearingInput(t, tuple(float(x) for x in d), r, u, sigma, sigma, bid)
+    ox, oy = (rng.normal(0.0, sigma, 2) if rng is not None else (0.0, 0.0))
+    return bearing_toward(t, d, float(ox), float(oy), sigma, bid)
 
 
 def run(traj, bias, duration_s, *, bearings=True, late_s=0.1, bearing_hz=12.5, seed=1,
@@ -155,10 +159,8 @@ def test_a_wrong_detection_far_from_the_prediction_is_gated():
     before = ft.state_at(10.0)
     # WHEN a detection 4 degrees away from the prediction arrives (a bird)
     p, _ = hover(10.0)
-    d = p / np.linalg.norm(p)
-    r, u = camera_axes_enu(tuple(d))
-    wrong, r2, u2 = compose_offset(tuple(d), math.radians(4.0), 0.0)
-    res = ft.update_bearing(BearingInput(9.95, wrong, r2, u2, 3e-4, 3e-4, "bird"), 10.0)
+    res = ft.update_bearing(bearing_toward(9.95, p / np.linalg.norm(p), math.radians(4.0), 0.0,
+                                           bid="bird"), 10.0)
     # THEN it is refused by the Mahalanobis gate, published as an event, and the
     # estimate is unchanged
     assert not res.accepted and res.gate == "mahalanobis" and res.value > res.limit
@@ -177,9 +179,8 @@ def test_a_wrong_estimate_cannot_lock_the_camera_out():
     for i in range(fp.reset_after_rejections + 5):
         t = 10.0 + i * 0.08
         p, _ = hover(t)
-        d = p / np.linalg.norm(p)
-        wrong, r2, u2 = compose_offset(tuple(d), math.radians(8.0), 0.0)
-        res = ft.update_bearing(BearingInput(t - 0.05, wrong, r2, u2, 3e-4, 3e-4, i), t)
+        ft.update_bearing(bearing_toward(t - 0.05, p / np.linalg.norm(p), math.radians(8.0), 0.0,
+                                         bid=i), t)
     assert ft.bearing_counters["bias_resets"] >= 1
 
 
@@ -284,24 +285,27 @@ def test_optical_status_and_since():
 
 
 def test_bearing_from_shafts_composes_rotations_through_the_mount():
-    # a tilted, offset mount: the boresight at the measured shaft angles plus an
-    # offset of 1 deg right and 0.5 deg up is the direction the mount model
-    # gives for the shafts that point straight at it
+    # a tilted, offset mount with a camera boresight offset: the bearing is the
+    # camera model's direction at that offset, and the sigma axes are the
+    # camera's right/up re-orthogonalised at it
     mount = MountModel(MountParams(az_offset_rad=0.3, el_offset_rad=0.02, tilt_east_rad=0.01,
-                                   tilt_north_rad=-0.02))
+                                   tilt_north_rad=-0.02, cam_az_offset_rad=0.01,
+                                   cam_el_offset_rad=-0.005))
     el, az = 0.4, 1.1
-    br = bearing_from_shafts(mount, 1.0, el, az, math.radians(1.0), math.radians(0.5), 1e-3, 1e-3, 7)
-    f = np.array(mount.shafts_to_direction(el, az))
+    ox, oy = math.radians(1.0), math.radians(0.5)
+    br = bearing_from_shafts(mount, 1.0, el, az, ox, oy, 1e-3, 1e-3, 7)
     d = np.array(br.dir_enu)
-    assert abs(np.linalg.norm(d) - 1.0) < 1e-12
-    assert abs(math.degrees(math.acos(f @ d)) - math.hypot(1.0, 0.5)) < 0.01
-    # right and up stay orthonormal and perpendicular to the direction
+    assert np.allclose(d, direction_from_offset(az, el, ox, oy, mount), atol=1e-15)
+    assert np.allclose(offset_of_direction(az, el, tuple(d), mount), (ox, oy), atol=1e-12)
     r, u = np.array(br.right_enu), np.array(br.up_enu)
     assert abs(r @ d) < 1e-12 and abs(u @ d) < 1e-12 and abs(r @ u) < 1e-12
-    assert np.allclose(np.cross(r, u), d, atol=1e-12)
+    assert np.allclose(np.cross(r, d), u, atol=1e-12)      # right x forward = up
     # the offset is to the camera's right (clockwise az) and up
     el2, az2 = mount.direction_to_shafts(tuple(d))
     assert el2 > el and az2 > az
+    # non-finite shafts or offsets give a bearing the filter refuses
+    bad = bearing_from_shafts(mount, 1.0, math.nan, az, ox, oy, 1e-3, 1e-3)
+    assert FusedTracker().update_bearing(bad, 1.0).gate == "nonfinite"
 
 
 def test_fusion_params_are_validated():

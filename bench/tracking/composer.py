@@ -82,7 +82,10 @@ def with_seed_fit(sc, seed: int | None = None, fit: str | None = None, version: 
     if fit is not None:
         kw["gimbal"] = replace(sc.gimbal, fit=fit)
     if version is not None:
-        kw["frames"] = replace(sc.frames, version=int(version))
+        fr = {"version": int(version)}
+        if int(version) == 2 and sc.frames.firmware == "original":
+            fr["firmware"] = "ours"     # v2 frames are our beacon's firmware
+        kw["frames"] = replace(sc.frames, **fr)
     return replace(sc, **kw) if kw else sc
 
 

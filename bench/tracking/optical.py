@@ -33,8 +33,8 @@ from pathlib import Path
 
 import numpy as np
 
-from common.estimation.fusion import (FusedTracker, FusionParams, bearing_from_shafts,
-                                      camera_axes_enu)
+from common.camera import offset_of_camera_vector
+from common.estimation.fusion import FusedTracker, bearing_from_shafts
 from common.models import rng_stream
 from common.models.camera_zoom import MAKI_ULTRA_20X, ZoomCamera, fov_for_position
 from common.estimation.fixes import FixConverter
@@ -57,11 +57,13 @@ ASPECT = 16.0 / 9.0
 class ErrorModel:
     """What the detector gets wrong, per frame.
 
-    centroid 1-sigma (px) = sigma_px + blur_coeff x motion blur (px) (x zoom_factor
-    while zooming; x glare_sigma_factor in glare); misses: p_miss for targets
-    >= min_size_px, p_miss_small between small_size_px and min_size_px, never
-    detected below small_size_px; false detections anywhere in the frame with
-    p_false per frame; glare (target within sun_radius of the sun): p_miss_glare."""
+    centroid 1-sigma (px) = sigma_px(size) + blur_coeff x motion blur (px) (x
+    zoom_factor while zooming; x glare_sigma_factor in glare); misses: p_miss
+    for targets >= min_size_px, p_miss_small between small_size_px and
+    min_size_px, never detected below small_size_px; false detections anywhere
+    in the frame with p_false per frame; glare (target within sun_radius of the
+    sun): p_miss_glare. With a calibrated model, sigma_px and the recall are
+    looked up per size bin (size_edges_px, sigma_by_size_px, recall_by_size)."""
 
     name: str = "provisional"
     sigma_px: float = 0.35
@@ -75,25 +77,63 @@ class ErrorModel:
     p_miss_glare: float = 0.5
     glare_sigma_factor: float = 3.0
     exposure_s: float = 0.01
+    size_edges_px: tuple = ()
+    sigma_by_size_px: tuple = ()
+    recall_by_size: tuple = ()
+
+    def _bin(self, size_px: float) -> int:
+        e = self.size_edges_px
+        i = 0
+        while i + 2 < len(e) and size_px >= e[i + 1]:
+            i += 1
+        return i
+
+    def sigma_at(self, size_px: float) -> float:
+        if self.sigma_by_size_px:
+            return self.sigma_by_size_px[self._bin(size_px)]
+        return self.sigma_px
+
+    def p_miss_at(self, size_px: float) -> float:
+        if self.recall_by_size:
+            return 1.0 - self.recall_by_size[self._bin(size_px)]
+        return self.p_miss if size_px >= self.min_size_px else self.p_miss_small
 
 
 PROVISIONAL_ERROR_MODEL = ErrorModel()
 
 
 def load_error_model(path: Path = ERROR_MODEL_PATH) -> ErrorModel:
-    """The optical service's calibrated model when its file exists (the fields
-    this model knows are read from it), else the provisional one."""
+    """The optical service's calibrated model (common/optical/error_model.json,
+    docs/optical.md "Error model", read with its own loader) when the file
+    exists: per size bin the n-weighted RMS centroid sigma over the contrast
+    bins and the recall, and the false-detection rate; else the PROVISIONAL
+    model of this benchmark."""
     if not path.exists():
         return PROVISIONAL_ERROR_MODEL
+    from common.optical.error_model import ErrorModel as DetectorErrorModel
     try:
-        d = json.loads(path.read_text())
-    except (OSError, ValueError):
+        d = DetectorErrorModel.load(path).data
+        edges = tuple(float(x) for x in d["size_px_edges"])
+        sig, rec = [], []
+        for i, row in enumerate(d["sigma_px"]):
+            ns = d.get("n", [[1] * len(row)] * len(d["sigma_px"]))[i]
+            pairs = [(float(s_), float(n_)) for s_, n_ in zip(row, ns) if s_ is not None and n_]
+            w = sum(n_ for _, n_ in pairs)
+            sig.append(math.sqrt(sum(s_ * s_ * n_ for s_, n_ in pairs) / w) if w else math.nan)
+        # empty bins: the nearest filled one
+        filled = [i for i, v in enumerate(sig) if v == v]
+        if not filled:
+            return PROVISIONAL_ERROR_MODEL
+        sig = [v if v == v else sig[min(filled, key=lambda j: abs(j - i))] for i, v in enumerate(sig)]
+        rec = [float(x) if x is not None else math.nan for x in d.get("recall", [])]
+        if len(rec) != len(sig) or any(x != x for x in rec):
+            rec = []
+        return replace(PROVISIONAL_ERROR_MODEL, name=f"calibrated ({path.name})",
+                       size_edges_px=edges, sigma_by_size_px=tuple(sig), recall_by_size=tuple(rec),
+                       p_false=float(d.get("false_detection_rate", PROVISIONAL_ERROR_MODEL.p_false)),
+                       small_size_px=edges[0] if edges else PROVISIONAL_ERROR_MODEL.small_size_px)
+    except (ValueError, KeyError, TypeError, ZeroDivisionError):
         return PROVISIONAL_ERROR_MODEL
-    known = {k: float(v) for k, v in d.items() if k in ErrorModel.__dataclass_fields__
-             and k != "name" and isinstance(v, (int, float))}
-    if not known:
-        return PROVISIONAL_ERROR_MODEL
-    return replace(PROVISIONAL_ERROR_MODEL, name=f"calibrated ({path.name})", **known)
 
 
 # -- the camera and the scene ------------------------------------------------------------------
@@ -214,18 +254,19 @@ def run_chain_optical(sc, cfg, stream, fit: str, truth_pos: np.ndarray, scene: O
         if k % frame_every == 0:
             frame_no += 1
             counters["frames"] += 1
-            f = np.asarray(mount.shafts_to_direction(smp.el_rad, smp.az_rad))
-            r, u = camera_axes_enu(tuple(f))
-            r, u = np.asarray(r), np.asarray(u)
+            # the camera model: the true target in the camera axes of the TRUE shafts
+            r, u, f = mount.camera_axes(smp.el_rad, smp.az_rad)
             p = truth_pos[k]
             rng_m = float(np.linalg.norm(p))
             d = p / rng_m
-            zf = d @ f
-            ox = math.atan2(d @ r, zf)
-            oy = math.atan2(d @ u, zf)
+            zf = float(d[0] * f[0] + d[1] * f[1] + d[2] * f[2])
+            ox, oy = offset_of_camera_vector(float(d[0] * r[0] + d[1] * r[1] + d[2] * r[2]),
+                                             float(d[0] * u[0] + d[1] * u[1] + d[2] * u[2]), zf)
             hfov = out.cam.fov_at(t)
             vfov = 2.0 * math.atan(math.tan(hfov / 2.0) / ASPECT)
             inside = zf > 0 and abs(ox) <= hfov / 2.0 and abs(oy) <= vfov / 2.0
+            if not zf > 0:          # behind the camera: no offsets (blur only uses them)
+                ox, oy = 0.0, 0.0
             px_rad = hfov / scene.image_width_px
             size_px = scene.target_span_m / rng_m / px_rad
             hidden = any(a <= t < a + b for a, b in scene.clouds)
@@ -237,7 +278,7 @@ def run_chain_optical(sc, cfg, stream, fit: str, truth_pos: np.ndarray, scene: O
             else:
                 blur_px = 0.0
             prev_bore = (ox, oy)
-            sig_px = err.sigma_px + err.blur_coeff * blur_px
+            sig_px = err.sigma_at(size_px) + err.blur_coeff * blur_px
             if out.cam.moving(t):
                 sig_px *= err.zoom_factor
             if glare:
@@ -251,7 +292,7 @@ def run_chain_optical(sc, cfg, stream, fit: str, truth_pos: np.ndarray, scene: O
             u_draw = rng.random(4)
             gx, gy = rng.normal(0.0, 1.0, 2)
             if inside and not hidden and size_px >= err.small_size_px:
-                pm = err.p_miss if size_px >= err.min_size_px else err.p_miss_small
+                pm = err.p_miss_at(size_px)
                 if glare:
                     pm = max(pm, err.p_miss_glare)
                 if u_draw[0] >= pm:
@@ -265,10 +306,10 @@ def run_chain_optical(sc, cfg, stream, fit: str, truth_pos: np.ndarray, scene: O
                     det = (s_ox + gx * sig, s_oy + gy * sig, sig, "distractor")
             if scene.birds_p > 0.0 and u_draw[2] < scene.birds_p:
                 bx, by = rng_scene.uniform(-0.5, 0.5, 2)
-                det = (bx * hfov, by * vfov, err.sigma_px * px_rad, "distractor")
+                det = (bx * hfov, by * vfov, err.sigma_at(size_px) * px_rad, "distractor")
             if u_draw[3] < err.p_false:
                 bx, by = rng_scene.uniform(-0.5, 0.5, 2)
-                det = (bx * hfov, by * vfov, err.sigma_px * px_rad, "false")
+                det = (bx * hfov, by * vfov, err.sigma_at(size_px) * px_rad, "false")
             t_stamp = t + (rng_lat.normal(0.0, scene.stamp_jitter_s) if scene.stamp_jitter_s > 0 else 0.0)
             t_arr = t + rng_lat.uniform(scene.latency_min_s, scene.latency_max_s)
             if det is not None:

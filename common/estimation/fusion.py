@@ -71,7 +71,9 @@ from typing import Any
 
 from common.estimation.ekf import (NAN, EstimatorParams, FixInput, TrackEvent, TrackFilter,
                                    TrackState, UpdateResult)
+from common.camera import direction_from_offset
 from common.params import ParamRange, validate_params
+from common.pointing.mount import MountModel
 
 OPTICAL_NONE = "none"
 OPTICAL_LOCKED = "locked"
@@ -186,52 +188,36 @@ class FusedTrackState(TrackState):
         return [c[k] + pb[k] for k in range(9)]
 
 
-def camera_axes_enu(dir_enu) -> tuple:
-    """(right, up) unit axes of a level (no roll) camera looking along dir_enu."""
-    x, y, z = dir_enu
-    h = math.hypot(x, y)
-    if h < 1e-12:   # straight up/down: any right axis; east
-        return (1.0, 0.0, 0.0), (0.0, -1.0 if z > 0 else 1.0, 0.0)
-    right = (y / h, -x / h, 0.0)
-    up = (-z * x / h, -z * y / h, h)
-    return right, up
-
-
-def compose_offset(boresight_enu, offset_x_rad: float, offset_y_rad: float) -> tuple:
-    """The direction at a camera-axes offset from the boresight, and the camera
-    axes there: (dir, right, up), unit ENU.
-
-    The offset is a pinhole image-plane position in angle units: the
-    direction is unit(f + tan(x) r + tan(y) u) for the boresight f and its
-    level camera axes r, u (a rotation of the boresight, not angles added to
-    azimuth and elevation). The sigma axes at the target are the camera axes
-    re-orthogonalised about the new direction."""
-    f = boresight_enu
-    r, u = camera_axes_enu(f)
-    tx, ty = math.tan(offset_x_rad), math.tan(offset_y_rad)
-    d = (f[0] + tx * r[0] + ty * u[0], f[1] + tx * r[1] + ty * u[1], f[2] + tx * r[2] + ty * u[2])
-    n = math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
-    d = (d[0] / n, d[1] / n, d[2] / n)
-    # right axis orthogonal to d (Gram-Schmidt), up = d x right... keep a right-handed
-    # (right, up, forward) triple: up = forward x right
+def sigma_axes(direction_enu, right_enu) -> tuple:
+    """The camera's right axis re-orthogonalised about a direction, and the up
+    axis completing the right-handed (right, up, forward) triple: the axes the
+    detector's sigma applies along at the target's direction."""
+    d, r = direction_enu, right_enu
     k = r[0] * d[0] + r[1] * d[1] + r[2] * d[2]
     rr = (r[0] - k * d[0], r[1] - k * d[1], r[2] - k * d[2])
     m = math.sqrt(rr[0] * rr[0] + rr[1] * rr[1] + rr[2] * rr[2])
     rr = (rr[0] / m, rr[1] / m, rr[2] / m)
-    uu = (d[1] * rr[2] - d[2] * rr[1], d[2] * rr[0] - d[0] * rr[2], d[0] * rr[1] - d[1] * rr[0])
-    return d, rr, uu
+    # up = right x forward
+    uu = (rr[1] * d[2] - rr[2] * d[1], rr[2] * d[0] - rr[0] * d[2], rr[0] * d[1] - rr[1] * d[0])
+    return rr, uu
 
 
-def bearing_from_shafts(mount, t_capture_s: float, el_shaft_rad: float, az_shaft_rad: float,
-                        offset_x_rad: float, offset_y_rad: float, sigma_x_rad: float,
-                        sigma_y_rad: float, bearing_id: Any = None) -> BearingInput:
+def bearing_from_shafts(mount: MountModel, t_capture_s: float, el_shaft_rad: float,
+                        az_shaft_rad: float, offset_x_rad: float, offset_y_rad: float,
+                        sigma_x_rad: float, sigma_y_rad: float, bearing_id: Any = None) -> BearingInput:
     """A detection (the measured shaft angles at capture time = the boresight,
     and the target's offset from it in camera axes) -> a BearingInput, through
-    the mount model (its camera boresight when it has one)."""
-    bore = getattr(mount, "camera_boresight", None)
-    f = bore(el_shaft_rad, az_shaft_rad) if bore is not None else \
-        mount.shafts_to_direction(el_shaft_rad, az_shaft_rad)
-    d, r, u = compose_offset(f, offset_x_rad, offset_y_rad)
+    the camera model (common/camera.py `direction_from_offset`: the mount model
+    with its camera boresight offset, the offset composed as a rotation).
+    Non-finite inputs give a non-finite bearing, which update_bearing refuses."""
+    vals = (el_shaft_rad, az_shaft_rad, offset_x_rad, offset_y_rad)
+    if any(v != v or v in (math.inf, -math.inf) for v in vals) \
+            or abs(offset_x_rad) >= 1.5 or abs(offset_y_rad) >= 1.5:
+        nan3 = (NAN, NAN, NAN)
+        return BearingInput(t_capture_s, nan3, nan3, nan3, sigma_x_rad, sigma_y_rad, bearing_id)
+    d = direction_from_offset(az_shaft_rad, el_shaft_rad, offset_x_rad, offset_y_rad, mount)
+    r_cam, _u, _f = mount.camera_axes(el_shaft_rad, az_shaft_rad)
+    r, u = sigma_axes(d, r_cam)
     return BearingInput(t_capture_s, d, r, u, sigma_x_rad, sigma_y_rad, bearing_id)
 
 
