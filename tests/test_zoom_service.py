@@ -64,7 +64,7 @@ def test_camera_protocol_every_command_and_error():
 
 # ---------------------------------------------------------------- processes
 def _start_camera(procs, *extra):
-    p = procs.start("sim", "camera", *extra)
+    p = procs.start("sim", "camera", "--no-video", *extra)   # the VISCA side only (video: test_video.py)
     got = {}
 
     def have_path():

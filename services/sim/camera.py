@@ -1,6 +1,8 @@
 """The VISCA zoom camera (BirdDog MAKI Ultra 20x-like) on a serial port.
 
     tracker sim camera [--link PATH | --device PATH] [--address 1] [--site S]
+                       [--scenario NAME|FILE] [--width 640 --height 360 --fps 12.5]
+                       [--latency-s 0.08 --latency-jitter-s 0.01] [--video-port 0] [--no-video]
 
 Creates a pty pair and prints `camera pty: <path>` (the path the zoom
 service opens; `--link PATH` also makes a stable symlink to it), or speaks
@@ -27,6 +29,19 @@ baud rate (10 bits a byte, ~1 ms at 9600; a pty does not pace itself):
 
 Packets for another camera address are ignored (no reply), as on a chain.
 
+The video (services/sim/video.py; docs/camera.md): what the lens sees,
+rendered (common/models/camera_render.py) from the true shaft angles
+(sim/gimbal), the true target (sim/truth: position, velocity, attitude) and
+the zoom's true FOV at each frame's capture time, with the scenario's
+[optical] settings (clouds, sun, birds, a second aircraft, wingspan, video
+size and rate, latency); served as MJPEG over HTTP on loopback (prints
+`camera video: http://127.0.0.1:<port>/video.mjpg`; OpenCV's VideoCapture
+opens it, as does the capture path common/capture.py), each part stamped
+with its frame counter and capture time; the frame counter is also written
+into the frame's top-left corner. Each frame's truth is published on
+sim/frame (SimFrame). --width/--height/--fps/--latency-s/--latency-jitter-s
+override the scenario's; --no-video serves none.
+
 Publishes sim/camera (SimCamera: true zoom position and horizontal FOV) at
 --rate Hz, and a status (instance "sim-camera") whose counters say what the
 camera received and answered (zoom_direct, inquiries, buffer_full, ...), so
@@ -50,10 +65,14 @@ import time
 from common import messages as M
 from common import topics as T
 from common.codec import visca as V
+from common.camera import CameraModel
+from common.models.camera_render import CameraRenderer
 from common.models.camera_zoom import MAKI_ULTRA_20X, ZoomCamera
+from common.models.scenario import DEFAULT_SCENARIO, load_scenario
 from common.runtime import install_stop_handlers, setup_logging
 from common.serialport import SerialLink
 from services.sim.shell import add_sim_arguments, join_bus, open_port
+from services.sim.video import MjpegServer, VideoProducer
 
 log = logging.getLogger("sim-camera")
 
@@ -207,7 +226,35 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--full-travel-s", type=float, default=MAKI_ULTRA_20X.full_travel_s,
                    help="zoom time wide -> tele, s")
     p.add_argument("--rate", type=float, default=5.0, help="sim/camera publish rate, Hz")
+    v = p.add_argument_group("video")
+    v.add_argument("--no-video", action="store_true", help="do not render or serve video")
+    v.add_argument("--scenario", default=DEFAULT_SCENARIO,
+                   help=f"scenario whose [optical] settings and seed the video uses (default {DEFAULT_SCENARIO})")
+    v.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="scenario override, e.g. --set optical.birds=3")
+    v.add_argument("--video-host", default="127.0.0.1", help="address the MJPEG server binds (default loopback)")
+    v.add_argument("--video-port", type=int, default=0, help="MJPEG server port (0: a free one, printed)")
+    v.add_argument("--width", type=int, default=None, help="video width, px (default: the scenario's)")
+    v.add_argument("--height", type=int, default=None, help="video height, px")
+    v.add_argument("--fps", type=float, default=None, help="frames per second")
+    v.add_argument("--latency-s", type=float, default=None, help="capture -> served latency, s")
+    v.add_argument("--latency-jitter-s", type=float, default=None, help="+- uniform jitter on it, s")
+    v.add_argument("--jpeg-quality", type=int, default=None, help="JPEG quality 10..100")
     add_sim_arguments(p)
+
+
+def video_config(args):
+    """The scenario's [optical] settings with the command-line overrides
+    (ValueError naming the option for a bad value)."""
+    sc = load_scenario(args.scenario, list(getattr(args, "set", []) or []))
+    o = sc.optical
+    over = {k: getattr(args, a) for k, a in (("width_px", "width"), ("height_px", "height"), ("fps", "fps"),
+                                            ("latency_s", "latency_s"), ("latency_jitter_s", "latency_jitter_s"),
+                                            ("jpeg_quality", "jpeg_quality"))
+            if getattr(args, a, None) is not None}
+    if over:
+        o = dataclasses.replace(o, **over)
+    return sc, o
 
 
 def _bus_thread(args, stop: threading.Event, holder: dict) -> None:
@@ -220,6 +267,12 @@ def _bus_thread(args, stop: threading.Event, holder: dict) -> None:
         return
     holder["status"] = sb.status
     holder["pub"] = sb.bus.publisher(T.SIM_CAMERA)
+    prod = holder.get("producer")
+    if prod is not None:
+        pub_frame = sb.bus.publisher(T.SIM_FRAME)
+        sb.bus.subscribe(T.SIM_GIMBAL, prod.gimbal, direct=True)
+        sb.bus.subscribe(T.SIM_TRUTH, prod.truth, direct=True)
+        prod.publish_truth = pub_frame.put
     holder["bus"] = sb.bus
     log.info("on the bus: site %s", sb.bus.site)
 
@@ -264,8 +317,41 @@ def main(args) -> int:
                       args.address)
     out = _PacedOut(write, args.baud)
     holder: dict = {}
+    model_lock = threading.Lock()       # the zoom model: VISCA here, the FOV for the video thread
+    server = producer = None
+    if not args.no_video:
+        try:
+            sc, ocfg = video_config(args)
+            renderer = CameraRenderer(ocfg, CameraModel(ocfg.width_px, ocfg.height_px, lens), seed=sc.seed)
+            server = MjpegServer(args.video_host, args.video_port).start()
+        except (ValueError, OSError) as e:
+            log.error("video: %s", e)
+            if link is not None:
+                link.close()
+            if master >= 0:
+                os.close(master)
+            return 2
+
+        def fov_at(t_s: float) -> float:
+            with model_lock:
+                return cam.model.fov_at(t_s)
+
+        def zoom_at(t_s: float) -> float:
+            with model_lock:
+                return float(cam.model.position_at(t_s))
+
+        producer = VideoProducer(renderer, server, fps=ocfg.fps, latency_s=ocfg.latency_s,
+                                 latency_jitter_s=ocfg.latency_jitter_s, jpeg_quality=ocfg.jpeg_quality,
+                                 fov_at_mono=fov_at, zoom_at_mono=zoom_at, seed=sc.seed)
+        holder["producer"] = producer
+        print(f"camera video: {server.url}", flush=True)
+        log.info("video %dx%d at %g fps, latency %.0f +- %.0f ms, scenario %s: %s", ocfg.width_px,
+                 ocfg.height_px, ocfg.fps, ocfg.latency_s * 1e3, ocfg.latency_jitter_s * 1e3, sc.name,
+                 server.url)
     threading.Thread(target=_bus_thread, args=(args, stop, holder), name="sim-camera-bus",
                      daemon=True).start()
+    if producer is not None:
+        producer.start()
     period = 1.0 / max(args.rate, 0.1)
     t_next_pub = t0
     bytes_in = 0
@@ -298,11 +384,12 @@ def main(args) -> int:
                         data = b""
                         time.sleep(0.01)
             now = time.monotonic()
-            if data:
-                bytes_in += len(data)
-                out.add(cam.on_bytes(now, data))
-            else:
-                out.add(cam.poll(now))
+            with model_lock:
+                if data:
+                    bytes_in += len(data)
+                    out.add(cam.on_bytes(now, data))
+                else:
+                    out.add(cam.poll(now))
             out.pump(now)
             if now >= t_next_pub:
                 t_next_pub = now + period
@@ -313,6 +400,10 @@ def main(args) -> int:
                                             fov_h_rad=float(cam.model.fov_at(now))))
                     except Exception as e:  # the session may be closing
                         log.debug("publish failed: %s", e)
+                if status is not None and producer is not None:
+                    status.counters.update(producer.counters, **{f"video_{k}": v for k, v in server.counters.items()})
+                    status.info.update(video_url=server.url, video_cpu_render_s=round(producer.cpu_s["render"], 3),
+                                       video_cpu_encode_s=round(producer.cpu_s["encode"], 3))
                 if status is not None:
                     status.counters.update(cam.counters, bytes_in=bytes_in, bytes_out=out.bytes_out,
                                            bytes_dropped=out.dropped, max_executing=cam.max_executing,
@@ -323,6 +414,10 @@ def main(args) -> int:
                                        device=args.device or "pty")
     finally:
         stop.set()
+        if producer is not None:
+            producer.stop()
+        if server is not None:
+            server.close()
         bus = holder.get("bus")
         if bus is not None:
             try:

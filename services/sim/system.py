@@ -52,6 +52,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "first followed) or ADS-B (default: the scenario's [source] kind)")
     p.add_argument("--no-viz", action="store_true", help="do not start the viz service")
     p.add_argument("--no-logger", action="store_true", help="do not start the logger")
+    p.add_argument("--no-video", action="store_true",
+                   help="the camera simulator renders no video (default: the scenario's [optical], "
+                        "640x360 at 12.5 fps)")
     p.add_argument("--set", action="append", default=[], metavar="SERVICE.KEY=VALUE",
                    help="override a service's config, e.g. --set pointing.law.latency_s=0.5")
 
@@ -225,11 +228,17 @@ def main(args) -> int:
             return 1
         target_sim = {"mrs": "beacon", "mavlink": "mavlink", "adsb": "adsb"}[source]
         links = {name: run_dir / f"{name}.pty" for name in (target_sim, "gimbal", "camera")}
+        # the camera simulator's video (MJPEG over HTTP, the scenario's [optical] size and rate)
+        video_port = free_tcp_port()
+        video_url = "" if args.no_video else f"http://127.0.0.1:{video_port}/video.mjpg"
+        if video_url:
+            print(f"tracker sim: camera video {video_url}")
         sims = {
             target_sim: target_sim_command(target_sim, args.scenario, links[target_sim],
                                            duration + 30.0),
             "gimbal": ["sim", "gimbal", "--scenario", args.scenario, "--link", str(links["gimbal"])],
-            "camera": ["sim", "camera", "--link", str(links["camera"])],
+            "camera": ["sim", "camera", "--link", str(links["camera"]), "--scenario", args.scenario,
+                       *(["--no-video"] if args.no_video else ["--video-port", str(video_port)])],
         }
         for name, a in sims.items():
             procs.append(ChildProcess(f"sim-{name}", a, env=env, on_line=on_line))
