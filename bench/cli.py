@@ -12,6 +12,7 @@ never pass or fail on timing. Each also runs as `python -m bench.<module>`.
     subscribers  the control loop with 20 remote subscribers and a stalled one
     align      alignment solve accuracy, sun position, survey coverage
     tracking   pointing accuracy against truth on the scenario suite
+    optical    the optical detector and lock on rendered sequences, OpenCV trackers beside it
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ BENCHES = {
     "subscribers": "bench.bench_subscribers",
     "align": "bench.bench_align",
     "tracking": "bench.tracking.cli",
+    "optical": "bench.bench_optical",
 }
 
 

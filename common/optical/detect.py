@@ -302,6 +302,19 @@ class Detector:
                     peak_dn=peak, snr=peak / sigma, fill=nsup / float((sx1 - sx0 + 1) * (sy1 - sy0 + 1)),
                     elongation=math.sqrt(l1 / l2), polarity=pol, near_saturation=near_sat,
                     at_edge=bool(at_edge), bbox=bb, bg_range_dn=bg_rng, sharpness=sharp))
-        blobs.sort(key=lambda b: -b.peak_dn * math.sqrt(b.support_px))
-        out.blobs = blobs[: p.max_candidates]
+        # fragments of one object (a thin tail or wing tip split off by the
+        # threshold) belong to the larger blob next to them, not a candidate
+        blobs.sort(key=lambda b: -b.support_px)
+        kept: list = []
+        for b in blobs:
+            for big in kept:
+                gap = max(3.0, 0.25 * big.size_px)
+                x0b, y0b, x1b, y1b = big.bbox
+                if (x0b - gap <= b.x_px <= x1b + gap and y0b - gap <= b.y_px <= y1b + gap
+                        and b.support_px < 0.25 * big.support_px):
+                    break
+            else:
+                kept.append(b)
+        kept.sort(key=lambda b: -b.peak_dn * math.sqrt(b.support_px))
+        out.blobs = kept[: p.max_candidates]
         return out

@@ -70,6 +70,8 @@ LOCK_PARAM_RANGES: dict[str, ParamRange] = {
     "min_acquire_snr": ParamRange(3.0, 100.0, "sigma", "contrast a candidate needs to start a lock (tracking may go lower)"),
     "min_sharpness": ParamRange(0.0, 2.0, "", "blobs softer than this are cloud gaps, not aircraft"),
     "rate_sigma_rad_s": ParamRange(0.0, 1.0, "rad/s", "unmodelled target angular rate (prediction growth, no track)"),
+    "path_horizon_s": ParamRange(0.0, 5.0, "s", "while locked, a gap up to this long is bridged by the target's own path"),
+    "path_rate_sigma_rad_s": ParamRange(0.0, 1.0, "rad/s", "rate uncertainty of the target's own path"),
     "bias_rate_sigma_rad_s": ParamRange(0.0, 1.0, "rad/s", "drift of the optical-minus-track offset (prediction growth)"),
     "coast_s": ParamRange(0.0, 10.0, "s", "locked without a detection before the lock counts as lost"),
     "hold_s": ParamRange(0.0, 2.0, "s", "a miss shorter than this keeps the state 'tracking'"),
@@ -94,7 +96,7 @@ STATES = ("searching", "tracking", "coasting", "lost")
 @dataclass(frozen=True)
 class LockParams:
     gate_sigma: float = 5.0
-    min_gate_px: float = 6.0
+    min_gate_px: float = 3.0
     max_gate_rad: float = 0.15
     widen_rate_rad_s: float = 0.02
     prior_bias_rad: float = 0.07
@@ -103,6 +105,8 @@ class LockParams:
     min_acquire_snr: float = 10.0
     rate_sigma_rad_s: float = 0.03
     bias_rate_sigma_rad_s: float = 0.006
+    path_horizon_s: float = 0.3
+    path_rate_sigma_rad_s: float = 0.01
     coast_s: float = 1.0
     hold_s: float = 0.25
     memory_s: float = 20.0
@@ -172,6 +176,7 @@ class FrameOut:
     gate_px: float = NAN
     bbox: tuple = ()
     n_candidates: int = 0
+    snr: float = NAN               # the chosen blob's peak contrast in noise sigmas
     rejected: dict = field(default_factory=dict)
 
 
@@ -233,9 +238,11 @@ class OpticalTracker:
         self._bias = None            # optical minus track prior (tangent), or None
         self._size_rad = NAN         # locked apparent size (rad) and area (sr): zoom-independent
         self._area_sr = NAN
+        self._range_m = NAN          # the track range the offset and sizes above are for
         self._pol = 0
         self._sigma = NAN            # last measurement's 1-sigma (rad)
-        self._innov2 = NAN           # mean square prediction error while locked (rad^2)
+        self._innov2 = {}            # predictor -> mean square error per axis while locked (rad^2)
+        self._pred_opt = self._pred_prior = None
         self._t_last_ns = 0
         self._tent: list = []
 
@@ -282,14 +289,27 @@ class OpticalTracker:
         if prior is not None:
             out.track_seq = prior.track_seq
             prior_ae = _az_el(prior.direction_enu)
+        # two predictors of a remembered target: its own path (last detection
+        # at its angular rate: best over short gaps) and the track plus the
+        # learned offset (carries the motion through long gaps)
+        self._pred_opt = self._pred_prior = None
+        if self._last is not None and math.isfinite(dt_last):
+            self._pred_opt = _add_tangent(self._last, (self._rate[0] * dt_last, self._rate[1] * dt_last))
+        if prior is not None and self._last is not None:
+            self._rescale(prior.range_m)
         if self._last is not None and self._bias is not None and prior is not None:
-            pred = _add_tangent(prior_ae, self._bias)
-            rate_sigma = p.bias_rate_sigma_rad_s
-        elif self._last is not None and math.isfinite(dt_last):
-            pred = _add_tangent(self._last, (self._rate[0] * dt_last, self._rate[1] * dt_last))
+            self._pred_prior = _add_tangent(prior_ae, self._bias)
+        which = None
+        if self._pred_opt is not None and self._locked and dt_last <= p.path_horizon_s:
+            which, pred, rate_sigma = "opt", self._pred_opt, p.path_rate_sigma_rad_s
+        elif self._pred_prior is not None:
+            which, pred, rate_sigma = "prior", self._pred_prior, p.bias_rate_sigma_rad_s
+        elif self._pred_opt is not None:
+            which, pred = "opt", self._pred_opt
         if pred is not None:
+            i2 = self._innov2.get(which, NAN)
             sig = math.sqrt((self._sigma if math.isfinite(self._sigma) else 2.0 / f_px) ** 2
-                            + (self._innov2 if math.isfinite(self._innov2) else 0.0)
+                            + (i2 if math.isfinite(i2) else (2.0 / f_px) ** 2)
                             + (rate_sigma * min(dt_last, 5.0)) ** 2)
             gate = max(p.gate_sigma * sig, p.min_gate_px / f_px)
             if not self.state == "tracking":
@@ -336,8 +356,8 @@ class OpticalTracker:
             why = ""
             if have_shafts and ae[1] < p.min_elevation_rad:
                 why = "horizon"
-            elif b.near_saturation:
-                why = "glare"
+            elif b.near_saturation and b.polarity < 0:
+                why = "glare"      # a bright blob by a saturated region: the sun, its glare
             elif b.at_edge:
                 why = "edge"
             elif b.elongation > p.max_elongation:
@@ -385,6 +405,7 @@ class OpticalTracker:
         margin = 1.0 if not math.isfinite(dist) or not math.isfinite(gate) else max(0.0, 1.0 - dist / gate)
         out.confidence = float(min(1.0, 0.5 + 0.5 * min(1.0, b.snr / 20.0)) * (0.6 + 0.4 * margin))
         out.bbox = b.bbox
+        out.snr = b.snr
         out.lock_state = self.state
         self._count("found")
         return out
@@ -434,13 +455,16 @@ class OpticalTracker:
             b = best[1]
             size, area = self._size_rad * f_px, self._area_sr * f_px * f_px
             if math.isfinite(size) and not (
-                    size / p.size_jump_max - 1.5 <= b.size_px <= size * p.size_jump_max + 2.0):
+                    size / p.size_jump_max - 2.5 <= b.size_px <= size * p.size_jump_max + 3.0):
                 return None, "size_jump"
-            if math.isfinite(area) and b.support_px > area * p.area_jump_max + 4.0:
+            if math.isfinite(area) and b.support_px > area * p.area_jump_max + 6.0:
                 return None, "size_jump"
-            if pred is not None and math.isfinite(best[0]):
-                e2 = best[0] * best[0] / 2.0   # per axis
-                self._innov2 = e2 if not math.isfinite(self._innov2) else 0.9 * self._innov2 + 0.1 * e2
+            for name, pr in (("opt", self._pred_opt), ("prior", self._pred_prior)):
+                if pr is not None:
+                    e = _tangent(best[2], pr)
+                    e2 = (e[0] * e[0] + e[1] * e[1]) / 2.0     # per axis
+                    old = self._innov2.get(name, NAN)
+                    self._innov2[name] = e2 if not math.isfinite(old) else 0.9 * old + 0.1 * e2
             self._update_lock(best, t, prior, f_px)
             return best, ""
         # not locked: tentatives (consistent candidates over frames)
@@ -521,6 +545,18 @@ class OpticalTracker:
         self._count("lock_acquired")
         return c, ""
 
+    def _rescale(self, range_m: float) -> None:
+        """The offset from the track and the apparent size scale with 1/range
+        (a GPS position bias, a fixed wingspan): carry them to the track's
+        current range."""
+        if math.isfinite(self._range_m) and self._range_m > 0 and range_m > 0:
+            k = self._range_m / range_m
+            if self._bias is not None:
+                self._bias = (self._bias[0] * k, self._bias[1] * k)
+            self._size_rad *= k
+            self._area_sr *= k * k
+        self._range_m = range_m
+
     def _update_lock(self, cand, t: int, prior, f_px: float) -> None:
         _, b, ae, _, _ = cand
         dt = (t - self._t_last_ns) * 1e-9
@@ -534,9 +570,7 @@ class OpticalTracker:
             if self._bias is None:
                 self._bias = k
             else:
-                self._bias = (0.5 * self._bias[0] + 0.5 * k[0], 0.5 * self._bias[1] + 0.5 * k[1])
-        else:
-            self._bias = None
+                self._bias = (0.8 * self._bias[0] + 0.2 * k[0], 0.8 * self._bias[1] + 0.2 * k[1])
         s_rad, a_sr = b.size_px / f_px, b.support_px / (f_px * f_px)
         self._size_rad = 0.7 * self._size_rad + 0.3 * s_rad if math.isfinite(self._size_rad) else s_rad
         self._area_sr = 0.7 * self._area_sr + 0.3 * a_sr if math.isfinite(self._area_sr) else a_sr

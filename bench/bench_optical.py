@@ -1,0 +1,409 @@
+"""Optical detector and lock on pre-rendered seeded sequences; OpenCV's trackers beside it.
+
+`tracker bench optical [--seeds 0,1] [--frames 240] [--sizes 640x360,1280x720]
+[--trackers MIL,KCF,CSRT] [--write-model]`
+
+Sequences (common/models/camera_render.py, rendered and JPEG-encoded before
+anything is timed, seeded): `sizes` (the target sweeps 3..200 px across),
+`clouds` (drifting clouds hide it, partly and fully), `sun` (the sun and its
+glare beside it), `birds` (birds crossing near it), `second` (a second
+aircraft crossing), `blur` (fast motion: motion blur). The gimbal follows
+the target with a wandering pointing error, the track prior carries a GPS
+like bias, and the tracker gets the true shafts and FOV (the pixel metrics
+do not depend on them).
+
+Figures (the issue's targets in brackets):
+  recall         found within max(2 px, size/2) of the truth centroid, over
+                 frames with the target visible (<= half hidden), >= 4 px (>= 99 %)
+  false          found farther than max(3 px, size) from the target, per frame (<= 0.1 %)
+  on distractor  found nearer to a distractor than to the target (0 frames)
+  err RMS        centroid error of the correct detections, px (<= 0.5)
+  NEES RMS       error / reported sigma per axis, RMS (0.8..1.2), on seeds
+                 other than the calibration's when the model is written
+  occl. lock     lock kept (tracking/coasting) through partial occlusion (clouds)
+  per frame      decode + detection ms, beside the bare decode floor of the
+                 same JPEGs measured interleaved in the same run (<= 2x), and
+                 the processing alone (capture read returned -> detection built)
+  CPU @25 fps    (decode + detection) x 25 / s, % of one core (<= 25 %)
+OpenCV trackers (initialised on the truth box at the first visible frame,
+re-initialised never): success = box centre within max(3 px, size) of the
+truth, centroid error RMS, ms per frame.
+
+--write-model writes common/optical/error_model.json (docs/optical.md) from
+the calibration seeds (the first half of --seeds) and scores NEES on the rest.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import statistics
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from bench.machine import machine_line
+from common import messages as M
+from common.camera import CameraModel
+from common.models.camera_render import FRAME_COUNTER_RECT, CameraRenderer, OpticalConfig, encode_jpeg
+from common.optical.detect import DetectorParams
+from common.optical.error_model import DEFAULT_PATH, ErrorModel
+from common.optical.lock import FrameIn, OpticalTracker
+from common.optical.prior import predict_track
+
+KINDS = ("sizes", "clouds", "sun", "birds", "second", "blur")
+SIZE_EDGES = [3, 4, 6, 10, 16, 25, 40, 64, 100, 160, 260]
+SNR_EDGES = [0, 15, 30, 60, 120, 1e9]
+BLUR_EDGES = [0, 1, 3, 6, 12, 1e9]
+
+
+def counter_mask() -> tuple:
+    x, y, w, h = FRAME_COUNTER_RECT
+    return ((x, y, x + w + 2, y + h + 2),)
+
+
+@dataclass
+class Sequence:
+    kind: str
+    seed: int
+    width: int
+    height: int
+    fps: float
+    jpegs: list = field(default_factory=list)
+    truth: list = field(default_factory=list)
+    inputs: list = field(default_factory=list)     # (t_ns, az, el, az_rate, el_rate, hfov, TrackState)
+
+
+def _dir(az, el):
+    ce = math.cos(el)
+    return np.array([ce * math.sin(az), ce * math.cos(az), math.sin(el)])
+
+
+def make_sequence(kind: str, seed: int, n: int, width: int, height: int, fps: float = 25.0) -> Sequence:
+    rng = np.random.default_rng([seed, KINDS.index(kind)])
+    az0, el0 = math.radians(rng.uniform(0, 360)), math.radians(rng.uniform(12, 35))
+    hfov = math.radians({"sizes": 10.0, "blur": 25.0}.get(kind, 15.0))
+    cam = CameraModel(width, height)
+    f_px = cam.focal_px(hfov)
+    w_az = rng.choice([-1, 1]) * math.radians({"blur": 12.0}.get(kind, 1.5))
+    size_px = 18.0 * width / 640
+    kw = dict(width_px=width, height_px=height, fps=fps, cloud_count=3, noise_sigma=2.0,
+              jpeg_quality=85, latency_s=0.0, latency_jitter_s=0.0, exposure_s=0.01, wind_deg_s=0.05)
+    kw["cloud_count"] = 2 if kind == "sizes" else 0
+    dur = n / fps
+    if kind == "clouds":
+        # puffs across the path: partial then full occlusions
+        puffs = []
+        for i in range(3):
+            t_c = dur * (0.25 + 0.25 * i)
+            el_c = el0 + math.radians(1.0) * math.sin(0.4 * t_c)
+            puffs.append([math.degrees(az0 + w_az * t_c) - 0.05 * t_c,
+                          math.degrees(el_c) + rng.uniform(-0.25, 0.25) + (0.35 if i == 0 else 0.0),
+                          rng.uniform(0.6, 1.0), rng.uniform(0.7, 1.2)])
+        kw.update(clouds=puffs, cloud_count=0)
+    elif kind == "sun":
+        kw.update(sun=True, sun_az_deg=math.degrees(az0) + rng.uniform(2.5, 4.0) * rng.choice([-1, 1]),
+                  sun_el_deg=math.degrees(el0) + rng.uniform(-1.5, 1.5))
+    elif kind == "birds":
+        birds = []
+        for i in range(4):
+            birds.append([dur * (0.1 + 0.22 * i), 1.5, rng.uniform(-1.5, -0.8), rng.uniform(-0.4, 0.4),
+                          rng.uniform(0.5, 1.0), rng.uniform(-0.2, 0.2), rng.uniform(25, 60), 0.35])
+        kw.update(bird_list=birds)
+    elif kind == "second":
+        kw.update(second_aircraft_list=[[dur * 0.2, dur * 0.6, -1.2, 0.6, 2.4 / (dur * 0.6), -1.2 / (dur * 0.6),
+                                         rng.uniform(500, 900), 2.0]])
+    elif kind == "blur":
+        kw.update(exposure_s=0.03)
+    cfg = OpticalConfig(**kw)
+    ren = CameraRenderer(cfg, seed=seed)
+    seq = Sequence(kind, seed, width, height, fps)
+    bias = rng.normal(0, 4.0, 3)
+    for k in range(n):
+        t = k / fps
+        if kind == "sizes":     # log sweep 3 -> 200 px across, and back
+            a = (k / max(n - 1, 1))
+            a = 2 * a if a < 0.5 else 2 * (1 - a)
+            size_px = 3.0 * (200.0 / 3.0) ** a * width / 640
+        r = f_px * cfg.wingspan_m / size_px
+        az = az0 + w_az * t
+        el = el0 + math.radians(1.0) * math.sin(0.4 * t)
+        d = _dir(az, el)
+        pos = d * r
+        d2 = _dir(az + w_az * 0.01, el + math.radians(1.0) * 0.4 * math.cos(0.4 * t) * 0.01)
+        vel = (d2 * r - pos) / 0.01
+        # the gimbal: a wandering pointing error (a fraction of the frame)
+        e_az = 0.22 * hfov * math.sin(0.7 * t + seed)
+        e_el = 0.12 * hfov * math.sin(0.53 * t + 2 * seed)
+        el_s, az_s = ren.shafts_at(_dir(az + e_az / max(math.cos(el), 0.2), el + e_el))
+        el_s2, az_s2 = ren.shafts_at(_dir(az + w_az * 0.01 + 0.22 * hfov * math.sin(0.7 * (t + 0.01) + seed)
+                                          / max(math.cos(el), 0.2),
+                                          el + 0.12 * hfov * math.sin(0.53 * (t + 0.01) + 2 * seed)))
+        az_rate, el_rate = (az_s2 - az_s) / 0.01, (el_s2 - el_s) / 0.01
+        yaw = math.atan2(vel[0], vel[1])
+        q = (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))
+        img, tr = ren.render(t, el_s, az_s, pos, q, hfov, frame_counter=k, el_rate_rad_s=el_rate,
+                             az_rate_rad_s=az_rate, target_vel_enu_mps=vel)
+        seq.jpegs.append(encode_jpeg(img, cfg.jpeg_quality))
+        seq.truth.append(tr)
+        t_ns = int(1e9 + t * 1e9)
+        noise = rng.normal(0, 0.3, 3)
+        ts = M.TrackState(status="tracking", pos_enu_m=tuple(pos + bias + noise), vel_enu_mps=tuple(vel),
+                          cov_m=[9.0 if i % 7 == 0 else 0.0 for i in range(36)],
+                          t_sample_ns=t_ns - 20_000_000, seq=k + 1)
+        seq.inputs.append((t_ns, az_s, el_s, az_rate, el_rate, hfov, ts))
+    return seq
+
+
+def _visible(tr) -> bool:
+    return bool(tr.in_frame and math.isfinite(tr.centroid_u_px) and tr.hidden_fraction <= 0.5)
+
+
+def run_ours(seq: Sequence, error_model: ErrorModel | None = None):
+    cam = CameraModel(seq.width, seq.height)
+    trk = OpticalTracker(cam, detector=DetectorParams(mask_rects=counter_mask()), error_model=error_model)
+    outs, t_proc, t_all = [], [], []
+    for jpg, (t_ns, az, el, azr, elr, hfov, ts) in zip(seq.jpegs, seq.inputs):
+        buf = np.frombuffer(jpg, np.uint8)
+        t0 = time.perf_counter()
+        img = cv2.imdecode(buf, cv2.IMREAD_COLOR)
+        t1 = time.perf_counter()
+        g = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+        out = trk.process(FrameIn(t_ns=t_ns, frame_counter=len(outs), gray=g, az_shaft_rad=az, el_shaft_rad=el,
+                                  az_rate_rad_s=azr, el_rate_rad_s=elr, hfov_rad=hfov,
+                                  prior=predict_track(ts, t_ns)))
+        det = M.OpticalDetection(frame_counter=out.frame_counter, t_sample_ns=t_ns, found=out.found,
+                                 centroid_x_px=out.centroid_x_px, centroid_y_px=out.centroid_y_px)
+        det.encode()
+        t2 = time.perf_counter()
+        t_proc.append(t2 - t1)
+        t_all.append(t2 - t0)
+        outs.append(out)
+    return outs, t_proc, t_all
+
+
+def decode_floor(seq: Sequence) -> list:
+    ts = []
+    for jpg in seq.jpegs:
+        buf = np.frombuffer(jpg, np.uint8)
+        t0 = time.perf_counter()
+        cv2.imdecode(buf, cv2.IMREAD_COLOR)
+        ts.append(time.perf_counter() - t0)
+    return ts
+
+
+def score(seq: Sequence, outs: list) -> dict:
+    s = dict(vis=0, hit=0, false=0, distractor=0, frames=len(outs), err=[], nx=[], occl_frames=0,
+             occl_locked=0)
+    for tr, o in zip(seq.truth, outs):
+        vis = _visible(tr) and tr.size_px >= 4
+        f_px = CameraModel(seq.width, seq.height).focal_px(tr.fov_h_rad)
+        if vis:
+            s["vis"] += 1
+        if 0.05 < tr.hidden_fraction <= 0.5 and tr.in_frame:
+            s["occl_frames"] += 1
+            s["occl_locked"] += o.lock_state in ("tracking", "coasting")
+        if not o.found:
+            continue
+        d_t = math.hypot(o.centroid_x_px - tr.centroid_u_px, o.centroid_y_px - tr.centroid_v_px) \
+            if math.isfinite(tr.centroid_u_px) else math.inf
+        dd = tr.distractors_uv_px
+        d_d = min((math.hypot(o.centroid_x_px - dd[2 * i], o.centroid_y_px - dd[2 * i + 1])
+                   for i in range(len(dd) // 2)), default=math.inf)
+        tol_hit = max(2.0, 0.5 * max(tr.size_px, 1.0))
+        if d_d < d_t:
+            s["distractor"] += 1
+        if d_t > max(3.0, tr.size_px):
+            s["false"] += 1
+            continue
+        if vis and d_t <= tol_hit:
+            s["hit"] += 1
+        ex, ey = o.centroid_x_px - tr.centroid_u_px, o.centroid_y_px - tr.centroid_v_px
+        s["err"].append(math.hypot(ex, ey))
+        sx, sy = o.sigma_x_rad * f_px, o.sigma_y_rad * f_px
+        s["nx"] += [ex / sx, ey / sy]
+    return s
+
+
+def run_cv_tracker(name: str, seq: Sequence, max_frames: int = 10**9):
+    make = getattr(cv2, f"Tracker{name}_create", None) or getattr(getattr(cv2, "legacy", None) or cv2,
+                                                                   f"Tracker{name}_create", None)
+    if make is None:
+        return None
+    trk = None
+    ok_n = n = 0
+    errs, ts = [], []
+    for jpg, tr in list(zip(seq.jpegs, seq.truth))[:max_frames]:
+        img = cv2.imdecode(np.frombuffer(jpg, np.uint8), cv2.IMREAD_COLOR)
+        if trk is None:
+            if _visible(tr) and tr.size_px >= 4:
+                s = max(tr.size_px, 6.0) + 4
+                box = (int(tr.centroid_u_px - s / 2), int(tr.centroid_v_px - s / 2), int(s), int(s))
+                trk = make()
+                t0 = time.perf_counter()
+                trk.init(img, box)
+                ts.append(time.perf_counter() - t0)
+            continue
+        t0 = time.perf_counter()
+        ok, box = trk.update(img)
+        ts.append(time.perf_counter() - t0)
+        if not (_visible(tr) and tr.size_px >= 4):
+            continue
+        n += 1
+        if ok:
+            cx, cy = box[0] + box[2] / 2 - 0.5, box[1] + box[3] / 2 - 0.5
+            e = math.hypot(cx - tr.centroid_u_px, cy - tr.centroid_v_px)
+            if e <= max(3.0, tr.size_px):
+                ok_n += 1
+                errs.append(e)
+    return dict(success=ok_n / max(n, 1), n=n, err=errs, ms=1e3 * statistics.median(ts) if ts else math.nan)
+
+
+def _rms(x):
+    return math.sqrt(sum(v * v for v in x) / len(x)) if x else math.nan
+
+
+def fit_model(rows: list, recall_rows: list, false_rate: float, distractor: int, args, latency_s: float) -> dict:
+    """The error model (docs/optical.md) from (size, snr, blur, ex, ey) rows."""
+    nS, nN, nB = len(SIZE_EDGES) - 1, len(SNR_EDGES) - 1, len(BLUR_EDGES) - 1
+    acc = [[[] for _ in range(nN)] for _ in range(nS)]
+    accb = [[] for _ in range(nB)]
+
+    def bi(edges, x):
+        for i in range(len(edges) - 1):
+            if x < edges[i + 1]:
+                return i
+        return len(edges) - 2
+    for size, snr, blur, ex, ey in rows:
+        acc[bi(SIZE_EDGES, size)][bi(SNR_EDGES, snr)] += [ex, ey]
+        accb[bi(BLUR_EDGES, blur)] += [ex, ey]
+    sig = [[(round(_rms(c), 4) if len(c) >= 8 else None) for c in row] for row in acc]
+    cnt = [[len(c) // 2 for c in row] for row in acc]
+    rec = [[0, 0] for _ in range(nS)]
+    recb = [[0, 0] for _ in range(nB)]
+    for size, blur, hit in recall_rows:
+        r = rec[bi(SIZE_EDGES, size)]
+        r[0] += hit
+        r[1] += 1
+        rb = recb[bi(BLUR_EDGES, blur)]
+        rb[0] += hit
+        rb[1] += 1
+    return {
+        "version": 1,
+        "generated_by": f"tracker bench optical --seeds {args.seeds} --frames {args.frames} "
+                        f"--sizes {args.sizes} (calibration seeds {args.calib_seeds})",
+        "size_px_edges": SIZE_EDGES, "snr_edges": [e if e < 1e8 else 1e9 for e in SNR_EDGES],
+        "sigma_px": sig, "n": cnt,
+        "recall": [round(a / b, 4) if b else None for a, b in rec],
+        "recall_n": [b for _, b in rec],
+        "blur_px_edges": [e if e < 1e8 else 1e9 for e in BLUR_EDGES],
+        "sigma_px_blur": [round(_rms(c), 4) if len(c) >= 8 else None for c in accb],
+        "recall_blur": [round(a / b, 4) if b else None for a, b in recb],
+        "false_detection_rate": false_rate,
+        "distractor_lock_frames": distractor,
+        "latency_s": round(latency_s, 4),
+    }
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--seeds", default="0,1", help="comma-separated seeds (default 0,1)")
+    p.add_argument("--frames", type=int, default=200, help="frames per sequence at 640x360 (default 200)")
+    p.add_argument("--sizes", default="640x360,1280x720", help="video sizes (default 640x360,1280x720)")
+    p.add_argument("--kinds", default=",".join(KINDS), help=f"sequences (default {','.join(KINDS)})")
+    p.add_argument("--trackers", default="MIL,KCF,CSRT", help="OpenCV trackers to run beside ours ('' none)")
+    p.add_argument("--cv-frames", type=int, default=60, help="frames per sequence the OpenCV trackers run (slow)")
+    p.add_argument("--write-model", action="store_true", help=f"write {DEFAULT_PATH.name}")
+    p.add_argument("--model-out", default=str(DEFAULT_PATH), help="where --write-model writes")
+
+
+def main(args) -> int:
+    seeds = [int(s) for s in str(args.seeds).split(",") if s.strip()]
+    sizes = [tuple(int(v) for v in s.split("x")) for s in str(args.sizes).split(",") if s.strip()]
+    kinds = [k for k in str(args.kinds).split(",") if k]
+    for k in kinds:
+        if k not in KINDS:
+            print(f"--kinds: unknown sequence {k!r}; known: {', '.join(KINDS)}")
+            return 2
+    trackers = [t for t in str(args.trackers).split(",") if t]
+    calib = seeds[: max(1, len(seeds) // 2)] if args.write_model and len(seeds) > 1 else seeds
+    args.calib_seeds = ",".join(map(str, calib))
+    print(machine_line())
+    print(f"load average at start: {os.getloadavg()[0]:.2f} (other work shares the machine: ratios travel, "
+          "absolute figures don't)")
+    all_rows, recall_rows, val_nx = [], [], []
+    tot = dict(frames=0, false=0, distractor=0)
+    for (w, h) in sizes:
+        n = args.frames if w <= 640 else max(40, args.frames // 2)
+        print(f"\n== {w}x{h}, {n} frames per sequence, seeds {seeds} ==")
+        print(f"{'sequence':<8} {'seed':>4} {'recall':>7} {'false':>7} {'distr':>5} {'err RMS':>8} {'NEES':>6} "
+              f"{'occl.lock':>9} {'ours ms':>8} {'proc ms':>8} {'floor ms':>8} {'ratio':>6}"
+              + "".join(f" {t + ' ok/err/ms':>18}" for t in trackers))
+        proc_all, all_all, floor_all = [], [], []
+        for kind in kinds:
+            for seed in seeds:
+                t0 = time.perf_counter()
+                seq = make_sequence(kind, seed, n, w, h)
+                t_render = time.perf_counter() - t0
+                # interleaved A/B: floor, ours, floor, ours
+                fl1 = decode_floor(seq)
+                outs, t_proc, t_all = run_ours(seq)
+                fl2 = decode_floor(seq)
+                _, t_proc2, t_all2 = run_ours(seq)
+                floor = [min(a, b) for a, b in zip(fl1, fl2)]
+                ours = [min(a, b) for a, b in zip(t_all, t_all2)]
+                proc = [min(a, b) for a, b in zip(t_proc, t_proc2)]
+                s = score(seq, outs)
+                # re-attach the blob contrast for the model: rerun cheaply through the outs
+                tot["frames"] += s["frames"]
+                tot["false"] += s["false"]
+                tot["distractor"] += s["distractor"]
+                for tr, o in zip(seq.truth, outs):
+                    if _visible(tr) and tr.size_px >= 3:
+                        hit = bool(o.found and math.hypot(o.centroid_x_px - tr.centroid_u_px,
+                                                          o.centroid_y_px - tr.centroid_v_px)
+                                   <= max(2.0, 0.5 * tr.size_px))
+                        recall_rows.append((tr.size_px, tr.motion_blur_px, hit))
+                        if hit:
+                            ex = o.centroid_x_px - tr.centroid_u_px
+                            ey = o.centroid_y_px - tr.centroid_v_px
+                            all_rows.append((seed, tr.size_px, o.snr, tr.motion_blur_px, ex, ey))
+                if seed not in calib:
+                    val_nx += s["nx"]
+                proc_all += proc
+                all_all += ours
+                floor_all += floor
+                cvs = [run_cv_tracker(t, seq, args.cv_frames) for t in trackers]
+                mo, mp, mf = (1e3 * statistics.median(x) for x in (ours, proc, floor))
+                print(f"{kind:<8} {seed:>4} {s['hit'] / max(s['vis'], 1):>7.2%} "
+                      f"{s['false'] / max(s['frames'], 1):>7.2%} {s['distractor']:>5} {_rms(s['err']):>8.3f} "
+                      f"{_rms(s['nx']):>6.2f} "
+                      f"{(s['occl_locked'] / s['occl_frames']) if s['occl_frames'] else math.nan:>9.0%} "
+                      f"{mo:>8.2f} {mp:>8.2f} {mf:>8.2f} {mo / mf:>6.2f}"
+                      + "".join(f" {c['success']:>6.0%}/{_rms(c['err']):>4.1f}/{c['ms']:>5.1f}" if c else
+                                f" {'n/a':>18}" for c in cvs)
+                      + f"   (render {t_render / n * 1e3:.1f} ms/frame)")
+        mo, mp, mf = (1e3 * statistics.median(x) for x in (all_all, proc_all, floor_all))
+        print(f"{w}x{h}: per frame p50 ours {mo:.2f} ms (decode + detection) vs bare decode floor {mf:.2f} ms "
+              f"= {mo / mf:.2f}x; processing alone (read returned -> detection built and encoded) p50 {mp:.2f} ms, "
+              f"p95 {1e3 * sorted(proc_all)[int(0.95 * len(proc_all))]:.2f} ms; "
+              f"CPU at 25 fps {mo * 25 / 10:.1f} % of one core")
+    print(f"\ntotal: {tot['frames']} frames, false detections {tot['false']} "
+          f"({tot['false'] / max(tot['frames'], 1):.3%}), frames on a distractor {tot['distractor']}")
+    if args.write_model:
+        calib_rows = [r[1:] for r in all_rows if r[0] in calib]
+        model = fit_model(calib_rows, recall_rows, round(tot["false"] / max(tot["frames"], 1), 5),
+                          tot["distractor"], args, latency_s=0.0)
+        Path(args.model_out).write_text(json.dumps(model, indent=1) + "\n")
+        print(f"wrote {args.model_out}; NEES RMS on held-out seeds with the previous model: {_rms(val_nx):.2f}")
+    return 0
+
+
+if __name__ == "__main__":
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_arguments(ap)
+    raise SystemExit(main(ap.parse_args()))
