@@ -165,6 +165,12 @@ class OpticalScene:
     second_rate_deg_s: float = 2.0
     second_miss_deg: float = 0.3
     second_p: float = 0.3
+    # "model": the detector's error model; "real": the renderer (common/models/camera_render.py)
+    # draws each frame at real_width_px x real_height_px, JPEG round trip, and the optical
+    # service's own cores (common/optical: detector + lock) decide
+    detector: str = "model"
+    real_width_px: int = 320
+    real_height_px: int = 180
 
     def key(self) -> dict:
         return asdict(self)
@@ -228,6 +234,9 @@ def run_chain_optical(sc, cfg, stream, fit: str, truth_pos: np.ndarray, scene: O
     zpos_gps = np.empty(n)
     locked = np.zeros(n, dtype=bool)
     frame_every = max(1, int(round(C.TICK_HZ / scene.frame_rate_hz)))
+    real = _RealDetector(sc, scene, mount) if scene.detector == "real" else None
+    if real is not None:
+        counters.update(real_frames=0, real_found=0, real_on_target=0, real_off_target=0)
     sun = None
     if scene.sun_az_deg is not None:
         sa, se = math.radians(scene.sun_az_deg), math.radians(scene.sun_el_deg)
@@ -310,6 +319,9 @@ def run_chain_optical(sc, cfg, stream, fit: str, truth_pos: np.ndarray, scene: O
             if u_draw[3] < err.p_false:
                 bx, by = rng_scene.uniform(-0.5, 0.5, 2)
                 det = (bx * hfov, by * vfov, err.sigma_at(size_px) * px_rad, "false")
+            if real is not None:
+                st_now = kf.state_at(t) if kf.has_state else None
+                det = real.frame(t, k, frame_no, smp, truth_pos[k], out.cam, st_now, seq, counters)
             t_stamp = t + (rng_lat.normal(0.0, scene.stamp_jitter_s) if scene.stamp_jitter_s > 0 else 0.0)
             t_arr = t + rng_lat.uniform(scene.latency_min_s, scene.latency_max_s)
             if det is not None:
@@ -350,9 +362,14 @@ def run_chain_optical(sc, cfg, stream, fit: str, truth_pos: np.ndarray, scene: O
                 locked_zoom.on_detection(t_arr, False, False, math.nan, math.nan)
                 continue
             kmax = min(k, n - 1)
-            e_s = _interp(t_ticks, el_meas, kmax, t_stamp)
-            a_s = _interp(t_ticks, az_meas, kmax, t_stamp)
-            br = bearing_from_shafts(mount, t_stamp, e_s, a_s, det[0], det[1], det[2], det[2], fno)
+            if len(det) > 4:       # the real detector: its own shafts, sigmas and lock state
+                e_s, a_s, sx, sy, tracking = det[4], det[5], det[6], det[7], det[8]
+            else:
+                e_s = _interp(t_ticks, el_meas, kmax, t_stamp)
+                a_s = _interp(t_ticks, az_meas, kmax, t_stamp)
+                sx = sy = det[2]
+                tracking = True
+            br = bearing_from_shafts(mount, t_stamp, e_s, a_s, det[0], det[1], sx, sy, fno)
             res = kf.update_bearing(br, t_arr)
             if res.accepted:
                 counters["bearings_fused"] += 1
@@ -362,7 +379,7 @@ def run_chain_optical(sc, cfg, stream, fit: str, truth_pos: np.ndarray, scene: O
                     counters["false_fused"] += 1
             else:
                 counters["bearings_rejected"] += 1
-            locked_zoom.on_detection(t_arr, True, True, det[0], det[1])
+            locked_zoom.on_detection(t_arr, True, tracking, det[0], det[1])
         if k % C.ESTIMATOR_EVERY == 0 and kf.has_state:
             kf.predict_to(t)
             seq += 1
@@ -393,6 +410,59 @@ def run_chain_optical(sc, cfg, stream, fit: str, truth_pos: np.ndarray, scene: O
     counters.update({f"bearing_{k}": v for k, v in kf.bearing_counters.items()})
     return OpticalChainResult(t_ticks, out.cmd_el, out.cmd_az, out.zpos, counters,
                               el_true, az_true, zpos_gps, locked)
+
+
+class _RealDetector:
+    """The rendered frame and the optical service's cores, per frame."""
+
+    def __init__(self, sc, scene: OpticalScene, mount):
+        import cv2  # noqa: F401  (OpenCV: the renderer and the detector need it)
+        from common.models.camera_render import CameraRenderer, OpticalConfig
+        from common.optical.lock import OpticalTracker
+        self.cfg = OpticalConfig(width_px=scene.real_width_px, height_px=scene.real_height_px,
+                                 fps=scene.frame_rate_hz, cloud_count=0, wingspan_m=scene.target_span_m)
+        self.camera = self.cfg.camera()
+        self.renderer = CameraRenderer(self.cfg, self.camera, mount, seed=sc.seed)
+        self.tracker = OpticalTracker(self.camera, mount)
+        self.traj = sc.make_trajectory()
+
+    def frame(self, t, k, frame_no, smp, pos, cam, st, seq, counters):
+        import cv2
+        from common.models.camera_render import encode_jpeg
+        from common.optical.lock import FrameIn
+        from common.optical.prior import TrackPrior
+        counters["real_frames"] += 1
+        hfov = cam.fov_at(t)
+        q = np.asarray(self.traj.attitude_quat(t), dtype=float)
+        vel = np.asarray(self.traj.state(t).vel_enu_mps, dtype=float)
+        img, truth = self.renderer.render(t, smp.el_rad, smp.az_rad, pos, tuple(q), hfov,
+                                          frame_counter=frame_no, el_rate_rad_s=smp.el_vel_rad_s,
+                                          az_rate_rad_s=smp.az_vel_rad_s,
+                                          target_vel_enu_mps=tuple(vel))
+        gray = cv2.imdecode(np.frombuffer(encode_jpeg(img, self.cfg.jpeg_quality), np.uint8),
+                            cv2.IMREAD_GRAYSCALE)
+        prior = None
+        if st is not None and st.status in ("tracking", "coasting"):
+            x, y, z = st.pos_enu_m
+            r = math.sqrt(x * x + y * y + z * z)
+            cp = st.cov_pos_m2
+            prior = TrackPrior((x, y, z), r, (x / r, y / r, z / r),
+                               math.sqrt(max(cp[0] + cp[4] + cp[8], 0.0) / 3.0), seq,
+                               int(round(t * 1e9)))
+        fo = self.tracker.process(FrameIn(
+            int(round(t * 1e9)), frame_no, gray, smp.az_meas_rad, smp.el_meas_rad,
+            smp.az_vel_meas_rad_s, smp.el_vel_meas_rad_s, hfov, int(cam.position_at(t)),
+            cam.moving(t), 0.0, prior))
+        if not fo.found:
+            return None
+        counters["real_found"] += 1
+        on = (truth.centroid_u_px == truth.centroid_u_px and
+              math.hypot(fo.centroid_x_px - truth.centroid_u_px,
+                         fo.centroid_y_px - truth.centroid_v_px) <= max(3.0, 0.5 * truth.size_px))
+        counters["real_on_target" if on else "real_off_target"] += 1
+        return (fo.offset_x_rad, fo.offset_y_rad, fo.sigma_x_rad, "target" if on else "distractor",
+                fo.el_shaft_rad, fo.az_shaft_rad, fo.sigma_x_rad, fo.sigma_y_rad,
+                fo.lock_state == "tracking")
 
 
 def apparent_fraction(truth_pos: np.ndarray, hfov: np.ndarray, span_m: float = 2.0) -> np.ndarray:

@@ -37,6 +37,11 @@ def jitter_configs():
     return out
 
 
+REAL = optical(name="optical[real detector]", label="real detector on rendered 320x180 frames, 12.5 fps",
+               detector="real", frame_rate_hz=12.5)
+REAL_MODEL = "optical[12.5fps]"
+
+
 def run(args) -> int:
     fits = tuple(f for f in args.fits.split(",") if f)
     names = [s.strip() for s in args.scenarios.split(",") if s.strip()] if args.scenarios else None
@@ -49,8 +54,9 @@ def run(args) -> int:
     ref = U.aggregate(U.run([ours()], l1l5, args.seeds, fits, jobs=args.jobs, label="l1l5 reference",
                             gps_floor=False, fresh=args.fresh)) if l1l5 else {}
     jit_specs = tuple(s for s in specs if s.name == "circle")
-    jit = U.aggregate(U.run(jitter_configs(), jit_specs, args.seeds, fits, jobs=args.jobs,
-                            label="jitter", gps_floor=False, fresh=args.fresh)) if jit_specs else {}
+    jit = U.aggregate(U.run(jitter_configs() + [REAL], jit_specs, args.seeds, fits, jobs=args.jobs,
+                            label="jitter, real detector", gps_floor=False,
+                            fresh=args.fresh)) if jit_specs else {}
     em = O.load_error_model()
     md: list[str] = []
 
@@ -149,6 +155,31 @@ def run(args) -> int:
                 if a:
                     p(f"| {label} | {fit} | {_f(a['rms_deg'])} | {_f(100 * a['in_fov'], 1)} | "
                       f"{_f(a['apparent_ratio'])}x |")
+        p()
+    if jit:
+        p("## The real detector vs the error model (circle, 12.5 fps)")
+        p()
+        p("The renderer draws every frame (common/models/camera_render.py, 320x180, JPEG round "
+          "trip) and the optical service's own cores (common/optical: detector and lock, fed the "
+          "track prior) decide; against the fast path's error model at the same frame rate.")
+        p()
+        p("| fit | error model RMS ° | real detector RMS ° | difference ° | allowed ° | frames found / "
+          "on target / off target | in frame at commanded zoom %: model / real |")
+        p("|---|---|---|---|---|---|---|")
+        for fit in fits:
+            a, b = jit.get(("circle", REAL_MODEL, fit)), jit.get(("circle", REAL.name, fit))
+            if not (a and b):
+                continue
+            tol = max(0.1, 0.15 * a["rms_deg"])
+            diff = abs(b["rms_deg"] - a["rms_deg"])
+            p(f"| {fit} | {_f(a['rms_deg'])} | {_f(b['rms_deg'])} | {_f(diff)} | {_f(tol)} | "
+              f"{b.get('n_real_found', 0)} / {b.get('n_real_on_target', 0)} / "
+              f"{b.get('n_real_off_target', 0)} | {_f(100 * a['in_fov'], 1)} / {_f(100 * b['in_fov'], 1)} |")
+            targets.append((diff <= tol, f"circle/{fit}: real detector {b['rms_deg']:.2f}° vs error model "
+                                         f"{a['rms_deg']:.2f}° within max(0.1°, 15 %) = {tol:.2f}°"))
+            targets.append((b.get("n_real_off_target", 0) == 0,
+                            f"circle/{fit}: real detector: no frame found off the target "
+                            f"({b.get('n_real_off_target', 0)})"))
         p()
     p("## Targets (issue 16)")
     p()

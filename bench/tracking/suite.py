@@ -375,7 +375,8 @@ def aggregate(results: list[dict]) -> dict:
             a["occl_below_gps_s_min"] = float(np.min([r["occl_below_gps_s"] for r in rs]))
             a["occl_below_gps_s_mean"] = float(np.mean([r["occl_below_gps_s"] for r in rs]))
         for k in ("distractor", "distractor_fused", "false", "false_fused", "bearings_fused",
-                  "bearings_rejected", "bearing_bias_resets"):
+                  "bearings_rejected", "bearing_bias_resets", "real_found", "real_on_target",
+                  "real_off_target"):
             if all(k in r.get("counters", {}) for r in rs):
                 a["n_" + k] = int(sum(r["counters"][k] for r in rs))
         out[key] = a
