@@ -195,3 +195,66 @@ def test_estimator_defaults_have_the_manoeuvre_aware_prediction():
     from common.estimation.ekf import EstimatorParams
     e = EstimatorParams()
     assert e.accel_tau_s > 0
+
+
+# -- the optical configuration (issue 16) -------------------------------------------------
+def _run_optical(sc, cfg, fit="fast", scene=None, seed_pos=None):
+    from bench.tracking import optical as O
+    n = C.n_ticks(sc)
+    t = np.arange(n) / C.TICK_HZ
+    pos, _ = C.truth_at(sc, t)
+    stream = C.beacon_stream(sc, cfg.frames_version or sc.frames.version)
+    ch = O.run_chain_optical(sc, cfg, stream, fit, pos, scene or O.OpticalScene(),
+                             O.PROVISIONAL_ERROR_MODEL)
+    r = S.score(t, pos, ch.el_true, ch.az_true, ch.cmd_el_rad, ch.cmd_az_rad,
+                C.hfov_rad(ch.zoom_pos), dt=1.0 / C.TICK_HZ)
+    return r, ch
+
+
+def test_optical_configuration_removes_the_gps_bias_and_is_deterministic():
+    from bench.tracking.configs import optical
+    # GIVEN the circle (its GPS bias is ~1.7 deg seen from the ground)
+    sc = _short(duration_s=25.0)
+    r_gps, _, _ = _run(sc, ours())
+    # WHEN the camera is in the loop
+    r_opt, ch = _run_optical(sc, optical())
+    r_opt2, ch2 = _run_optical(sc, optical())
+    # THEN the boresight error is near the gimbal's floor, far below GPS-only,
+    # with bearings fused at 25 Hz and the same numbers on a second run
+    assert r_opt["rms_deg"] < 0.6 * r_gps["rms_deg"]
+    assert r_opt["rms_deg"] < 1.0
+    assert ch.counters["bearings_fused"] > 400
+    assert r_opt == r_opt2 and np.array_equal(ch.cmd_az_rad, ch2.cmd_az_rad)
+    # the plant ran in the loop: the true angles are the plant's, not the command
+    assert not np.array_equal(ch.el_true, ch.cmd_el_rad)
+
+
+def test_optical_cloud_hides_the_target_and_the_lock_comes_back():
+    from bench.tracking import optical as O
+    from bench.tracking.configs import optical
+    sc = _short(duration_s=30.0)
+    scene = O.OpticalScene(clouds=((18.0, 8.0),))
+    r, ch = _run_optical(sc, optical(), scene=scene)
+    # no detection while hidden (1 frame in 8 ticks, 25 fps): 200 frames hidden
+    assert ch.counters["hidden"] >= 190
+    m = (ch.t_s >= 19.0) & (ch.t_s < 26.0)   # latency <= 0.15 s + the 0.5 s lock timeout
+    assert not ch.locked[m].any()            # the zoom let go of the lock
+    assert ch.locked[ch.t_s > 28.0].all()   # and took it again after the cloud
+
+
+def test_optical_error_model_reads_the_optical_services_file(tmp_path):
+    import json
+    from bench.tracking import optical as O
+    p = tmp_path / "error_model.json"
+    p.write_text(json.dumps({
+        "version": 1, "size_px_edges": [3, 6, 20, 400], "snr_edges": [0, 10, 1000],
+        "sigma_px": [[0.9, 0.5], [None, 0.3], [0.4, 0.2]], "n": [[10, 30], [0, 50], [5, 5]],
+        "recall": [0.9, 0.99, 1.0], "false_detection_rate": 0.0005}))
+    em = O.load_error_model(p)
+    assert em.name.startswith("calibrated")
+    assert em.sigma_at(4.0) == pytest.approx(math.sqrt((0.81 * 10 + 0.25 * 30) / 40))
+    assert em.sigma_at(10.0) == pytest.approx(0.3)
+    assert em.p_miss_at(50.0) == pytest.approx(0.0) and em.p_miss_at(4.0) == pytest.approx(0.1)
+    assert em.p_false == pytest.approx(0.0005)
+    # a missing file: the provisional model, said so by its name
+    assert O.load_error_model(tmp_path / "none.json").name == "provisional"
