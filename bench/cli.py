@@ -13,6 +13,7 @@ never pass or fail on timing. Each also runs as `python -m bench.<module>`.
     align      alignment solve accuracy, sun position, survey coverage
     tracking   pointing accuracy against truth on the scenario suite
     optical    the optical detector and lock on rendered sequences, OpenCV trackers beside it
+    fuzz       the byte parsers under mutated input: crashes, hangs, wrong acceptances
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ BENCHES = {
     "align": "bench.bench_align",
     "tracking": "bench.tracking.cli",
     "optical": "bench.bench_optical",
+    "fuzz": "bench.fuzz.cli",
 }
 
 

@@ -155,6 +155,14 @@ def _bit_errors(a: bytes, b: bytes) -> int:
     return sum(bin(x ^ y).count("1") for x, y in zip(a, b))
 
 
+_PREAMBLE_START = MAGIC + struct.pack("<H", FORMAT_VERSION)
+
+
+def preamble_bit_errors(buf, pos: int) -> int:
+    """Bit errors of the 10 bytes at pos against `MRSLOG03` + version 1."""
+    return _bit_errors(bytes(buf[pos:pos + 10]), _PREAMBLE_START) + 8 * max(0, pos + 10 - len(buf))
+
+
 def _header_from_map(d, version: int, damage: list[str], offset: int) -> LogHeader:
     """A LogHeader from a (possibly damaged or hostile) header map: every
     field type-checked; a bad one is noted in `damage` and defaulted."""
@@ -246,8 +254,10 @@ def parse_header_at(buf, pos: int, where: str = "", *, crc_range=None,
     start). The file's own header (first=True) is read even when damaged
     (header.damage says how); raises LogFormatError only if this is not an
     MRSLOG03 file at all. A header inside a file (first=False: one file
-    concatenated onto another) must have the exact magic and version and
-    either its CRC or a map that parses with a topic table; None if not.
+    concatenated onto another) is one if it has the exact magic (8 bytes
+    random data does not produce), or a magic + version at most 2 bits off
+    and a map with a topic table; if its CRC fails it is read as far as it
+    parses, like the first (no table: its records are named by id).
     `crc_range(a, b)` computes CRC-32 of buf[a:b] (the scanner's, O(1 KiB))."""
     w = f"{where}: " if where else ""
     size = len(buf)
@@ -258,8 +268,11 @@ def parse_header_at(buf, pos: int, where: str = "", *, crc_range=None,
     magic, version, hlen = _PREAMBLE.unpack_from(buf, pos)
     magic = bytes(magic)
     damage: list[str] = []
+    exact_magic = magic == MAGIC
+    if not first and not exact_magic and preamble_bit_errors(buf, pos) > MAGIC_MAX_BIT_ERRORS:
+        return None
     if magic != MAGIC:
-        if not first or _bit_errors(magic, MAGIC) > MAGIC_MAX_BIT_ERRORS:
+        if _bit_errors(magic, MAGIC) > MAGIC_MAX_BIT_ERRORS:
             if first:
                 raise LogFormatError(f"{w}bad magic {magic!r}, expected {MAGIC!r}: not an MRSLOG03 file")
             return None
@@ -283,8 +296,6 @@ def parse_header_at(buf, pos: int, where: str = "", *, crc_range=None,
             damage.append(why or f"header map unreadable ({type(e).__name__})")
         return _header_from_map(d, version, damage, pos), end + 4
     if version != FORMAT_VERSION:
-        if not first:
-            return None
         damage.append(f"format version field damaged ({version})")
     if not fits:
         damage.append(f"header length {hlen} damaged (runs past the end of the file)")
@@ -292,8 +303,8 @@ def parse_header_at(buf, pos: int, where: str = "", *, crc_range=None,
     d, maplen, why = _lenient_map(buf, pos + _PREAMBLE.size, size)
     if why:
         damage.append(why)
-    if not first and not isinstance(d.get("topics"), list):
-        return None
+    if not first and not exact_magic and not isinstance(d.get("topics"), list):
+        return None          # a damaged magic needs a map with a topic table to be a header
     if maplen >= 0:
         start = pos + _PREAMBLE.size + maplen + 4
     else:
@@ -738,7 +749,8 @@ class ReadStats:
     corrupt_bytes: int = 0
     torn_tail_bytes: int = 0         # invalid bytes at the end (power cut mid-record)
     headers: int = 1                 # file headers read (> 1: files concatenated)
-    header_damage: list[str] = field(default_factory=list)   # per damaged header, what
+    damaged_headers: int = 0
+    header_damage: list[str] = field(default_factory=list)   # per damaged header, what (first 100)
     bad_meta_records: int = 0        # meta records (valid CRC) whose content is unreadable
     warnings: list[str] = field(default_factory=list)
 
@@ -904,6 +916,9 @@ class _Scanner:
             if self.valid_at(p) >= 0:
                 break
             pos = p + 1
+        q = self.damaged_header_in(bad_pos, p if p >= 0 else self.end)
+        if q >= 0:
+            p = h = q
         if p >= 0:
             self.stats.corrupt_regions += 1
             self.stats.corrupt_bytes += p - bad_pos
@@ -915,6 +930,28 @@ class _Scanner:
         self.stats._warn(f"{self.where}: torn tail of {self.end - bad_pos} bytes at offset {bad_pos} "
                          f"skipped")
         return -1
+
+    def near_header(self, pos: int) -> bool:
+        """A file header (its preamble at most 2 bits off) may start at pos."""
+        b = self.buf
+        return (b[pos:pos + 4] == _PREAMBLE_START[:4] or b[pos + 4:pos + 8] == _PREAMBLE_START[4:8]) \
+            and preamble_bit_errors(b, pos) <= MAGIC_MAX_BIT_ERRORS
+
+    def damaged_header_in(self, a: int, b: int) -> int:
+        """First offset in [a, b) of a file header whose magic was damaged
+        (one of its halves intact), or -1. Exact magics are next_header's."""
+        find = self.buf.find
+        best = -1
+        for half, back in ((_PREAMBLE_START[:4], 0), (_PREAMBLE_START[4:8], 4)):
+            q = find(half, a + back, b + back)
+            while q >= 0:
+                c = q - back
+                if a <= c < b and (best < 0 or c < best) and self.buf[c:c + 8] != MAGIC \
+                        and self.near_header(c) and self.header_at(c) is not None:
+                    best = c
+                    break
+                q = find(half, q + 1, b + back)
+        return best
 
     def first_record(self, header: LogHeader, start: int) -> int:
         """Where reading starts after a file header: `start`, unless the
@@ -945,7 +982,9 @@ class _Scanner:
         headers.append(hdr)
         first = self.first_record(hdr, start)
         if hdr.damage:
-            st.header_damage.append(f"offset {hdr.offset}: {hdr.damage}")
+            st.damaged_headers += 1
+            if len(st.header_damage) < WARNINGS_MAX:
+                st.header_damage.append(f"offset {hdr.offset}: {hdr.damage}")
             st._warn(f"{self.where}: damaged file header at offset {hdr.offset}: {hdr.damage}; "
                      f"{len(hdr.topics)} topic(s) read from it, records read from offset {first}")
         return first
@@ -1040,7 +1079,7 @@ class LogReader:
                         yield LogRecord(tid, t_ns, buf[pos + REC_HEADER_LEN:body_end], pos, section)
                         pos = body_end + 4
                         continue
-                if buf[pos:pos + 8] == MAGIC:
+                if buf[pos:pos + 8] == MAGIC or sc.near_header(pos):
                     got = sc.header_at(pos)
                     if got is not None:
                         pos = sc.enter_header(got[0], got[1], headers)
@@ -1151,7 +1190,7 @@ def _bulk(data: bytes, header: LogHeader, start: int, where: str) -> RecordBatch
                         a_off(pos)
                     pos = body_end + 4
                     continue
-            if data[pos:pos + 8] == MAGIC:
+            if data[pos:pos + 8] == MAGIC or sc.near_header(pos):
                 got = sc.header_at(pos)
                 if got is not None:
                     pos = sc.enter_header(got[0], got[1], headers)

@@ -549,7 +549,8 @@ def test_resynchronisation_work_is_linear_in_the_file_size(tmp_path, monkeypatch
         # every intact record after the damage ("alternating" has its own among the damage)
         assert got[-len(recs):] == recs and n_bulk == len(got)
         assert kind == "alternating" or len(got) == len(recs)
-        assert stats.corrupt_regions + stats.torn_tail_bytes >= 1
+        # the damage is accounted: skipped bytes, or (MRSLOG03 magics) unreadable file headers
+        assert stats.corrupt_regions + stats.torn_tail_bytes + stats.damaged_headers >= 1
         per_byte.append(z.nbytes / os.path.getsize(p))
     # CRC work per file byte does not grow with the size (quadratic would be 4x)
     assert per_byte[1] < 1.5 * per_byte[0] + 50, per_byte
