@@ -80,6 +80,8 @@ class ErrorModel:
     size_edges_px: tuple = ()
     sigma_by_size_px: tuple = ()
     recall_by_size: tuple = ()
+    blur_edges_px: tuple = ()
+    recall_by_blur: tuple = ()       # relative to the sharpest bin's
 
     def _bin(self, size_px: float) -> int:
         e = self.size_edges_px
@@ -93,13 +95,28 @@ class ErrorModel:
             return self.sigma_by_size_px[self._bin(size_px)]
         return self.sigma_px
 
-    def p_miss_at(self, size_px: float) -> float:
+    def p_miss_at(self, size_px: float, blur_px: float = 0.0) -> float:
         if self.recall_by_size:
-            return 1.0 - self.recall_by_size[self._bin(size_px)]
+            rec = self.recall_by_size[self._bin(size_px)]
+            if self.recall_by_blur:
+                e = self.blur_edges_px
+                i = 0
+                while i + 2 < len(e) and blur_px >= e[i + 1]:
+                    i += 1
+                rec *= self.recall_by_blur[i]
+            return 1.0 - rec
         return self.p_miss if size_px >= self.min_size_px else self.p_miss_small
 
 
 PROVISIONAL_ERROR_MODEL = ErrorModel()
+
+
+def _fill_nearest(v: list):
+    """NaN entries (bins without data) take the nearest filled bin's value; None if none."""
+    filled = [i for i, x in enumerate(v) if x == x]
+    if not filled:
+        return None
+    return [x if x == x else v[min(filled, key=lambda j: abs(j - i))] for i, x in enumerate(v)]
 
 
 def load_error_model(path: Path = ERROR_MODEL_PATH) -> ErrorModel:
@@ -120,16 +137,21 @@ def load_error_model(path: Path = ERROR_MODEL_PATH) -> ErrorModel:
             pairs = [(float(s_), float(n_)) for s_, n_ in zip(row, ns) if s_ is not None and n_]
             w = sum(n_ for _, n_ in pairs)
             sig.append(math.sqrt(sum(s_ * s_ * n_ for s_, n_ in pairs) / w) if w else math.nan)
-        # empty bins: the nearest filled one
-        filled = [i for i, v in enumerate(sig) if v == v]
-        if not filled:
+        sig = _fill_nearest(sig)
+        if sig is None:
             return PROVISIONAL_ERROR_MODEL
-        sig = [v if v == v else sig[min(filled, key=lambda j: abs(j - i))] for i, v in enumerate(sig)]
-        rec = [float(x) if x is not None else math.nan for x in d.get("recall", [])]
-        if len(rec) != len(sig) or any(x != x for x in rec):
+        rec = _fill_nearest([float(x) if x is not None else math.nan for x in d.get("recall", [])])
+        if rec is None or len(rec) != len(sig):
             rec = []
+        rb = _fill_nearest([float(x) if x is not None else math.nan for x in d.get("recall_blur", [])])
+        be = tuple(float(x) for x in d.get("blur_px_edges", []))
+        if rb is None or len(rb) != len(be) - 1 or not rb[0] > 0:
+            rb, be = [], ()
+        else:
+            rb = [min(1.0, x / rb[0]) for x in rb]
         return replace(PROVISIONAL_ERROR_MODEL, name=f"calibrated ({path.name})",
                        size_edges_px=edges, sigma_by_size_px=tuple(sig), recall_by_size=tuple(rec),
+                       blur_edges_px=be, recall_by_blur=tuple(rb),
                        p_false=float(d.get("false_detection_rate", PROVISIONAL_ERROR_MODEL.p_false)),
                        small_size_px=edges[0] if edges else PROVISIONAL_ERROR_MODEL.small_size_px)
     except (ValueError, KeyError, TypeError, ZeroDivisionError):
@@ -151,7 +173,7 @@ class OpticalScene:
     instead of the target with probability second_p per frame while in frame."""
 
     frame_rate_hz: float = 25.0
-    image_width_px: int = 1280
+    image_width_px: int = 640           # the calibration's (and tracker sim's) 640x360
     target_span_m: float = 2.0
     latency_min_s: float = 0.05         # capture -> detection at the estimator
     latency_max_s: float = 0.15
@@ -301,7 +323,7 @@ def run_chain_optical(sc, cfg, stream, fit: str, truth_pos: np.ndarray, scene: O
             u_draw = rng.random(4)
             gx, gy = rng.normal(0.0, 1.0, 2)
             if inside and not hidden and size_px >= err.small_size_px:
-                pm = err.p_miss_at(size_px)
+                pm = err.p_miss_at(size_px, blur_px)
                 if glare:
                     pm = max(pm, err.p_miss_glare)
                 if u_draw[0] >= pm:
