@@ -1,7 +1,7 @@
 """`tracker`: the one command-line entry point.
 
     tracker run <service> [options]   run one service process (ingest, estimator, pointing,
-                                      gimbal, zoom, logger, viz)
+                                      gimbal, zoom, logger, viz, optical)
     tracker router                    host this machine's Zenoh router
     tracker sim [beacon|gimbal|camera] the simulated system, or one hardware simulator
     tracker up <host profile>         supervise this host's router and services
@@ -34,6 +34,7 @@ SERVICES = {
     "zoom": "services.zoom.service",
     "logger": "services.logger.service",
     "viz": "services.viz.service",
+    "optical": "services.optical.service",
 }
 
 # subcommand -> (module, help); modules provide add_arguments(p) and main(args)

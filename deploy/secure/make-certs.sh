@@ -36,7 +36,7 @@ if [ $# -lt 1 ] || [ "$1" = "-h" ] || [ "$1" = "--help" ]; then
 fi
 OUT=$1
 shift
-ROLES=${*:-"router supervisor ingest estimator pointing gimbal zoom logger viz operator viewer"}
+ROLES=${*:-"router supervisor ingest estimator pointing gimbal zoom optical logger viz operator viewer"}
 DAYS=${DAYS:-825}
 CA_NAME=${CA_NAME:-tracker CA}
 ROUTER_SANS=${ROUTER_SANS:-DNS:localhost,IP:127.0.0.1,DNS:mast,DNS:tripod,DNS:laptop,IP:192.168.50.10,IP:192.168.50.11,IP:192.168.50.12}
