@@ -41,7 +41,7 @@ def main(args) -> int:
           + f" per target, {args.time_limit:g} s and +{args.mem_cap_mb} MiB per input, "
           f"{os.cpu_count()} CPUs shared with whatever else runs")
     print(f"{'target':15s} {'inputs':>8s} {'MB':>7s} {'crashes':>7s} {'hangs':>6s} {'wrong':>6s} "
-          f"{'inputs/s':>8s}  slowest input")
+          f"{'inputs/s':>8s}  slowest input (CPU)")
     total = 0
     for name in names:
         rep = run_campaign(name, None if args.seconds else args.inputs, seed0=args.seed0,

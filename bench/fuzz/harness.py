@@ -31,7 +31,7 @@ class Report:
     crashes: int = 0
     hangs: int = 0
     wrong: int = 0                       # inputs with at least one wrong acceptance
-    slowest_s: float = 0.0
+    slowest_s: float = 0.0                # CPU seconds of the slowest input
     slowest_seed: int = -1
     slowest_size: int = 0
     bytes: int = 0
@@ -140,8 +140,8 @@ def run_campaign(target: str, inputs: int | None = None, *, seed0: int = 0, seco
                 r = json.loads(line)
                 rep.inputs += 1
                 rep.bytes += r["size"]
-                if r["dt"] > rep.slowest_s:
-                    rep.slowest_s, rep.slowest_seed, rep.slowest_size = r["dt"], s, r["size"]
+                if r["cpu"] > rep.slowest_s:      # CPU time: the machine's load does not move it
+                    rep.slowest_s, rep.slowest_seed, rep.slowest_size = r["cpu"], s, r["size"]
                 if r["crash"]:
                     rep.crashes += 1
                     rep.add("crash", s, r["crash"])

@@ -1,7 +1,7 @@
 """Fuzz worker (a child process of the harness): `python -m bench.fuzz.worker
 TARGET MEM_CAP_MB`. Reads lines "FIRST COUNT" on stdin, runs the target on
 seeds FIRST .. FIRST+COUNT-1 and writes one JSON line per seed:
-{"seed", "dt", "size", "wrong": [...], "crash": null | "..."}. The address
+{"seed", "dt" (wall s), "cpu" (CPU s), "size", "wrong": [...], "crash": null | "..."}. The address
 space is capped at what the imports took plus MEM_CAP_MB, so a blow-up is a
 MemoryError here, not a machine out of memory."""
 
@@ -34,7 +34,7 @@ def main(argv: list[str]) -> int:
     for line in sys.stdin:
         first, count = (int(x) for x in line.split())
         for seed in range(first, first + count):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             crash, size, wrong = None, 0, []
             try:
                 size, wrong = target.run(seed)
@@ -43,8 +43,8 @@ def main(argv: list[str]) -> int:
             except Exception as e:
                 tb = traceback.extract_tb(e.__traceback__)[-1]
                 crash = f"{type(e).__name__}: {str(e)[:120]} at {tb.filename.split('/')[-1]}:{tb.lineno}"
-            dt = time.perf_counter() - t0
-            out.write(json.dumps({"seed": seed, "dt": dt, "size": size, "wrong": wrong[:3],
+            dt, cpu = time.perf_counter() - t0, time.process_time() - c0
+            out.write(json.dumps({"seed": seed, "dt": dt, "cpu": cpu, "size": size, "wrong": wrong[:3],
                                   "n_wrong": len(wrong), "crash": crash}) + "\n")
             out.flush()
     return 0
