@@ -37,18 +37,21 @@ Gimbal -> ground: binary feedback frames and ASCII text lines on one stream
     flags u8, CRC-16/CCITT-FALSE (binascii.crc_hqx(data, 0xFFFF)) over
     wire bytes 2 .. 2+length.
 
-    text: printable ASCII (and tab) lines ending in "\\r\\n": fault dumps
-    (=FAULT DUMP [E]: vel\\tangle\\tVq and up to 8 rows), SPIKE [A] #3,
-    GLITCH [E]: recovered after 2000ms, RUNAWAY [E] #1, HALT [A]: ..., start-up
-    calibration prints.
+    text: UTF-8 lines ending in "\\r\\n" (ours: printable ASCII and tab; the
+    original's halt lines carry an em dash): fault dumps, SPIKE [A] #3,
+    GLITCH [E]: ..., RUNAWAY [E] #1, HALT [A]: ..., start-up prints.
 
 All multi-byte fields little-endian, floats IEEE-754 single. v1 frames have
 no CRC, so FeedbackParser resynchronises with plausibility checks (finite
-values, |angle| < 20 rad, |Vq| < 30 V, timestamp advancing by 0 < dt <= 2 s
-from the previous frame) and by checking that the next frame starts where
-this one ends (always when the timestamp cannot vouch for a frame, and
-whenever the following bytes are already there). It never raises on bad
-bytes; everything odd is counted.
+values, each angle inside its axis's plausible range, |Vq| < 30 V,
+timestamp advancing by 0 < dt <= 2 s from the previous frame) and by
+checking that the next frame starts where this one ends (always when the
+timestamp cannot vouch for a frame, and whenever the following bytes are
+already there). The angle ranges come from the user (the gimbal service
+derives them from the travel limits and the firmware's turn offset); a run
+of frames that are out of range but otherwise consistent re-learns the
+range (a `ParserNote` says so). It never raises on bad bytes; everything
+odd is counted.
 """
 
 from __future__ import annotations
@@ -68,7 +71,7 @@ __all__ = [
     "MAX_LINE_LEN", "MAX_ABS_ANGLE_RAD", "MAX_DIGITS", "COMMAND_DECIMALS", "AXES",
     "LineResult", "Command", "CommandStats", "CommandParser",
     "format_command", "parse_command_line",
-    "FaultState", "HaltReason", "Feedback", "TextLine", "FeedbackParser",
+    "FaultState", "HaltReason", "Feedback", "TextLine", "ParserNote", "FeedbackParser",
     "encode_feedback_v1", "encode_feedback_v2",
     "FEEDBACK_V1_HEADER", "FEEDBACK_V1_LEN", "FEEDBACK_V2_SYNC", "FEEDBACK_V2_LEN",
     "FEEDBACK_V2_LENGTH_FIELD",
@@ -272,8 +275,17 @@ class Feedback:
 
 @dataclass(frozen=True, slots=True)
 class TextLine:
-    """One ASCII line from the firmware, without its line ending."""
+    """One text line from the firmware (UTF-8), without its line ending."""
 
+    text: str
+
+
+@dataclass(frozen=True, slots=True)
+class ParserNote:
+    """Something the parser itself decided that an operator should know
+    (kind 'range_relearned': the plausible angle range was widened)."""
+
+    kind: str
     text: str
 
 
@@ -308,18 +320,78 @@ def _printable(b: int) -> bool:
     return 0x20 <= b <= 0x7E or b == 0x09 or b == 0x0D
 
 
-# Outcomes of a candidate check.
-_NEED_MORE, _NO, _YES = 0, 1, 2
+def _utf8_seq(buf, k: int, n: int) -> int:
+    """Length of the valid multi-byte UTF-8 sequence at k (lead byte >= 0x80),
+    0 when it is not one, -1 when the buffer ends inside it."""
+    b = buf[k]
+    if 0xC2 <= b <= 0xDF:
+        ln = 2
+    elif 0xE0 <= b <= 0xEF:
+        ln = 3
+    elif 0xF0 <= b <= 0xF4:
+        ln = 4
+    else:
+        return 0
+    for m in range(1, ln):
+        if k + m >= n:
+            return -1
+        c = buf[k + m]
+        if not 0x80 <= c <= 0xBF:
+            return 0
+    # no overlong forms, surrogates or code points past U+10FFFF
+    c1 = buf[k + 1]
+    if (b == 0xE0 and c1 < 0xA0) or (b == 0xED and c1 > 0x9F) or \
+            (b == 0xF0 and c1 < 0x90) or (b == 0xF4 and c1 > 0x8F):
+        return 0
+    return ln
+
+
+def _text_run(buf, j: int, end: int) -> tuple[int, bool]:
+    """Scan text bytes (printable ASCII, tab, CR, valid UTF-8) from j up to
+    end: (index of the first byte that is not text or end, whether the
+    buffer ended inside a UTF-8 sequence)."""
+    n = len(buf)
+    while j < end:
+        b = buf[j]
+        if _printable(b):
+            j += 1
+            continue
+        if b >= 0x80:
+            ln = _utf8_seq(buf, j, n)
+            if ln > 0:
+                j += ln
+                continue
+            if ln < 0:
+                return j, True
+        return j, False
+    return j, False
+
+
+# Outcomes of a candidate check (_RANGE: a consistent frame whose angles are
+# outside the plausible ranges).
+_NEED_MORE, _NO, _YES, _RANGE = 0, 1, 2, 3
+STRUCTURAL_MAX_ABS_ANGLE_RAD = 1.0e4  # beyond this a float is not an angle, whatever the range
 
 
 class FeedbackParser:
     """Streaming separator of feedback frames (v1 and v2) and text lines.
 
-    `feed(chunk)` returns the frames (`Feedback`) and text lines (`TextLine`)
-    completed by this chunk, in stream order; `flush()` settles what is left
-    at the end of a stream. Counters: frames_v1, frames_v2, text_lines,
+    `feed(chunk)` returns the frames (`Feedback`), text lines (`TextLine`,
+    UTF-8, kept whole) and the parser's own notes (`ParserNote`) completed
+    by this chunk, in stream order; `flush()` settles what is left at the
+    end of a stream. Counters: frames_v1, frames_v2, text_lines,
     bytes_discarded, implausible_rejected (an 'F' that was neither a
-    plausible frame nor the start of a text line), crc_errors (v2).
+    plausible frame nor the start of a text line), range_rejected (a
+    consistent v1 frame outside the angle ranges), range_relearned,
+    crc_errors (v2).
+
+    Plausible angles: per axis (`el_range_rad`, `az_range_rad`, or
+    +-max_abs_angle_rad; `set_angle_ranges` changes them live). A v1 frame
+    whose only fault is an angle out of range, and that is consistent (it
+    follows the previous frame and the next frame starts right after it),
+    is skipped whole; after `relearn_after` of them in a row the ranges are
+    widened to take it (plus relearn_margin_rad), a ParserNote says so, and
+    frames flow again: one wrong assumption never loses every frame.
 
     A v1 candidate at an 'F' is a frame when its values are plausible and
     either its timestamp follows the previous frame's (0 < dt <= max_gap_us,
@@ -342,12 +414,30 @@ class FeedbackParser:
     MAX_SKIP_LINES = 16  # text lines looked past when confirming a frame by the next one
 
     def __init__(self, *, max_abs_angle_rad: float = 20.0, max_abs_vq_v: float = 30.0,
-                 max_gap_us: int = 2_000_000, confirm_next: bool = False) -> None:
-        self.max_abs_angle_rad = max_abs_angle_rad
+                 max_gap_us: int = 2_000_000, confirm_next: bool = False,
+                 el_range_rad: tuple[float, float] | None = None,
+                 az_range_rad: tuple[float, float] | None = None,
+                 relearn_after: int = 20, relearn_margin_rad: float = 2.0 * math.pi) -> None:
         self.max_abs_vq_v = max_abs_vq_v
         self.max_gap_us = max_gap_us
         self.confirm_next = confirm_next
+        if relearn_after < 1:
+            raise ValueError(f"relearn_after={relearn_after!r}: must be >= 1 frame")
+        self.relearn_after = relearn_after
+        self.relearn_margin_rad = relearn_margin_rad
+        sym = (-max_abs_angle_rad, max_abs_angle_rad)
+        self.set_angle_ranges(el_range_rad or sym, az_range_rad or sym)
         self.reset()
+
+    def set_angle_ranges(self, el_range_rad: tuple[float, float],
+                         az_range_rad: tuple[float, float]) -> None:
+        """The plausible v1 angles per axis, (lo, hi) rad exclusive, e.g. the
+        travel limits in the firmware's own turn count plus a margin."""
+        for name, (lo, hi) in (("el_range_rad", el_range_rad), ("az_range_rad", az_range_rad)):
+            if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+                raise ValueError(f"{name}=({lo!r}, {hi!r}): need finite lo < hi (rad)")
+        self.el_range_rad = (float(el_range_rad[0]), float(el_range_rad[1]))
+        self.az_range_rad = (float(az_range_rad[0]), float(az_range_rad[1]))
 
     def reset(self) -> None:
         """Forget buffered bytes, the last timestamp and the counters (a new connection)."""
@@ -356,21 +446,24 @@ class FeedbackParser:
         self.text_lines = 0
         self.bytes_discarded = 0
         self.implausible_rejected = 0
+        self.range_rejected = 0
+        self.range_relearned = 0
         self.crc_errors = 0
         self.bytes_in = 0
         self._buf = bytearray()
         self._last_ts: int | None = None
+        self._range_run = 0
 
     @property
     def pending_bytes(self) -> int:
         return len(self._buf)
 
-    def feed(self, chunk: bytes) -> list[Feedback | TextLine]:
+    def feed(self, chunk: bytes) -> list[Feedback | TextLine | ParserNote]:
         self.bytes_in += len(chunk)
         self._buf += chunk
         return self._run(final=False)
 
-    def flush(self) -> list[Feedback | TextLine]:
+    def flush(self) -> list[Feedback | TextLine | ParserNote]:
         """End of stream: accept a plausible last frame without waiting for
         the next, drop an unterminated text line."""
         out = self._run(final=True)
@@ -381,16 +474,42 @@ class FeedbackParser:
 
     # -- checks -------------------------------------------------------------
 
-    def _plausible_v1(self, buf, i: int):
-        """Unpacked v1 fields at i if finite and in range, else None."""
+    def _structural_v1(self, buf, i: int):
+        """Unpacked v1 fields at i if finite with |Vq| in range and angles
+        that could be angles at all (any turn count), else None."""
         _h, ts, el, az, vqe, vqa = _V1.unpack_from(buf, i)
-        lim_a = self.max_abs_angle_rad
+        lim_a = STRUCTURAL_MAX_ABS_ANGLE_RAD
         lim_v = self.max_abs_vq_v
         # NaN fails every comparison, so this also checks finiteness.
         if (-lim_a < el < lim_a and -lim_a < az < lim_a and -lim_v < vqe < lim_v
                 and -lim_v < vqa < lim_v):
             return ts, el, az, vqe, vqa
         return None
+
+    def _in_range(self, fields) -> bool:
+        el, az = fields[1], fields[2]
+        return (self.el_range_rad[0] < el < self.el_range_rad[1]
+                and self.az_range_rad[0] < az < self.az_range_rad[1])
+
+    def _plausible_v1(self, buf, i: int):
+        """Unpacked v1 fields at i if finite and in range, else None."""
+        f = self._structural_v1(buf, i)
+        return f if f is not None and self._in_range(f) else None
+
+    def _relearn(self, fields) -> ParserNote:
+        m = self.relearn_margin_rad
+        old = (self.el_range_rad, self.az_range_rad)
+        el, az = fields[1], fields[2]
+        self.el_range_rad = (min(self.el_range_rad[0], el - m), max(self.el_range_rad[1], el + m))
+        self.az_range_rad = (min(self.az_range_rad[0], az - m), max(self.az_range_rad[1], az + m))
+        self.range_relearned += 1
+        self._range_run = 0
+        return ParserNote("range_relearned", (
+            f"feedback angles outside the plausible range for {self.relearn_after} consistent frames "
+            f"(el {el:.3f}, az {az:.3f} rad; range el [{old[0][0]:.2f}, {old[0][1]:.2f}], "
+            f"az [{old[1][0]:.2f}, {old[1][1]:.2f}]): range re-learned, now el "
+            f"[{self.el_range_rad[0]:.2f}, {self.el_range_rad[1]:.2f}], az "
+            f"[{self.az_range_rad[0]:.2f}, {self.az_range_rad[1]:.2f}] rad"))
 
     def _follows(self, prev_ts: int | None, ts: int) -> bool:
         if prev_ts is None:
@@ -413,16 +532,14 @@ class FeedbackParser:
             if b == FEEDBACK_V1_HEADER:
                 if n - j < FEEDBACK_V1_LEN:
                     return _YES if final else _NEED_MORE
-                nxt = self._plausible_v1(buf, j)
+                nxt = self._structural_v1(buf, j)
                 if nxt is not None and self._follows(ts, nxt[0]):
                     return _YES
             if not skip_text:
                 return _NO
-            k = j
             end = min(n, j + self.MAX_TEXT_LEN + 2)
-            while k < end and buf[k] != 0x0A and _printable(buf[k]):
-                k += 1
-            if k >= n:
+            k, cut = _text_run(buf, j, end)
+            if cut or k >= n:
                 return _YES if final else _NEED_MORE
             if buf[k] != 0x0A:
                 return _NO
@@ -446,7 +563,15 @@ class FeedbackParser:
             return (_NO if final else _NEED_MORE), None
         fields = self._plausible_v1(buf, i)
         if fields is None:
-            return _NO, None
+            # out of range only? A frame that follows the last one (or the first
+            # of a connection) and is followed by the next is consistent.
+            st = self._structural_v1(buf, i)
+            if st is None or not (self._last_ts is None or self._follows(self._last_ts, st[0])):
+                return _NO, None
+            nxt = self._next_starts(buf, i + FEEDBACK_V1_LEN, st[0], final)
+            if nxt == _NEED_MORE:
+                return _NEED_MORE, None
+            return (_RANGE, st) if nxt == _YES else (_NO, None)
         ts = fields[0]
         ts_ok = self._follows(self._last_ts, ts)
         ambiguous = self._looks_like_text(buf, i, i + FEEDBACK_V1_LEN)
@@ -551,9 +676,9 @@ class FeedbackParser:
 
     # -- the scanner ----------------------------------------------------------
 
-    def _run(self, final: bool) -> list[Feedback | TextLine]:
+    def _run(self, final: bool) -> list[Feedback | TextLine | ParserNote]:
         buf = self._buf
-        out: list[Feedback | TextLine] = []
+        out: list[Feedback | TextLine | ParserNote] = []
         i = 0
         n = len(buf)
         while i < n:
@@ -577,12 +702,24 @@ class FeedbackParser:
                 res, fields = self._try_v1(buf, i, final)
                 if res == _NEED_MORE:
                     break
+                if res == _RANGE:
+                    self._range_run += 1
+                    if self._range_run < self.relearn_after:
+                        # consistent but out of range: skipped whole (never read as text)
+                        self.range_rejected += 1
+                        self.bytes_discarded += FEEDBACK_V1_LEN
+                        self._last_ts = fields[0]
+                        i += FEEDBACK_V1_LEN
+                        continue
+                    out.append(self._relearn(fields))
+                    res = _YES
                 if res == _YES:
                     ts, el, az, vqe, vqa = fields
                     out.append(Feedback(1, ts, el, az, vqe, vqa,
                                         raw=bytes(buf[i:i + FEEDBACK_V1_LEN])))
                     self.frames_v1 += 1
                     self._last_ts = ts
+                    self._range_run = 0
                     i += FEEDBACK_V1_LEN
                     continue
                 v1_rejected = True
@@ -597,7 +734,7 @@ class FeedbackParser:
                     line = bytes(buf[i:j])
                     if line.endswith(b"\r"):
                         line = line[:-1]
-                    out.append(TextLine(line.decode("ascii")))
+                    out.append(TextLine(line.decode("utf-8")))
                     self.text_lines += 1
                     i = j + 1
                     continue
@@ -624,18 +761,15 @@ class FeedbackParser:
         (_NEED_MORE, 0) when the buffer ends inside the line."""
         n = len(buf)
         limit = min(n, i + self.MAX_TEXT_LEN + 2)
-        j = i
-        while j < limit:
-            b = buf[j]
-            if b == 0x0A:
-                break
-            if not _printable(b):
-                return _NO, j
-            j += 1
-        else:
+        j, cut = _text_run(buf, i, limit)
+        if cut:
+            return (_NO, j) if final else (_NEED_MORE, 0)
+        if j >= limit:
             if j >= i + self.MAX_TEXT_LEN + 2:
                 return _NO, j
             return (_NO, j) if final else (_NEED_MORE, 0)
+        if buf[j] != 0x0A:
+            return _NO, j
         # A confirmed v1 frame inside the run ends the garbage before it.
         k = buf.find(FEEDBACK_V1_HEADER, i + 1, j)
         while k >= 0:

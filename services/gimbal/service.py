@@ -23,8 +23,24 @@ commanded position. Disarmed, it writes nothing. Arming soft-starts from the
 measured position. Status says why it holds or refuses. A USB replug is
 survived (the port is reopened).
 
+The device behind the port is reached through a backend
+(services/gimbal/backend.py), chosen by `firmware`: "ours" honours unwrapped
+angles; "original" takes every command modulo one turn from the shaft's
+current angle and counts turns from its power-on reading, so the backend
+learns that turn offset (from the feedback at start, or el_turns / az_turns),
+converts feedback to cable angles (the travel limits protect the real
+cable) and never sends a step the nearest-turn rule would reverse. What the
+board says about itself is checked against `firmware`: a mismatch stops the
+commands and says why. Feedback plausibility comes from the travel limits
+and the turn offset; a consistent run outside them re-learns the range
+(event kind "feedback_range").
+
 Config ([gimbal] table, plus the shared [travel] table):
     port = "/dev/ttyACM0"   device path or pyserial URL
+    firmware = "ours"       the controller's firmware: "ours" | "original"
+    learn_turn_offset = true   original: learn the turn offset from the feedback at start
+    el_turns = 0, az_turns = 0 original, learn_turn_offset = false: its turn count (whole turns)
+    feedback_margin_rad = 6.283  plausible feedback: travel (+ turn offset) widened by this
     baud = 115200
     rate_hz = 200
     armed = false           start armed (else: tracker param set gimbal.armed true)
@@ -37,6 +53,7 @@ Live parameters: armed, safety fields, travel.<field>.
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
 from dataclasses import dataclass, field, replace
@@ -44,13 +61,14 @@ from dataclasses import dataclass, field, replace
 from common import messages as M
 from common import topics as T
 from common.bus import Bus
-from common.codec.gimbal_link import Feedback, FeedbackParser, FaultState, format_command
+from common.codec.gimbal_link import Feedback, FaultState
 from common.config import check_range
 from common.params import ParamRange
 from common.pointing.mount import TRAVEL_PARAM_RANGES, TravelLimits
 from common.pointing.safety_gate import SAFETY_PARAM_RANGES, SafetyGate, SafetyParams
 from common.runtime import PacedLoop, ServiceContext, ServiceSpec
 from common.serialport import SerialLink
+from services.gimbal.backend import FIRMWARES, BackendNote, make_backend
 
 log = logging.getLogger("gimbal")
 
@@ -62,12 +80,24 @@ class GimbalConfig:
     rate_hz: float = 200.0
     armed: bool = False
     reopen_interval_s: float = 1.0
+    firmware: str = "ours"
+    learn_turn_offset: bool = True
+    el_turns: int = 0
+    az_turns: int = 0
+    feedback_margin_rad: float = 2.0 * math.pi
     safety: SafetyParams = field(default_factory=SafetyParams)
     travel: TravelLimits = field(default_factory=TravelLimits)
 
     def __post_init__(self) -> None:
         if not self.port:
             raise ValueError("port='': give a device path or pyserial URL, e.g. /dev/ttyACM0")
+        if self.firmware not in FIRMWARES:
+            raise ValueError(f"firmware={self.firmware!r}: allowed {', '.join(FIRMWARES)}")
+        for k in ("el_turns", "az_turns"):
+            v = getattr(self, k)
+            if isinstance(v, bool) or not isinstance(v, int) or not -10 <= v <= 10:
+                raise ValueError(f"{k}={v!r}: whole turns, -10..10")
+        check_range("feedback_margin_rad", self.feedback_margin_rad, 0.0, 100.0)
         check_range("baud", self.baud, 300, 4_000_000)
         check_range("rate_hz", self.rate_hz, 50.0, 2000.0)
         check_range("reopen_interval_s", self.reopen_interval_s, 0.05, 60.0)
@@ -98,6 +128,7 @@ def run(cfg: GimbalConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceConte
     def set_travel(p):
         current["travel"] = p
         gate.set_limits(p)
+        backend.set_travel(p)
 
     def set_armed(v: bool):
         (gate.arm if v else gate.disarm)(time.monotonic())
@@ -114,9 +145,16 @@ def run(cfg: GimbalConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceConte
     pub_cmd = bus.publisher(T.GIMBAL_COMMAND)
     pub_fb = bus.publisher(T.GIMBAL_FEEDBACK)
     pub_ev = bus.publisher(T.GIMBAL_EVENT)
-    parser = FeedbackParser()
+    backend = make_backend(cfg.firmware, cfg.travel, margin_rad=cfg.feedback_margin_rad,
+                           learn_turn_offset=cfg.learn_turn_offset, el_turns=cfg.el_turns,
+                           az_turns=cfg.az_turns)
+    parser = backend.parser
+    log.info("gimbal firmware %s%s", cfg.firmware,
+             "" if cfg.firmware == "ours" else
+             (": turn offset learned from the feedback at start" if cfg.learn_turn_offset
+              else f": turn offset el {cfg.el_turns}, az {cfg.az_turns} turn(s) as configured"))
     counts = {"feedback_frames": 0, "firmware_lines": 0, "commands_written": 0, "write_failures": 0,
-              "setpoints_in": 0, "setpoints_refused": 0}
+              "setpoints_in": 0, "setpoints_refused": 0, "commands_blocked": 0}
 
     def reader() -> None:
         was_open = False
@@ -127,16 +165,23 @@ def run(cfg: GimbalConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceConte
                 pub_ev.put(M.GimbalEvent(kind="port", text=f"port {cfg.port} "
                                          f"{'open' if was_open else 'closed: ' + link.last_error}"))
                 if was_open:
-                    parser.reset()  # resynchronise from scratch on a new connection
+                    backend.reset()  # resynchronise from scratch on a new connection
             if not data:
                 continue
             t_rx = time.time_ns()
-            for item in parser.feed(data):
+            for item in backend.feed(data):
                 if isinstance(item, Feedback):
                     counts["feedback_frames"] += 1
                     with lock:
                         gate.on_feedback(time.monotonic(), item.el_rad, item.az_rad)
                     pub_fb.put(feedback_msg(item, t_rx))
+                elif isinstance(item, BackendNote):
+                    level = logging.INFO if item.kind == "turn_offset" else logging.WARNING
+                    if item.kind == "firmware_mismatch":
+                        level = logging.ERROR
+                    log.log(level, "%s", item.text)
+                    kind = "feedback_range" if item.kind == "range_relearned" else item.kind
+                    pub_ev.put(M.GimbalEvent(t_sample_ns=t_rx, kind=kind, text=item.text))
                 else:
                     counts["firmware_lines"] += 1
                     log.info("firmware: %s", item.text)
@@ -147,7 +192,10 @@ def run(cfg: GimbalConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceConte
     loop = PacedLoop(cfg.rate_hz, stop=stop)
     status.loops.append(loop)
     def write_command(cmd) -> None:
-        line = format_command("E", cmd.el_rad) + format_command("A", cmd.az_rad)
+        if not backend.ready:
+            counts["commands_blocked"] += 1
+            return
+        line = backend.command_line(cmd.el_rad, cmd.az_rad)
         if not link.write(line):
             counts["write_failures"] += 1
             return
@@ -195,9 +243,16 @@ def run(cfg: GimbalConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceConte
             if time.monotonic() >= t_next_status:
                 t_next_status = time.monotonic() + 0.2
                 status.counters.update(counts, feedback_implausible=parser.implausible_rejected,
-                                       feedback_bytes_discarded=parser.bytes_discarded)
-                status.info.update(gate_state=gate.state, armed=gate.armed, port_open=link.is_open)
+                                       feedback_bytes_discarded=parser.bytes_discarded,
+                                       feedback_range_rejected=parser.range_rejected,
+                                       feedback_range_relearned=parser.range_relearned)
+                status.info.update(gate_state=gate.state, armed=gate.armed, port_open=link.is_open,
+                                   **backend.info())
                 status.problem("port", link.last_error or None)
+                status.problem("firmware", backend.blocked or None)
+                status.problem("halted", f"controller halted: {backend.halted}" if backend.halted else None)
+                status.problem("turn_offset", None if backend.ready or backend.blocked else
+                               "waiting for feedback to learn the original firmware's turn offset")
                 status.problem("gate", gate.reason if gate.state in ("holding", "waiting") and gate.armed
                                else None)
     finally:
