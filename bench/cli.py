@@ -14,6 +14,7 @@ never pass or fail on timing. Each also runs as `python -m bench.<module>`.
     tracking   pointing accuracy against truth on the scenario suite
     optical    the optical detector and lock on rendered sequences, OpenCV trackers beside it
     fuzz       the byte parsers under mutated input: crashes, hangs, wrong acceptances
+    video      camera video: render/encode/decode cost, capture path vs decode floor, sim stream
 """
 
 from __future__ import annotations
@@ -35,6 +36,7 @@ BENCHES = {
     "tracking": "bench.tracking.cli",
     "optical": "bench.bench_optical",
     "fuzz": "bench.fuzz.cli",
+    "video": "bench.bench_video",
 }
 
 

@@ -280,9 +280,13 @@ class FrameCapture:
                         self._set_state("ended", "")
                         return
                 except _Missing as e:
+                    if self._stop.is_set():
+                        break
                     self.counters["open_failures"] += 1
                     self._set_state("missing", str(e))
                 except _Stalled as e:
+                    if self._stop.is_set():
+                        break
                     self.counters["stalls"] += 1
                     self._set_state("stalled", str(e))
                 except (OSError, http.client.HTTPException, ValueError, cv2.error) as e:
