@@ -109,6 +109,20 @@ def collect_status(bus: Bus, wait_s: float) -> tuple[list, dict]:
     return alive, latest
 
 
+def optical_line(s: ServiceStatus) -> str:
+    """One line of an optical service's lock, rates and drops (its status)."""
+    i, c = s.info, s.counters
+    drops = c.get("video_dropped_queue_full", 0) + c.get("stale", 0) + c.get("out_of_order", 0)
+    return (f"optical {s.host}/{s.instance}: lock {i.get('lock_state', '?')}, "
+            f"{i.get('frame_rate_hz', 0):.1f} frames/s, found {i.get('found_rate_hz', 0):.1f}/s, "
+            f"video {i.get('video_state', '?')}, dropped {drops} (queue {c.get('video_dropped_queue_full', 0)}, "
+            f"stale {c.get('stale', 0)}, out of order {c.get('out_of_order', 0)}), "
+            f"undecodable {c.get('video_undecodable', 0)}, "
+            f"locks {c.get('lock_acquired', 0)} acquired / {c.get('lock_lost', 0)} lost, "
+            f"process p50 {i.get('process_ms_p50', float('nan'))} ms, "
+            f"capture->publish p50 {i.get('latency_ms_p50', float('nan'))} ms")
+
+
 def cmd_status(args) -> int:
     bus = _open(args)
     alive, latest = collect_status(bus, args.wait)
@@ -143,6 +157,10 @@ def cmd_status(args) -> int:
         rate_out = s.info.get("msgs_out_rate", c.get("msgs_out", 0) / max(s.uptime_s, 1e-3))
         print(f"{host:<12} {inst:<12} {s.state:<9} {s.uptime_s:7.0f} {rate_in:7.1f} {rate_out:7.1f} "
               f"{errors:6d} {off:8.1f}  {'; '.join(s.problems)}")
+    for host, inst in alive:
+        st = latest.get((host, inst))
+        if st is not None and st[0].service == "optical":
+            print(optical_line(st[0]))
     worst = max((abs(o) for o in offsets), default=0.0)
     if worst > CLOCK_WARN_MS:
         print(f"WARNING: a host clock differs from this one by {worst:.1f} ms "

@@ -6,6 +6,8 @@ published; bad configuration refused with the key named."""
 from __future__ import annotations
 
 import math
+import subprocess
+import sys
 import threading
 import time
 
@@ -16,7 +18,7 @@ from common import topics as T
 from common.bus import wait_until
 from common.camera import CameraModel
 from common.pointing import MountModel
-from tests.conftest import free_port
+from tests.conftest import ROOT, free_port
 
 ZOOM = 0x2000
 
@@ -88,6 +90,13 @@ def test_sim_camera_to_optical_detection_paired_with_truth_and_locked(procs, bus
             return [k for k, d in dets.items() if d.found and d.lock_state == "tracking" and k in truth]
         assert wait_until(lambda: len(locked_frames()) >= 10, 40), (procs.dump(), list(dets.values())[-3:])
         assert wait_until(lambda: len(previews) >= 2, 10)
+        # `tracker status` shows the lock, the rates and the drops
+        env = {"TRACKER_CONNECT": procs.endpoint, "TRACKER_SITE": procs.site, "PATH": "/usr/bin:/bin"}
+        r = subprocess.run([sys.executable, "-m", "services.cli", "status", "--wait", "1.5"], cwd=ROOT,
+                           env=env, capture_output=True, text=True, timeout=60)
+        line = [ln for ln in r.stdout.splitlines() if ln.startswith("optical ")]
+        assert r.returncode == 0 and line, r.stdout + r.stderr
+        assert "lock tracking" in line[0] and "frames/s" in line[0] and "dropped" in line[0], line
     finally:
         world.stop.set()
     ks = locked_frames()

@@ -293,7 +293,7 @@ def run(cfg: OpticalServiceConfig, bus: Bus, *, stop: threading.Event, ctx: Serv
                         counts["no_detection"] += 1
                         reasons[out.reason] = reasons.get(out.reason, 0) + 1
                     if out.lock_state != prev_state[0]:
-                        if out.lock_state == "tracking":
+                        if out.lock_state == "tracking" and prev_state[0] in ("searching", "lost"):
                             counts["lock_acquired"] += 1
                             log.info("lock acquired (frame %d, size %.0f px)", out.frame_counter, out.size_px)
                         elif prev_state[0] in ("tracking", "coasting") and out.lock_state == "lost":
