@@ -226,9 +226,14 @@ def _lenient_map(buf, start: int, stop: int) -> tuple[dict, int, str]:
     (the fields read, the map's length in bytes or -1 if it did not parse
     to its end, what went wrong). Topic entries after the damage are lost;
     those before it are kept."""
+    stop = min(stop, start + HEADER_PARSE_CAP)
+    if stop - start > 4096:                  # headers are a few KiB: try that much first
+        d, n, why = _lenient_map(buf, start, start + 4096)
+        if not why or not why.endswith("(OutOfData)"):
+            return d, n, why
     up = msgpack.Unpacker(raw=False, strict_map_key=False, max_buffer_size=HEADER_PARSE_CAP + 16)
-    up.feed(bytes(buf[start:min(stop, start + HEADER_PARSE_CAP)]))
-    d: dict = {}
+    up.feed(bytes(buf[start:stop]))
+    d = {}
     try:
         n = up.read_map_header()
         for _ in range(n):
@@ -249,7 +254,7 @@ def _lenient_map(buf, start: int, stop: int) -> tuple[dict, int, str]:
 
 
 def parse_header_at(buf, pos: int, where: str = "", *, crc_range=None,
-                    first: bool = True) -> tuple[LogHeader, int] | None:
+                    first: bool = True, damaged_ok: bool = True) -> tuple[LogHeader, int] | None:
     """A file header at `pos`: (header, offset where its records should
     start). The file's own header (first=True) is read even when damaged
     (header.damage says how); raises LogFormatError only if this is not an
@@ -295,6 +300,8 @@ def parse_header_at(buf, pos: int, where: str = "", *, crc_range=None,
             d, _, why = _lenient_map(buf, pos + _PREAMBLE.size, end)
             damage.append(why or f"header map unreadable ({type(e).__name__})")
         return _header_from_map(d, version, damage, pos), end + 4
+    if not first and not damaged_ok:
+        return None
     if version != FORMAT_VERSION:
         damage.append(f"format version field damaged ({version})")
     if not fits:
@@ -765,6 +772,8 @@ class ReadStats:
 
 
 WARNINGS_MAX = 100       # per read pass: a hostile file must not flood the log
+DAMAGED_HEADERS_MAX = 256   # damaged file headers read per file; past that only intact ones
+                            # (CRC) start a new topic table, the rest is corrupt bytes
 
 
 # --- CRC-32 of any byte range in O(1 KiB), for linear-time resynchronisation.
@@ -807,12 +816,40 @@ def _shift_tables_build() -> list:
     return tables
 
 
+_shift_seen: dict[int, int] = {}          # shift length -> times asked
+_shift_direct: dict[int, tuple] = {}     # shift length -> its own byte tables (lengths asked often)
+
+
+def _tables_for(nbytes: int) -> tuple:
+    """The four byte tables of the shift-by-nbytes map itself."""
+    cols = [crc32_shift(1 << i, nbytes) for i in range(32)]
+    level = []
+    for j in range(4):
+        t = [0] * 256
+        for v in range(1, 256):
+            low = v & -v
+            t[v] = t[v ^ low] ^ cols[8 * j + low.bit_length() - 1]
+        level.append(t)
+    return tuple(level)
+
+
 def crc32_shift(crc: int, nbytes: int) -> int:
     """shift(crc, nbytes) above: crc32(A + B) == crc32_shift(crc32(A), len(B)) ^ crc32(B)."""
     global _shift_tables
     tb = _shift_tables
     if tb is None:
         tb = _shift_tables = _shift_tables_build()
+    direct = _shift_direct.get(nbytes)
+    if direct is not None:
+        t0, t1, t2, t3 = direct
+        return t0[crc & 255] ^ t1[(crc >> 8) & 255] ^ t2[(crc >> 16) & 255] ^ t3[crc >> 24]
+    seen = _shift_seen.get(nbytes, 0) + 1
+    if seen >= 64 and len(_shift_direct) < 16:
+        # a length asked for again and again (a hostile run of equal headers):
+        # its own tables cost ~1 ms once and make every later shift 4 lookups
+        _shift_direct[nbytes] = _tables_for(nbytes)
+    elif len(_shift_seen) < 4096:
+        _shift_seen[nbytes] = seen
     k = 0
     while nbytes:
         if nbytes & 1:
@@ -879,7 +916,8 @@ class _Scanner:
         """(header, first record offset) of a file header at pos, or None."""
         got = self._hdr_cache.get(pos, False)
         if got is False:
-            got = parse_header_at(self.buf, pos, self.where, crc_range=self.crc_range, first=False)
+            got = parse_header_at(self.buf, pos, self.where, crc_range=self.crc_range, first=False,
+                                  damaged_ok=self.stats.damaged_headers < DAMAGED_HEADERS_MAX)
             if len(self._hdr_cache) > 64:
                 self._hdr_cache.clear()
             self._hdr_cache[pos] = got
