@@ -25,6 +25,9 @@ What is drawn (entity paths mirror the registry's topic names; docs/viz.md):
       gimbal/feedback/camera       camera frustum along the measured ray, zoom FOV, 16:9, as long
                                    as the slant range: the target is in frame when inside it
       sim/truth, sim/truth/path    true target and its path (simulation)
+    camera/optical/preview         the optical service's preview JPEG (/image), its detection box
+                                   (/detection, coloured by lock state), the predicted position with
+                                   the search radius (/prediction); a 2D view beside the 3D scene
     plots/<plot>/<topic>[/<sub>]   time series (see PLOTS; angles in degrees)
     log/<topic>                    TextLog: track status changes, gate rejections, pointing mode
                                    changes, gimbal events, camera and service problems
@@ -91,6 +94,12 @@ E_FEEDBACK_RAY = f"world/{T.GIMBAL_FEEDBACK.name}/ray"
 E_CAMERA = f"world/{T.GIMBAL_FEEDBACK.name}/camera"
 E_TRUTH = f"world/{T.SIM_TRUTH.name}"
 E_TRUTH_PATH = f"{E_TRUTH}/path"
+E_PREVIEW = f"camera/{T.OPTICAL_PREVIEW.name}"          # the optical service's preview (2D)
+E_PREVIEW_IMAGE = f"{E_PREVIEW}/image"
+E_PREVIEW_BOX = f"{E_PREVIEW}/detection"
+E_PREVIEW_PRED = f"{E_PREVIEW}/prediction"
+LOCK_COLOR = {"tracking": (40, 220, 40), "coasting": (255, 190, 0), "lost": (255, 60, 60),
+              "searching": (200, 200, 200)}
 
 
 def plot(name: str, topic: T.Topic, sub: str = "") -> str:
@@ -139,7 +148,7 @@ UI = rr.Radius.ui_points
 DRAWN_TOPICS: tuple[T.Topic, ...] = (
     T.RADIO_FIX, T.RADIO_LINK, T.TRACK_STATE, T.TRACK_EVENT, T.POINTING_SETPOINT,
     T.POINTING_MANUAL, T.GIMBAL_COMMAND, T.GIMBAL_FEEDBACK, T.GIMBAL_EVENT, T.ZOOM_STATE,
-    T.SIM_TRUTH, T.SIM_GIMBAL, T.SIM_CAMERA, T.SVC_STATUS,
+    T.SIM_TRUTH, T.SIM_GIMBAL, T.SIM_CAMERA, T.SVC_STATUS, T.OPTICAL_PREVIEW,
 )
 FAST_INTERVAL_S = 0.1
 LATEST_WINS: frozenset[str] = frozenset(
@@ -277,7 +286,10 @@ def make_blueprint(options: SceneOptions | None = None) -> rrb.Blueprint:
     )
     return rrb.Blueprint(
         rrb.Horizontal(
-            rrb.Vertical(scene3d, rrb.TextLogView(origin="log", name="events"), row_shares=[4, 1]),
+            rrb.Vertical(
+                rrb.Horizontal(scene3d, rrb.Spatial2DView(origin=E_PREVIEW, name="camera (optical preview)"),
+                               column_shares=[3, 2]),
+                rrb.TextLogView(origin="log", name="events"), row_shares=[4, 1]),
             rrb.Vertical(
                 ts(P_AZ, "azimuth shaft: commanded / measured (deg)"),
                 ts(P_EL, "elevation shaft: commanded / measured (deg)"),
@@ -399,7 +411,9 @@ class Scene:
             T.GIMBAL_EVENT.name: self._gimbal_event, T.ZOOM_STATE.name: self._zoom,
             T.SIM_TRUTH.name: self._truth_state, T.SIM_GIMBAL.name: self._sim_gimbal,
             T.SIM_CAMERA.name: self._sim_camera, T.SVC_STATUS.name: self._status,
+            T.OPTICAL_PREVIEW.name: self._preview,
         }
+        self._lock_state = ""
 
     # -- entry points ---------------------------------------------------------
     def draw_message(self, topic: str | T.Topic, msg: M.Message, t_rx_ns: int = 0) -> bool:
@@ -633,6 +647,31 @@ class Scene:
     def _sim_gimbal(self, m: M.SimGimbal, t: int) -> None:
         self._scalar(plot(P_AZ, T.SIM_GIMBAL), math.degrees(m.az_shaft_rad))
         self._scalar(plot(P_EL, T.SIM_GIMBAL), math.degrees(m.el_shaft_rad))
+
+    def _preview(self, m: M.OpticalPreview, t: int) -> None:
+        """The optical service's preview: the JPEG, the detection box, the
+        predicted position with its gate, the lock state (preview pixels)."""
+        rec = self.rec
+        if m.jpeg:
+            rec.log(E_PREVIEW_IMAGE, rr.EncodedImage(contents=m.jpeg, media_type="image/jpeg"))
+        col = LOCK_COLOR.get(m.lock_state, (255, 255, 255))
+        if m.found and math.isfinite(m.centroid_x_px):
+            h = max(m.size_px / 2 + 3, 3) if math.isfinite(m.size_px) else 4.0
+            rec.log(E_PREVIEW_BOX, rr.Boxes2D(centers=[(m.centroid_x_px, m.centroid_y_px)], half_sizes=[(h, h)],
+                                              colors=[col], labels=[m.lock_state]))
+        else:
+            rec.log(E_PREVIEW_BOX, rr.Clear(recursive=False))
+        if math.isfinite(m.pred_x_px) and math.isfinite(m.pred_y_px):
+            g = m.search_radius_px if math.isfinite(m.search_radius_px) else 3.0
+            rec.log(E_PREVIEW_PRED, rr.Points2D([(m.pred_x_px, m.pred_y_px)], radii=[min(max(g, 2.0), 1e4)],
+                                                colors=[(255, 160, 0, 60)],
+                                                labels=[m.lock_state + ("" if m.found else f": {m.reason}")]))
+        else:
+            rec.log(E_PREVIEW_PRED, rr.Clear(recursive=False))
+        if m.lock_state != self._lock_state:
+            self._text(log_path(T.OPTICAL_PREVIEW), f"optical lock {m.lock_state}"
+                       + (f" ({m.reason})" if m.reason and not m.found else ""))
+            self._lock_state = m.lock_state
 
     def _sim_camera(self, m: M.SimCamera, t: int) -> None:
         self._scalar(plot(P_ZOOM_POS, T.SIM_CAMERA), float(m.zoom_pos))

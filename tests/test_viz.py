@@ -460,3 +460,28 @@ def test_viz_config_is_validated():
                        ({"site": site, "save": "x.rrd", "draw_rate_hz": 0}, "draw_rate_hz")):
         with pytest.raises(ConfigError, match=words):
             build(VizConfig, bad, "viz")
+
+
+def test_the_optical_preview_is_drawn_beside_the_scene(tmp_path):
+    """GIVEN optical/preview messages (one locked, one not) WHEN drawn into a
+    recording THEN the JPEG, the detection box coloured by lock state, the
+    prediction with its search radius and the lock change are there."""
+    import cv2
+    t0 = 1_790_000_000_000_000_000
+    ok, jpg = cv2.imencode(".jpg", np.full((90, 160, 3), 200, np.uint8))
+    p1 = M.OpticalPreview(t_sample_ns=t0, frame_counter=7, jpeg=jpg.tobytes(), width_px=160, height_px=90,
+                          scale=0.5, found=True, centroid_x_px=80.5, centroid_y_px=40.25, size_px=6.0,
+                          pred_x_px=81.0, pred_y_px=41.0, search_radius_px=4.0, lock_state="tracking")
+    p2 = M.OpticalPreview(t_sample_ns=t0 + 300_000_000, frame_counter=11, jpeg=jpg.tobytes(), width_px=160,
+                          height_px=90, found=False, pred_x_px=82.0, pred_y_px=42.0, search_radius_px=9.0,
+                          lock_state="coasting", reason="gated")
+    path = tmp_path / "p.rrd"
+    S.write_rrd(path, [(T.OPTICAL_PREVIEW.name, p1, t0), (T.OPTICAL_PREVIEW.name, p2, t0 + 300_000_000)], SITE, MOUNT)
+    rows, static, blueprints = read_rrd(path)
+    assert len(rows["/" + S.E_PREVIEW_IMAGE]) == 2
+    box = rows["/" + S.E_PREVIEW_BOX][0]
+    assert box["Boxes2D:centers"][0] == pytest.approx([80.5, 40.25]) and box["Boxes2D:labels"] == ["tracking"]
+    pred = rows["/" + S.E_PREVIEW_PRED][-1]
+    assert pred["Points2D:positions"][0] == pytest.approx([82.0, 42.0]) and pred["Points2D:radii"] == [9.0]
+    texts = [r["TextLog:text"][0] for r in rows["/" + S.log_path(T.OPTICAL_PREVIEW)]]
+    assert texts == ["optical lock tracking", "optical lock coasting (gated)"]

@@ -3,8 +3,8 @@
 Subscribes to every registry topic the scene draws (common/scene.py
 DRAWN_TOPICS): radio/fix, radio/link, track/state, track/event,
 pointing/setpoint, pointing/manual, gimbal/command, gimbal/feedback,
-gimbal/event, zoom/state, sim/truth, sim/gimbal, sim/camera and every
-service's status. Publishes only its own svc/<host>/<instance>/status. It
+gimbal/event, zoom/state, optical/preview (the camera image beside the 3D
+scene), sim/truth, sim/gimbal, sim/camera and every service's status. Publishes only its own svc/<host>/<instance>/status. It
 is read-only on the bus, so it can run on the operator's laptop while
 everything else runs elsewhere.
 
