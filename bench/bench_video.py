@@ -9,8 +9,9 @@ bare decode floor, frames lost or duplicated, the simulator stream's CPU.
    aircraft, the target in view; common/models/camera_render.py), each
    JPEG-encoded and decoded: process CPU per frame.
 2. The capture path (common/capture.py) reading those pre-rendered frames
-   served as MJPEG over HTTP on loopback at --capture-fps (the server in
-   this process, its CPU not counted): the reader thread's CPU per frame
+   served as MJPEG over HTTP on loopback at --capture-fps (the server in a
+   child process, as a camera is), a consumer taking each frame as it
+   comes: the reader thread's CPU per frame
    (HTTP parsing + cv2.imdecode + hand-over) beside the bare decode floor
    (cv2.imdecode of the same JPEGs in a loop, thread CPU), measured in the
    same run, interleaved (floor, capture, floor); the ratio is the figure.
@@ -107,32 +108,43 @@ def _paced_floor(jpegs, fps: float, seconds: float, mode=cv2.IMREAD_COLOR) -> fl
     return c / n
 
 
-def _capture_cost(jpegs, fps: float, seconds: float) -> tuple[float, int, dict]:
-    """Serve jpegs as MJPEG (this process) and read them with the capture path:
-    (reader-thread CPU per frame s, frames, status)."""
+def _serve_child(jpegs, fps: float, conn) -> None:
+    """The MJPEG source in its own process (as a camera or the simulator is)."""
     from services.sim.video import MjpegServer
     srv = MjpegServer("127.0.0.1", 0).start()
+    conn.send(srv.url)
+    k = 0
+    t_next = time.monotonic()
+    while not conn.poll(0):
+        k += 1
+        srv.publish(jpegs[(k - 1) % len(jpegs)], k, time.time_ns())
+        t_next += 1.0 / fps
+        time.sleep(max(0.0, t_next - time.monotonic()))
+    srv.close()
+
+
+def _capture_cost(jpegs, fps: float, seconds: float) -> tuple[float, int, dict]:
+    """Serve jpegs as MJPEG from a child process and read them with the
+    capture path, a consumer taking each frame as it comes: (reader-thread
+    CPU per frame s, frames, status)."""
+    import multiprocessing as mp
+    ctx = mp.get_context("fork")
+    parent, child = ctx.Pipe()
+    proc = ctx.Process(target=_serve_child, args=(jpegs, fps, child), daemon=True)
+    proc.start()
     stop = threading.Event()
-
-    def serve():
-        k = 0
-        t_next = time.monotonic()
-        while not stop.is_set():
-            k += 1
-            srv.publish(jpegs[(k - 1) % len(jpegs)], k, time.time_ns())
-            t_next += 1.0 / fps
-            stop.wait(max(0.0, t_next - time.monotonic()))
-
-    th = threading.Thread(target=serve, daemon=True)
-    cap = FrameCapture(CaptureConfig(source=srv.url, queue_len=1000)).start()
-
-    def consume():          # a consumer that takes each frame and lets it go, as a service does
-        while not stop.is_set():
-            cap.get(0.2)
-
-    th.start()
-    threading.Thread(target=consume, daemon=True).start()
+    cap = None
     try:
+        if not parent.poll(30):
+            raise RuntimeError("the MJPEG source process did not start")
+        url = parent.recv()
+        cap = FrameCapture(CaptureConfig(source=url, queue_len=1000)).start()
+
+        def consume():          # a consumer that takes each frame and lets it go, as a service does
+            while not stop.is_set():
+                cap.get(0.2)
+
+        threading.Thread(target=consume, daemon=True).start()
         t_end = time.monotonic() + 30
         while cap.counters["frames"] < 3 and time.monotonic() < t_end:   # connected and warm
             time.sleep(0.05)
@@ -141,11 +153,15 @@ def _capture_cost(jpegs, fps: float, seconds: float) -> tuple[float, int, dict]:
         f1, c1 = cap.counters["frames"], cap.thread_cpu_s
     finally:
         stop.set()
-        cap.close()
-        srv.close()
-    n = max(f1 - f0, 1)
+        if cap is not None:
+            cap.close()
+        parent.send("stop")
+        proc.join(5)
+        if proc.is_alive():
+            proc.kill()
     st = cap.status()
     st["decode_per_frame_s"] = st["decode_cpu_s"] / max(st["frames"], 1)
+    n = max(f1 - f0, 1)
     return (c1 - c0) / n, f1 - f0, st
 
 

@@ -155,7 +155,7 @@ class FrameCapture:
         self.counters = {k: 0 for k in ("frames", "undecodable", "wrong_size", "garbage_bytes",
                                         "dropped_queue_full", "opens", "open_failures", "stalls")}
         self.decode_cpu_s = 0.0
-        self.thread_cpu_s = 0.0
+        self._thread_cpu_end = 0.0
         self._seq = 0
         self.t_last_frame_mono = math.nan
         self._resp = None          # the open HTTP connection / VideoCapture, for close()
@@ -195,6 +195,17 @@ class FrameCapture:
             self.counters["dropped_queue_full"] += len(self._q)
             self._q.clear()
             return f
+
+    @property
+    def thread_cpu_s(self) -> float:
+        """CPU used by the reader thread so far, s (read live from its clock)."""
+        th = self._thread
+        if th is not None and th.is_alive() and hasattr(time, "pthread_getcpuclockid"):
+            try:
+                return time.clock_gettime(time.pthread_getcpuclockid(th.ident)) - self._t_thread0
+            except (OSError, OverflowError):
+                pass
+        return self._thread_cpu_end
 
     def age_s(self) -> float:
         """Seconds since the last frame (inf before the first)."""
@@ -246,7 +257,6 @@ class FrameCapture:
             return
         self._seq += 1
         self.counters["frames"] += 1
-        self.thread_cpu_s = time.thread_time() - self._t_thread0
         self.t_last_frame_mono = time.monotonic()
         f = CapturedFrame(img, int(t_capture_ns), int(t_arrival_ns), self._seq, counter, ts_source, n_bytes)
         with self._cond:
@@ -295,10 +305,9 @@ class FrameCapture:
                     self._set_state("error", f"{type(e).__name__}: {e}")
                 finally:
                     self._resp = None
-                    self.thread_cpu_s = time.thread_time() - t_thread0
                 self._stop.wait(cfg.reopen_interval_s)
         finally:
-            self.thread_cpu_s = time.thread_time() - t_thread0
+            self._thread_cpu_end = time.thread_time() - t_thread0
 
     # -- MJPEG over HTTP ------------------------------------------------------------------------
     def _run_mjpeg_http(self) -> None:
@@ -332,57 +341,85 @@ class FrameCapture:
             conn.close()
 
     def _read_parts(self, resp, boundary: bytes) -> None:
+        """Parse multipart parts from the response body with one buffer: a
+        large read per refill, the headers of a part found in one search."""
         cfg = self.cfg
         fp = resp.fp if resp.fp is not None else resp
+        read = getattr(fp, "read1", fp.read)
         latency_ns = int(round(cfg.latency_s * 1e9))
+        use_ts = cfg.use_source_timestamps
+        buf = bytearray()
+        pos = 0
         t_last = time.monotonic()
-        while not self._stop.is_set():
-            line = fp.readline(65536)
-            if not line:
+        blen = len(boundary)
+
+        def fill() -> None:
+            chunk = read(262144)
+            if not chunk:
                 raise _Stalled("the stream ended (server closed the connection)")
-            s = line.strip()
-            if not s:
-                continue
-            if not s.startswith(boundary):
-                self.counters["garbage_bytes"] += len(line)
+            buf.extend(chunk)
+
+        while not self._stop.is_set():
+            i = buf.find(boundary, pos)
+            if i < 0:
+                keep = max(len(buf) - blen, pos)
+                self.counters["garbage_bytes"] += len(buf[pos:keep].strip())
+                del buf[:keep]
+                pos = 0
                 if time.monotonic() - t_last > cfg.stall_timeout_s:
                     raise _Stalled(f"no frame for {cfg.stall_timeout_s:g} s (garbage only)")
+                fill()
                 continue
-            if s.endswith(b"--") and s == boundary + b"--":
+            if i > pos:
+                self.counters["garbage_bytes"] += len(buf[pos:i].strip())
+            h_end = buf.find(b"\r\n\r\n", i + blen)
+            if h_end < 0:
+                if len(buf) - i > 65536:             # no end of headers: not a part
+                    self.counters["garbage_bytes"] += len(buf) - i
+                    del buf[:]
+                    pos = 0
+                else:
+                    del buf[:i]
+                    pos = 0
+                fill()
+                continue
+            if buf[i + blen:i + blen + 2] == b"--":
                 raise _Stalled("the stream ended (closing boundary)")
-            headers = {}
-            n_head = 0
-            while True:
-                h = fp.readline(65536)
-                if not h:
-                    raise _Stalled("the stream ended inside a part")
-                n_head += len(h)
-                h = h.strip()
-                if not h:
-                    break
-                if n_head > 65536:
-                    break
-                k, _, v = h.partition(b":")
-                headers[k.strip().lower()] = v.strip()
-            try:
-                n = int(headers.get(b"content-length", b"-1"))
-            except ValueError:
-                n = -1
-            if n < 0 or n > 64 * 1024 * 1024:
-                data = _read_until_eoi(fp)
+            n, counter, ts = -1, -1, 0
+            for line in bytes(buf[i + blen:h_end]).split(b"\r\n"):
+                k, _, v = line.partition(b":")
+                k = k.strip().lower()
+                if k == b"content-length":
+                    n = _int_or(v.strip(), -1)
+                elif k == b"x-frame-counter":
+                    counter = _int_or(v.strip(), -1)
+                elif k == b"x-timestamp-ns":
+                    ts = _int_or(v.strip(), 0)
+            body = h_end + 4
+            if 0 <= n <= 64 * 1024 * 1024:
+                while len(buf) < body + n:
+                    fill()
+                end = body + n
             else:
-                data = fp.read(n)
-                if len(data) < n:
-                    raise _Stalled("the stream ended inside a part")
+                e = buf.find(b"\xff\xd9", body)
+                while e < 0:
+                    if len(buf) - body > 64 * 1024 * 1024:
+                        raise _Stalled("a part without Content-Length and no JPEG end in 64 MB")
+                    fill()
+                    e = buf.find(b"\xff\xd9", body)
+                end = e + 2
+            data = bytes(buf[body:end])
+            pos = end
+            if pos > 1 << 20:
+                del buf[:pos]
+                pos = 0
             t_arr = self._clock_ns()
             img = self._decode(data)
             if img is None:
                 self.counters["undecodable"] += 1
                 continue
             t_last = time.monotonic()
-            counter = _int_or(headers.get(b"x-frame-counter"), -1)
-            ts = _int_or(headers.get(b"x-timestamp-ns"), 0)
-            if cfg.use_source_timestamps and ts > 0:
+            if use_ts and ts > 0:
                 self._deliver(img, t_arr, ts, "source", counter, len(data))
             else:
                 self._deliver(img, t_arr, t_arr - latency_ns, "arrival-latency", counter, len(data))
@@ -469,17 +506,3 @@ def _int_or(v, default: int) -> int:
         return int(v)
     except ValueError:
         return default
-
-
-def _read_until_eoi(fp, limit: int = 16 * 1024 * 1024) -> bytes:
-    """A part without Content-Length: the bytes up to the JPEG end marker."""
-    buf = bytearray()
-    while len(buf) < limit:
-        line = fp.readline(65536)
-        if not line:
-            break
-        buf += line
-        i = buf.find(b"\xff\xd9")
-        if i >= 0:
-            return bytes(buf[:i + 2])
-    return bytes(buf)

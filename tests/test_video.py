@@ -307,3 +307,43 @@ def test_sim_camera_refuses_a_bad_video_option(procs):
     assert "fps" in p.output()
     s = socket.socket()
     s.close()
+
+
+def test_prerendered_sequence_file_and_served_from_it(procs, tmp_path):
+    """GIVEN a seeded sequence pre-rendered to a file (`sim camera --prerender`)
+    THEN the capture path reads it as a video file with its counters 1..N and
+    the same seed writes the same bytes; WHEN `sim camera --from-file` serves
+    it at a rate the machine could not render live THEN the frames arrive in
+    order with the file's counters."""
+    from services.sim.video import read_sequence
+    out = tmp_path / "seq.mjpg"
+    args = ("--prerender", str(out), "--frames", "12", "--width", "320", "--height", "180",
+            "--scenario", "flyby", "--set", "optical.birds=2")
+    p = procs.start("sim", "camera", *args)
+    assert wait_until(lambda: not p.alive(), 60) and p.p.returncode == 0, procs.dump()
+    seq = read_sequence(out)
+    assert len(seq.jpegs) == 12 and [t.frame_counter for t in seq.truths] == list(range(1, 13))
+    assert all(t.width_px == 320 and t.in_frame for t in seq.truths)
+    out2 = tmp_path / "again.mjpg"
+    p2 = procs.start("sim", "camera", *args[:1], str(out2), *args[2:])
+    assert wait_until(lambda: not p2.alive(), 60) and p2.p.returncode == 0
+    assert out2.read_bytes() == out.read_bytes()
+    cap = FrameCapture(CaptureConfig(source=str(out), queue_len=100)).start()
+    try:
+        assert wait_until(lambda: cap.state == "ended", 20), cap.status()
+        got = []
+        while (f := cap.get(0.05)) is not None:
+            got.append(read_frame_counter(f.image))
+    finally:
+        cap.close()
+    assert got == list(range(1, 13))
+    _, url = _start_sim_camera(procs, "--from-file", str(out), "--fps", "40")
+    cap = FrameCapture(CaptureConfig(source=url, queue_len=200)).start()
+    try:
+        assert wait_until(lambda: cap.counters["frames"] >= 30, 20), cap.status()
+        got = [f.source_counter for f in iter(lambda: cap.get(0.05), None)]
+    finally:
+        cap.close()
+    # the file's counters, in order, looping 12 -> 1
+    steps = [b - a for a, b in zip(got, got[1:])]
+    assert set(steps) <= {1, -11} and steps.count(-11) >= 1, got

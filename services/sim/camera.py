@@ -72,7 +72,8 @@ from common.models.scenario import DEFAULT_SCENARIO, load_scenario
 from common.runtime import install_stop_handlers, setup_logging
 from common.serialport import SerialLink
 from services.sim.shell import add_sim_arguments, join_bus, open_port
-from services.sim.video import MjpegServer, VideoProducer
+from services.sim.video import (MjpegServer, VideoProducer, prerender_sequence, read_sequence,
+                               write_sequence)
 
 log = logging.getLogger("sim-camera")
 
@@ -240,6 +241,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     v.add_argument("--latency-s", type=float, default=None, help="capture -> served latency, s")
     v.add_argument("--latency-jitter-s", type=float, default=None, help="+- uniform jitter on it, s")
     v.add_argument("--jpeg-quality", type=int, default=None, help="JPEG quality 10..100")
+    v.add_argument("--prerender", metavar="FILE.mjpg", default=None,
+                   help="render --frames of the scenario (seeded) into FILE.mjpg + FILE.mjpg.truth.jsonl and exit")
+    v.add_argument("--frames", type=int, default=250, help="frames for --prerender")
+    v.add_argument("--from-file", metavar="FILE.mjpg", default=None,
+                   help="serve a pre-rendered sequence (looped; its own frame counters) at --fps")
     add_sim_arguments(p)
 
 
@@ -277,8 +283,29 @@ def _bus_thread(args, stop: threading.Event, holder: dict) -> None:
     log.info("on the bus: site %s", sb.bus.site)
 
 
+def _prerender(args) -> int:
+    try:
+        sc, ocfg = video_config(args)
+        if not 1 <= args.frames <= 1_000_000:
+            raise ValueError(f"--frames={args.frames!r}: allowed 1..1000000")
+    except ValueError as e:
+        log.error("%s", e)
+        return 2
+    sc = dataclasses.replace(sc, optical=ocfg)
+    t0 = time.process_time()
+    jpegs, truths = prerender_sequence(sc, args.frames)
+    write_sequence(args.prerender, jpegs, truths)
+    cpu = time.process_time() - t0
+    print(f"wrote {args.prerender}: {len(jpegs)} frames {ocfg.width_px}x{ocfg.height_px} of scenario {sc.name} "
+          f"(seed {sc.seed}), {sum(map(len, jpegs)) / 1e6:.1f} MB, {1e3 * cpu / len(jpegs):.1f} ms CPU per frame",
+          flush=True)
+    return 0
+
+
 def main(args) -> int:
     setup_logging(INSTANCE, getattr(args, "log_level", None))
+    if getattr(args, "prerender", None):
+        return _prerender(args)
     if not 1 <= args.address <= 7:
         log.error("--address=%r: allowed 1..7", args.address)
         return 2
@@ -322,7 +349,9 @@ def main(args) -> int:
     if not args.no_video:
         try:
             sc, ocfg = video_config(args)
-            renderer = CameraRenderer(ocfg, CameraModel(ocfg.width_px, ocfg.height_px, lens), seed=sc.seed)
+            pre = read_sequence(args.from_file) if args.from_file else None
+            renderer = None if pre is not None else CameraRenderer(
+                ocfg, CameraModel(ocfg.width_px, ocfg.height_px, lens), seed=sc.seed)
             server = MjpegServer(args.video_host, args.video_port).start()
         except (ValueError, OSError) as e:
             log.error("video: %s", e)
@@ -342,12 +371,13 @@ def main(args) -> int:
 
         producer = VideoProducer(renderer, server, fps=ocfg.fps, latency_s=ocfg.latency_s,
                                  latency_jitter_s=ocfg.latency_jitter_s, jpeg_quality=ocfg.jpeg_quality,
-                                 fov_at_mono=fov_at, zoom_at_mono=zoom_at, seed=sc.seed)
+                                 fov_at_mono=fov_at, zoom_at_mono=zoom_at, seed=sc.seed, prerendered=pre)
         holder["producer"] = producer
         print(f"camera video: {server.url}", flush=True)
-        log.info("video %dx%d at %g fps, latency %.0f +- %.0f ms, scenario %s: %s", ocfg.width_px,
-                 ocfg.height_px, ocfg.fps, ocfg.latency_s * 1e3, ocfg.latency_jitter_s * 1e3, sc.name,
-                 server.url)
+        log.info("video %s at %g fps, latency %.0f +- %.0f ms: %s",
+                 f"from {args.from_file} ({len(pre.jpegs)} frames)" if pre is not None else
+                 f"{ocfg.width_px}x{ocfg.height_px} rendered live, scenario {sc.name}",
+                 ocfg.fps, ocfg.latency_s * 1e3, ocfg.latency_jitter_s * 1e3, server.url)
     threading.Thread(target=_bus_thread, args=(args, stop, holder), name="sim-camera-bus",
                      daemon=True).start()
     if producer is not None:

@@ -11,6 +11,10 @@ port. Two parts:
   ns, mid-exposure: the source's own timestamp the capture path uses). A
   slow client skips frames (latest wins, counted), it never stalls the
   producer. `GET /snapshot.jpg` answers the latest frame once.
+* `prerender_sequence` / `write_sequence` / `read_sequence`: seeded
+  sequences rendered ahead (`tracker sim camera --prerender FILE.mjpg
+  --frames N`), served with `--from-file FILE.mjpg` at any rate and size the
+  machine could not render live (benchmarks: 1280x720, 25 fps and more).
 * `VideoProducer`: renders a frame per tick at `fps` (common/models/
   camera_render.py) from the latest true gimbal shafts (sim/gimbal,
   extrapolated with their rates to the capture time), the latest true
@@ -234,12 +238,9 @@ class VideoProducer:
         return el, az, el_r, az_r, pos, vel, q
 
     def _make(self, k: int, t_cap_mono: float, t_cap_ns: int) -> tuple[bytes, FrameTruth | None]:
-        if self.pre is not None:
+        if self.pre is not None:            # the file's own counters (in the corner too): they repeat per loop
             i = (k - 1) % len(self.pre.jpegs)
-            tr = self.pre.truths[i]
-            if tr is not None:
-                tr = FrameTruth(**{**tr.__dict__, "frame_counter": k})
-            return self.pre.jpegs[i], tr
+            return self.pre.jpegs[i], self.pre.truths[i]
         el, az, el_r, az_r, pos, vel, q = self._inputs(t_cap_ns)
         if self.gimbal.msg is None:
             self.counters["no_gimbal"] += 1
@@ -290,7 +291,8 @@ class VideoProducer:
                     t_due = max(t_cap_mono + lat, last_due, time.monotonic())
                     last_due = t_due
                     t_sent_ns = t_cap_ns + int(round((t_due - t_cap_mono) * 1e9))
-                    heapq.heappush(pending, (t_due, k, jpeg, t_cap_ns))
+                    counter = truth.frame_counter if (self.pre is not None and truth is not None) else k
+                    heapq.heappush(pending, (t_due, counter, jpeg, t_cap_ns))
                     if truth is not None and self.publish_truth is not None:
                         try:
                             self.publish_truth(truth_message(truth, t_cap_ns, t_sent_ns))
@@ -300,3 +302,91 @@ class VideoProducer:
         except Exception:
             log.exception("video producer failed")
             raise
+
+
+# ---- pre-rendered, seeded sequences (benchmarks, higher rates, 1280x720) ----------------------
+def prerender_sequence(scenario, n_frames: int, *, fps: float | None = None, pointing_sigma_rad: float = 0.01,
+                       start_s: float = 10.0):
+    """Render n_frames of a scenario (its trajectory, its [optical] settings
+    and seed) as the camera would see them with the gimbal following the
+    target with a slowly wandering, seeded pointing error (sigma
+    pointing_sigma_rad per axis, 2 s correlation) and the zoom service's
+    apparent-size rule (common/zoom.py). Returns (jpegs, truths)."""
+    from common.pointing.mount import MountModel
+    from common.zoom import apparent_size_anchor_table
+    o = scenario.optical
+    fps = float(fps or o.fps)
+    cam = o.camera()
+    r = CameraRenderer(o, cam, MountModel(), seed=scenario.seed)
+    traj = scenario.make_trajectory()
+    table = apparent_size_anchor_table(cam.lens.fov, target_span_m=o.wingspan_m)
+    rng = np.random.default_rng([int(scenario.seed), 0xF11E])
+    a = math.exp(-1.0 / (fps * 2.0))
+    ex = ey = 0.0
+    mount = MountModel()
+    jpegs, truths = [], []
+    for k in range(int(n_frames)):
+        t = start_s + k / fps
+        st = traj.state(t)
+        pos = np.asarray(st.pos_enu_m, dtype=float).reshape(3)
+        vel = np.asarray(st.vel_enu_mps, dtype=float).reshape(3)
+        q = np.asarray(traj.attitude_quat(t), dtype=float).reshape(4)
+        ex = a * ex + math.sqrt(1 - a * a) * pointing_sigma_rad * float(rng.standard_normal())
+        ey = a * ey + math.sqrt(1 - a * a) * pointing_sigma_rad * float(rng.standard_normal())
+        el, az = mount.direction_to_shafts(tuple(pos))
+        rng_m = float(np.linalg.norm(pos))
+        zoom = table.zoom_for_range(rng_m)
+        hfov = cam.hfov_rad(zoom)
+        # the line of sight's angular rate: the gimbal follows it
+        d1 = pos + vel * 0.01
+        el1, az1 = mount.direction_to_shafts(tuple(d1))
+        img, tr = r.render(t, el + ey, az + ex / max(math.cos(el), 0.2), pos, q, hfov, frame_counter=k + 1,
+                           el_rate_rad_s=(el1 - el) / 0.01,
+                           az_rate_rad_s=((az1 - az + math.pi) % (2 * math.pi) - math.pi) / 0.01,
+                           target_vel_enu_mps=vel, zoom_pos=zoom)
+        jpegs.append(encode_jpeg(img, o.jpeg_quality))
+        truths.append(tr)
+    return jpegs, truths
+
+
+def write_sequence(path, jpegs, truths) -> None:
+    """`path` (.mjpg): the JPEGs back to back (FFmpeg/OpenCV read it as an
+    MJPEG file); `path` + '.truth.jsonl': one line per frame with its byte
+    offset, length and FrameTruth fields."""
+    import json
+    from pathlib import Path
+    p = Path(path)
+    off = 0
+    with open(p, "wb") as fj, open(p.with_name(p.name + ".truth.jsonl"), "w") as ft:
+        for j, tr in zip(jpegs, truths):
+            fj.write(j)
+            rec = {"offset": off, "length": len(j), **(tr.__dict__ if tr is not None else {})}
+            ft.write(json.dumps(rec, allow_nan=True) + "\n")
+            off += len(j)
+
+
+def read_sequence(path) -> PrerenderedFrames:
+    """A sequence written by write_sequence (ValueError naming the file when
+    it is missing, truncated or inconsistent)."""
+    import json
+    from pathlib import Path
+    p = Path(path)
+    idx = p.with_name(p.name + ".truth.jsonl")
+    if not p.is_file() or not idx.is_file():
+        raise ValueError(f"{p}: a pre-rendered sequence needs {p.name} and {idx.name}")
+    data = p.read_bytes()
+    jpegs, truths = [], []
+    with open(idx) as f:
+        for i, line in enumerate(f):
+            try:
+                rec = json.loads(line)
+                o, n = int(rec.pop("offset")), int(rec.pop("length"))
+            except (ValueError, KeyError, TypeError) as e:
+                raise ValueError(f"{idx}: line {i + 1}: {e}") from None
+            if o < 0 or o + n > len(data):
+                raise ValueError(f"{idx}: line {i + 1}: bytes {o}..{o + n} beyond the end of {p.name}")
+            jpegs.append(data[o:o + n])
+            truths.append(FrameTruth(**rec) if rec else None)
+    if not jpegs:
+        raise ValueError(f"{idx}: no frames")
+    return PrerenderedFrames(jpegs, truths)
