@@ -433,7 +433,10 @@ class TrackEvent(Message):
 @message
 class GimbalSetpoint(Message):
     """Filtered pointing setpoint in unwrapped shaft angles (after the mount
-    model). t_sample_ns: the time the setpoint is for."""
+    model). t_sample_ns: the time the setpoint is for. While `unwinding`,
+    `reason` says why (the azimuth swings one turn back at the travel limit)."""
+
+    ADDED_FIELDS = ("unwinding", "notes")
 
     el_shaft_rad: F = 0.0
     az_shaft_rad: F = 0.0
@@ -442,11 +445,13 @@ class GimbalSetpoint(Message):
     lead_enu_m: V3N = (NAN, NAN, NAN)
     slant_range_m: FN = NAN
     mode: S = "hold"       # track | coast | hold | manual | scan
-    reason: S = ""
+    reason: S = ""         # why it holds, scans, ... or unwinds
     latency_s: F = 0.0
     track_seq: I = -1
     track_t_sample_ns: I = 0
     fix_t_rx_ns: I = 0     # provenance: arrival of the frame behind the track sample
+    unwinding: B = False   # the azimuth is unwinding one turn (travel limit): off target meanwhile
+    notes: S = ""          # the law's notes, comma-separated: az_unwind, az_clamped, zenith, el_clamped
 
 
 @message

@@ -29,7 +29,7 @@ What is drawn (entity paths mirror the registry's topic names; docs/viz.md):
                                    (/detection, coloured by lock state), the predicted position with
                                    the search radius (/prediction); a 2D view beside the 3D scene
     plots/<plot>/<topic>[/<sub>]   time series (see PLOTS; angles in degrees)
-    log/<topic>                    TextLog: track status changes, gate rejections, pointing mode
+    log/<topic>                    TextLog: track status changes, gate rejections, pointing mode and unwind
                                    changes, gimbal events, camera and service problems
 
 Time: every message is logged at its t_sample_ns on the "sample_time"
@@ -399,6 +399,7 @@ class Scene:
         self._pending_reject: dict[int, str] = {}
         self._gate_counts: dict[str, int] = {}
         self._sp_mode = ""
+        self._sp_unwinding = False
         self._zoom_ok: bool | None = None
         self._svc: dict[str, tuple] = {}
         self._plots: dict[str, tuple[list, list, list]] = {}
@@ -591,6 +592,10 @@ class Scene:
             self._text(log_path(T.POINTING_SETPOINT), f"pointing mode {change}"
                        + (f" ({m.reason})" if m.reason else ""), "WARN" if m.mode.startswith("hold") else "INFO")
             self._sp_mode = m.mode
+        if m.unwinding != self._sp_unwinding:  # an azimuth unwind starts / ends: off target meanwhile
+            self._text(log_path(T.POINTING_SETPOINT), m.reason if m.unwinding else "azimuth unwind over",
+                       "WARN" if m.unwinding else "INFO")
+            self._sp_unwinding = m.unwinding
 
     def _manual(self, m: M.ManualRequest, t: int) -> None:
         at = (f" az={math.degrees(m.az_rad):.2f} el={math.degrees(m.el_rad):.2f} deg"

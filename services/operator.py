@@ -155,8 +155,11 @@ def cmd_status(args) -> int:
         errors = c.get("decode_errors", 0) + c.get("crc_errors", 0) + c.get("loop_overruns", 0)
         rate_in = s.info.get("msgs_in_rate", c.get("msgs_in", 0) / max(s.uptime_s, 1e-3))
         rate_out = s.info.get("msgs_out_rate", c.get("msgs_out", 0) / max(s.uptime_s, 1e-3))
+        notes = list(s.problems)
+        if s.info.get("unwinding"):  # pointing: an azimuth unwind is under way (off target meanwhile)
+            notes.append(str(s.info["unwinding"]))
         print(f"{host:<12} {inst:<12} {s.state:<9} {s.uptime_s:7.0f} {rate_in:7.1f} {rate_out:7.1f} "
-              f"{errors:6d} {off:8.1f}  {'; '.join(s.problems)}")
+              f"{errors:6d} {off:8.1f}  {'; '.join(notes)}")
     for host, inst in alive:
         st = latest.get((host, inst))
         if st is not None and st[0].service == "optical":

@@ -30,6 +30,11 @@ path and then a pattern around the last known position (mode "scan", with
 a reason), and hands back to the track without a jump as soon as it
 returns. Scan setpoints carry track_seq = -1 as well. Every hold holds
 where the gimbal was last sent (after a manual release or a scan too).
+Unwinds (common/pointing/unwind.py): when the travel limit forces the
+azimuth one turn back, every setpoint until the output has caught up
+carries `unwinding = true`, the note `az_unwind` and the reason; the status
+says so (info `unwinding`, counter `unwinds`, info `unwind_time_s`) and the
+log has one line at the start and one at the end.
 
 Config ([pointing] table, plus the shared [mount] and [travel] tables the
 gimbal service reads too):
@@ -58,6 +63,7 @@ from common.config import check_range
 from common.pointing.law import (POINTING_PARAM_RANGES, PointingLaw, PointingParams, Setpoint,
                                  TrackSample)
 from common.pointing.manual import ManualOverride
+from common.pointing.unwind import UNWIND_NOTE, UnwindWatch
 from common.pointing.scan import SCAN_PARAM_RANGES, LostLinkScan, ScanParams
 from common.pointing.mount import (MOUNT_PARAM_RANGES, TRAVEL_PARAM_RANGES, MountModel,
                                    MountParams, TravelLimits)
@@ -90,7 +96,8 @@ def setpoint_msg(sp, t_ns: int, provenance: dict) -> M.GimbalSetpoint:
         slant_range_m=sp.slant_range_m if math.isfinite(sp.slant_range_m) else math.nan,
         mode=sp.mode, reason=sp.reason, latency_s=sp.lead_time_s if math.isfinite(sp.lead_time_s) else 0.0,
         track_seq=sp.track_seq if src else -1,
-        track_t_sample_ns=src[0] if src else 0, fix_t_rx_ns=src[1] if src else 0)
+        track_t_sample_ns=src[0] if src else 0, fix_t_rx_ns=src[1] if src else 0,
+        unwinding=UNWIND_NOTE in sp.notes, notes=",".join(sp.notes))
 
 
 def placeholder_setpoint(t_s: float, el_rad: float, az_rad: float, reason: str) -> Setpoint:
@@ -149,9 +156,13 @@ def run(cfg: PointingConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceCon
     status.state = "running"
     provenance: OrderedDict[int, tuple[int, int]] = OrderedDict()
     st = {"last_mode": "", "last_phase": "idle", "last_pub": None, "n_tracks": 0}
+    unwind = UnwindWatch()
 
     def emit(sp, t_now: float, t_now_ns: int) -> None:
-        """Lost-link scan, then manual override, then publish (under the lock)."""
+        """Unwind marking, lost-link scan, then manual override, then publish (under the lock)."""
+        sp = unwind.apply(sp, t_now)
+        for line in unwind.drain_events():
+            log.log(logging.WARNING if line.startswith("unwinding") else logging.INFO, "%s", line)
         external = manual.active or manual.release_pending
         if not external:
             sp = scan.apply(sp, t_now, law)
@@ -217,11 +228,13 @@ def run(cfg: PointingConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceCon
         if time.monotonic() < t_next_status:
             continue
         t_next_status = time.monotonic() + 0.2
-        status.counters.update(track_samples=st["n_tracks"], scans=scan.scans)
+        status.counters.update(track_samples=st["n_tracks"], scans=scan.scans, unwinds=unwind.count)
         status.info.update(mode=last_mode or law.mode, reason=scan.reason if scan.active else law.reason,
                            latency_s=current["law"].latency_s, wn_rad_s=current["law"].wn_rad_s,
                            lost_link=current["scan"].mode, scan_phase=scan.phase,
-                           manual=manual.by if manual.active else "")
+                           manual=manual.by if manual.active else "",
+                           unwinding=unwind.reason if unwind.active else "",
+                           unwind_time_s=round(unwind.total_s(time.time()), 2))
         status.problem("hold", law.reason if last_mode.startswith("hold") and last_mode != "hold-no-track"
                        else None)
         status.problem("scan", f"lost link: scanning ({scan.phase})" if last_mode == "scan" else None)

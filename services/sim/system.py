@@ -5,7 +5,9 @@ that one is taken), the three hardware simulators on ptys (beacon, gimbal,
 camera) with the scenario, then every service (ingest, estimator, pointing,
 gimbal — armed —, zoom, optical (on the camera simulator's video; --no-optical), logger, viz) configured for the scenario's site and
 the simulators' ports; then prints a live one-screen summary once a second
-(track status, pointing error vs truth, link rate/loss, per-service health).
+(track status, pointing error vs truth, link rate/loss, per-service health;
+azimuth unwinds: shown while under way, their samples kept out of the
+pointing-error figures and the time spent in them reported apart).
 With a display it spawns the Rerun viewer; without one (or --headless) the
 viz service saves a recording and the summary says where. Ctrl-C (or
 --duration) stops everything, services first, then simulators, then the
@@ -75,6 +77,26 @@ class Summary:
     statuses: dict = field(default_factory=dict)
     errors_deg: list = field(default_factory=list)
     in_frame: list = field(default_factory=list)
+    # azimuth unwinds (pointing/setpoint `unwinding`): their samples are kept apart
+    unwinding: bool = False
+    unwind_reason: str = ""
+    unwinds: int = 0
+    unwind_s: float = 0.0
+    unwind_t0_ns: int = 0
+    unwind_errors_deg: list = field(default_factory=list)
+
+    def on_setpoint(self, m, _k):
+        if m.unwinding and not self.unwinding:
+            self.unwinds += 1
+            self.unwind_t0_ns = m.t_sample_ns
+        elif self.unwinding and not m.unwinding:
+            self.unwind_s += (m.t_sample_ns - self.unwind_t0_ns) * 1e-9
+        if m.unwinding:
+            self.unwind_reason = m.reason
+        self.unwinding = m.unwinding
+
+    def unwind_time_s(self, t_now_ns: int) -> float:
+        return self.unwind_s + ((t_now_ns - self.unwind_t0_ns) * 1e-9 if self.unwinding else 0.0)
 
     def on_sim_gimbal(self, m, _k):
         self.gimbal = m
@@ -83,6 +105,9 @@ class Summary:
             return
         bore = self.mount.shafts_to_direction(m.el_shaft_rad, m.az_shaft_rad)
         err = float(angle_between_rad(np.asarray(bore), np.asarray(tr.pos_enu_m)))
+        if self.unwinding:  # swinging one turn back: not a tracking error, reported apart
+            self.unwind_errors_deg.append(math.degrees(err))
+            return
         self.errors_deg.append(math.degrees(err))
         fov = self.zoom.fov_h_rad if self.zoom is not None and math.isfinite(self.zoom.fov_h_rad) else None
         if fov:
@@ -102,6 +127,11 @@ class Summary:
             frame = (f"  in frame {100.0 * sum(self.in_frame[-200:]) / len(self.in_frame[-200:]):5.1f} %"
                      if self.in_frame else "")
             lines.append(f"pointing error vs truth: now {recent[-1]:6.2f} deg, last 1 s RMS {rms:6.2f} deg{frame}")
+        if self.unwinding:
+            lines.append(f"UNWINDING: {self.unwind_reason} (error not counted meanwhile)")
+        if self.unwinds:
+            lines.append(f"unwinds  {self.unwinds}, {self.unwind_time_s(time.time_ns()):.1f} s spent unwinding "
+                         "(apart from the tracking error)")
         if self.link is not None:
             ln = self.link
             loss = ln.loss_ratio * 100 if math.isfinite(ln.loss_ratio) else float("nan")
@@ -285,6 +315,7 @@ def main(args) -> int:
         bus.subscribe(T.TRACK_STATE, lambda m, k: setattr(summary, "track", m))
         bus.subscribe(T.SIM_TRUTH, lambda m, k: setattr(summary, "truth", m))
         bus.subscribe(T.SIM_GIMBAL, summary.on_sim_gimbal)
+        bus.subscribe(T.POINTING_SETPOINT, summary.on_setpoint)
         bus.subscribe(T.RADIO_LINK, lambda m, k: setattr(summary, "link", m))
         bus.subscribe(T.ZOOM_STATE, lambda m, k: setattr(summary, "zoom", m))
         bus.subscribe(T.SVC_STATUS, lambda m, k: summary.statuses.__setitem__((m.host, m.instance), m))
@@ -322,6 +353,12 @@ def main(args) -> int:
                 print(f"pointing error vs truth, {label}: RMS {rms:.2f} deg, "
                       f"p95 {float(np.percentile(e, 95)):.2f} deg, max {max(e):.2f} deg ({len(e)} samples)"
                       + (f"; target in frame {100.0 * sum(fr) / len(fr):.1f} %" if fr else ""))
+        if summary.unwinds:
+            ue = summary.unwind_errors_deg
+            print(f"azimuth unwinds: {summary.unwinds}, {summary.unwind_time_s(time.time_ns()):.1f} s spent "
+                  "unwinding (its samples are not in the figures above"
+                  + (f"; error meanwhile RMS {math.sqrt(sum(x * x for x in ue) / len(ue)):.1f} deg, "
+                     f"max {max(ue):.1f} deg)" if ue else ")"))
         return 0
     finally:
         if bus is not None:
