@@ -110,8 +110,12 @@ GIMBAL_FEEDBACK = _t("gimbal/feedback", m.GimbalFeedback, 0.05, True, "control",
                      latest_on_request=True)
 GIMBAL_EVENT = _t("gimbal/event", m.GimbalEvent, 0.0, True, "data", "firmware text, refusals")
 ZOOM_STATE = _t("zoom/state", m.ZoomState, 1.0, True, "data", "2 Hz")
-SIM_TRUTH = _t("sim/truth", m.TruthState, 0.05, True, "control", "simulation only, >= 100 Hz")
-SIM_GIMBAL = _t("sim/gimbal", m.SimGimbal, 0.05, True, "control", "true shaft angles (sim)")
+SIM_TRUTH = _t("sim/truth", m.TruthState, 0.05, True, "control",
+               "simulation only, >= 100 Hz; latest on request (the camera simulator, per frame)",
+               latest_on_request=True)
+SIM_GIMBAL = _t("sim/gimbal", m.SimGimbal, 0.05, True, "control",
+                "true shaft angles (sim); latest on request (the camera simulator, per frame)",
+                latest_on_request=True)
 SIM_CAMERA = _t("sim/camera", m.SimCamera, 1.0, True, "data", "true zoom (sim)")
 SIM_FRAME = _t("sim/frame", m.SimFrame, 1.0, True, "data",
                "truth of each rendered video frame (sim; paired by frame_counter)")

@@ -276,8 +276,9 @@ def _bus_thread(args, stop: threading.Event, holder: dict) -> None:
     prod = holder.get("producer")
     if prod is not None:
         pub_frame = sb.bus.publisher(T.SIM_FRAME)
-        sb.bus.subscribe(T.SIM_GIMBAL, prod.gimbal, direct=True)
-        sb.bus.subscribe(T.SIM_TRUTH, prod.truth, direct=True)
+        # asked for just before each frame (latest on request), not 300 samples a second
+        half = 0.5 / prod.fps
+        prod.set_readers(sb.bus.latest_reader(T.SIM_GIMBAL, half), sb.bus.latest_reader(T.SIM_TRUTH, half))
         prod.publish_truth = pub_frame.put
     holder["bus"] = sb.bus
     log.info("on the bus: site %s", sb.bus.site)

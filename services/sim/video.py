@@ -16,7 +16,8 @@ port. Two parts:
   --frames N`), served with `--from-file FILE.mjpg` at any rate and size the
   machine could not render live (benchmarks: 1280x720, 25 fps and more).
 * `VideoProducer`: renders a frame per tick at `fps` (common/models/
-  camera_render.py) from the latest true gimbal shafts (sim/gimbal,
+  camera_render.py) from the true gimbal shafts (sim/gimbal, asked for
+  20 ms before each frame (latest on request),
   extrapolated with their rates to the capture time), the latest true
   target (sim/truth, extrapolated with its velocity) and the true zoom FOV
   at capture time, encodes it (JPEG), publishes its truth on sim/frame and
@@ -43,6 +44,7 @@ from common.models.camera_render import CameraRenderer, FrameTruth, encode_jpeg,
 log = logging.getLogger("sim-camera")
 
 BOUNDARY = "frame"
+ASK_LEAD_S = 0.02        # sim/gimbal and sim/truth are asked for this long before each capture tick
 
 
 class _Broadcast:
@@ -185,6 +187,23 @@ class _Latest:
         self.n += 1
 
 
+class _FromReader:
+    """A bus LatestReader seen as a _Latest (.msg, .n)."""
+
+    __slots__ = ("reader",)
+
+    def __init__(self, reader) -> None:
+        self.reader = reader
+
+    @property
+    def msg(self):
+        return self.reader.latest
+
+    @property
+    def n(self) -> int:
+        return self.reader.received
+
+
 class VideoProducer:
     """The paced render -> encode -> (latency) -> serve loop, in its own thread."""
 
@@ -205,12 +224,19 @@ class VideoProducer:
         self.counters = {"frames_rendered": 0, "frames_served": 0, "frames_late": 0,
                          "truth_published": 0, "no_gimbal": 0, "no_target": 0}
         self.cpu_s = {"render": 0.0, "encode": 0.0}
+        self._readers: tuple = ()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="sim-video", daemon=True)
 
     def start(self) -> "VideoProducer":
         self._thread.start()
         return self
+
+    def set_readers(self, gimbal_reader, truth_reader) -> None:
+        """Fetch sim/gimbal and sim/truth on request (bus LatestReaders),
+        asked for ASK_LEAD_S before each capture tick."""
+        self.gimbal, self.truth = _FromReader(gimbal_reader), _FromReader(truth_reader)
+        self._readers = (gimbal_reader, truth_reader)
 
     def stop(self) -> None:
         self._stop.set()
@@ -266,10 +292,18 @@ class VideoProducer:
         k = 0
         pending: list = []           # (t_due_mono, k, jpeg, t_cap_ns)
         last_due = 0.0
+        lead = min(ASK_LEAD_S, period / 2)
+        asked_for = -1.0
         try:
             while not self._stop.is_set():
                 now = time.monotonic()
+                if self._readers and asked_for != t_next and now >= t_next - lead:
+                    for r in self._readers:              # the truth for this tick, fresh
+                        r.poll(now)
+                    asked_for = t_next
                 due = min(t_next, pending[0][0]) if pending else t_next
+                if self._readers and asked_for != t_next:
+                    due = min(due, t_next - lead)
                 if due > now:
                     self._stop.wait(due - now)
                     continue
