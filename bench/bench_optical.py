@@ -171,9 +171,8 @@ def run_ours(seq: Sequence, error_model: ErrorModel | None = None):
     for jpg, (t_ns, az, el, azr, elr, hfov, ts) in zip(seq.jpegs, seq.inputs):
         buf = np.frombuffer(jpg, np.uint8)
         t0 = time.perf_counter()
-        img = cv2.imdecode(buf, cv2.IMREAD_COLOR)
+        g = cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE)       # as the service's capture path decodes
         t1 = time.perf_counter()
-        g = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
         out = trk.process(FrameIn(t_ns=t_ns, frame_counter=len(outs), gray=g, az_shaft_rad=az, el_shaft_rad=el,
                                   az_rate_rad_s=azr, el_rate_rad_s=elr, hfov_rad=hfov,
                                   prior=predict_track(ts, t_ns)))
@@ -187,12 +186,14 @@ def run_ours(seq: Sequence, error_model: ErrorModel | None = None):
     return outs, t_proc, t_all
 
 
-def decode_floor(seq: Sequence) -> list:
+def decode_floor(seq: Sequence, flag=cv2.IMREAD_COLOR) -> list:
+    """OpenCV decoding the same JPEGs, nothing else (colour: what any viewer
+    or OpenCV's VideoCapture does; grey: what the service's capture does)."""
     ts = []
     for jpg in seq.jpegs:
         buf = np.frombuffer(jpg, np.uint8)
         t0 = time.perf_counter()
-        cv2.imdecode(buf, cv2.IMREAD_COLOR)
+        cv2.imdecode(buf, flag)
         ts.append(time.perf_counter() - t0)
     return ts
 
@@ -316,7 +317,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--sizes", default="640x360,1280x720", help="video sizes (default 640x360,1280x720)")
     p.add_argument("--kinds", default=",".join(KINDS), help=f"sequences (default {','.join(KINDS)})")
     p.add_argument("--trackers", default="MIL,KCF,CSRT", help="OpenCV trackers to run beside ours ('' none)")
-    p.add_argument("--cv-frames", type=int, default=60, help="frames per sequence the OpenCV trackers run (slow)")
+    p.add_argument("--cv-frames", type=int, default=30, help="frames per sequence the OpenCV trackers run (slow)")
     p.add_argument("--write-model", action="store_true", help=f"write {DEFAULT_PATH.name}")
     p.add_argument("--model-out", default=str(DEFAULT_PATH), help="where --write-model writes")
 
@@ -336,6 +337,7 @@ def main(args) -> int:
     print(f"load average at start: {os.getloadavg()[0]:.2f} (other work shares the machine: ratios travel, "
           "absolute figures don't)")
     all_rows, recall_rows, val_nx = [], [], []
+    lat_p50: dict = {}
     tot = dict(frames=0, false=0, distractor=0)
     for (w, h) in sizes:
         n = args.frames if w <= 640 else max(40, args.frames // 2)
@@ -343,7 +345,7 @@ def main(args) -> int:
         print(f"{'sequence':<8} {'seed':>4} {'recall':>7} {'false':>7} {'distr':>5} {'err RMS':>8} {'NEES':>6} "
               f"{'occl.lock':>9} {'ours ms':>8} {'proc ms':>8} {'floor ms':>8} {'ratio':>6}"
               + "".join(f" {t + ' ok/err/ms':>18}" for t in trackers))
-        proc_all, all_all, floor_all = [], [], []
+        proc_all, all_all, floor_all, floor_gray_all = [], [], [], []
         for kind in kinds:
             for seed in seeds:
                 t0 = time.perf_counter()
@@ -354,7 +356,9 @@ def main(args) -> int:
                 outs, t_proc, t_all = run_ours(seq)
                 fl2 = decode_floor(seq)
                 _, t_proc2, t_all2 = run_ours(seq)
+                fg1 = decode_floor(seq, cv2.IMREAD_GRAYSCALE)
                 floor = [min(a, b) for a, b in zip(fl1, fl2)]
+                floor_gray_all += fg1
                 ours = [min(a, b) for a, b in zip(t_all, t_all2)]
                 proc = [min(a, b) for a, b in zip(t_proc, t_proc2)]
                 s = score(seq, outs)
@@ -387,9 +391,11 @@ def main(args) -> int:
                       + "".join(f" {c['success']:>6.0%}/{_rms(c['err']):>4.1f}/{c['ms']:>5.1f}" if c else
                                 f" {'n/a':>18}" for c in cvs)
                       + f"   (render {t_render / n * 1e3:.1f} ms/frame)")
-        mo, mp, mf = (1e3 * statistics.median(x) for x in (all_all, proc_all, floor_all))
-        print(f"{w}x{h}: per frame p50 ours {mo:.2f} ms (decode + detection) vs bare decode floor {mf:.2f} ms "
-              f"= {mo / mf:.2f}x; processing alone (read returned -> detection built and encoded) p50 {mp:.2f} ms, "
+        mo, mp, mf, mg = (1e3 * statistics.median(x) for x in (all_all, proc_all, floor_all, floor_gray_all))
+        lat_p50[(w, h)] = mp
+        print(f"{w}x{h}: per frame p50 ours {mo:.2f} ms (grey decode + detection) vs bare decode floor "
+              f"{mf:.2f} ms (colour) = {mo / mf:.2f}x ({mo / mg:.2f}x the grey decode floor {mg:.2f} ms); "
+              f"processing alone (read returned -> detection built and encoded) p50 {mp:.2f} ms, "
               f"p95 {1e3 * sorted(proc_all)[int(0.95 * len(proc_all))]:.2f} ms; "
               f"CPU at 25 fps {mo * 25 / 10:.1f} % of one core")
     print(f"\ntotal: {tot['frames']} frames, false detections {tot['false']} "
@@ -397,8 +403,16 @@ def main(args) -> int:
     if args.write_model:
         calib_rows = [r[1:] for r in all_rows if r[0] in calib]
         model = fit_model(calib_rows, recall_rows, round(tot["false"] / max(tot["frames"], 1), 5),
-                          tot["distractor"], args, latency_s=0.0)
-        Path(args.model_out).write_text(json.dumps(model, indent=1) + "\n")
+                          tot["distractor"], args, latency_s=lat_p50.get((640, 360), 0.0) / 1e3)
+        # one line per key (tables one row a line): small, diffable
+        lines = []
+        for k, v in model.items():
+            if isinstance(v, list) and v and isinstance(v[0], list):
+                rows = ",\n  ".join(json.dumps(r) for r in v)
+                lines.append(f' "{k}": [\n  {rows}\n ]')
+            else:
+                lines.append(f" {json.dumps(k)}: {json.dumps(v)}")
+        Path(args.model_out).write_text("{\n" + ",\n".join(lines) + "\n}\n")
         print(f"wrote {args.model_out}; NEES RMS on held-out seeds with the previous model: {_rms(val_nx):.2f}")
     return 0
 

@@ -60,6 +60,7 @@ DETECTOR_PARAM_RANGES: dict[str, ParamRange] = {
 }
 
 POLARITIES = ("dark", "bright", "both")
+_K5 = np.ones((5, 5), np.uint8)
 
 
 @dataclass(frozen=True)
@@ -213,17 +214,14 @@ class Detector:
         kern = cv2.getStructuringElement(cv2.MORPH_RECT, (k, k))
         out = FrameResult(roi=(x0, y0, x1, y1))
         self._n += 1
-        refresh = roi is None or (self._n % p.noise_every == 0)
-        sat = None
+        refresh = self._n % p.noise_every == 1 or p.noise_every == 1
         pols = ((1,) if p.polarity == "dark" else (-1,) if p.polarity == "bright" else (1, -1))
         blobs = []
         # extend the small image by odd reflection (2 edge - mirror) so a sky
         # gradient stays a ramp across the border and the closing keeps it
         b = k // 2 + 1
-        sm = small.astype(np.int16)
-        ext = cv2.copyMakeBorder(sm, b, b, b, b, cv2.BORDER_REFLECT_101)
-        edge = cv2.copyMakeBorder(sm, b, b, b, b, cv2.BORDER_REPLICATE)
-        ext = np.clip(2 * edge - ext, 0, 255).astype(np.uint8)
+        ext = cv2.addWeighted(cv2.copyMakeBorder(small, b, b, b, b, cv2.BORDER_REPLICATE), 2.0,
+                              cv2.copyMakeBorder(small, b, b, b, b, cv2.BORDER_REFLECT_101), -1.0, 0.0)
         for pol in pols:
             op = cv2.MORPH_CLOSE if pol > 0 else cv2.MORPH_OPEN
             bg_small = cv2.morphologyEx(ext, op, kern)[b:-b, b:-b]
@@ -258,24 +256,20 @@ class Detector:
                 cv2.drawContours(own, [cnt], -1, 1, thickness=cv2.FILLED, offset=(-ax0, -ay0))
                 # support: above the low level and connected to this blob
                 # (its dilated outline), so a neighbour does not pull it
-                own = cv2.dilate(own, np.ones((5, 5), np.uint8))
+                own = cv2.dilate(own, _K5)
                 wgt = (r - med) * ((r > thr_lo) & (own > 0))
-                s = float(wgt.sum())
+                mo = cv2.moments(wgt)
+                s = mo["m00"]
                 if s <= 0:
                     continue
-                ys, xs = np.mgrid[ay0:ay1, ax0:ax1]
-                cx = float((wgt * xs).sum() / s)
-                cy = float((wgt * ys).sum() / s)
-                sup = wgt > 0
-                nsup = int(np.count_nonzero(sup))
-                syx = np.nonzero(sup)
-                sx0, sx1 = int(syx[1].min()), int(syx[1].max())
-                sy0, sy1 = int(syx[0].min()), int(syx[0].max())
-                size = float(max(sx1 - sx0 + 1, sy1 - sy0 + 1))
-                dx, dy = xs - cx, ys - cy
-                mxx = float((wgt * dx * dx).sum() / s)
-                myy = float((wgt * dy * dy).sum() / s)
-                mxy = float((wgt * dx * dy).sum() / s)
+                cx = ax0 + mo["m10"] / s
+                cy = ay0 + mo["m01"] / s
+                nsup = cv2.countNonZero(wgt)
+                sbx, sby, sbw, sbh = cv2.boundingRect((wgt > 0).astype(np.uint8))
+                sx0, sx1 = sbx, sbx + sbw - 1
+                sy0, sy1 = sby, sby + sbh - 1
+                size = float(max(sbw, sbh))
+                mxx, myy, mxy = mo["mu20"] / s, mo["mu02"] / s, mo["mu11"] / s
                 tr, det = mxx + myy, mxx * myy - mxy * mxy
                 disc = math.sqrt(max(tr * tr / 4 - det, 0.0))
                 l1, l2 = tr / 2 + disc, max(tr / 2 - disc, 1e-6)
@@ -284,9 +278,7 @@ class Detector:
                 gy = np.abs(np.diff(r, axis=0)).max() if r.shape[0] > 1 else 0.0
                 sharp = float(max(gx, gy)) / max(peak, 1e-6)
                 bb = (x0 + ax0 + sx0, y0 + ay0 + sy0, x0 + ax0 + sx1 + 1, y0 + ay0 + sy1 + 1)
-                if sat is None:
-                    sat = win >= p.saturation_dn
-                near_sat = bool(sat[max(by - 3, 0):by + bh + 3, max(bx - 3, 0):bx + bw + 3].any())
+                near_sat = int(win[max(by - 3, 0):by + bh + 3, max(bx - 3, 0):bx + bw + 3].max()) >= p.saturation_dn
                 at_edge = (ax0 + sx0 == 0 and x0 == 0) or (ay0 + sy0 == 0 and y0 == 0) or \
                     (ax0 + sx1 >= ww - 1 and x1 == w) or (ay0 + sy1 >= hh - 1 and y1 == h) or \
                     (ax0 + sx0 == 0 and x0 > 0) or (ay0 + sy0 == 0 and y0 > 0) or \
