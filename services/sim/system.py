@@ -188,6 +188,7 @@ def _write_config(run_dir: Path, scenario, ports: dict, rrd: Path | None, headle
 [gimbal]
 port = "{ports['gimbal']}"
 armed = true
+firmware = "{scenario.gimbal.firmware}"
 
 [zoom]
 port = "{ports['camera']}"
