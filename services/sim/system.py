@@ -330,8 +330,9 @@ def main(args) -> int:
             if tty:
                 sys.stdout.write("\x1b[H\x1b[2J" + text + "\n")
             else:
-                sys.stdout.write(text.splitlines()[1] + " | " + (text.splitlines()[2]
-                                                                 if len(text.splitlines()) > 2 else "") + "\n")
+                rows = text.splitlines()
+                extra = [r for r in rows if r.startswith("UNWINDING")]  # never hidden in a log
+                sys.stdout.write(" | ".join([rows[1]] + (rows[2:3] if len(rows) > 2 else [""]) + extra) + "\n")
             sys.stdout.flush()
             for p in procs:
                 if not p.alive() and p.name in ("router",):
