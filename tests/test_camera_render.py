@@ -192,3 +192,22 @@ def test_truth_message_and_scenario_optical_section():
         load_scenario("circle", ["optical.fps=0"])
     with pytest.raises(ValueError, match=r"clouds\[0\]"):
         load_scenario("circle", ["optical.clouds=[[1, 2]]"])
+
+
+def test_sim_truth_carries_the_true_attitude():
+    """sim/truth gains the true attitude quaternion (body -> NED, as
+    radio/attitude carries the measured one): the trajectory's, unit norm,
+    and it turns with the circling target."""
+    from services.sim.beacon import BeaconSim
+    sc = load_scenario("circle")
+    sim = BeaconSim(sc, 0, 230400)
+    traj = sc.make_trajectory()
+    qs = []
+    for t in (1.0, 5.0, 9.0):
+        m = sim.truth(t)
+        assert np.allclose(m.quat_wxyz, np.asarray(traj.attitude_quat(t)).reshape(4), atol=1e-12)
+        assert abs(np.linalg.norm(m.quat_wxyz) - 1.0) < 1e-9
+        back = M.TruthState.decode(m.encode())
+        assert np.allclose(back.quat_wxyz, m.quat_wxyz)
+        qs.append(np.asarray(m.quat_wxyz))
+    assert abs(float(qs[0] @ qs[2])) < 0.999          # the heading changed
