@@ -8,8 +8,15 @@
             estimator, pointing and gimbal, with the gimbal's port a pty
             read by this process.
 
+    sources: the chain's latency for each telemetry source in the same run:
+            two ingest services (the MRS beacon on one pty, MAVLink on
+            another) and one estimator/pointing/gimbal chain whose target is
+            switched (live parameter) between interleaved blocks; from the
+            last byte of a beacon frame / of a GLOBAL_POSITION_INT to the
+            first gimbal command derived from it.
+
 Clocks: one host, time.time_ns() on both sides.
-Run: tracker bench latency [--mode ingest|chain] [--frames N] [--rate-hz R]
+Run: tracker bench latency [--mode ingest|chain|sources] [--frames N] [--rate-hz R]
 """
 
 from __future__ import annotations
@@ -229,13 +236,150 @@ def run(mode: str, n: int, rate_hz: float) -> list[float]:
             os.close(gimbal_master)
 
 
+_BOOT0 = time.monotonic() - 1000.0
+
+
+def _gpi_frame(w) -> tuple[bytes, int]:
+    """A GLOBAL_POSITION_INT now of the same target (the autopilot's boot clock), and its boot ms."""
+    now = time.time()
+    north_m = 20.0 * (now - _T0) % 2000.0
+    boot_ms = int((time.monotonic() - _BOOT0) * 1000)
+    lat, lon = 47.0 + north_m / 111_195.0, 8.0 + 40.0 / 75_840.0
+    return w.msg("global_position_int", boot_ms, round(lat * 1e7), round(lon * 1e7), 552_000, 52_000,
+                 2000, 0, 0, 0), boot_ms
+
+
+def run_sources(n: int, rate_hz: float, blocks: int = 4) -> dict:
+    """The chain's latency per source, interleaved blocks in one run (see the module doc)."""
+    from common.codec.mavlink_source import MavlinkWriter
+    from services.operator import param_query
+    print(machine_line())
+    tmp = Path(tempfile.mkdtemp(prefix="tracker-bench-"))
+    port = free_tcp_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    site = f"bench{os.getpid()}"
+    env = {"TRACKER_CONNECT": ep, "TRACKER_SITE": site, "TRACKER_STATE_DIR": str(tmp / "state"),
+           "TRACKER_LOG": "WARNING"}
+    procs = [ChildProcess("router", ["router", "--listen", ep], log_path=tmp / "router.log")]
+    assert wait_tcp_port(port), "router did not start"
+    mrs_master, mrs_path = make_pty_pair()
+    mav_master, mav_path = make_pty_pair()
+    gimbal_master, gimbal_path = make_pty_pair()
+    procs.append(ChildProcess("ingest", ["run", "ingest", "--set", f"port={mrs_path}"], env=env,
+                              log_path=tmp / "ingest.log"))
+    procs.append(ChildProcess("ingest-mavlink", ["run", "ingest", "--instance", "ingest-mavlink",
+                                                 "--set", "source=mavlink", "--set", f"port={mav_path}"],
+                              env=env, log_path=tmp / "ingest-mavlink.log"))
+    site_cfg = tmp / "site.toml"
+    site_cfg.write_text("[site]\nlat_deg = 47.0\nlon_deg = 8.0\nheight_m = 500.0\nheight_datum = 'hae'\n"
+                        f"[gimbal]\nport = '{gimbal_path}'\narmed = true\n")
+    for svc in ("estimator", "pointing", "gimbal"):
+        procs.append(ChildProcess(svc, ["run", svc, "-c", str(site_cfg)], env=env, log_path=tmp / f"{svc}.log"))
+    cfg = BusConfig(site=site, host="bench", connect=[ep])
+    bus = Bus(open_session(cfg, stop=threading.Event()), cfg, "bench")
+    lock = threading.Lock()
+    stop_reader = threading.Event()
+    first_line: dict[int, int] = {}
+    rx_of: dict[tuple, int] = {}          # (source, frame key) -> t_rx of its fix
+    w = MavlinkWriter(1, 1)
+    lat_ms: dict[str, list[float]] = {"mrs": [], "mavlink": []}
+    try:
+        names = [p.name for p in procs if p.name != "router"]
+        if not bus.wait_for_alive(names, 60):
+            raise SystemExit(f"services did not come up: {names}; logs in {tmp}")
+
+        def reader():                      # the gimbal controller: feedback at 200 Hz, commands drained
+            import select
+            from common.codec.gimbal_link import encode_feedback_v1
+            t0 = time.monotonic()
+            next_fb = t0
+            while not stop_reader.is_set():
+                now = time.monotonic()
+                if now >= next_fb:
+                    next_fb += 0.005
+                    try:
+                        os.write(gimbal_master, encode_feedback_v1(int((now - t0) * 1e6), 0.3, 0.0, 0.4, 0.0))
+                    except OSError:
+                        pass
+                r, _, _ = select.select([gimbal_master], [], [], max(0.0, next_fb - time.monotonic()))
+                if r:
+                    try:
+                        os.read(gimbal_master, 4096)
+                    except OSError:
+                        return
+        threading.Thread(target=reader, daemon=True).start()
+
+        def on_cmd(m, key):
+            with lock:
+                if m.fix_t_rx_ns and m.fix_t_rx_ns not in first_line:
+                    first_line[m.fix_t_rx_ns] = m.t_pub_ns
+
+        def on_fix(m, key):
+            k = (m.source, m.frame_id if m.source == "mrs" else m.timestamp_ms)
+            with lock:
+                rx_of[k] = m.t_rx_ns
+        bus.subscribe(T.GIMBAL_COMMAND, on_cmd)
+        bus.subscribe(T.RADIO_FIX, on_fix)
+        time.sleep(1.0)
+        period = 1.0 / rate_hz
+        per_block = max(1, n // blocks)
+        prog = Progress(2 * blocks * per_block, "latency (sources)")
+        i_mrs = 0
+        for b in range(2 * blocks):
+            src = "mrs" if b % 2 == 0 else "mavlink"
+            if not param_query(bus, "estimator", "set", "target_source", src):
+                raise SystemExit("the estimator did not answer the parameter request")
+            sent: dict[tuple, int] = {}
+            warm = 20                      # the track (re)initialises on the new target first
+            t_next = time.monotonic()
+            for i in range(warm + per_block):
+                if src == "mrs":
+                    fr, key = _gps_frame(i_mrs), i_mrs & 0xFFFF
+                    i_mrs += 1
+                    os.write(mrs_master, fr)
+                else:
+                    fr, key = _gpi_frame(w)
+                    os.write(mav_master, fr)
+                t_w = time.time_ns()
+                if i >= warm:
+                    sent[(src, key)] = t_w
+                    prog.update()
+                t_next += period
+                d = t_next - time.monotonic()
+                if d > 0:
+                    time.sleep(d)
+            time.sleep(0.5)
+            with lock:
+                for k, t_w in sent.items():
+                    rx = rx_of.get(k)
+                    if rx and rx in first_line:
+                        lat_ms[src].append((first_line[rx] - t_w) / 1e6)
+        prog.close()
+        for src, label in (("mrs", "MRS beacon v2 frame"), ("mavlink", "MAVLink GLOBAL_POSITION_INT")):
+            if lat_ms[src]:
+                _report(f"chain latency, {label} -> gimbal command", lat_ms[src])
+            print(f"  {src}: {len(lat_ms[src])} of {blocks * per_block} fixes matched to a command")
+        return lat_ms
+    finally:
+        stop_reader.set()
+        bus.close()
+        bus.session.close()
+        for p in reversed(procs):
+            p.stop()
+        for fd in (mrs_master, mav_master, gimbal_master):
+            os.close(fd)
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--mode", choices=("ingest", "chain"), default="ingest")
+    p.add_argument("--mode", choices=("ingest", "chain", "sources"), default="ingest")
     p.add_argument("--frames", type=int, default=2000)
     p.add_argument("--rate-hz", type=float, default=50.0)
 
 
 def main(args) -> int:
+    if args.mode == "sources":
+        run_sources(args.frames, args.rate_hz)
+        return 0
     run(args.mode, args.frames, args.rate_hz)
     return 0
 

@@ -2,7 +2,8 @@
 never pass or fail on timing. Each also runs as `python -m bench.<module>`.
 
     codec      beacon decoder throughput (bulk and into messages)
-    latency    one-way latency through real processes (--mode ingest|chain)
+    sources    decode rate of every telemetry source (beacon, MAVLink, ADS-B) side by side
+    latency    one-way latency through real processes (--mode ingest|chain|sources)
     ekf        estimator predict+update cost vs filterpy
     logfile    MRSLOG03 writer/reader throughput
     replay     a one-hour log through the estimator and pointing cores
@@ -24,6 +25,7 @@ import importlib
 
 BENCHES = {
     "codec": "bench.bench_codec",
+    "sources": "bench.bench_sources",
     "latency": "bench.bench_latency",
     "ekf": "bench.bench_ekf",
     "logfile": "bench.bench_logfile",

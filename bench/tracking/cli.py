@@ -8,6 +8,9 @@
     tracker bench tracking --sweep         the original's lead 0..1 s (0.05 s steps) and our
                                            parameters around the defaults (cached; the
                                            default run then shows the oracle original)
+    tracker bench tracking --sources       circle and flyby with the beacon (v2, 10 Hz) and
+                                           other telemetry sources (MAVLink at 5 Hz, ADS-B at
+                                           1 Hz) in one table, the same GPS errors for each
     tracker bench tracking --real          a subset through the real multi-process system
                                            (tracker sim), compared with the fast path
     tracker bench tracking --optical       the camera in the loop (optical fusion, locked zoom)
@@ -30,6 +33,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from dataclasses import replace
 import sys
 import time
 from pathlib import Path
@@ -39,7 +43,8 @@ from bench.tracking import report as R
 from bench.tracking import suite as U
 from bench.tracking.cache import ROOT
 from bench.tracking.configs import (ORIGINAL_RECOMMENDED_LEAD_S, ORIGINAL_SHIPPED_LEAD_S,
-                                    ORIGINAL_SWEEP_LEADS_S, gimbal_floor, original, ours, ours_with)
+                                    ORIGINAL_SWEEP_LEADS_S, gimbal_floor, original, ours, ours_on,
+                                    ours_with)
 
 OUT_DIR = ROOT / "out" / "bench-tracking"
 
@@ -49,6 +54,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--real", action="store_true", help="compare the fast path with the real system (tracker sim)")
     p.add_argument("--optical", action="store_true",
                    help="the camera in the loop (optical fusion) vs GPS-only, with the optical scenarios")
+    p.add_argument("--sources", action="store_true",
+                   help="the beacon beside MAVLink (5 Hz) and ADS-B (1 Hz) sources (circle, flyby)")
     p.add_argument("--real-scenarios", default="circle,flyby", help="scenarios for --real (default circle,flyby)")
     p.add_argument("--seeds", type=int, default=U.N_SEEDS, help=f"seeds per scenario (default {U.N_SEEDS})")
     p.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
@@ -207,10 +214,50 @@ def run_real(args) -> int:
     return 0
 
 
+SOURCE_SCENARIOS = ("circle", "flyby")
+
+
+def source_configs() -> list:
+    """The beacon beside the other sources: ours on each, same defaults; ADS-B
+    also with its own tuning (common/estimation/adsb_tuning.py) when present."""
+    cfgs = [ours(), ours_on("mavlink", 5.0, label="ours, MAVLink GLOBAL_POSITION_INT 5 Hz")]
+    try:
+        from common.estimation.adsb_tuning import ADSB_ESTIMATOR
+        cfgs += [ours_on("adsb", 1.0, label="ours, ADS-B 1 Hz (beacon tuning)"),
+                 replace(ours_on("adsb", 1.0, ADSB_ESTIMATOR, "ours, ADS-B 1 Hz (ADS-B tuning)"),
+                         name="ours-adsb-1hz-tuned")]
+    except ImportError:
+        pass
+    return cfgs
+
+
+def run_sources(args) -> int:
+    names = [s.strip() for s in (args.scenarios or ",".join(SOURCE_SCENARIOS)).split(",") if s.strip()]
+    specs = tuple(U.SUITE_BY_NAME[n] for n in names)
+    fits = tuple(f for f in args.fits.split(",") if f)
+    t0 = time.monotonic()
+    cfgs = source_configs()
+    results = U.run(cfgs + [gimbal_floor()], specs, args.seeds, fits, jobs=args.jobs,
+                    label="sources", fresh=args.fresh)
+    agg = U.aggregate(results)
+    md: list[str] = []
+    _print(f"# tracking with other telemetry sources: {len(specs)} scenarios x {args.seeds} seeds x "
+           f"{len(fits)} fits\n{machine_line()}; {time.monotonic() - t0:.0f} s\n", md)
+    rows = [("ours", "ours, MRS beacon v2 10 Hz")] + [(c.name, c.label) for c in cfgs[1:]] + \
+        [(R.GIMBAL_FLOOR, "gimbal floor")]
+    _print(R.detail_table(agg, fits, rows, {}, specs=specs), md)
+    _print("\n" + R.floor_table(agg, specs), md)
+    if args.markdown:
+        Path(args.markdown).write_text("\n".join(md) + "\n")
+    return 0
+
+
 def main(args) -> int:
     if args.optical:
         from bench.tracking import optical_report
         return optical_report.run(args)
+    if args.sources:
+        return run_sources(args)
     if args.sweep:
         return run_sweep(args)
     if args.real:

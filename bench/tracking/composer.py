@@ -170,6 +170,55 @@ def beacon_stream(sc, version: int) -> FixStream:
                       "duplicates_dropped": core.duplicates_dropped})
 
 
+def mavlink_stream(sc, rate_hz: float) -> FixStream:
+    """The MAVLink simulator's messages (services/sim/mavlink.py `MavlinkSim`: two
+    vehicles on one 57600-baud telemetry radio through the scenario's link
+    model) decoded by the ingest core; the fixes of the followed vehicle
+    (system [source] system_id), selected as the estimator selects them."""
+    from common.codec.mavlink_source import MavlinkIngestCore
+    from common.estimation.target import TargetSelector
+    from services.sim.mavlink import MavlinkSim
+
+    scm = replace(sc, source=replace(sc.source, kind="mavlink", rate_hz=float(rate_hz)))
+    sim = MavlinkSim(scm, T0_UNIX_NS)
+    sim.advance(scm.duration_s)
+    core = MavlinkIngestCore()
+    sel = TargetSelector("mavlink", str(scm.source.system_id))
+    t_rx, fixes = [], []
+    for t_end, data in sim.due(math.inf):
+        out = core.feed(T0_UNIX_NS + int(round(t_end * 1e9)), data)
+        for m in out.fixes:
+            if sel.matches(m.source, m.target_id):
+                t_rx.append(t_end)
+                fixes.append(m)
+    return FixStream(0, t_rx, fixes, sim.sent, dict(vars(sim.link.stats)),
+                     {"frames_ok": core.messages_ok, "crc_errors": core.crc_errors,
+                      "lost": core.lost_total})
+
+
+def source_stream(sc, cfg) -> FixStream:
+    """The fix stream a configuration follows: the beacon's frames of its
+    version, or another source at its rate."""
+    if cfg.source == "mavlink":
+        return mavlink_stream(sc, cfg.source_rate_hz or 5.0)
+    if cfg.source == "adsb":
+        return adsb_stream(sc, cfg.source_rate_hz or 1.0)
+    return beacon_stream(sc, cfg.frames_version or sc.frames.version)
+
+
+def stream_key(sc, cfg) -> tuple:
+    if cfg.source == "mrs":
+        return ("mrs", cfg.frames_version or sc.frames.version)
+    return (cfg.source, cfg.source_rate_hz)
+
+
+def adsb_stream(sc, rate_hz: float) -> FixStream:
+    """The ADS-B simulator's Beast stream decoded by the ingest core; the
+    followed aircraft's fixes (see services/sim/adsb.py)."""
+    from bench.tracking.adsb_stream import adsb_fix_stream
+    return adsb_fix_stream(sc, rate_hz, T0_UNIX_NS, FixStream)
+
+
 # -- the ground chain ----------------------------------------------------------------------
 
 

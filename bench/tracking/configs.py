@@ -53,7 +53,9 @@ class TrackerConfig:
     estimator subtracts from v1 arrival times; estimator / pointing /
     safety: the cores' parameters; kind: "tracker", "gimbal_floor" or
     "optical" (the camera in the loop, bench/tracking/optical.py; fusion,
-    locked_zoom and scene_overrides apply to it)."""
+    locked_zoom and scene_overrides apply to it); source: the
+    target's telemetry ("mrs" the beacon, "mavlink", "adsb") and
+    source_rate_hz its position rate (0 = the source's default)."""
 
     name: str
     label: str
@@ -67,6 +69,8 @@ class TrackerConfig:
     fusion: FusionParams | None = None
     locked_zoom: LockedZoomParams | None = None
     scene_overrides: tuple = ()      # (("stamp_jitter_s", 0.02), ...) on the scenario's OpticalScene
+    source: str = "mrs"
+    source_rate_hz: float = 0.0
 
     def __post_init__(self):
         if self.kind not in KINDS:
@@ -80,6 +84,9 @@ class TrackerConfig:
         """Everything that determines its results (for the cache key); not the label."""
         d = asdict(self)
         d.pop("label")
+        if d["source"] == "mrs":      # the beacon: keys (and cached results) as before sources existed
+            d.pop("source")
+            d.pop("source_rate_hz")
         return d
 
 
@@ -91,6 +98,16 @@ def ours(**pointing_overrides) -> TrackerConfig:
     return TrackerConfig(name=name, label="ours (defaults, v2 frames)", frames_version=2,
                          geometry="wgs84", v1_latency_s=_service_v1_latency_s(),
                          estimator=EstimatorParams(), pointing=p)
+
+
+def ours_on(source: str, rate_hz: float, estimator: EstimatorParams | None = None,
+            label: str = "") -> TrackerConfig:
+    """Ours following another telemetry source at rate_hz (the estimator's
+    defaults unless given: e.g. the ADS-B tuning)."""
+    return replace(ours(), name=f"ours-{source}-{rate_hz:g}hz",
+                   label=label or f"ours, {source} {rate_hz:g} Hz", frames_version=None,
+                   source=source, source_rate_hz=float(rate_hz),
+                   estimator=estimator or EstimatorParams())
 
 
 def ours_with(name: str, label: str, *, estimator: EstimatorParams | None = None,

@@ -107,11 +107,14 @@ def seeds_for(sc, n: int = N_SEEDS) -> list[int]:
 GPS_FLOOR = "floor-gps"
 
 
-def _versions(sc, configs) -> set:
-    out = set()
+def _streams(sc, configs) -> dict:
+    """One fix stream per (source, frame version or rate) the configurations need."""
+    out = {}
     for c in configs:
         if c.kind in ("tracker", "optical"):
-            out.add(c.frames_version or sc.frames.version)
+            k = C.stream_key(sc, c)
+            if k not in out:
+                out[k] = C.source_stream(sc, c)
     return out
 
 
@@ -140,12 +143,11 @@ def run_group(task) -> list[dict]:
         cache.store(key, res, series)
         out.append(res)
     configs = [c for c in configs if c is not None]
-    streams = {v: C.beacon_stream(sc, v) for v in _versions(sc, configs)}
+    streams = _streams(sc, configs)
     errs = {}
     for cfg in configs:
         t0 = time.perf_counter()
-        stream = (streams.get(cfg.frames_version or sc.frames.version)
-                  if cfg.kind in ("tracker", "optical") else None)
+        stream = streams.get(C.stream_key(sc, cfg)) if cfg.kind in ("tracker", "optical") else None
         chains = {}
         if cfg.kind == "optical":
             scene = _scene(spec, sc, pos, cfg)

@@ -191,7 +191,9 @@ class SourceSection:
     with a second vehicle (`second_vehicle`) on the same link; 'adsb': the
     aircraft's ADS-B as a dump1090-style receiver serves it (services/sim/adsb.py),
     positions at rate_hz, with `other_aircraft` more aircraft in range.
-    baud: the telemetry radio's serial rate (mavlink)."""
+    baud: the telemetry radio's serial rate (mavlink); adsb_format: which of
+    the receiver's two streams `tracker sim` points the ingest at ("beast" |
+    "sbs")."""
 
     kind: str = "mrs"
     rate_hz: float = 5.0
@@ -199,8 +201,11 @@ class SourceSection:
     second_vehicle: bool = True
     baud: int = 57600
     other_aircraft: int = 3
+    adsb_format: str = "beast"
 
     def __post_init__(self):
+        if self.adsb_format not in ("beast", "sbs"):
+            raise ValueError(f"adsb_format={self.adsb_format!r}: allowed beast, sbs")
         if self.kind not in SOURCE_KINDS:
             raise ValueError(f"kind={self.kind!r}: allowed {', '.join(SOURCE_KINDS)}")
         if not _is_num(self.rate_hz) or not 0.2 <= self.rate_hz <= 50.0:

@@ -7,6 +7,10 @@ One ingest process reads one link of one source (`source`):
     "mavlink"  an ArduPilot / PX4 autopilot's MAVLink telemetry, MAVLink 1 or 2
                (common/codec/mavlink_source.py, docs/wire/mavlink.md); every
                vehicle on the link is published, named by its system id
+    "adsb"     a 1090 MHz ADS-B receiver's stream (dump1090 / readsb): Beast binary
+               (TCP 30005) or SBS/BaseStation text (TCP 30003)
+               (common/codec/adsb.py, docs/wire/adsb.md); every aircraft is
+               published, named by its ICAO address (and flight number)
 
 and publishes (the MRS beacon on the topics' own keys, any other source on a
 sub-key named by it, e.g. radio/fix/mavlink, so two ingest processes with
@@ -22,8 +26,9 @@ target):
     svc/<host>/<instance>/status    ServiceStatus once a second
 
 Config ([ingest] table; see docs/services.md):
-    source = "mrs"          "mrs" | "mavlink"
-    port = "/dev/ttyUSB0"   the link: a device path, socket://HOST:PORT or tcp:HOST:PORT
+    source = "mrs"          "mrs" | "mavlink" | "adsb"
+    port = ""               the link ("" = the source's default: /dev/ttyUSB0; ADS-B
+                            tcp:127.0.0.1:30005 (beast) / :30003 (sbs)): a device path, socket://HOST:PORT or tcp:HOST:PORT
                             (TCP client), udpin:HOST:PORT (UDP listen), udpout:HOST:PORT
                             (UDP to a server), or a pyserial URL
     baud = 230400           serial links (a SiK telemetry radio: 57600)
@@ -32,6 +37,9 @@ Config ([ingest] table; see docs/services.md):
     leap_seconds = 18       mrs: GPS-UTC offset used to stamp v2 fixes
     mavlink = {fix_message = "global_position_int" | "gps_raw_int", latency_s = 0.05,
                boot_min_latency_s = 0.0, gcs_heartbeat = true, gcs_system_id = 255}
+    adsb = {format = "beast" | "sbs", qnh_hpa = 1013.25, latency_s = 0.0}
+    site = {lat_deg, lon_deg, ...}   the shared [site] table: ADS-B's receiver position (the
+                            CPR local-decoding reference; 0/0 = pairs only)
 
 A missing port is reported (log + status) and retried forever; bad bytes are
 counted, never fatal.
@@ -46,8 +54,10 @@ from dataclasses import dataclass, field
 
 from common import topics as T
 from common.bus import Bus
+from common.codec.adsb import AdsbIngestCore
 from common.codec.mavlink_source import FIX_MESSAGES, MavlinkIngestCore, MavlinkWriter
 from common.config import check_choice, check_range
+from common.geodesy import Site
 from common.links import check_link_spec, open_link
 from common.messages import TargetInfo
 from common.radio import RadioIngestCore
@@ -55,7 +65,9 @@ from common.runtime import ServiceContext, ServiceSpec
 
 log = logging.getLogger("ingest")
 
-SOURCES = ("mrs", "mavlink")
+SOURCES = ("mrs", "mavlink", "adsb")
+ADSB_FORMATS = ("beast", "sbs")
+ADSB_DEFAULT_PORT = {"beast": "tcp:127.0.0.1:30005", "sbs": "tcp:127.0.0.1:30003"}
 NETWORK_PREFIXES = ("udpin:", "udpout:", "tcp:", "socket://")
 TARGET_MAX_AGE_S = 60.0      # a target silent this long leaves radio/target
 
@@ -80,18 +92,37 @@ class MavlinkSourceConfig:
 
 
 @dataclass
+class AdsbSourceConfig:
+    """[ingest.adsb]: the receiver stream's format and the barometric conversion."""
+
+    format: str = "beast"
+    qnh_hpa: float = 1013.25         # the area's QNH: barometric altitude -> height above MSL
+    latency_s: float = 0.0           # subtracted from arrival when a message has no receiver time
+
+    def __post_init__(self) -> None:
+        check_choice("format", self.format, ADSB_FORMATS)
+        check_range("qnh_hpa", self.qnh_hpa, 900.0, 1100.0)
+        check_range("latency_s", self.latency_s, 0.0, 5.0)
+
+
+@dataclass
 class IngestConfig:
     source: str = "mrs"
-    port: str = "/dev/ttyUSB0"
+    port: str = ""
     baud: int = 230400
     beacon_id: int = -1
     reopen_interval_s: float = 1.0
     leap_seconds: int = 18
     link_stats_period_s: float = 1.0
     mavlink: MavlinkSourceConfig = field(default_factory=MavlinkSourceConfig)
+    adsb: AdsbSourceConfig = field(default_factory=AdsbSourceConfig)
+    site: Site = field(default_factory=lambda: Site(0.0, 0.0, 0.0))
 
     def __post_init__(self) -> None:
         check_choice("source", self.source, SOURCES)
+        if not self.port:
+            self.port = (ADSB_DEFAULT_PORT[self.adsb.format] if self.source == "adsb"
+                         else "/dev/ttyUSB0")
         check_link_spec(self.port, "port")
         check_range("baud", self.baud, 300, 4_000_000)
         check_range("beacon_id", self.beacon_id, -1, 65535)
@@ -177,8 +208,38 @@ class _MavlinkSource:
                              m2.MAV_STATE_ACTIVE)
 
 
+class _AdsbSource:
+    name = "adsb"
+
+    def __init__(self, cfg: IngestConfig):
+        a, s = cfg.adsb, cfg.site
+        receiver = (s.lat_deg, s.lon_deg) if (s.lat_deg, s.lon_deg) != (0.0, 0.0) else None
+        self.core = AdsbIngestCore(a.format, receiver, a.qnh_hpa, a.latency_s)
+
+    def feed(self, t_rx_ns: int, data: bytes):
+        return self.core.feed(t_rx_ns, data)
+
+    def link_stats(self, t_ns: int, port: str, is_open: bool):
+        return self.core.link_stats(t_ns, port, is_open)
+
+    def targets(self, t_ns: int, window_s: float) -> list[TargetInfo]:
+        return self.core.targets(t_ns, window_s, TARGET_MAX_AGE_S)
+
+    def counters(self, stats) -> dict:
+        c, f = self.core, self.core.framer
+        return dict(frames_ok=c.messages_ok, crc_errors=c.crc_errors, escape_errors=f.escape_errors,
+                    malformed=c.malformed, bytes_discarded=f.bytes_discarded, fixes_out=c.fixes_out,
+                    unknown_messages=c.unknown_messages + f.other_types, refused=c.refused,
+                    aircraft=len(c.aircraft),
+                    cpr_unresolved=sum(a.cpr.unresolved for a in c.aircraft.values()),
+                    cpr_mismatched=sum(a.cpr.mismatched for a in c.aircraft.values()))
+
+    def heartbeat(self) -> bytes:
+        return b""
+
+
 def make_source(cfg: IngestConfig):
-    return {"mrs": _MrsSource, "mavlink": _MavlinkSource}[cfg.source](cfg)
+    return {"mrs": _MrsSource, "mavlink": _MavlinkSource, "adsb": _AdsbSource}[cfg.source](cfg)
 
 
 def run(cfg: IngestConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceContext) -> None:
@@ -232,4 +293,5 @@ def run(cfg: IngestConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceConte
         link.close()
 
 
-SPEC = ServiceSpec(name="ingest", config_cls=IngestConfig, run=run, doc=__doc__)
+SPEC = ServiceSpec(name="ingest", config_cls=IngestConfig, run=run, doc=__doc__,
+                   shared_sections=("site",))

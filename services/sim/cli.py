@@ -9,6 +9,8 @@
     tracker sim camera                    the VISCA zoom camera on a pty
     tracker sim mavlink --scenario NAME   an autopilot's MAVLink telemetry (two vehicles) on a pty
     tracker sim --source mavlink          the whole system following a MAVLink vehicle
+    tracker sim adsb --scenario NAME      an ADS-B receiver (Beast + SBS on loopback TCP), several aircraft
+    tracker sim --source adsb             the whole system following an aircraft by its ADS-B
 
 Each simulator creates a pty pair and prints the path the real service
 should open (or writes to a device given with --device), and publishes its
@@ -25,11 +27,12 @@ SIMULATORS = {
     "gimbal": "services.sim.gimbal",
     "camera": "services.sim.camera",
     "mavlink": "services.sim.mavlink",
+    "adsb": "services.sim.adsb",
 }
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    sub = p.add_subparsers(dest="simulator", metavar="[beacon|gimbal|camera|mavlink]")
+    sub = p.add_subparsers(dest="simulator", metavar="[beacon|gimbal|camera|mavlink|adsb]")
     for name, mod in SIMULATORS.items():
         m = importlib.import_module(mod)
         sp = sub.add_parser(name, help=(m.__doc__ or "").strip().splitlines()[0],

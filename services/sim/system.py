@@ -164,7 +164,7 @@ def _source_tables(scenario, source: str, ports: dict) -> str:
                 f'[estimator]\ntarget_source = "mavlink"\ntarget_id = "{scenario.source.system_id}"\n')
     if source == "adsb":
         from services.sim.adsb import sim_ingest_estimator_tables
-        return sim_ingest_estimator_tables(scenario, ports["target"])
+        return sim_ingest_estimator_tables(scenario, ports["target"], scenario.source.adsb_format)
     return (f'[ingest]\nport = "{ports["target"]}"\n\n[estimator]\n'
             f"beacon_id = {scenario.frames.beacon_id if scenario.frames.version >= 2 else -1}\n")
 

@@ -1,0 +1,328 @@
+"""A 1090 MHz ADS-B receiver (dump1090 / readsb) on loopback TCP: several aircraft.
+
+A thin real-time shell over the pure models: aircraft 1 (the one to follow,
+ICAO 4ca001, flight TRK001) flies the scenario's trajectory with the
+scenario's GPS error model; [source] other_aircraft more fly the same
+trajectory turned about the ground station, farther out and higher, with
+their own GPS errors. Each "transmits" extended squitters (encoded here,
+common/codec/adsb.py; CRC = the Mode S parity):
+
+    airborne position   TC 11, barometric altitude, CPR even/odd alternating,
+                        at [source] rate_hz (1 Hz default)
+    airborne velocity   TC 19 subtype 1: ground speed, GNSS vertical rate and
+                        the GNSS - baro difference, at rate_hz (half a period later)
+    identification      TC 4: the flight number, every 5 s
+    operational status  TC 31: NACp 9 (EPU < 30 m), every 2.5 s
+
+Barometric altitude is the ISA pressure altitude of the true MSL height at
+QNH 1013.25 hPa (25 ft steps). Every squitter passes through the
+scenario's [link] model (its loss is the receiver's missed squitters, its
+corruption a bad parity). The receiver serves the same traffic as Beast
+binary (12 MHz timestamps from this process's start) and as SBS/BaseStation
+text (positions decoded, as dump1090 does) on two loopback TCP ports, to
+every client connected. Truth of aircraft 1 is published on sim/truth.
+
+Prints "adsb beast: tcp:127.0.0.1:P" and "adsb sbs: tcp:127.0.0.1:Q"; with
+--link FILE writes both lines to FILE (what `tracker sim` reads).
+"""
+
+from __future__ import annotations
+
+import argparse
+import heapq
+import logging
+import math
+import socket
+import sys
+import threading
+import time
+
+import numpy as np
+
+from common import messages as M
+from common import topics as T
+from common.codec.adsb import (FT_M, KT_MPS, beast_encode, encode_airborne_position,
+                               encode_identification, encode_operational_status, encode_velocity,
+                               sbs_line)
+from common.links import parse_host_port
+from common.models.gps_error import GpsErrorModel
+from common.models.scenario import DEFAULT_SCENARIO, load_scenario
+from common.runtime import install_stop_handlers, setup_logging
+from services.sim.shell import join_bus
+
+log = logging.getLogger("sim-adsb")
+
+IDENT_PERIOD_S = 5.0
+STATUS_PERIOD_S = 2.5
+NAC_P = 9
+FOLLOWED_ICAO = "4ca001"
+FOLLOWED_CALLSIGN = "TRK001"
+OTHER_CALLSIGNS = ("KLM1023", "EZY85MH", "DLH4AB", "BAW12", "RYR7TQ", "AFR90", "SAS31", "TAP5")
+QNH_SIM_HPA = 1013.25
+
+
+def msl_to_pressure_altitude_ft(msl_m: float, qnh_hpa: float = QNH_SIM_HPA) -> float:
+    """ISA: height above MSL with the area's QNH -> pressure altitude (ft)."""
+    p = qnh_hpa * (1.0 - msl_m / 44330.77) ** 5.25588
+    return 44330.77 * (1.0 - (p / 1013.25) ** (1.0 / 5.25588)) / FT_M
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--scenario", default=DEFAULT_SCENARIO, help="scenario name or TOML file")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a scenario value, e.g. --set source.other_aircraft=5")
+    p.add_argument("--duration", type=float, default=None, help="seconds to run")
+    p.add_argument("--beast", default="127.0.0.1:0", metavar="HOST:PORT",
+                   help="Beast server address (default a free loopback port)")
+    p.add_argument("--sbs", default="127.0.0.1:0", metavar="HOST:PORT",
+                   help="SBS server address (default a free loopback port)")
+    p.add_argument("--link", help="write the two endpoints to this file")
+    p.add_argument("--log-level", default=None)
+    from common.bus import add_bus_arguments
+    add_bus_arguments(p)
+
+
+class _Aircraft:
+    def __init__(self, icao, callsign, traj, gps, turn_rad, push_out_m, up_m):
+        self.icao, self.callsign = icao, callsign
+        self.traj, self.gps = traj, gps
+        self.c, self.s = math.cos(turn_rad), math.sin(turn_rad)
+        self.push_out_m, self.up_m = push_out_m, up_m
+        self.odd = False
+        self.last_fix = None
+        self.last_bias = (math.nan, math.nan, math.nan)
+
+    def _map(self, v, is_pos: bool):
+        v = np.asarray(v, dtype=float).reshape(3)
+        w = np.array([self.c * v[0] - self.s * v[1], self.s * v[0] + self.c * v[1], v[2]])
+        if is_pos and (self.push_out_m or self.up_m):
+            h = math.hypot(w[0], w[1]) or 1.0
+            w = w + np.array([w[0] / h * self.push_out_m, w[1] / h * self.push_out_m, self.up_m])
+        return w
+
+    def truth(self, t):
+        st = self.traj.state(t)
+        return self._map(st.pos_enu_m, True), self._map(st.vel_enu_mps, False), self._map(st.acc_enu_mps2, False)
+
+    def fix(self, t):
+        k = int(math.floor(t * self.gps.cfg.rate_hz + 1e-9))
+        if self.last_fix is None or self.last_fix.index != k:
+            t_fix = k / self.gps.cfg.rate_hz
+            pos, vel, _ = self.truth(t_fix)
+            self.last_fix = self.gps.fix(t_fix, pos, vel)
+            self.last_bias = tuple(float(x) for x in self.last_fix.bias_enu_m)
+        return self.last_fix
+
+
+class AdsbSim:
+    """Squitter generation + link, in scenario time (no I/O): `advance(t)`
+    generates what was sent up to t; `due(t)` the (t, Beast bytes, SBS bytes) to serve."""
+
+    def __init__(self, scenario, t0_unix_ns: int):
+        self.sc = scenario
+        self.t0_unix_ns = t0_unix_ns
+        self.site = scenario.site_obj
+        self.rate_hz = scenario.source.rate_hz
+        self.link = scenario.make_link()
+        n_other = scenario.source.other_aircraft
+        self.aircraft = [_Aircraft(FOLLOWED_ICAO, FOLLOWED_CALLSIGN, scenario.make_trajectory(),
+                                   scenario.make_gps(), 0.0, 0.0, 0.0)]
+        for k in range(n_other):
+            self.aircraft.append(_Aircraft(
+                f"4ca{0x101 + k:03x}", OTHER_CALLSIGNS[k % len(OTHER_CALLSIGNS)],
+                scenario.make_trajectory(), GpsErrorModel(scenario.gps, seed=scenario.seed + 7 + k),
+                2 * math.pi * (k + 1) / (n_other + 1), 1500.0 * (k + 1), 300.0 * (k + 1)))
+        self._next: list = []
+        for i, _a in enumerate(self.aircraft):
+            off = 0.037 * i
+            for kind, period in (("pos", 1.0 / self.rate_hz), ("vel", 1.0 / self.rate_hz),
+                                 ("ident", IDENT_PERIOD_S), ("status", STATUS_PERIOD_S)):
+                start = off + (0.5 / self.rate_hz if kind == "vel" else 0.0) + (0.2 if kind != "pos" else 0.0)
+                heapq.heappush(self._next, (start, len(self._next), i, kind, period))
+        self.heap: list = []
+        self._n = 0
+        self._t_last = 0.0
+        self.sent = 0
+
+    def _squitter(self, a: _Aircraft, kind: str, t: float) -> tuple[bytes, str]:
+        t_unix = (self.t0_unix_ns + int(t * 1e9)) * 1e-9
+        if kind == "ident":
+            return encode_identification(a.icao, a.callsign), sbs_line(1, a.icao, callsign=a.callsign,
+                                                                       t_unix_s=t_unix)
+        if kind == "status":
+            return encode_operational_status(a.icao, NAC_P), ""
+        f = a.fix(t)
+        lat, lon, hae = (float(x) for x in self.site.enu_to_geodetic(f.pos_enu_m))
+        msl = hae - self.site.geoid_sep_m
+        p_alt_ft = msl_to_pressure_altitude_ft(msl)
+        ve, vn, vu = (float(x) for x in f.vel_enu_mps)
+        if kind == "pos":
+            a.odd = not a.odd
+            return (encode_airborne_position(a.icao, lat, lon, p_alt_ft, a.odd),
+                    sbs_line(3, a.icao, alt_ft=round(p_alt_ft / 25) * 25, lat=lat, lon=lon, t_unix_s=t_unix))
+        geo_minus_baro = (hae / FT_M) - p_alt_ft
+        gs = math.hypot(ve, vn) / KT_MPS
+        trk = math.degrees(math.atan2(ve, vn)) % 360.0
+        return (encode_velocity(a.icao, ve, vn, vu, geo_minus_baro),
+                sbs_line(4, a.icao, gs_kt=gs, track_deg=trk, vr_fpm=vu / FT_M * 60.0, t_unix_s=t_unix))
+
+    def advance(self, t_s: float) -> None:
+        nxt = self._next
+        while nxt and nxt[0][0] <= t_s:
+            t, order, i, kind, period = heapq.heappop(nxt)
+            modes, sbs = self._squitter(self.aircraft[i], kind, t)
+            self.sent += 1
+            for t_arr, b in self.link.transmit(t, modes):
+                t_arr = max(t_arr, self._t_last)
+                self._t_last = t_arr
+                self._n += 1
+                ticks = int(t_arr * 12_000_000) + 1_000_000     # the receiver stamps reception
+                # the receiver's SBS line exists only for a squitter it decoded (parity good)
+                line = sbs if b == modes else ""
+                heapq.heappush(self.heap, (t_arr, self._n, beast_encode(b, ticks), line.encode()))
+            heapq.heappush(nxt, (t + period, order, i, kind, period))
+
+    def due(self, t_s: float) -> list[tuple[float, bytes, bytes]]:
+        out = []
+        while self.heap and self.heap[0][0] <= t_s:
+            t, _, beast, sbs = heapq.heappop(self.heap)
+            out.append((t, beast, sbs))
+        return out
+
+    def next_event_s(self) -> float:
+        t = self._next[0][0] if self._next else math.inf
+        if self.heap:
+            t = min(t, self.heap[0][0])
+        return float(t)
+
+    def truth(self, t_s: float) -> M.TruthState:
+        a = self.aircraft[0]
+        pos, vel, acc = a.truth(t_s)
+        lat, lon, hae = self.site.enu_to_geodetic(pos)
+        return M.TruthState(
+            t_sample_ns=self.t0_unix_ns + int(round(t_s * 1e9)), pos_enu_m=tuple(float(x) for x in pos),
+            vel_enu_mps=tuple(float(x) for x in vel), acc_enu_mps2=tuple(float(x) for x in acc),
+            lat_deg=float(lat), lon_deg=float(lon), alt_hae_m=float(hae),
+            gps_bias_enu_m=a.last_bias, scenario=self.sc.name)
+
+
+class _Server:
+    """A loopback TCP server that sends the same bytes to every client."""
+
+    def __init__(self, addr: tuple[str, int], name: str):
+        self.name = name
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        self.sock.bind(addr)
+        self.sock.listen(8)
+        self.sock.setblocking(False)
+        self.clients: list[socket.socket] = []
+        self.endpoint = "tcp:%s:%d" % self.sock.getsockname()
+
+    def accept(self) -> None:
+        while True:
+            try:
+                c, peer = self.sock.accept()
+            except (BlockingIOError, OSError):
+                return
+            c.setblocking(False)
+            c.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            self.clients.append(c)
+            log.info("%s client %s:%d connected", self.name, *peer[:2])
+
+    def send(self, data: bytes) -> None:
+        for c in list(self.clients):
+            try:
+                c.sendall(data)
+            except (BlockingIOError, OSError):    # a slow or gone client is dropped
+                self.clients.remove(c)
+                c.close()
+
+    def close(self) -> None:
+        for c in self.clients:
+            c.close()
+        self.sock.close()
+
+
+def sim_ingest_estimator_tables(scenario, link_text: str, fmt: str = "beast") -> str:
+    """The [ingest] and [estimator] tables `tracker sim --source adsb` writes."""
+    from common.estimation.adsb_tuning import ADSB_ESTIMATOR, estimator_filter_toml
+    ends = dict(line.split(": ", 1) for line in link_text.splitlines() if ": " in line)
+    port = ends.get(f"adsb {fmt}", "")
+    return (f'[ingest]\nsource = "adsb"\nport = "{port}"\n[ingest.adsb]\nformat = "{fmt}"\n\n'
+            f'[estimator]\ntarget_source = "adsb"\ntarget_id = "{FOLLOWED_ICAO}"\n'
+            + estimator_filter_toml(ADSB_ESTIMATOR) + "\n")
+
+
+def main(args) -> int:
+    setup_logging("sim-adsb", args.log_level)
+    try:
+        scenario = load_scenario(args.scenario, args.set)
+        if not any(s.startswith("source.rate_hz") for s in args.set) and scenario.source.kind != "adsb":
+            from dataclasses import replace
+            scenario = replace(scenario, source=replace(scenario.source, kind="adsb", rate_hz=1.0))
+        addrs = parse_host_port(args.beast, "--beast"), parse_host_port(args.sbs, "--sbs")
+    except (ValueError, FileNotFoundError) as e:
+        log.error("%s", e)
+        return 2
+    duration = args.duration if args.duration is not None else scenario.duration_s
+    stop = threading.Event()
+    install_stop_handlers(stop)
+    try:
+        beast, sbs = _Server(addrs[0], "beast"), _Server(addrs[1], "sbs")
+    except OSError as e:
+        log.error("cannot listen: %s", e)
+        return 2
+    text = f"adsb beast: {beast.endpoint}\nadsb sbs: {sbs.endpoint}\n"
+    print(text, end="", flush=True)
+    try:
+        sb = join_bus(args, "sim-adsb", stop)
+    except ValueError as e:
+        log.error("%s", e)
+        return 2
+    if sb is None:
+        return 0
+    if args.link:
+        with open(args.link + ".tmp", "w") as f:
+            f.write(text)
+        import os
+        os.replace(args.link + ".tmp", args.link)
+    pub_truth = sb.bus.publisher(T.SIM_TRUTH)
+    t0 = time.monotonic()
+    sim = AdsbSim(scenario, time.time_ns())
+    log.info("scenario %s: %d aircraft, positions at %g Hz, %.0f s", scenario.name, len(sim.aircraft),
+             sim.rate_hz, duration)
+    truth_dt = 1.0 / scenario.truth_rate_hz
+    t_truth = 0.0
+    try:
+        while not stop.is_set():
+            t = time.monotonic() - t0
+            if t >= duration:
+                break
+            beast.accept()
+            sbs.accept()
+            sim.advance(t)
+            for _, b, line in sim.due(t):
+                beast.send(b)
+                if line:
+                    sbs.send(line)
+            while t_truth <= t:
+                pub_truth.put(sim.truth(t_truth))
+                t_truth += truth_dt
+            wait = min(sim.next_event_s(), t_truth) - (time.monotonic() - t0)
+            if wait > 0:
+                stop.wait(min(wait, 0.05))
+            sb.status.counters.update(squitters=sim.sent, beast_clients=len(beast.clients),
+                                      sbs_clients=len(sbs.clients))
+    finally:
+        stop.set()
+        sb.close()
+        beast.close()
+        sbs.close()
+    return 0
+
+
+if __name__ == "__main__":
+    ap = argparse.ArgumentParser(description=__doc__)
+    add_arguments(ap)
+    sys.exit(main(ap.parse_args()))
