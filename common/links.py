@@ -33,11 +33,13 @@ log = logging.getLogger("link")
 UDP_MAX = 65535
 
 
-def parse_host_port(spec: str, what: str) -> tuple[str, int]:
-    """'HOST:PORT' -> (host, port); ValueError naming `what` otherwise."""
+def parse_host_port(spec: str, what: str, allow_any_port: bool = False) -> tuple[str, int]:
+    """'HOST:PORT' -> (host, port); ValueError naming `what` otherwise.
+    allow_any_port: port 0 (a free one, for a server) is allowed."""
     host, sep, port = spec.rpartition(":")
-    if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
-        raise ValueError(f"{what}={spec!r}: expected HOST:PORT with a port 1..65535")
+    lo = 0 if allow_any_port else 1
+    if not sep or not host or not port.isdigit() or not lo <= int(port) < 65536:
+        raise ValueError(f"{what}={spec!r}: expected HOST:PORT with a port {lo}..65535")
     return host, int(port)
 
 

@@ -261,7 +261,7 @@ def main(args) -> int:
         if not any(s.startswith("source.rate_hz") for s in args.set) and scenario.source.kind != "adsb":
             from dataclasses import replace
             scenario = replace(scenario, source=replace(scenario.source, kind="adsb", rate_hz=1.0))
-        addrs = parse_host_port(args.beast, "--beast"), parse_host_port(args.sbs, "--sbs")
+        addrs = (parse_host_port(args.beast, "--beast", True), parse_host_port(args.sbs, "--sbs", True))
     except (ValueError, FileNotFoundError) as e:
         log.error("%s", e)
         return 2
