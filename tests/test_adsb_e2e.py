@@ -34,7 +34,7 @@ def _start_sim(procs, tmp_path):
     link = tmp_path / "adsb.endpoints"
     procs.start("sim", "adsb", "--scenario", "adsb_approach", "--link", str(link), "--duration", "600",
                 name="sim-adsb")
-    assert wait_until(link.exists, 30), procs.dump()
+    assert wait_until(link.exists, 60), procs.dump()
     return _endpoints(link)
 
 

@@ -32,6 +32,7 @@ import argparse
 import heapq
 import logging
 import math
+import os
 import socket
 import sys
 import threading
@@ -275,18 +276,21 @@ def main(args) -> int:
         return 2
     text = f"adsb beast: {beast.endpoint}\nadsb sbs: {sbs.endpoint}\n"
     print(text, end="", flush=True)
+    if args.link:           # the servers listen from now on (clients wait until traffic starts)
+        with open(args.link + ".tmp", "w") as f:
+            f.write(text)
+        os.replace(args.link + ".tmp", args.link)
     try:
         sb = join_bus(args, "sim-adsb", stop)
     except ValueError as e:
         log.error("%s", e)
+        beast.close()
+        sbs.close()
         return 2
     if sb is None:
+        beast.close()
+        sbs.close()
         return 0
-    if args.link:
-        with open(args.link + ".tmp", "w") as f:
-            f.write(text)
-        import os
-        os.replace(args.link + ".tmp", args.link)
     pub_truth = sb.bus.publisher(T.SIM_TRUTH)
     t0 = time.monotonic()
     sim = AdsbSim(scenario, time.time_ns())
