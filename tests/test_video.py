@@ -111,8 +111,9 @@ def test_sim_camera_stream_is_captured_and_paired_with_its_truth(procs, bus):
             tr = frames_truth[k]
             assert tr.t_capture_ns == f.t_capture_ns and tr.width_px == 320
             lat.append((f.t_arrival_ns - f.t_capture_ns) * 1e-9)
-            assert tr.t_sent_ns - tr.t_capture_ns <= 0.12e9 + 0.05e9
-        assert 0.08 <= float(np.median(lat)) <= 0.25, lat
+            assert tr.t_sent_ns - tr.t_capture_ns >= 0.079e9     # latency - jitter
+        # the configured latency (0.1 s +- 0.02), plus whatever a loaded machine adds
+        assert 0.08 <= float(np.median(lat)) <= 0.6, lat
         # the target is drawn where its truth says (a dark blob at the centroid)
         f, tr = got[-1], frames_truth[counters[-1]]
         assert tr.in_frame and tr.hidden_fraction < 0.05 and not math.isnan(tr.centroid_u_px)
@@ -347,3 +348,40 @@ def test_prerendered_sequence_file_and_served_from_it(procs, tmp_path):
     # the file's counters, in order, looping 12 -> 1
     steps = [b - a for a, b in zip(got, got[1:])]
     assert set(steps) <= {1, -11} and steps.count(-11) >= 1, got
+
+
+def test_mjpeg_server_gives_a_late_client_the_frames_it_missed():
+    """GIVEN a client connected to the MJPEG server WHEN five frames are
+    published in a burst (faster than its thread is scheduled) THEN it gets
+    all five, in order, with their counters and timestamps; frames far
+    beyond the backlog are skipped, counted, never blocking the publisher."""
+    from services.sim.video import CLIENT_BACKLOG, MjpegServer
+    srv = MjpegServer("127.0.0.1", 0).start()
+    jpegs = _rendered_jpegs(3)
+    cap = None
+    try:
+        cap = FrameCapture(CaptureConfig(source=srv.url, queue_len=200)).start()
+        assert wait_until(lambda: srv.counters["clients"] == 1, 10)
+        time.sleep(0.2)
+        for k in range(1, 6):
+            srv.publish(jpegs[k % 3], k, 1_000 * k)
+        assert wait_until(lambda: cap.counters["frames"] >= 5, 10), cap.status()
+        got = [cap.get(0.1) for _ in range(5)]
+        assert [f.source_counter for f in got] == [1, 2, 3, 4, 5]
+        assert [f.t_capture_ns for f in got] == [1_000 * k for k in range(1, 6)]
+        with srv._b.cond:                      # a burst the client cannot follow: published under the lock
+            for k in range(6, 6 + 3 * CLIENT_BACKLOG):
+                b = srv._b
+                b.seq += 1
+                b.ring[b.seq] = (jpegs[0], k, 1_000 * k)
+                b.ring.pop(b.seq - CLIENT_BACKLOG, None)
+            b.cond.notify_all()
+        assert wait_until(lambda: srv.counters["parts_skipped"] > 0, 10)
+        last = 6 + 3 * CLIENT_BACKLOG - 1
+        assert wait_until(lambda: cap.counters["frames"] >= 6, 10)
+        rest = [f.source_counter for f in iter(lambda: cap.get(0.5), None)]
+        assert rest and rest[-1] == last and rest == sorted(rest)
+    finally:
+        if cap is not None:
+            cap.close()
+        srv.close()

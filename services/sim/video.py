@@ -9,8 +9,9 @@ port. Two parts:
   carries `Content-Type: image/jpeg`, `Content-Length`, and two headers of
   its own: `X-Frame-Counter` and `X-Timestamp-Ns` (the capture time, Unix
   ns, mid-exposure: the source's own timestamp the capture path uses). A
-  slow client skips frames (latest wins, counted), it never stalls the
-  producer. `GET /snapshot.jpg` answers the latest frame once.
+  client that falls behind gets the frames it missed, up to
+  CLIENT_BACKLOG (8), then skips to the latest (counted); it never stalls
+  the producer or the other clients. `GET /snapshot.jpg` answers the latest frame once.
 * `prerender_sequence` / `write_sequence` / `read_sequence`: seeded
   sequences rendered ahead (`tracker sim camera --prerender FILE.mjpg
   --frames N`), served with `--from-file FILE.mjpg` at any rate and size the
@@ -47,15 +48,17 @@ BOUNDARY = "frame"
 ASK_LEAD_S = 0.02        # sim/gimbal and sim/truth are asked for this long before each capture tick
 
 
+CLIENT_BACKLOG = 8       # frames a client may fall behind before it skips to the latest
+
+
 class _Broadcast:
-    """The latest frame and a condition the client threads wait on."""
+    """The last CLIENT_BACKLOG frames and a condition the client threads wait on."""
 
     def __init__(self) -> None:
         self.cond = threading.Condition()
         self.seq = 0
+        self.ring: dict = {}          # seq -> (jpeg, counter, t_capture_ns)
         self.jpeg = b""
-        self.counter = 0
-        self.t_capture_ns = 0
         self.closed = False
 
 
@@ -111,7 +114,9 @@ class MjpegServer:
         b = self._b
         with b.cond:
             b.seq += 1
-            b.jpeg, b.counter, b.t_capture_ns = jpeg, int(counter), int(t_capture_ns)
+            b.jpeg = jpeg
+            b.ring[b.seq] = (jpeg, int(counter), int(t_capture_ns))
+            b.ring.pop(b.seq - CLIENT_BACKLOG, None)
             b.cond.notify_all()
 
     def _snapshot(self, h) -> None:
@@ -147,10 +152,12 @@ class MjpegServer:
                         b.cond.wait(1.0)
                     if b.closed:
                         return
-                    if b.seq > last + 1:
-                        c["parts_skipped"] += b.seq - last - 1
-                    last = b.seq
-                    jpeg, counter, t_ns = b.jpeg, b.counter, b.t_capture_ns
+                    nxt = last + 1
+                    if nxt not in b.ring:            # fell more than CLIENT_BACKLOG behind: the latest
+                        c["parts_skipped"] += b.seq - nxt
+                        nxt = b.seq
+                    last = nxt
+                    jpeg, counter, t_ns = b.ring[nxt]
                 head = (f"--{BOUNDARY}\r\nContent-Type: image/jpeg\r\nContent-Length: {len(jpeg)}\r\n"
                         f"X-Frame-Counter: {counter}\r\nX-Timestamp-Ns: {t_ns}\r\n\r\n").encode()
                 h.wfile.write(head + jpeg + b"\r\n")
