@@ -436,7 +436,8 @@ def test_survey_sight_and_apply_through_the_services(procs, bus, tmp_path):
     # GIVEN the beacon standing still 1.5 m above the site origin (v2 frames: HAE and MSL heights)
     procs.start("sim", "beacon", "--scenario", "hover", "--link", str(radio), "--duration", "120",
                 "--set", "trajectory.center_enu_m=[0.0,0.0,1.5]", "--set", "trajectory.drift_m=0.0",
-                "--set", "frames.version=2", "--set", "frames.pattern='10hz'", name="sim-beacon")
+                "--set", "frames.version=2", "--set", "frames.pattern='10hz'",
+                "--set", "frames.firmware='ours'", name="sim-beacon")
     assert wait_until(radio.exists, 20), procs.dump()
     host = tmp_path / "site.toml"
     host.write_text(f'[ingest]\nport = "{radio}"\n\n[mount]\naz_sign = 1\n')
