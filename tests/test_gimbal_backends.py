@@ -277,3 +277,19 @@ def test_gimbal_service_with_the_original_board_booted_near_two_pi(procs, bus, t
         fb = got["fb"][-1]
     assert simg.az_shaft_rad == pytest.approx(1.0, abs=0.05)
     assert fb.az_shaft_rad == pytest.approx(1.0, abs=0.05)
+
+
+def test_a_reconnection_keeps_the_turn_offset_and_a_reboot_relearns_it():
+    be = OriginalBackend(TravelLimits())
+    frames = b"".join(encode_feedback_v1(60_000_000 + 5000 * k, 0.0, TWO_PI + 0.01, 0.0, 0.0)
+                      for k in range(30))  # a minute after power-on
+    be.feed(frames)
+    assert be.learned and be.offset["az"] == pytest.approx(TWO_PI)
+    be.reset()  # a USB replug: the board did not restart
+    out = be.feed(b"".join(encode_feedback_v1(61_000_000 + 5000 * k, 0.0, TWO_PI + 0.5, 0.0, 0.0)
+                           for k in range(5)))
+    assert be.learned and [f.az_rad for f in out if isinstance(f, Feedback)][-1] == pytest.approx(0.5, abs=1e-6)
+    # the board's clock starts again near zero: a reboot, homed one turn lower
+    out = be.feed(b"".join(encode_feedback_v1(1_500_000 + 5000 * k, 0.0, 0.02, 0.0, 0.0) for k in range(30)))
+    notes = [n.text for n in out if isinstance(n, BackendNote)]
+    assert any("rebooted" in n for n in notes) and be.learned and be.offset["az"] == 0.0

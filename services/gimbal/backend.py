@@ -44,6 +44,7 @@ TWO_PI = 2.0 * math.pi
 NEAREST_TURN_MAX_STEP_RAD = math.pi - 0.5
 LEARN_FRAMES = 10  # frames whose median sets the original's turn offset
 REBOOT_BACKSTEP_US = 1_000_000
+LEARN_RANGE_RAD = (-100.0, 100.0)  # the command limit: plausible while the turn count is unknown
 
 _OUR_BANNER = re.compile(r"^gimbal controller: feedback v\d")
 # lines only the original prints (its wording, docs/wire/gimbal-link.md)
@@ -186,9 +187,13 @@ class OriginalBackend(GimbalBackend):
         self.commands_limited = 0
         self._meas_fw: tuple[float, float] | None = None
         self._update_ranges()
-        if self.learn:
+
+    def _update_ranges(self) -> None:
+        if not getattr(self, "learned", True):
             # until the offset is known, any turn count is plausible
-            self.parser.set_angle_ranges((-100.0, 100.0), (-100.0, 100.0))
+            self.parser.set_angle_ranges(LEARN_RANGE_RAD, LEARN_RANGE_RAD)
+        else:
+            super()._update_ranges()
 
     @property
     def ready(self) -> bool:
@@ -218,7 +223,7 @@ class OriginalBackend(GimbalBackend):
             if REBOOT_BACKSTEP_US < back < 0x80000000:  # micros() restarted: the board rebooted
                 self.learned = False
                 self._samples = []
-                self.parser.set_angle_ranges((-100.0, 100.0), (-100.0, 100.0))
+                self._update_ranges()
                 notes.append(BackendNote("turn_offset", "the board rebooted (its clock went back "
                                          f"{back / 1e6:.1f} s): re-learning its turn offset"))
         self._last_ts = ts
