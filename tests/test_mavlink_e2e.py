@@ -7,6 +7,7 @@ switches the track to vehicle 2."""
 from __future__ import annotations
 
 import math
+import os
 import socket
 import subprocess
 import sys
@@ -252,3 +253,47 @@ def test_logger_records_raw_mavlink_and_raw_replay_reproduces_the_fixes(procs, b
     assert sorted(key(m) for m, _ in fixes) == sorted(map(key, logged))
     assert all(k.endswith("radio/fix/mavlink") for _, k in fixes)
     rbus.close()
+
+
+def test_a_beacon_ingest_and_a_mavlink_ingest_run_at_once(procs, bus, tmp_path, pty_pair):
+    """Two ingest processes, different sources: each on its own keys with its own
+    sequence numbers (no false gaps), the estimator fusing only its target's."""
+    from common.codec.beacon import encode_v2
+    master, slave = pty_pair
+    port = _free_udp_port()
+    rec = Recorder()
+    bus.subscribe(T.RADIO_FIX, rec.cb("fix"))
+    bus.subscribe(T.RADIO_LINK, rec.cb("link"))
+    bus.subscribe(T.SVC_STATUS, rec.cb("status"))
+    cfg = tmp_path / "two.toml"
+    cfg.write_text('[site]\nlat_deg = 46.5\nlon_deg = 7.5\nheight_m = 700.0\n\n'
+                   '[estimator]\ntarget_source = "mavlink"\ntarget_id = "3"\n')
+    procs.start("run", "ingest", "-c", str(cfg), "--set", f"port='{slave}'")
+    procs.start("run", "ingest", "-c", str(cfg), "--instance", "ingest-mavlink", "--set", "source=mavlink",
+                "--set", f'port="udpin:127.0.0.1:{port}"')
+    procs.start("run", "estimator", "-c", str(cfg))
+    assert bus.wait_for_alive(["ingest", "ingest-mavlink", "estimator"], 30), procs.dump()
+    time.sleep(0.5)
+    w = MavlinkWriter(3, 1)
+    itow0 = int((time.time() + 18 - 315964800) * 1000) % 604_800_000
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        for i in range(60):
+            os.write(master, encode_v2(beacon_id=1, frame_id=i, timestamp_ms=100 * i, itow_ms=itow0 + 100 * i,
+                                       lat_deg=46.5, lon_deg=7.5 + 1e-5 * i, alt_hae_m=800.0, alt_msl_m=750.0))
+            sock.sendto(w.msg("global_position_int", 1000 + 100 * i, round(46.501 * 1e7), round(7.5 * 1e7),
+                              760_000, 60_000, 0, 0, 0, 0), ("127.0.0.1", port))
+            time.sleep(0.05)
+    keys = lambda: {k.rsplit("/radio/", 1)[1] for _, _, k in rec.get("fix")}  # noqa: E731
+    assert wait_until(lambda: keys() == {"fix", "fix/mavlink"} and len(rec.get("fix")) >= 110, 15), \
+        (keys(), len(rec.get("fix")), procs.dump())
+    srcs = {(m.source, m.target_id) for _, m, _ in rec.get("fix")}
+    assert srcs == {("mrs", "1"), ("mavlink", "3")}
+    assert bus.counters.seq_gaps == 0 and bus.counters.publisher_restarts == 0
+    assert wait_until(lambda: {m.source for _, m, _ in rec.get("link")} == {"mrs", "mavlink"}, 10)
+
+    def est():
+        s = [m for _, m, _ in rec.get("status") if m.service == "estimator"]
+        return s[-1] if s else None
+    assert wait_until(lambda: est() is not None and est().counters.get("fixes_accepted", 0) >= 40
+                      and est().counters.get("fixes_other_target", 0) >= 40, 15), procs.dump()
+    assert est().info.get("target") == "mavlink:3"
