@@ -244,3 +244,19 @@ def test_simulator_stream_positions_every_aircraft_near_truth():
         e, n, u = site.geodetic_to_enu_tuple(f.lat_deg, f.lon_deg, f.alt_hae_m)
         assert math.hypot(e - p[0], n - p[1]) < 30.0 and abs(u - p[2]) < 30.0
     assert core.crc_errors == sim.link.stats.corrupted
+
+
+def test_deploy_configs_for_the_sources_build_and_carry_the_adsb_tuning():
+    from common.config import build, load_toml
+    from common.estimation.adsb_tuning import ADSB_ESTIMATOR
+    from services.estimator.service import EstimatorConfig
+    from services.ingest.service import IngestConfig
+    from tests.conftest import ROOT
+    site = load_toml(ROOT / "deploy" / "config" / "site.toml").get("site", {})
+    for name, source in (("adsb", "adsb"), ("mavlink", "mavlink")):
+        t = load_toml(ROOT / "deploy" / "config" / f"{name}.toml")
+        ing = build(IngestConfig, {**t["ingest"], "site": site}, "ingest")
+        est = build(EstimatorConfig, {**t["estimator"], "site": site}, "estimator")
+        assert ing.source == source and est.target_source == source
+    est = build(EstimatorConfig, load_toml(ROOT / "deploy" / "config" / "adsb.toml")["estimator"], "estimator")
+    assert est.filter == ADSB_ESTIMATOR
