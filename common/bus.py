@@ -63,8 +63,33 @@ log = logging.getLogger("bus")
 DEFAULT_ROUTER_PORT = 7447
 DEFAULT_CONNECT = f"tcp/127.0.0.1:{DEFAULT_ROUTER_PORT}"
 MODES = ("client", "peer", "router")
-# Reconnect quickly after a router restart or a link outage (platform-notes.md).
-FAST_RETRY = "{period_init_ms: 100, period_max_ms: 500, period_increase_factor: 1.5}"
+# Reconnect quickly after a router restart or a link outage: retry every
+# 100 ms at first, never less often than every 250 ms.
+RETRY = {"period_init_ms": 100, "period_max_ms": 250, "period_increase_factor": 1.5}
+FAST_RETRY = json.dumps(RETRY)
+# Routers (the links between hosts): a router that hears nothing from
+# another for LEASE_MS declares the link dead (keep-alives every LEASE_MS /
+# KEEP_ALIVE), so a partition longer than that ends with a fresh connection
+# the moment the link is back, instead of a stalled TCP stream waiting out its
+# retransmission backoff. Measured in tests/test_netns.py (5 s silent
+# partition, two hosts): first message across 1.5-1.8 s after the link
+# returned with Zenoh's default 10 s lease, 0.6 s with 2 s, 0.3-0.4 s with 1 s;
+# but with 1 s the tripod's own pointing -> gimbal traffic stalled at the
+# moment the dead link was closed in 1 of 3 three-host runs, so 2 s it is
+# (docs/deploy.md). A handshake that does not complete within
+# OPEN_TIMEOUT_MS is abandoned and retried. Clients (a host's services on
+# loopback) keep Zenoh's lease: a client starved of CPU for a second on a
+# busy machine must not be dropped.
+LEASE_MS = 2000
+KEEP_ALIVE = 4
+OPEN_TIMEOUT_MS = 500
+LINK_TIMING = {"transport": {"link": {"tx": {"lease": LEASE_MS, "keep_alive": KEEP_ALIVE}},
+                             "unicast": {"open_timeout": OPEN_TIMEOUT_MS,
+                                         "accept_timeout": OPEN_TIMEOUT_MS}}}
+# A router's attempt to reach another router is abandoned after this long and
+# made again (a TCP connect whose SYN was lost would otherwise wait for the
+# kernel's SYN retransmission, 1 s then 3 s then 7 s after the first).
+ROUTER_CONNECT_TIMEOUT_MS = 500
 
 
 ENDPOINT_RULE = (
@@ -191,7 +216,19 @@ class BusConfig:
             conf.insert_json5("scouting/multicast/enabled", json.dumps(self.multicast))
             conf.insert_json5("connect/retry", FAST_RETRY)
             conf.insert_json5("listen/retry", FAST_RETRY)
+            if self.mode == "router":
+                for key, value in _flatten(LINK_TIMING):
+                    conf.insert_json5(key, json.dumps(value))
+                conf.insert_json5("connect/timeout_ms", json.dumps(ROUTER_CONNECT_TIMEOUT_MS))
         return conf
+
+
+def _flatten(tree: dict, prefix: str = ""):
+    for k, v in tree.items():
+        if isinstance(v, dict):
+            yield from _flatten(v, f"{prefix}{k}/")
+        else:
+            yield f"{prefix}{k}", v
 
 
 def add_bus_arguments(p: argparse.ArgumentParser) -> None:
@@ -254,7 +291,20 @@ ZENOH_RUNTIME_DEFAULT = ("(rx: (handover: app), acc: (handover: app), net: (hand
                          "app: (worker_threads: 1), tx: (worker_threads: 1))")
 
 
-def _configure_runtime() -> None:
+#
+# Not for a router: it carries the links between hosts, and closing a link
+# that died in a partition (its lease expired with data unacknowledged) holds
+# the single worker for seconds: keep-alives to the host's own clients stop,
+# their leases expire too, and the reconnection waits (measured in the
+# network-namespace tests: track samples across the link again 1.6-2.2 s after
+# it returned on one thread, 0.3-0.4 s on Zenoh's default pools).
+
+
+def _configure_runtime(mode: str) -> None:
+    if mode == "router":
+        if os.environ.get("ZENOH_RUNTIME") == ZENOH_RUNTIME_DEFAULT:
+            del os.environ["ZENOH_RUNTIME"]    # ours, inherited from a parent (tracker up)
+        return
     if not os.environ.get("ZENOH_RUNTIME"):   # unset, or empty (Zenoh panics on "")
         os.environ["ZENOH_RUNTIME"] = ZENOH_RUNTIME_DEFAULT
 
@@ -264,7 +314,7 @@ def open_session(cfg: BusConfig, *, stop: threading.Event | None = None,
     """Open a Zenoh session. A client that cannot reach its router keeps
     retrying (logging once every `retry_log_s`) until `stop` is set, then
     returns None. Without `stop`, one attempt; errors raise."""
-    _configure_runtime()
+    _configure_runtime(cfg.mode)
     log.info("%s", cfg.describe())
     conf = cfg.zenoh_config_obj()
     if stop is None:

@@ -55,6 +55,11 @@ def setup_logging(name: str, level: str | None = None) -> None:
         format=f"%(asctime)s %(levelname)-7s {name}: %(message)s",
         datefmt="%H:%M:%S",
     )
+    if os.environ.get("RUST_LOG"):
+        # Zenoh's own log (its transports, links, routing) for field diagnosis,
+        # e.g. RUST_LOG=zenoh::net::runtime::orchestrator=debug
+        import zenoh
+        zenoh.try_init_log_from_env()
 
 
 def install_stop_handlers(stop: threading.Event) -> None:

@@ -109,3 +109,28 @@ def test_bad_bus_values_name_the_key():
         bus_config_from_args(_args(), {"zenoh_config": 5})
     with pytest.raises(ValueError, match="bus.connect endpoint 'x'"):
         bus_config_from_args(_args(), {"connect": "x"})
+
+
+def test_the_shipped_router_configs_carry_the_bus_link_timing():
+    """deploy/zenoh/*.json5 are written by hand for field crews: they must
+    hold the same lease, keep-alive, handshake timeout and retry as the bus
+    gives routers it configures itself (common/bus.py LINK_TIMING)."""
+    from pathlib import Path
+
+    import zenoh
+
+    from common.bus import KEEP_ALIVE, LEASE_MS, OPEN_TIMEOUT_MS, RETRY, ROUTER_CONNECT_TIMEOUT_MS
+    files = sorted((Path(__file__).resolve().parents[1] / "deploy" / "zenoh").glob("*.json5"))
+    assert files
+    generated = router_config(["tcp/127.0.0.1:7447"], ["tcp/10.0.0.1:7447"]).zenoh_config_obj()
+    for f in files + [None]:
+        conf = zenoh.Config.from_file(str(f)) if f else generated
+        get = lambda k: json.loads(conf.get_json(k))  # noqa: E731
+        where = f.name if f else "router_config()"
+        assert get("mode") == "router", where
+        assert get("transport/link/tx/lease") == LEASE_MS, where
+        assert get("transport/link/tx/keep_alive") == KEEP_ALIVE, where
+        assert get("transport/unicast/open_timeout") == OPEN_TIMEOUT_MS, where
+        assert get("transport/unicast/accept_timeout") == OPEN_TIMEOUT_MS, where
+        assert get("connect/timeout_ms") == ROUTER_CONNECT_TIMEOUT_MS, where
+        assert get("connect/retry") == RETRY and get("listen/retry") == RETRY, where

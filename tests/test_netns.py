@@ -211,10 +211,29 @@ class Link:
         for host, ifname in ((self.a, self.if_a), (self.b, self.if_b)):
             _ip("-n", host.ns, "link", "set", ifname, "up" if up else "down")
 
+    def set_silent(self, silent: bool) -> None:
+        """A silent partition, as a radio link out of range is: the interfaces
+        stay up and every packet is lost on arrival (a policy rule ahead of the
+        local table blackholes what comes in from the peer: the sender sees no
+        error, only missing acknowledgements, and TCP backs off as it would)."""
+        for host, peer, ifname in ((self.a, self.b, self.if_a), (self.b, self.a, self.if_b)):
+            if silent:
+                rules = subprocess.run(["ip", "-n", host.ns, "rule", "show"],
+                                       capture_output=True, text=True).stdout
+                if not any(line.startswith("100:") for line in rules.splitlines()):
+                    _ip("-n", host.ns, "rule", "add", "pref", "100", "table", "local")
+                    _ip("-n", host.ns, "rule", "del", "pref", "0", "table", "local")
+                _ip("-n", host.ns, "rule", "add", "pref", "10", "iif", ifname,
+                    "from", f"{self.addr(peer)}/32", "blackhole")
+            else:
+                _ip("-n", host.ns, "rule", "del", "pref", "10", "iif", ifname,
+                    "from", f"{self.addr(peer)}/32", "blackhole")
+
     @contextlib.contextmanager
-    def partitioned(self, seconds: float):
-        """Link down on both ends for `seconds` (the body runs meanwhile), then up."""
-        self.set(False)
+    def partitioned(self, seconds: float, *, silent: bool = False):
+        """Link down on both ends for `seconds` (the body runs meanwhile), then
+        up; `silent`: the interfaces stay up and packets are dropped instead."""
+        (self.set_silent(True) if silent else self.set(False))
         t_end = time.monotonic() + seconds
         try:
             yield
@@ -222,7 +241,7 @@ class Link:
             if remaining > 0:
                 time.sleep(remaining)
         finally:
-            self.set(True)
+            (self.set_silent(False) if silent else self.set(True))
 
 
 class Statuses:
@@ -393,7 +412,7 @@ def test_two_hosts_exchange_registry_messages_and_recover_from_a_partition(lab, 
 
         # partition: the link is down for 5 s
         counts = []
-        with link.partitioned(5.0):
+        with link.partitioned(5.0, silent=True):
             t_down = time.monotonic()
             time.sleep(0.5)
             while time.monotonic() - t_down < 4.8:
@@ -403,6 +422,9 @@ def test_two_hosts_exchange_registry_messages_and_recover_from_a_partition(lab, 
         assert counts and counts[-1] == counts[0], f"messages crossed a downed link: {counts}"
         # after the link returns, fresh messages flow again (no restart of anything)
         fresh = lambda: {i for i in got() if sent.get(i, 0) > t_up}  # noqa: E731
+        assert wait_until(lambda: len(fresh()) >= 1, 30, poll_s=0.02), lab.dump()
+        print(f"[{profile}] link up -> first fresh radio/fix across it: "
+              f"{time.monotonic() - t_up:.2f} s (5 s partition)")
         assert wait_until(lambda: len(fresh()) >= 10, 30, poll_s=0.2), lab.dump()
         for p in mast.procs + tripod.procs:
             assert p.alive(), f"{p.name} died:\n{p.output()[-2000:]}"
@@ -541,13 +563,13 @@ def test_three_hosts_track_the_target_and_survive_a_tripod_partition(lab):
           f"max {errs[-1]:.2f} deg ({len(errs)} samples)")
     assert errs[len(errs) // 2] < 5.0
 
-    # 2. partition the tripod (both its links) for 5 s
+    # 2. partition the tripod (both its links) for 5 s, silently (interfaces up, packets lost)
     t_down_ns = time.time_ns()
-    mt.set(False)
-    tl.set(False)
+    mt.set_silent(True)
+    tl.set_silent(True)
     time.sleep(5.0)
-    mt.set(True)
-    tl.set(True)
+    mt.set_silent(False)
+    tl.set_silent(False)
     t_up_ns = time.time_ns()
     held = [m for m in list(setp) if t_down_ns + 1.5e9 < m.t_pub_ns < t_up_ns]
     assert held, "pointing published nothing while cut off"
@@ -557,6 +579,9 @@ def test_three_hosts_track_the_target_and_survive_a_tripod_partition(lab):
         "a gimbal command was derived from a track sample while the tripod was cut off"
 
     # 3. after the link returns: commands from fresh track samples again, nothing restarted
+    assert wait_until(lambda: len(fresh_cmds(t_up_ns)) >= 1, 30, poll_s=0.02), lab.dump()
+    print(f"link up -> first gimbal command from a fresh track sample on the tripod: "
+          f"{(min(c.t_pub_ns for c in fresh_cmds(t_up_ns)) - t_up_ns) / 1e9:.2f} s (5 s partition)")
     assert wait_until(lambda: len(fresh_cmds(t_up_ns)) >= 50, 30, poll_s=0.5), lab.dump()
     for h in (mast, tripod, laptop):
         for p in h.procs:

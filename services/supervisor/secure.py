@@ -30,6 +30,7 @@ liveliness_query; flows ingress (into the router from that link) and egress
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import os
 import sys
@@ -39,9 +40,10 @@ from pathlib import Path
 import zenoh
 
 from common import topics as T
+from common.bus import LINK_TIMING, RETRY, ROUTER_CONNECT_TIMEOUT_MS
 
 ROOT = T.ROOT
-FAST_RETRY = {"period_init_ms": 100, "period_max_ms": 500, "period_increase_factor": 1.5}
+FAST_RETRY = RETRY   # the bus's reconnect timing (common/bus.py)
 
 ALL_MESSAGES = ["put", "delete", "declare_subscriber", "query", "declare_queryable", "reply",
                 "liveliness_token", "declare_liveliness_subscriber", "liveliness_query"]
@@ -194,6 +196,14 @@ def _check_endpoints(what: str, eps: list[str]) -> list[str]:
     return list(eps)
 
 
+def _transport(tls: dict) -> dict:
+    """A router's transport: TLS plus the bus's link timing between routers
+    (lease, keep-alive, handshake timeout: common/bus.py LINK_TIMING)."""
+    t = copy.deepcopy(LINK_TIMING["transport"])
+    t["link"]["tls"] = tls
+    return t
+
+
 def router_config(certs_dir: str, listen: list[str], connect: list[str] | None = None, *,
                   site: str = "*", role: str = "router") -> dict:
     """A router's config: TLS listen/connect with the router certificate,
@@ -202,9 +212,10 @@ def router_config(certs_dir: str, listen: list[str], connect: list[str] | None =
         "mode": "router",
         "listen": {"endpoints": _check_endpoints("listen", listen), "retry": dict(FAST_RETRY)},
         "connect": {"endpoints": _check_endpoints("connect", connect or []),
-                    "exit_on_failure": False, "retry": dict(FAST_RETRY)},
+                    "exit_on_failure": False, "timeout_ms": ROUTER_CONNECT_TIMEOUT_MS,
+                    "retry": dict(FAST_RETRY)},
         "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": True}},
-        "transport": {"link": {"tls": _tls(certs_dir, role, listen=True)}},
+        "transport": _transport(_tls(certs_dir, role, listen=True)),
         "access_control": access_control(site),
     }
 
