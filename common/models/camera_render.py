@@ -471,6 +471,12 @@ class CameraRenderer:
             u1, v1, _ = self._project(a1, (pos + vel * h)[None, :], f_px)
             u0, v0, _ = self._project(a0, (pos - vel * h)[None, :], f_px)
             blur_vec = (float(u1[0] - u0[0]), float(v1[0] - v0[0]))
+            # far off the boresight the projection's slope is unbounded: cap the blur at
+            # the frame's size (an uncapped one sized a mask of terabytes)
+            bl = math.hypot(*blur_vec)
+            if not bl <= W + H:
+                sc = (W + H) / bl if math.isfinite(bl) and bl > 0 else 0.0
+                blur_vec = (blur_vec[0] * sc, blur_vec[1] * sc)
         polys = [(p @ r_b2enu.T) + pos for p in self._model]
         truth_vis = self._draw_object(img, alpha, axes, f_px, polys, cfg.target_lum, blur_vec,
                                       behind_clouds=True, want_truth=True)
