@@ -17,6 +17,8 @@
                                            vs GPS-only and the l1l5 reference, on the seven
                                            scenarios and the optical ones (clouds, sun, birds,
                                            a second aircraft), with the latency-jitter sensitivity
+    tracker bench tracking --real --optical  the real system with the camera (camera simulator,
+                                           optical service) vs the optical fast path
     options: --seeds N, --jobs N, --scenarios a,b, --fits fast,slow, --gps l1|l1l5,
              --plots DIR (default out/bench-tracking), --no-plots, --markdown FILE,
              --fresh (ignore the cache)
@@ -206,7 +208,11 @@ def run_real(args) -> int:
     from bench.tracking import real
     names = [s.strip() for s in args.real_scenarios.split(",") if s.strip()]
     specs = [U.SUITE_BY_NAME[n] for n in names]
-    res = real.compare(specs, ours(), Path(args.plots))
+    if args.optical:
+        from bench.tracking.configs import optical
+        res = real.compare_optical(specs, optical(), Path(args.plots))
+    else:
+        res = real.compare(specs, ours(), Path(args.plots))
     (Path(args.plots) / "real-vs-fast.json").write_text(json.dumps(
         [{k: v for k, v in r.items() if k != "rows"} for r in res], indent=1, default=str))
     bad = [r["scenario"] for r in res if not r["agree"]]
@@ -253,6 +259,8 @@ def run_sources(args) -> int:
 
 
 def main(args) -> int:
+    if args.real:
+        return run_real(args)
     if args.optical:
         from bench.tracking import optical_report
         return optical_report.run(args)
@@ -260,8 +268,6 @@ def main(args) -> int:
         return run_sources(args)
     if args.sweep:
         return run_sweep(args)
-    if args.real:
-        return run_real(args)
     return run_suite(args)
 
 

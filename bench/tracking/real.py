@@ -45,29 +45,35 @@ TOLERANCE = {"rms_deg": (0.15, 0.12),   # 0.15 deg or 12 %, whichever is larger
 WINDOW_START_S = 15.0                   # services start a few seconds after the simulators
 
 
-def scenario_file(spec, out_dir: Path, version: int = 2) -> Path:
+def scenario_file(spec, out_dir: Path, version: int = 2, optical_table: str = "") -> Path:
     """The bundled scenario with our beacon's v2 frames (and the suite's
-    duration), written as a TOML file for `tracker sim`."""
+    duration), written as a TOML file for `tracker sim`; optical_table: an
+    [optical] section to append (the camera simulator's video)."""
     src = (ROOT / "common" / "scenarios" / f"{spec.name}.toml").read_text()
     text = re.sub(r"(\[frames\][^\[]*?)version\s*=\s*\d", rf"\g<1>version = {version}", src, flags=re.S)
     if "[frames]" not in text:
         text += f"\n[frames]\nversion = {version}\n"
     if spec.duration_s is not None:
         text = re.sub(r"^duration_s\s*=.*$", f"duration_s = {spec.duration_s}", text, flags=re.M)
+    if re.search(r"firmware\s*=\s*\"original\"", text) and version == 2:
+        text = re.sub(r"firmware\s*=\s*\"original\"", 'firmware = "ours"', text)
+    if optical_table:
+        text += "\n" + optical_table
     p = out_dir / f"{spec.name}-v{version}.toml"
     p.parent.mkdir(parents=True, exist_ok=True)
     p.write_text(text)
     return p
 
 
-def run_system(spec, run_dir: Path, duration_s: float, sets=()) -> int:
+def run_system(spec, run_dir: Path, duration_s: float, sets=(), extra=(), optical_table: str = "") -> int:
     """Run `tracker sim` headless for duration_s; returns its exit code."""
-    scen = scenario_file(spec, run_dir)
+    scen = scenario_file(spec, run_dir, optical_table=optical_table)
     tracker = ROOT / ".venv" / "bin" / "tracker"
     cmd = [str(tracker) if tracker.exists() else "tracker", "sim", "--headless", "--no-viz",
            "--scenario", str(scen), "--duration", str(duration_s), "--run-dir", str(run_dir)]
     for s in sets:
         cmd += ["--set", s]
+    cmd += list(extra)
     with open(run_dir / "bench-stdout.txt", "w") as out:
         p = subprocess.run(cmd, stdout=out, stderr=subprocess.STDOUT, cwd=ROOT,
                            timeout=duration_s + 180, env={**os.environ, "TRACKER_PROGRESS": "0"})
@@ -180,7 +186,7 @@ def compare(specs, cfg, out_dir: Path, duration_s: float | None = None, log=prin
         run_dir.mkdir(parents=True, exist_ok=True)
         log(f"real path: tracker sim --scenario {spec.name} (v2 frames) for {d:.0f} s -> {run_dir}")
         t0 = time.monotonic()
-        rc = run_system(spec, run_dir, d)
+        rc = run_system(spec, run_dir, d, extra=("--no-optical",))
         wall = time.monotonic() - t0
         if rc != 0:
             log(f"  tracker sim exited {rc}; see {run_dir / 'bench-stdout.txt'}")
@@ -194,6 +200,57 @@ def compare(specs, cfg, out_dir: Path, duration_s: float | None = None, log=prin
         log(f"    GPS-bias floor real {real['gps_floor_rms_deg']:.3f}  fast {fast['gps_floor_rms_deg']:.3f}; "
             f"cmd accel real {real['cmd_acc_rms_deg_s2']:.2f} fast {fast['cmd_acc_rms_deg_s2']:.2f} °/s² "
             f"(real commands are resampled from wall-clock stamps: not compared)")
+        results.append({"scenario": spec.name, "real": real, "fast": fast,
+                        "agree": all(r[-1] for r in rows), "rows": rows, "run_dir": str(run_dir)})
+    return results
+
+
+# the real optical system's camera: the fast path's scene (no clouds), tracker sim's rate
+OPTICAL_TABLE = "[optical]\nwidth_px = 640\nheight_px = 360\nfps = 12.5\ncloud_count = 0\n"
+OPTICAL_FPS = 12.5
+
+
+def score_fast_optical(spec, cfg, duration_s: float, fit: str | None = None) -> dict:
+    """The optical fast path on the same scenario and seed (v2 frames), same window."""
+    from dataclasses import replace
+    from bench.tracking import optical as O
+    sc = replace(C.with_seed_fit(spec.load(), version=2), duration_s=float(duration_s))
+    n = C.n_ticks(sc)
+    t = np.arange(n) / C.TICK_HZ
+    pos, _ = C.truth_at(sc, t)
+    ch = O.run_chain_optical(sc, cfg, C.beacon_stream(sc, 2), fit or sc.gimbal.fit, pos,
+                             O.OpticalScene(frame_rate_hz=OPTICAL_FPS), O.load_error_model())
+    r = S.score(t, pos, ch.el_true, ch.az_true, ch.cmd_el_rad, ch.cmd_az_rad,
+                C.hfov_rad(ch.zoom_pos), dt=1.0 / C.TICK_HZ, warmup_s=WINDOW_START_S)
+    fl = S.gps_floor_deg(pos, C.gps_bias_at(sc, t))[t >= WINDOW_START_S]
+    r["gps_floor_rms_deg"] = float(np.sqrt(np.mean(fl * fl)))
+    return r
+
+
+def compare_optical(specs, cfg, out_dir: Path, duration_s: float | None = None, log=print) -> list[dict]:
+    """The real system with the camera in the loop (tracker sim: camera simulator,
+    optical service, every process separate) against the optical fast path."""
+    results = []
+    for spec in specs:
+        d = duration_s or spec.duration_s or spec.load().duration_s
+        run_dir = out_dir / f"real-optical-{spec.name}-{time.strftime('%Y%m%d-%H%M%S')}"
+        run_dir.mkdir(parents=True, exist_ok=True)
+        log(f"real path: tracker sim --scenario {spec.name} with the camera for {d:.0f} s -> {run_dir}")
+        t0 = time.monotonic()
+        rc = run_system(spec, run_dir, d, optical_table=OPTICAL_TABLE)
+        wall = time.monotonic() - t0
+        if rc != 0:
+            log(f"  tracker sim exited {rc}; see {run_dir / 'bench-stdout.txt'}")
+        real = score_real(run_dir)
+        fast = score_fast_optical(spec, cfg, real["duration_s"])
+        rows = [r for r in agree(real, fast) if r[0] in ("rms_deg", "p95_deg")]
+        log(f"  {spec.name} (optical): window {WINDOW_START_S:.0f}..{real['duration_s']:.0f} s, "
+            f"wall {wall:.0f} s")
+        for k, a, b, tol, ok in rows:
+            log(f"    {k:10s} real {a:8.3f}  fast {b:8.3f}  |diff| {abs(a - b):.3f} <= {tol:.3f}: "
+                f"{'agree' if ok else 'DISAGREE'}")
+        log(f"    in frame real {100 * real['in_fov']:.1f} %  fast {100 * fast['in_fov']:.1f} % "
+            f"(at each run's own commanded zoom)")
         results.append({"scenario": spec.name, "real": real, "fast": fast,
                         "agree": all(r[-1] for r in rows), "rows": rows, "run_dir": str(run_dir)})
     return results
