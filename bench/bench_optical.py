@@ -311,6 +311,111 @@ def fit_model(rows: list, recall_rows: list, false_rate: float, distractor: int,
     }
 
 
+def service_cpu(window_s: float = 20.0, fps: float = 25.0, width: int = 640, height: int = 360) -> int:
+    """The whole optical service as a process: `tracker sim camera` at
+    width x height, fps -> `tracker run optical`, with gimbal/feedback at
+    200 Hz and track/state at 100 Hz fed as the real system publishes them;
+    the service's CPU (utime + stime from /proc) over window_s, its frame and
+    found rates, processing and capture->publish p50 (from its status)."""
+    import tempfile
+    import threading
+    import uuid
+
+    from bench.bench_system_cpu import read_sample
+    from common import topics as T
+    from common.bus import Bus, BusConfig, open_session, wait_until
+    from common.pointing.mount import MountModel
+    from common.procs import ChildProcess, free_tcp_port, wait_tcp_port
+
+    tmp = Path(tempfile.mkdtemp(prefix="bench-optical-"))
+    port = free_tcp_port()
+    endpoint, site = f"tcp/127.0.0.1:{port}", "b" + uuid.uuid4().hex[:8]
+    env = {"TRACKER_CONNECT": endpoint, "TRACKER_SITE": site, "TRACKER_STATE_DIR": str(tmp / "state")}
+    procs = [ChildProcess("router", ["router", "--listen", endpoint], log_path=tmp / "router.log")]
+    stop = threading.Event()
+    bus = None
+    try:
+        if not wait_tcp_port(port, 20):
+            print("service CPU: the router did not start")
+            return 1
+        cam = ChildProcess("sim-camera", ["sim", "camera", "--set", "optical.cloud_count=2", "--fps", str(fps),
+                                          "--width", str(width), "--height", str(height), "--zoom", "0x2000"],
+                           env=env, log_path=tmp / "camera.log")
+        procs.append(cam)
+        url = {}
+
+        def have_url():
+            for line in cam.output().splitlines():
+                if line.startswith("camera video: "):
+                    url["u"] = line.split(": ", 1)[1].strip()
+                    return True
+            return False
+        if not wait_until(have_url, 40):
+            print("service CPU: the camera simulator did not start:", cam.output()[-500:])
+            return 1
+        hfov = math.degrees(CameraModel(width, height).hfov_rad(0x2000))
+        opt = ChildProcess("optical", ["run", "optical", "--set", f'optical.video.source="{url["u"]}"',
+                                       "--set", f"optical.width_px={width}", "--set", f"optical.height_px={height}",
+                                       "--set", f"optical.hfov_default_deg={hfov}"], env=env,
+                           log_path=tmp / "optical.log")
+        procs.append(opt)
+        cfg = BusConfig(site=site, host="bench", connect=[endpoint])
+        bus = Bus(open_session(cfg, stop=stop), cfg, "bench")
+        statuses = []
+        bus.subscribe(T.SVC_STATUS, lambda m, k: statuses.append(m) if m.service == "optical" else None)
+        if not bus.wait_for_alive(["optical", "sim-camera"], 40):
+            print("service CPU: the optical service did not come up:", opt.output()[-800:])
+            return 1
+        pos = (60.0, 150.0, 40.0)
+        el, az = MountModel().direction_to_shafts(pos)
+        pubs = {t: bus.publisher(t) for t in (T.SIM_TRUTH, T.SIM_GIMBAL, T.GIMBAL_FEEDBACK, T.TRACK_STATE)}
+
+        def feed():
+            q = [math.cos(math.pi / 4), 0.0, 0.0, math.sin(math.pi / 4)]
+            i = 0
+            while not stop.wait(0.005):
+                t = time.time_ns()
+                pubs[T.GIMBAL_FEEDBACK].put(M.GimbalFeedback(t_sample_ns=t, el_shaft_rad=el + 0.004,
+                                                             az_shaft_rad=az - 0.006))
+                if i % 2 == 0:
+                    pubs[T.TRACK_STATE].put(M.TrackState(
+                        t_sample_ns=t, status="tracking", pos_enu_m=(63.0, 148.0, 41.0),
+                        cov_m=[4.0 if j % 7 == 0 else 0.0 for j in range(36)]))
+                    pubs[T.SIM_TRUTH].put(M.TruthState(t_sample_ns=t, pos_enu_m=pos, quat_wxyz=q))
+                    pubs[T.SIM_GIMBAL].put(M.SimGimbal(t_sample_ns=t, el_shaft_rad=el + 0.004, az_shaft_rad=az - 0.006))
+                i += 1
+        th = threading.Thread(target=feed, daemon=True)
+        th.start()
+        time.sleep(5.0)                         # the lock, the rates settled
+        a, c0 = read_sample(opt.pid), read_sample(cam.pid)
+        time.sleep(window_s)
+        b, c1 = read_sample(opt.pid), read_sample(cam.pid)
+        st = statuses[-1] if statuses else None
+        cpu = 100.0 * (b.ticks - a.ticks) / CLK_TCK / (b.t_s - a.t_s)
+        cpu_cam = 100.0 * (c1.ticks - c0.ticks) / CLK_TCK / (c1.t_s - c0.t_s)
+        print(f"\nthe optical service as a process at {width}x{height}, {fps:g} fps (load average "
+              f"{os.getloadavg()[0]:.1f}): {cpu:.1f} % of one core over {window_s:g} s "
+              f"(camera simulator {cpu_cam:.1f} %)")
+        if st is not None:
+            i, c = st.info, st.counters
+            print(f"  frames {i.get('frame_rate_hz')}/s, found {i.get('found_rate_hz')}/s, lock {i.get('lock_state')}, "
+                  f"processing p50 {i.get('process_ms_p50')} ms, capture->publish p50 {i.get('latency_ms_p50')} ms "
+                  f"(includes the simulated video latency); bus in: feedback {c.get('feedback_in')}, "
+                  f"track {c.get('track_in')}; dropped (queue) {c.get('video_dropped_queue_full')}, "
+                  f"stale {c.get('stale')}")
+        return 0
+    finally:
+        stop.set()
+        if bus is not None:
+            bus.close()
+            bus.session.close()
+        for p in reversed(procs):
+            p.stop()
+
+
+CLK_TCK = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seeds", default="0,1", help="comma-separated seeds (default 0,1)")
     p.add_argument("--frames", type=int, default=200, help="frames per sequence at 640x360 (default 200)")
@@ -319,10 +424,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--trackers", default="MIL,KCF,CSRT", help="OpenCV trackers to run beside ours ('' none)")
     p.add_argument("--cv-frames", type=int, default=30, help="frames per sequence the OpenCV trackers run (slow)")
     p.add_argument("--write-model", action="store_true", help=f"write {DEFAULT_PATH.name}")
+    p.add_argument("--service", action="store_true",
+                   help="only: the whole service as a process at 640x360, 25 fps (CPU, rates, latency)")
+    p.add_argument("--window", type=float, default=20.0, help="--service measuring window, s")
     p.add_argument("--model-out", default=str(DEFAULT_PATH), help="where --write-model writes")
 
 
 def main(args) -> int:
+    if args.service:
+        print(machine_line())
+        return service_cpu(args.window)
     seeds = [int(s) for s in str(args.seeds).split(",") if s.strip()]
     sizes = [tuple(int(v) for v in s.split("x")) for s in str(args.sizes).split(",") if s.strip()]
     kinds = [k for k in str(args.kinds).split(",") if k]
