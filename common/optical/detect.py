@@ -302,8 +302,9 @@ class Detector:
             for big in kept:
                 gap = max(3.0, 0.25 * big.size_px)
                 x0b, y0b, x1b, y1b = big.bbox
-                if (x0b - gap <= b.x_px <= x1b + gap and y0b - gap <= b.y_px <= y1b + gap
-                        and b.support_px < 0.25 * big.support_px):
+                inside = x0b <= b.x_px <= x1b and y0b <= b.y_px <= y1b and b.support_px <= big.support_px
+                if inside or (x0b - gap <= b.x_px <= x1b + gap and y0b - gap <= b.y_px <= y1b + gap
+                              and b.support_px < 0.25 * big.support_px):
                     break
             else:
                 kept.append(b)

@@ -91,6 +91,8 @@ LOCK_PARAM_RANGES: dict[str, ParamRange] = {
 }
 
 STATES = ("searching", "tracking", "coasting", "lost")
+PSF_PX = 3.0              # what blur and the thresholds add to a blob's size (px), about
+PSF_SQRT_AREA_PX = 1.5    # ... and to the square root of its area
 
 
 @dataclass(frozen=True)
@@ -236,8 +238,10 @@ class OpticalTracker:
         self._last = None            # (az, el) of the last detection (world or camera frame)
         self._rate = (0.0, 0.0)      # tangent rate, rad/s
         self._bias = None            # optical minus track prior (tangent), or None
-        self._size_rad = NAN         # locked apparent size (rad) and area (sr): zoom-independent
-        self._area_sr = NAN
+        # the locked apparent size and sqrt(area) without the blur every blob
+        # has (PSF_PX, PSF_SQRT_AREA_PX), in rad: zoom- and range-scalable
+        self._size_rad = NAN
+        self._area_sr = NAN          # (sqrt(area) - PSF_SQRT_AREA_PX) / f, rad
         self._range_m = NAN          # the track range the offset and sizes above are for
         self._pol = 0
         self._sigma = NAN            # last measurement's 1-sigma (rad)
@@ -322,7 +326,7 @@ class OpticalTracker:
             gate = math.inf
         exp_size = NAN
         if math.isfinite(self._size_rad):
-            exp_size = self._size_rad * f_px
+            exp_size = self._size_rad * f_px + PSF_PX
         elif prior is not None:
             exp_size = p.wingspan_m / prior.range_m * f_px
         roi = None
@@ -362,9 +366,12 @@ class OpticalTracker:
                 why = "edge"
             elif b.elongation > p.max_elongation:
                 why = "shape"
-            elif b.bg_range_dn > p.max_bg_range_ratio * b.peak_dn:
+            # cloud tests: not while tracking (its tight gate excludes cloud
+            # gaps; a target going behind a cloud edge or motion-blurred is
+            # what it must keep)
+            elif b.bg_range_dn > p.max_bg_range_ratio * b.peak_dn and self.state != "tracking":
                 why = "cloud_edge"
-            elif b.sharpness < p.min_sharpness:
+            elif b.sharpness < p.min_sharpness and self.state != "tracking":
                 why = "soft"
             elif math.isfinite(exp_size) and not (
                     exp_size / p.size_ratio_max - 2.0 <= b.size_px <= exp_size * p.size_ratio_max + 3.0):
@@ -453,7 +460,8 @@ class OpticalTracker:
                 if not d2 >= p.ambiguity_ratio * max(d1, 1.0 / f_px):
                     return None, "ambiguous"
             b = best[1]
-            size, area = self._size_rad * f_px, self._area_sr * f_px * f_px
+            size = self._size_rad * f_px + PSF_PX
+            area = (self._area_sr * f_px + PSF_SQRT_AREA_PX) ** 2
             if math.isfinite(size) and not (
                     size / p.size_jump_max - 2.5 <= b.size_px <= size * p.size_jump_max + 3.0):
                 return None, "size_jump"
@@ -531,8 +539,8 @@ class OpticalTracker:
         # the lock: the path from the first to this detection gives the rate
         self._locked = True
         self._tent = []
-        self._size_rad = tent.size / f_px
-        self._area_sr = c[1].support_px / (f_px * f_px)
+        self._size_rad = max(tent.size - PSF_PX, 0.5) / f_px
+        self._area_sr = max(math.sqrt(c[1].support_px) - PSF_SQRT_AREA_PX, 0.5) / f_px
         self._pol = tent.pol
         self.state = "tracking"
         if self._last is None or prior is not None:
@@ -554,7 +562,7 @@ class OpticalTracker:
             if self._bias is not None:
                 self._bias = (self._bias[0] * k, self._bias[1] * k)
             self._size_rad *= k
-            self._area_sr *= k * k
+            self._area_sr *= k
         self._range_m = range_m
 
     def _update_lock(self, cand, t: int, prior, f_px: float) -> None:
@@ -571,8 +579,16 @@ class OpticalTracker:
                 self._bias = k
             else:
                 self._bias = (0.8 * self._bias[0] + 0.2 * k[0], 0.8 * self._bias[1] + 0.2 * k[1])
-        s_rad, a_sr = b.size_px / f_px, b.support_px / (f_px * f_px)
-        self._size_rad = 0.7 * self._size_rad + 0.3 * s_rad if math.isfinite(self._size_rad) else s_rad
-        self._area_sr = 0.7 * self._area_sr + 0.3 * a_sr if math.isfinite(self._area_sr) else a_sr
+        # the locked size follows growth at once but shrinking only slowly:
+        # a partly hidden target must not teach it a smaller size
+        s_rad = max(b.size_px - PSF_PX, 0.5) / f_px
+        a_sr = max(math.sqrt(b.support_px) - PSF_SQRT_AREA_PX, 0.5) / f_px
+        if not math.isfinite(self._size_rad):
+            self._size_rad, self._area_sr = s_rad, a_sr
+        else:
+            ks = 0.3 if s_rad > self._size_rad else 0.05
+            ka = 0.3 if a_sr > self._area_sr else 0.05
+            self._size_rad += ks * (s_rad - self._size_rad)
+            self._area_sr += ka * (a_sr - self._area_sr)
         self._t_last_ns = t
         self.state = "tracking"
