@@ -33,6 +33,17 @@ Latest value on request
     zoom: the 200 Hz setpoints) then costs the bus a few messages a second
     instead of one per sample.
 
+Batches (topics marked `batched`)
+    A publisher of a batched topic also queues every payload it puts (a
+    bounded queue: a sample that finds it full is dropped from the batches,
+    counted in `BusCounters.batch_overflow`, and never waits). One thread
+    per process (`_Batcher`) sends each publisher's queue about every
+    BATCH_PERIOD_S as a `SampleBatch` on `batch/<topic>`, reliably (BLOCK):
+    a slow recorder or viewer can stall that thread, never the control loop
+    that puts. Nothing is sent while no one subscribes to the batch topic.
+    `Bus.subscribe_batches(topic, cb)` hands the receiver every sample of
+    every batch, with its peeked header (seq, t_sample_ns, t_pub_ns).
+
 Decoding never raises into a service: a payload that fails validation is
 dropped and counted in `BusCounters.decode_errors`, with the last reason
 kept for the service's status.
@@ -56,7 +67,7 @@ from typing import Callable
 import zenoh
 
 from common import topics as T
-from common.messages import DecodeError, Message, Peeked, peek_seq
+from common.messages import DecodeError, Message, Peeked, SampleBatch, peek_header, peek_seq
 
 log = logging.getLogger("bus")
 
@@ -360,6 +371,8 @@ class BusCounters:
     decode_errors: int = 0
     seq_gaps: int = 0
     publisher_restarts: int = 0
+    batch_overflow: int = 0       # samples not batched: their publisher's batch queue was full
+    batches_out: int = 0
     last_decode_error: str = ""
 
     def count_undecodable(self, where: str, e: Exception) -> None:
@@ -390,6 +403,7 @@ class TypedPublisher:
         )
         self.seq = 0
         self._lock = threading.Lock()
+        self._batch: BatchQueue | None = bus._batch_queue(self) if topic.batched else None
         if topic.latest_on_request:
             self._queryable = bus.session.declare_queryable(
                 key, zenoh.handlers.Callback(self._on_latest_query, indirect=False))
@@ -418,17 +432,26 @@ class TypedPublisher:
             payload = msg.encode()
             self._pub.put(payload)
             self._latest_payload = payload
+            if self._batch is not None:
+                self._batch.append(payload)
         self._bus.counters.msgs_out += 1
         return msg
 
     def put_raw(self, payload: bytes) -> None:
-        """Republish an already-encoded payload unchanged (replay)."""
+        """Republish an already-encoded payload unchanged (replay); it goes
+        into the topic's batches too."""
         self._pub.put(payload)
+        if self._batch is not None:
+            self._batch.append(payload)
         self._bus.counters.msgs_out += 1
 
     @property
     def has_subscribers(self) -> bool:
-        return bool(self._pub.matching_status.matching)
+        """Someone receives what this publisher puts: a subscriber of its key,
+        or (a batched topic) of its batches."""
+        if self._pub.matching_status.matching:
+            return True
+        return self._batch is not None and self._batch.has_subscribers
 
     def wait_for_subscribers(self, timeout_s: float) -> bool:
         deadline = time.monotonic() + timeout_s
@@ -446,6 +469,105 @@ class TypedPublisher:
                 entity.undeclare()
             except Exception:  # session already closed
                 pass
+
+
+BATCH_QUEUE_CAP = 4096          # samples per publisher waiting for the batch thread (~20 s at 200 Hz)
+BATCH_MAX_SAMPLES = 512         # per SampleBatch message (a backlog goes out in several)
+BATCH_MAX_BYTES = 1 << 20
+
+
+class BatchQueue:
+    """One batched publisher's samples waiting for the batch thread."""
+
+    def __init__(self, bus: "Bus", topic: T.Topic, cap: int = BATCH_QUEUE_CAP):
+        self.topic = topic
+        self._bus = bus
+        self.cap = cap
+        self._q: list[bytes] = []
+        self._lock = threading.Lock()
+        self.overflow = 0
+        self.sent = 0
+        self._pub = bus.publisher(T.BATCH_OF[topic.name])
+
+    def append(self, payload: bytes) -> None:
+        """The publisher's side: never waits (a full queue drops and counts)."""
+        with self._lock:
+            if len(self._q) >= self.cap:
+                self.overflow += 1
+                self._bus.counters.batch_overflow += 1
+                return
+            self._q.append(payload)
+
+    @property
+    def has_subscribers(self) -> bool:
+        return self._pub.has_subscribers
+
+    def flush(self) -> int:
+        """The batch thread's side: send what is queued; returns samples sent."""
+        with self._lock:
+            items, self._q = self._q, []
+        if not items:
+            return 0
+        pub = self._pub
+        if not pub.has_subscribers:
+            return 0            # no recorder, no viewer: nothing to keep
+        i, n = 0, len(items)
+        while i < n:
+            j, size = i, 0
+            while j < n and j - i < BATCH_MAX_SAMPLES and (size < BATCH_MAX_BYTES or j == i):
+                size += len(items[j])
+                j += 1
+            pub.put(SampleBatch(topic=self.topic.name, samples=items[i:j], overflow=self.overflow))
+            self._bus.counters.batches_out += 1
+            i = j
+        self.sent += n
+        return n
+
+
+class _Batcher:
+    """The one thread per process that sends the batch queues."""
+
+    def __init__(self, period_s: float):
+        self.period_s = period_s
+        self.queues: list[BatchQueue] = []
+        self._stop = threading.Event()
+        self._lock = threading.Lock()
+        self._th = threading.Thread(target=self._run, name="bus-batches", daemon=True)
+        self._th.start()
+
+    def add(self, q: BatchQueue) -> None:
+        with self._lock:
+            self.queues.append(q)
+
+    def flush(self) -> None:
+        with self._lock:
+            queues = list(self.queues)
+        for q in queues:
+            try:
+                q.flush()
+            except Exception as e:   # the session is closing
+                log.debug("%s: batch not sent: %s", q.topic.name, e)
+
+    def _run(self) -> None:
+        while not self._stop.wait(self.period_s):
+            self.flush()
+
+    def close(self) -> None:
+        """Send what is queued, then stop."""
+        self._stop.set()
+        self._th.join(timeout=2.0)
+        self.flush()
+
+
+@dataclass(frozen=True, slots=True)
+class BatchSample:
+    """One sample out of a SampleBatch, as `subscribe_batches` hands it over."""
+
+    topic: str            # registry name of the sample's topic
+    seq: int
+    t_sample_ns: int
+    t_pub_ns: int
+    payload: bytes        # the message exactly as it went out on the topic
 
 
 class _SeqTracker:
@@ -613,6 +735,18 @@ class Bus:
         self.counters = BusCounters()
         self._token = None
         self._entities: list = []
+        self._batcher: _Batcher | None = None
+        self._batcher_lock = threading.Lock()
+
+    def _batch_queue(self, pub: TypedPublisher) -> BatchQueue:
+        """A batched publisher's queue (common/topics.py `batched`), sent by
+        this process's batch thread (started with the first one)."""
+        with self._batcher_lock:
+            if self._batcher is None:
+                self._batcher = _Batcher(T.BATCH_PERIOD_S)
+        q = BatchQueue(self, pub.topic)
+        self._batcher.add(q)
+        return q
 
     # -- publish / subscribe -------------------------------------------------
     def publisher(self, topic: T.Topic, *, source: str | None = None) -> TypedPublisher:
@@ -641,6 +775,34 @@ class Bus:
         s = TypedSubscriber(self, topic, key, callback, queue_len, wake, raw, decode, direct)
         self._entities.append(s)
         return s
+
+    def subscribe_batches(self, topic: T.Topic, callback: Callable[[list[BatchSample], str], None],
+                          *, direct: bool = True) -> TypedSubscriber:
+        """Every sample of batched `topic` from its batches: `callback(samples,
+        key)` once per batch with the BatchSample list, in publish order. A
+        sample whose header cannot be read is dropped and counted
+        (decode_errors); a missing batch shows as a gap in the samples' seq."""
+        bt = T.BATCH_OF.get(topic.name)
+        if bt is None:
+            raise ValueError(f"{topic.name}: not a batched topic (common/topics.py)")
+        name = topic.name
+        counters = self.counters
+
+        def on_batch(b: SampleBatch, key: str) -> None:
+            if b.topic != name:
+                counters.count_undecodable(key, DecodeError(f"batch of {b.topic!r} on {name}'s key"))
+                return
+            out = []
+            for payload in b.samples:
+                h = peek_header(payload)
+                if h is None:
+                    counters.count_undecodable(f"{key} (sample)", DecodeError("no message header"))
+                    continue
+                out.append(BatchSample(name, h[0], h[1], h[2], payload))
+            if out:
+                callback(out, key)
+
+        return self.subscribe(bt, on_batch, direct=direct)
 
     # -- liveliness ---------------------------------------------------------------
     def declare_alive(self) -> None:
@@ -676,6 +838,9 @@ class Bus:
             time.sleep(0.05)
 
     def close(self) -> None:
+        if self._batcher is not None:
+            self._batcher.close()     # the last samples go out first
+            self._batcher = None
         for e in reversed(self._entities):
             e.undeclare()
         self._entities.clear()

@@ -24,7 +24,7 @@ Field kinds are declared with `typing.Annotated` markers:
     FL  list of floats (NaN allowed), any length
     I   int                     B   bool      S  str     BY bytes
     DI  dict str -> int         DS  dict str -> str|float|int
-    LS  list of str
+    LS  list of str         LBY list of bytes
 """
 
 from __future__ import annotations
@@ -51,8 +51,8 @@ class _Kind:
         self.name = name
 
 
-_F, _FN, _V3, _V3N, _FL, _I, _B, _S, _BY, _DI, _DS, _LS = (
-    _Kind(n) for n in ("F", "FN", "V3", "V3N", "FL", "I", "B", "S", "BY", "DI", "DS", "LS"))
+_F, _FN, _V3, _V3N, _FL, _I, _B, _S, _BY, _DI, _DS, _LS, _LBY = (
+    _Kind(n) for n in ("F", "FN", "V3", "V3N", "FL", "I", "B", "S", "BY", "DI", "DS", "LS", "LBY"))
 
 F = Annotated[float, _F]
 FN = Annotated[float, _FN]
@@ -66,6 +66,7 @@ BY = Annotated[bytes, _BY]
 DI = Annotated[dict, _DI]
 DS = Annotated[dict, _DS]
 LS = Annotated[list, _LS]
+LBY = Annotated[list, _LBY]
 
 
 def _is_num(x) -> bool:
@@ -121,6 +122,10 @@ def _check(kind: str, name: str, x):
     if kind == "LS":
         if not isinstance(x, (list, tuple)) or not all(type(v) is str for v in x):
             raise DecodeError(f"field {name!r}: expected list of str")
+        return list(x)
+    if kind == "LBY":
+        if not isinstance(x, (list, tuple)) or not all(type(v) is bytes for v in x):
+            raise DecodeError(f"field {name!r}: expected list of bytes")
         return list(x)
     raise AssertionError(kind)
 
@@ -230,6 +235,62 @@ def peek_seq(payload: bytes) -> int | None:
     except Exception:
         return None
     return seq
+
+
+_HEADER_KEYS = (b"\xa3seq", b"\xabt_sample_ns", b"\xa8t_pub_ns")
+_INT_WIDTH = {0xCC: 1, 0xCD: 2, 0xCE: 4, 0xCF: 8, 0xD0: 1, 0xD1: 2, 0xD2: 4, 0xD3: 8}
+
+
+def _peek_int(payload: bytes, i: int) -> tuple[int | None, int]:
+    """A msgpack int at offset i: (value, next offset), or (None, i)."""
+    v = payload[i] if len(payload) > i else 0xC1
+    if v < 0x80:
+        return v, i + 1
+    if v >= 0xE0:
+        return v - 0x100, i + 1
+    n = _INT_WIDTH.get(v)
+    if n is None or len(payload) < i + 1 + n:
+        return None, i
+    return int.from_bytes(payload[i + 1:i + 1 + n], "big", signed=v >= 0xD0), i + 1 + n
+
+
+def peek_header(payload: bytes) -> tuple[int, int, int] | None:
+    """(seq, t_sample_ns, t_pub_ns) of an encoded message without validating
+    the rest: the common header is encoded first, in that order (the logger
+    and the viewer unpack batches with it). Exact like `peek_seq`: one
+    well-formed msgpack map, nothing after it; None for anything else."""
+    if type(payload) is not bytes:
+        try:
+            payload = bytes(payload)
+        except Exception:
+            return None
+    n = len(payload)
+    b0 = payload[0] if n else 0
+    if 0x83 <= b0 <= 0x8F:
+        i = 1
+    elif b0 == 0xDE:
+        i = 3
+    else:
+        return None
+    out = []
+    for k in _HEADER_KEYS:
+        if payload[i:i + len(k)] != k:
+            return None
+        v, i = _peek_int(payload, i + len(k))
+        if v is None:
+            return None
+        out.append(v)
+    if out[0] < 0:
+        return None
+    try:
+        u = msgpack.Unpacker(max_buffer_size=max(n, 1024))
+        u.feed(payload)
+        u.skip()
+        if u.tell() != n:
+            return None
+    except Exception:
+        return None
+    return out[0], out[1], out[2]
 
 
 class Peeked:
@@ -681,6 +742,20 @@ class ParamState(Message):
     params: DS = field(default_factory=dict)
     changed: LS = field(default_factory=list)
     by: S = ""
+
+
+@message
+class SampleBatch(Message):
+    """Every sample of one batched topic (common/topics.py `batched`) that
+    its publisher put since the previous batch, in order, each exactly as it
+    went out on the topic (its own seq, t_sample_ns, t_pub_ns). Published
+    about every 0.1 s on `batch/<topic>`, reliably, from a thread of its own:
+    the publisher's queue is bounded, and samples that overflowed it are
+    missing (a gap in their seq) and counted in `overflow`."""
+
+    topic: S = ""                  # registry name of the samples' topic
+    samples: LBY = field(default_factory=list)
+    overflow: I = 0                # samples of this publisher not batched since it started
 
 
 @message

@@ -122,11 +122,12 @@ class PacedLoop:
             if self.stop is not None and self.stop.is_set():
                 return True
 
-    def note_output(self) -> None:
+    def note_output(self, after_s: float | None = None) -> None:
         """The service just produced its output (e.g. on a woken message): the
-        next periodic tick is due one period from now. Outputs then come at
-        least at rate_hz without doubling up right after a message-driven one."""
-        self._next = time.monotonic() + self.period_s
+        next periodic tick is due one period (or `after_s`) from now. Outputs
+        then come at least at rate_hz without doubling up right after a
+        message-driven one."""
+        self._next = time.monotonic() + (self.period_s if after_s is None else after_s)
 
     @property
     def jitter_mean_s(self) -> float:
@@ -149,6 +150,7 @@ class Status:
         self.problems: dict[str, str] = {}
         self._problem_logged: dict[str, float] = {}
         self.loops: list[PacedLoop] = []
+        self._batch_overflow_seen = 0
         self.state = "starting"
         self._t0 = time.monotonic()
         self._pub = bus.publisher(T.SVC_STATUS)
@@ -181,6 +183,13 @@ class Status:
         counters = dict(self.counters)
         counters.update(msgs_in=c.msgs_in, msgs_out=c.msgs_out, decode_errors=c.decode_errors,
                         seq_gaps=c.seq_gaps)
+        if c.batches_out or c.batch_overflow:
+            counters.update(batches_out=c.batches_out, batch_overflow=c.batch_overflow)
+            new = c.batch_overflow - self._batch_overflow_seen
+            self._batch_overflow_seen = c.batch_overflow
+            self.problem("batch_overflow", f"batch queue full: {new} samples in the last second not "
+                         f"sent to recorders and viewers ({c.batch_overflow} since start)"
+                         if new else None)
         info = {k: v for k, v in self.info.items() if isinstance(v, (str, int, float, bool))}
         for i, lp in enumerate(self.loops):
             sfx = "" if i == 0 else str(i)

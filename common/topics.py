@@ -32,6 +32,14 @@ A topic marked ``latest_on_request`` is also answered on a Zenoh get of its
 key, with the last message put (common/bus.py: its publishers serve it, a
 ``LatestReader`` asks for it): for readers that need only a recent value of
 a fast topic.
+
+A topic marked ``batched`` (the fast ones, published faster than ~20 Hz) is
+also published in batches: every sample, in order, each with its own seq,
+about every BATCH_PERIOD_S on the reliable topic ``batch/<name>``
+(`SampleBatch`, see `batch_of`). Recorders and viewers (the logger, the viz)
+take those instead of every sample; the control path keeps the per-sample
+latest-wins topic. common/bus.py does the batching in every publisher of a
+batched topic; a new topic is unbatched unless it says so.
 """
 
 from __future__ import annotations
@@ -55,6 +63,8 @@ class Topic:
     doc: str = ""
     latest_on_request: bool = False   # its publishers answer a get with the last message
     per_source: bool = False          # published per ingest source (see the module doc)
+    batched: bool = False             # also published in batches on batch/<name> (fast topics)
+    batch_of: str = ""                # for a batch topic: the name of the topic it batches
 
     @property
     def is_per_service(self) -> bool:
@@ -80,42 +90,57 @@ class Topic:
 MRS_SOURCE = "mrs"     # the beacon: publishes on the per-source topics' own keys
 
 
-def _t(name, msg, max_interval_s, logged, qos, doc="", latest_on_request=False, per_source=False):
-    return Topic(name, msg, max_interval_s, logged, qos, doc, latest_on_request, per_source)
+def _t(name, msg, max_interval_s, logged, qos, doc="", latest_on_request=False, per_source=False,
+       batched=False):
+    return Topic(name, msg, max_interval_s, logged, qos, doc, latest_on_request, per_source, batched)
+
+
+BATCH_PREFIX = "batch/"
+BATCH_PERIOD_S = 0.1          # a batched topic's samples go out about this often
+
+
+def _batch_topic(t: Topic) -> Topic:
+    """batch/<name>: per source like its topic (batch/radio/raw/mavlink)."""
+    if t.is_per_service:
+        raise ValueError(f"{t.name}: per-service topics cannot be batched")
+    return Topic(BATCH_PREFIX + t.name, m.SampleBatch, t.max_interval_s + 3 * BATCH_PERIOD_S,
+                 False, "data", f"every sample of {t.name}, ~{1 / BATCH_PERIOD_S:g} batches/s "
+                 f"(recorders, viewers)", per_source=t.per_source, batch_of=t.name)
 
 
 RADIO_RAW = _t("radio/raw", m.RawFrame, 0.5, True, "data", "exact bytes of each intact frame",
-               per_source=True)
+               per_source=True, batched=True)
 RADIO_FIX = _t("radio/fix", m.BeaconFix, 0.5, True, "control",
                "fresh GPS fix (beacon 10 Hz, ~4.5 Hz in the 112 Hz pattern; MAVLink 5-10 Hz; "
                "ADS-B ~1-2 Hz per aircraft)", per_source=True)
 RADIO_ATTITUDE = _t("radio/attitude", m.BeaconAttitude, 0.5, True, "control", "every frame",
-                    per_source=True)
+                    per_source=True, batched=True)
 RADIO_LINK = _t("radio/link", m.LinkStats, 2.0, True, "data", "1 Hz link statistics",
                 per_source=True)
 RADIO_TARGET = _t("radio/target", m.TargetInfo, 0.0, True, "data",
                   "1 Hz per target seen (MAVLink vehicle, ADS-B aircraft): `tracker targets`",
                   per_source=True)
-TRACK_STATE = _t("track/state", m.TrackState, 0.05, True, "control", "100 Hz + on each fused fix")
+TRACK_STATE = _t("track/state", m.TrackState, 0.05, True, "control", "100 Hz + on each fused fix",
+                 batched=True)
 TRACK_EVENT = _t("track/event", m.TrackEvent, 0.0, True, "data", "fix accepted/rejected, status")
 POINTING_SETPOINT = _t("pointing/setpoint", m.GimbalSetpoint, 0.02, True, "control",
                        "200 Hz + on each track sample; latest on request (zoom)",
-                       latest_on_request=True)
+                       latest_on_request=True, batched=True)
 POINTING_MANUAL = _t("pointing/manual", m.ManualRequest, 0.0, True, "data",
                      "operator takeover / hand-back requests")
 GIMBAL_COMMAND = _t("gimbal/command", m.GimbalCommand, 0.02, True, "control",
-                    "what was written to the gimbal port")
+                    "what was written to the gimbal port", batched=True)
 GIMBAL_FEEDBACK = _t("gimbal/feedback", m.GimbalFeedback, 0.05, True, "control",
                      "feedback frames, ~200 Hz; latest on request (pointing)",
-                     latest_on_request=True)
+                     latest_on_request=True, batched=True)
 GIMBAL_EVENT = _t("gimbal/event", m.GimbalEvent, 0.0, True, "data", "firmware text, refusals")
 ZOOM_STATE = _t("zoom/state", m.ZoomState, 1.0, True, "data", "2 Hz")
 SIM_TRUTH = _t("sim/truth", m.TruthState, 0.05, True, "control",
                "simulation only, >= 100 Hz; latest on request (the camera simulator, per frame)",
-               latest_on_request=True)
+               latest_on_request=True, batched=True)
 SIM_GIMBAL = _t("sim/gimbal", m.SimGimbal, 0.05, True, "control",
                 "true shaft angles (sim); latest on request (the camera simulator, per frame)",
-                latest_on_request=True)
+                latest_on_request=True, batched=True)
 SIM_CAMERA = _t("sim/camera", m.SimCamera, 1.0, True, "data", "true zoom (sim)")
 SIM_FRAME = _t("sim/frame", m.SimFrame, 1.0, True, "data",
                "truth of each rendered video frame (sim; paired by frame_counter)")
@@ -136,6 +161,10 @@ TOPICS: tuple[Topic, ...] = (
     SIM_FRAME, SVC_STATUS, SVC_PARAMS,
     RADIO_TARGET,
 )
+# the batch topics, derived from the flag (after every other topic: the
+# logger's topic ids are positions in TOPICS)
+BATCH_OF: dict[str, Topic] = {t.name: _batch_topic(t) for t in TOPICS if t.batched}
+TOPICS = TOPICS + tuple(BATCH_OF.values())
 BY_NAME: dict[str, Topic] = {t.name: t for t in TOPICS}
 
 # Keys that are not topics (no message stream) but live in the same tree.
@@ -168,8 +197,8 @@ def topic_for_key(key: str) -> tuple[str, Topic] | None:
     t = BY_NAME.get(name)
     if t is not None:
         return site, t
-    if len(rest) == 3:
-        t = BY_NAME.get("/".join(rest[:2]))
+    if len(rest) >= 3:      # a per-source topic (or its batches) under a source's sub-key
+        t = BY_NAME.get("/".join(rest[:-1]))
         if t is not None and t.per_source:
             return site, t
     if len(rest) == 4 and rest[0] == "svc":

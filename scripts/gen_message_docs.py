@@ -19,7 +19,7 @@ from common import topics as T  # noqa: E402
 KIND_TEXT = {
     "F": "float (finite)", "FN": "float (NaN = unknown)", "V3": "3 floats (finite)",
     "V3N": "3 floats (NaN = unknown)", "FL": "list of floats", "I": "int", "B": "bool",
-    "S": "str", "BY": "bytes", "DI": "map str->int", "DS": "map str->scalar", "LS": "list of str",
+    "S": "str", "BY": "bytes", "DI": "map str->int", "DS": "map str->scalar", "LS": "list of str", "LBY": "list of bytes",
 }
 
 
@@ -59,16 +59,30 @@ def render() -> str:
         "first put). `common.bus.LatestReader` asks at most once a period, for",
         "readers that need only a recent value of a fast topic.",
         "",
+        "Batches: every topic marked *batched* below (the fast ones, faster than",
+        "~20 Hz) is also published, by every publisher of it, as `SampleBatch`",
+        "messages on `batch/<topic>` (listed below too): every sample put since",
+        "the previous batch, in order, each the exact payload that went out on",
+        "the topic (its own `seq`), about every 0.1 s, reliably (`data`). The",
+        "publisher's batch queue is bounded: a sample that finds it full is left",
+        "out (a gap in the samples' `seq`) and counted in the batch's `overflow`",
+        "and the publisher's status; the topic itself, and the control loop that",
+        "puts it, never wait for a batch. No batch is sent while no one",
+        "subscribes to it. Recorders and viewers take batches; the control path",
+        "takes the per-sample topic. The access control lets the role that",
+        "publishes a topic publish its batches (services/supervisor/secure.py).",
+        "",
         "## Topics",
         "",
-        "| topic | message | max interval | logged | delivery | latest on request | what |",
-        "|---|---|---|---|---|---|---|",
+        "| topic | message | max interval | logged | delivery | latest on request | batched | what |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for t in T.TOPICS:
         mi = f"{t.max_interval_s:g} s" if t.max_interval_s else "event"
         out.append(f"| `{t.name}` | {t.msg.__name__} v{t.msg.SCHEMA_VERSION} | {mi} | "
                    f"{'yes' if t.logged else 'no'} | {t.qos} | "
-                   f"{'yes' if t.latest_on_request else 'no'} | {t.doc} |")
+                   f"{'yes' if t.latest_on_request else 'no'} | "
+                   f"{'yes' if t.batched else 'no'} | {t.doc} |")
     out.append("")
     out.append("## Messages")
     for name, cls in M.MESSAGE_TYPES.items():

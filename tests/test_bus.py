@@ -102,6 +102,102 @@ def test_latest_value_on_request_from_the_publisher(router, site, bus):
         pub_bus.session.close()
 
 
+def test_batched_topic_every_sample_in_batches_in_order_per_publisher(router, site, bus):
+    """GIVEN a fast topic the registry batches and a subscriber of its batches
+    only, WHEN two publishers put bursts of it, THEN every sample arrives
+    exactly as it went out, in order, with its own seq, many per batch; a
+    malformed sample inside a batch is dropped and counted; the per-sample
+    topic stays a latest-wins topic of its own."""
+    assert T.TRACK_STATE.batched and not T.RADIO_FIX.batched and not T.SVC_STATUS.batched
+    assert T.BATCH_OF["track/state"].qos == "data"           # reliable
+    assert T.BATCH_OF["track/state"].name == "batch/track/state"
+    got: list[tuple[str, int, bytes]] = []
+    keys = set()
+
+    def on_batch(samples, key):
+        keys.add(key)
+        got.extend((s.topic, s.seq, s.payload) for s in samples)
+
+    batches = bus.subscribe_batches(T.TRACK_STATE, on_batch)
+    with pytest.raises(ValueError, match="not a batched topic"):
+        bus.subscribe_batches(T.RADIO_FIX, on_batch)
+    a = _second_client(router, site, "pub-a")
+    b = _second_client(router, site, "pub-b")
+    try:
+        pa, pb = a.publisher(T.TRACK_STATE), b.publisher(T.TRACK_STATE)
+        # nobody subscribes to the per-sample key, yet the batches' subscriber counts
+        assert pa.wait_for_subscribers(10) and pb.wait_for_subscribers(10)
+        sent = {"a": [], "b": []}
+        for i in range(300):
+            sent["a"].append(pa.put(M.TrackState(status="tracking", pos_enu_m=(i, 0.0, 0.0))).encode())
+            if i % 3 == 0:
+                sent["b"].append(pb.put(M.TrackState(status="coasting", pos_enu_m=(0.0, i, 0.0))).encode())
+            if i % 50 == 0:
+                threading.Event().wait(0.05)
+        assert wait_until(lambda: len(got) == 400, 15), len(got)
+        assert keys == {T.BATCH_OF["track/state"].key(site)}
+        by_pub = {"a": [p for _, _, p in got if M.TrackState.decode(p).status == "tracking"],
+                  "b": [p for _, _, p in got if M.TrackState.decode(p).status == "coasting"]}
+        assert by_pub == sent                        # byte for byte, in order, per publisher
+        assert [s for t, s, p in got if p in sent["a"]] == list(range(1, 301))
+        assert {t for t, _, _ in got} == {"track/state"}
+        assert bus.counters.msgs_in < 100            # batches, not samples
+        assert a.counters.batches_out < 300 and a.counters.batch_overflow == 0
+
+        # a batch holding a sample without a message header: that sample dropped, counted
+        n_err = bus.counters.decode_errors
+        raw = a.publisher(T.BATCH_OF["track/state"])
+        good = M.TrackState(seq=1000, status="lost").encode()
+        raw.put(M.SampleBatch(topic="track/state", samples=[b"\x93\x01\x02\x03", good]))
+        assert wait_until(lambda: len(got) == 401 and bus.counters.decode_errors == n_err + 1, 10)
+        assert got[-1][1] == 1000
+        # a batch of another topic on this key: dropped, counted
+        raw.put(M.SampleBatch(topic="gimbal/feedback", samples=[good]))
+        assert wait_until(lambda: bus.counters.decode_errors == n_err + 2, 10)
+        assert len(got) == 401
+    finally:
+        batches.undeclare()
+        for x in (a, b):
+            x.close()
+            x.session.close()
+
+
+def test_a_full_batch_queue_drops_and_counts_and_never_waits(router, site, bus):
+    """GIVEN a publisher whose batch queue is full (its batch thread behind),
+    WHEN more samples are put, THEN put returns at once, the samples still go
+    out on the per-sample topic, the overflow is counted (bus counters,
+    the batch's `overflow`, a status problem) and shows as a seq gap."""
+    got = []
+    bus.subscribe_batches(T.GIMBAL_COMMAND, lambda ss, k: got.extend(ss))
+    per_sample = []
+    bus.subscribe(T.GIMBAL_COMMAND, lambda m, k: per_sample.append(m.seq))
+    overflows = []
+    bus.subscribe(T.BATCH_OF["gimbal/command"], lambda m, k: overflows.append(m.overflow))
+    a = _second_client(router, site, "pub-c")
+    try:
+        pub = a.publisher(T.GIMBAL_COMMAND)
+        assert pub.wait_for_subscribers(10)
+        q = pub._batch
+        q.cap = 10
+        with a._batcher._lock:         # the batch thread is stuck meanwhile (as behind a slow link)
+            for i in range(25):
+                pub.put(M.GimbalCommand(line=f"E{i}"))
+            assert q.overflow == 15 and a.counters.batch_overflow == 15
+        assert wait_until(lambda: len(per_sample) == 25, 10)
+        assert wait_until(lambda: len(got) == 10, 10)
+        assert [s.seq for s in got] == list(range(1, 11))
+        assert overflows[-1] == 15
+        pub.put(M.GimbalCommand(line="after"))
+        assert wait_until(lambda: len(got) == 11, 10)
+        assert got[-1].seq == 26                    # the 15 missing show as a gap
+        st = Status(a, "pubber").snapshot()
+        assert st.counters["batch_overflow"] == 15
+        assert any("batch queue full" in p for p in st.problems), st.problems
+    finally:
+        a.close()
+        a.session.close()
+
+
 def test_liveliness_status_and_echo_cli(router, site, bus):
     svc = _second_client(router, site, "fakesvc")
     try:

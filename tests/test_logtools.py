@@ -19,6 +19,7 @@ from common import topics as T
 from common.bus import Bus, wait_until
 from common.codec.beacon import encode_v1, encode_v2
 from services import cli
+from services.logtools.records import LogSet
 from services.logger.service import TOPIC_IDS, topic_table
 
 T0 = 1_718_000_000_000_000_000          # 2024-06-10T06:13:20Z
@@ -83,6 +84,43 @@ def test_info_reports_duration_topics_rates_and_gaps(tmp_path, capsys):
     assert rc == 0 and "torn tail 13 B" in out and "warning:" in out
     rc, out = _run_cli(capsys, "log", "info", "--json", files[0])
     assert json.loads(out)["topics"]["radio/fix"]["count"] == 50
+
+
+def test_samples_from_batches_come_back_in_time_order(tmp_path, capsys):
+    """GIVEN a log as the logger writes batched topics (each batch's samples
+    written when it arrives, stamped with their own publish time, so up to a
+    batch period before records written earlier), WHEN it is read for replay
+    and export, THEN records come in time order, none lost, ties in file order."""
+    w = lf.LogWriter(lf.LogWriterParams(directory=str(tmp_path)), site="b", topics=topic_table(),
+                     host="h", wall_clock_ns=lambda: T0)
+    fix_id, trk_id = TOPIC_IDS["radio/fix"], TOPIC_IDS["track/state"]
+    expect = []
+    for b in range(20):                       # 10 batches a second of 10 track samples
+        t_batch = T0 + b * 100_000_000
+        w.append(fix_id, t_batch + 95_000_000, M.BeaconFix(seq=b + 1).encode())   # received directly
+        for k in range(10):
+            t = t_batch + k * 10_000_000
+            w.append(trk_id, t, M.TrackState(seq=10 * b + k + 1, t_pub_ns=t).encode())
+            expect.append((t, "track/state"))
+        expect.append((t_batch + 95_000_000, "radio/fix"))
+    w.append(fix_id, T0 + 2_000_000_000, M.BeaconFix(seq=21).encode())
+    w.append(fix_id, T0 + 2_000_000_000, M.BeaconFix(seq=22).encode())      # a tie: kept in order
+    expect += [(T0 + 2_000_000_000, "radio/fix")] * 2
+    w.close()
+    got = [(rec.t_recv_ns, e.key) for e, rec, _ in LogSet(w.files).raw_records()]
+    assert got == sorted(expect)
+    ts = [t for t, _ in got]
+    assert ts == sorted(ts) and len(got) == 222
+    fixes = [M.BeaconFix.decode(bytes(rec.payload)).seq for e, rec, _ in LogSet(w.files).raw_records()
+             if e.key == "radio/fix"]
+    assert fixes == list(range(1, 23))
+    file_order = [rec.t_recv_ns for _, rec, _ in LogSet(w.files).raw_records(ordered=False)]
+    assert file_order != sorted(file_order)
+    out_dir = tmp_path / "csv"
+    rc, out = _run_cli(capsys, "log", "export", w.files[0], "--csv", str(out_dir))
+    assert rc == 0, out
+    with open(out_dir / "track_state.csv") as f:
+        assert [int(r["seq"]) for r in csv.DictReader(f)] == list(range(1, 201))
 
 
 def test_export_csv_flattens_fields(tmp_path, capsys):

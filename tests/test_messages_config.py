@@ -143,6 +143,24 @@ def test_paced_loop_ticks_wakes_and_counts_overruns():
     assert loop.overruns >= 1
 
 
+def test_paced_loop_output_defers_the_next_tick():
+    """The gimbal's fill-in rule: after an output noted with after_s, the
+    next tick comes after_s later (not one period), even when another thread
+    notes it while the loop already waits; then ticks resume at the period."""
+    loop = PacedLoop(2.0)                        # a 0.5 s period
+    loop.wait()
+    t0 = time.monotonic()
+    loop.note_output(0.15)
+    assert loop.wait()
+    assert time.monotonic() - t0 >= 0.15
+    t1 = time.monotonic()
+    threading.Timer(0.01, loop.note_output, args=(0.8,)).start()   # while the loop waits
+    assert loop.wait() and time.monotonic() - t1 >= 0.8
+    t2 = time.monotonic()
+    loop.wait()
+    assert time.monotonic() - t2 >= 0.49         # then one period
+
+
 def test_bus_message_docs_are_current():
     import importlib.util
     from tests.conftest import ROOT
@@ -161,6 +179,17 @@ def test_service_docs_are_current():
     spec.loader.exec_module(gen)
     assert (ROOT / "docs" / "services.md").read_text() == gen.render(), \
         "run: .venv/bin/python scripts/gen_service_docs.py"
+
+
+def test_peek_header_reads_seq_and_times_of_every_message_type():
+    for cls in M.MESSAGE_TYPES.values():
+        for seq, ts, tp in ((0, 0, 0), (1, -5, 7), (70_000, -2**40, 2**62), (5_000_000_000, 1, 2**63 - 1)):
+            assert M.peek_header(cls(seq=seq, t_sample_ns=ts, t_pub_ns=tp).encode()) == (seq, ts, tp)
+    good = M.TrackState(seq=3, t_sample_ns=1, t_pub_ns=2).encode()
+    for bad in (b"", b"\x90", good[:-len(good) + 12], msgpack.packb({"t_sample_ns": 1, "seq": 1}),
+                msgpack.packb({"seq": -1, "t_sample_ns": 1, "t_pub_ns": 2}),
+                msgpack.packb({"seq": 1.5, "t_sample_ns": 1, "t_pub_ns": 2})):
+        assert M.peek_header(bad) is None, bad
 
 
 def test_peek_seq_reads_the_header_of_every_message_type():

@@ -174,6 +174,25 @@ def test_only_the_pointing_role_moves_the_gimbal(clients):
                             ("gimbal/feedback", "fb")]
 
 
+def test_only_a_topics_publishing_role_publishes_its_batches(clients):
+    """The ACL derives the batch keys from the registry's flag: the gimbal
+    role's gimbal/command batches reach a viewer; a batch of gimbal/command
+    forged by the operator role never does."""
+    viewer = clients.bus("viewer")
+    seen: list[str] = []
+    viewer.subscribe_batches(T.GIMBAL_COMMAND, lambda ss, k: seen.extend(
+        M.GimbalCommand.decode(s.payload).reason for s in ss))
+    real = clients.bus("gimbal", "gimbal").publisher(T.GIMBAL_COMMAND)
+    forged = clients.bus("operator", "op").publisher(T.BATCH_OF["gimbal/command"])
+    assert real.wait_for_subscribers(10)
+    time.sleep(0.3)
+    forged.put(M.SampleBatch(topic="gimbal/command", samples=[M.GimbalCommand(reason="forged").encode()]))
+    real.put(M.GimbalCommand(reason="real"))
+    assert wait_until(lambda: "real" in seen, 10), seen
+    time.sleep(0.5)
+    assert seen == ["real"]
+
+
 def test_the_latest_setpoint_is_answered_only_by_the_pointing_role(clients):
     """Zoom asks for the latest setpoint (a get, not a subscription): the
     pointing role's answer reaches it; the same queryable declared by another

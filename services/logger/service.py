@@ -7,7 +7,14 @@ Subscribes:
     every topic of common/topics.py with logged=True at tracker/<site>/...
     (per-service topics, status and params, with wildcards for every host and
     instance), raw: the exact payload bytes go into the file, radio/raw
-    included (its map carries the exact radio frame bytes)
+    included (its map carries the exact radio frame bytes). A batched topic
+    (the fast ones: radio/raw, radio/attitude, track/state, pointing/setpoint,
+    gimbal/command, gimbal/feedback, sim/truth, sim/gimbal) is taken from its
+    reliable batch topic batch/<name> instead of sample by sample: ~10
+    messages a second instead of 100-300, and no sample is lost to a busy
+    machine. Each sample of a batch becomes one record of its own topic,
+    exactly as it went out, stamped with its own t_pub_ns (docs/wire/mrslog03.md);
+    sequence gaps are counted on the samples' own seq, per topic key.
 Publishes:
     svc/<host>/<instance>/status    ServiceStatus once a second: records in and
         written, bytes, files, write errors, sequence gaps (total, per topic key
@@ -226,11 +233,22 @@ def run(cfg: LoggerConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceConte
                        time.time_ns())
         return cb
 
+    def make_batch_cb(tid: int, name: str):
+        on_message = core.on_message
+
+        def cb(samples, _key: str) -> None:
+            for s in samples:
+                on_message(tid, name, s.seq, s.payload, s.t_pub_ns)
+        return cb
+
     topics = cfg.selected_topics()
     for t in topics:
-        bus.subscribe(t, make_cb(TOPIC_IDS[t.name]), decode=False, direct=True)
+        if t.batched:
+            bus.subscribe_batches(t, make_batch_cb(TOPIC_IDS[t.name], t.name))
+        else:
+            bus.subscribe(t, make_cb(TOPIC_IDS[t.name]), decode=False, direct=True)
     log.info("logging %d topics to %s/%s_*.mrslog: %s", len(topics), cfg.directory, cfg.prefix,
-             ", ".join(t.name for t in topics))
+             ", ".join(t.name + (" (batches)" if t.batched else "") for t in topics))
     loop = PacedLoop(cfg.tick_rate_hz, stop=stop)
     status.loops.append(loop)
     status.state = "running"

@@ -10,11 +10,12 @@ ParamState.instance)."""
 
 from __future__ import annotations
 
+import heapq
 import logging
 import math
 import os
 from dataclasses import dataclass, field
-from typing import Hashable, Iterator, Sequence
+from typing import Hashable, Iterable, Iterator, Sequence
 
 import msgpack
 
@@ -114,6 +115,31 @@ class ReadSummary:
         return s
 
 
+# How far a record may come before an earlier-stamped one in a file: samples
+# of batched topics are written when their batch arrives, stamped with their
+# own publish time, up to a batch period (more on a busy machine) earlier
+# than the records received directly around them (docs/wire/mrslog03.md).
+REORDER_WINDOW_NS = 3_000_000_000
+
+
+def time_ordered(items: Iterable, t_of, window_ns: int = REORDER_WINDOW_NS) -> Iterator:
+    """`items` in order of `t_of(item)`, for inputs in which an item is never
+    more than `window_ns` later in the input than in time order; ties keep
+    their input order (an already ordered input comes out unchanged).
+    Holds at most `window_ns` worth of items."""
+    heap: list = []
+    n = 0
+    push, pop = heapq.heappush, heapq.heappop
+    for it in items:
+        t = t_of(it)
+        push(heap, (t, n, it))
+        n += 1
+        while heap[0][0] <= t - window_ns:
+            yield pop(heap)[2]
+    while heap:
+        yield pop(heap)[2]
+
+
 def registry_topic(entry: lf.TopicEntry) -> T.Topic | None:
     return T.BY_NAME.get(entry.key)
 
@@ -138,8 +164,15 @@ class LogSet:
                     n += 1
         return n
 
-    def raw_records(self) -> Iterator[tuple[lf.TopicEntry | None, lf.LogRecord, lf.LogHeader]]:
-        """Every valid record with its topic table entry (None if unknown)."""
+    def raw_records(self, ordered: bool = True
+                    ) -> Iterator[tuple[lf.TopicEntry | None, lf.LogRecord, lf.LogHeader]]:
+        """Every valid record with its topic table entry (None if unknown),
+        in t_recv_ns order (`ordered`, the default; see `time_ordered`) or in
+        file order."""
+        it = self._file_order()
+        return time_ordered(it, lambda x: x[1].t_recv_ns) if ordered else it
+
+    def _file_order(self):
         s = self.summary
         for p in self.paths:
             s.files += 1

@@ -24,6 +24,7 @@ import signal
 import sys
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -84,6 +85,8 @@ class Summary:
     unwind_s: float = 0.0
     unwind_t0_ns: int = 0
     unwind_errors_deg: list = field(default_factory=list)
+    _truths: deque = field(default_factory=lambda: deque(maxlen=1000))
+    _gimbals: deque = field(default_factory=lambda: deque(maxlen=2000))
 
     def on_setpoint(self, m, _k):
         if m.unwinding and not self.unwinding:
@@ -95,12 +98,35 @@ class Summary:
             self.unwind_reason = m.reason
         self.unwinding = m.unwinding
 
+    def on_setpoint_batch(self, samples, k):
+        for s in samples:
+            self.on_setpoint(T.POINTING_SETPOINT.msg.decode(s.payload), k)
+
     def unwind_time_s(self, t_now_ns: int) -> float:
         return self.unwind_s + ((t_now_ns - self.unwind_t0_ns) * 1e-9 if self.unwinding else 0.0)
 
-    def on_sim_gimbal(self, m, _k):
+    def on_truth_batch(self, samples, _k):
+        self._truths.extend(samples)
+        self.truth = T.SIM_TRUTH.msg.decode(samples[-1].payload)
+        self._pair()
+
+    def on_gimbal_batch(self, samples, _k):
+        self._gimbals.extend(samples)
+        self._pair()
+
+    def _pair(self):
+        """Every true gimbal sample against the truth sample of its time, once
+        the truth's batch up to that time is in (both come from batches)."""
+        tq, gq = self._truths, self._gimbals
+        while gq and tq and gq[0].t_sample_ns <= tq[-1].t_sample_ns:
+            g = gq.popleft()
+            while len(tq) > 1 and tq[1].t_sample_ns <= g.t_sample_ns:
+                tq.popleft()
+            self.on_sim_gimbal(T.SIM_GIMBAL.msg.decode(g.payload), T.SIM_TRUTH.msg.decode(tq[0].payload))
+
+    def on_sim_gimbal(self, m, tr=None):
         self.gimbal = m
-        tr = self.truth
+        tr = tr or self.truth
         if tr is None:
             return
         bore = self.mount.shafts_to_direction(m.el_shaft_rad, m.az_shaft_rad)
@@ -313,10 +339,12 @@ def main(args) -> int:
         cfg = BusConfig(site=args.site, host="sim-console", connect=[endpoint])
         bus = Bus(open_session(cfg, stop=stop), cfg, "")
         summary = Summary(site=scenario.site_obj, mount=MountModel())
-        bus.subscribe(T.TRACK_STATE, lambda m, k: setattr(summary, "track", m))
-        bus.subscribe(T.SIM_TRUTH, lambda m, k: setattr(summary, "truth", m))
-        bus.subscribe(T.SIM_GIMBAL, summary.on_sim_gimbal)
-        bus.subscribe(T.POINTING_SETPOINT, summary.on_setpoint)
+        # the fast topics from their batches (~10 messages a second each, every sample)
+        bus.subscribe_batches(T.TRACK_STATE, lambda ss, k: setattr(
+            summary, "track", T.TRACK_STATE.msg.decode(ss[-1].payload)))
+        bus.subscribe_batches(T.SIM_TRUTH, summary.on_truth_batch)
+        bus.subscribe_batches(T.SIM_GIMBAL, summary.on_gimbal_batch)
+        bus.subscribe_batches(T.POINTING_SETPOINT, summary.on_setpoint_batch)
         bus.subscribe(T.RADIO_LINK, lambda m, k: setattr(summary, "link", m))
         bus.subscribe(T.ZOOM_STATE, lambda m, k: setattr(summary, "zoom", m))
         bus.subscribe(T.SVC_STATUS, lambda m, k: summary.statuses.__setitem__((m.host, m.instance), m))

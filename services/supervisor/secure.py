@@ -102,6 +102,14 @@ def _latest_keys(patterns: tuple[str, ...]) -> list[str]:
             and any(zenoh.KeyExpr(pat).includes(zenoh.KeyExpr(t.name)) for pat in patterns)]
 
 
+def _batch_keys(patterns: tuple[str, ...]) -> list[str]:
+    """The batch topics (batch/<name>, common/topics.py `batched`) of the
+    topics the given key patterns cover: a role that may put a batched topic
+    also puts its batches (common/bus.py does, in every publisher of one)."""
+    return [T.BATCH_OF[t.name].name for t in T.TOPICS if t.batched
+            and any(zenoh.KeyExpr(pat).includes(zenoh.KeyExpr(t.name)) for pat in patterns)]
+
+
 def _k(site: str, rel: str) -> str:
     return f"{ROOT}/{site}/{rel}"
 
@@ -146,7 +154,7 @@ def access_control(site: str = "*", roles: dict[str, Role] | None = None) -> dic
         if r.requests:
             rids += ["request-params", "request-params-reply"]
         if r.publishes:
-            keys = [_k(site, k) for k in r.publishes]
+            keys = [_k(site, k) for k in r.publishes + tuple(_batch_keys(r.publishes))]
             rules.append(_rule(f"publish-{name}", ["put"], ["ingress"], keys))
             # publishers learn of matching subscribers (matching status)
             rules.append(_rule(f"publish-{name}-match", ["declare_subscriber"], ["egress"], keys))

@@ -8,14 +8,17 @@ scene), sim/truth, sim/gimbal, sim/camera and every service's status. Publishes 
 is read-only on the bus, so it can run on the operator's laptop while
 everything else runs elsewhere.
 
-Threads: the Zenoh callbacks only store. Fast topics (registry interval
-< 0.1 s: track/state, setpoint, command, feedback, truth, sim/gimbal) keep
-their newest message (latest wins); every other topic is queued (bounded,
-oldest dropped and counted). The service's own thread, paced at
-draw_rate_hz (30 Hz), takes what arrived, in arrival order, and draws it.
-So fast topics are decimated to <= draw_rate_hz, which the eye cannot
-tell, and a slow viewer never reaches Zenoh delivery or the control loop:
-Rerun's sinks send from their own threads.
+Threads: the Zenoh callbacks only store. Fast topics that the registry
+batches (track/state, setpoint, command, feedback, truth, sim/gimbal) are
+taken from their batches (batch/<name>, ~10 a second each, every sample):
+a `Decimator` keeps one sample per 1/draw_rate_hz of sample time, and only
+those are decoded and queued, so the 3D scene and the plots get every fast
+topic at draw_rate_hz (drawn up to one batch period, ~0.1 s, after the
+fact). Any other fast topic keeps its newest message (latest wins); every
+other topic is queued (bounded, oldest dropped and counted). The service's
+own thread, paced at draw_rate_hz (30 Hz), takes what arrived, in time
+order, and draws it. A slow viewer never reaches Zenoh delivery or the
+control loop: Rerun's sinks send from their own threads.
 
 Outputs (config, at least one; any combination):
     save = "flight.rrd"   write an .rrd file (with the default blueprint)
@@ -65,12 +68,14 @@ from pathlib import Path
 
 import rerun as rr
 
+from common import topics as T
 from common.bus import Bus
 from common.config import ConfigError, check_range
 from common.geodesy import Site
 from common.pointing.mount import MountParams
 from common.runtime import PacedLoop, ServiceContext, ServiceSpec
-from common.scene import APP_ID, DRAWN_TOPICS, LATEST_WINS, Scene, SceneOptions, make_blueprint, setup_scene
+from common.scene import (APP_ID, DRAWN_TOPICS, LATEST_WINS, Decimator, Scene, SceneOptions,
+                          make_blueprint, setup_scene)
 
 log = logging.getLogger("viz")
 
@@ -138,11 +143,13 @@ class Inbox:
         self.superseded = 0        # fast-topic messages replaced before they were drawn
         self.queue_dropped = 0     # queued messages dropped because the queue was full
 
-    def put(self, name: str, msg) -> None:
-        item = (time.time_ns(), name, msg)
+    def put(self, name: str, msg, t_rx_ns: int = 0, queued: bool = False) -> None:
+        """queued: keep it even if its topic is a fast one (decimated samples
+        from a batch); t_rx_ns: when it was received (default now)."""
+        item = (t_rx_ns or time.time_ns(), name, msg)
         with self._lock:
             self.received += 1
-            if name in LATEST_WINS:
+            if name in LATEST_WINS and not queued:
                 if name in self._latest:
                     self.superseded += 1
                 self._latest[name] = item
@@ -330,8 +337,27 @@ def run(cfg: VizConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceContext)
         log.info("output: %s", o)
 
     inbox = Inbox(cfg.queue_len)
+    decimator = Decimator(cfg.draw_rate_hz)     # batch samples, by sample time
+    batch_counts = {"batch_samples": 0, "batch_samples_drawn": 0}
+
+    def on_batch(samples, key: str) -> None:
+        for s in samples:
+            batch_counts["batch_samples"] += 1
+            if not decimator.keep(s.topic, s.t_sample_ns):
+                continue
+            try:
+                msg = T.BY_NAME[s.topic].msg.decode(s.payload)
+            except Exception as e:          # DecodeError or worse: counted, never drawn
+                bus.counters.count_undecodable(f"{key} ({s.topic})", e)
+                continue
+            batch_counts["batch_samples_drawn"] += 1
+            inbox.put(s.topic, msg, t_rx_ns=s.t_pub_ns, queued=True)
+
     for topic in DRAWN_TOPICS:
-        bus.subscribe(topic, lambda msg, key, name=topic.name: inbox.put(name, msg))
+        if topic.batched:
+            bus.subscribe_batches(topic, on_batch)
+        else:
+            bus.subscribe(topic, lambda msg, key, name=topic.name: inbox.put(name, msg))
     loop = PacedLoop(cfg.draw_rate_hz, stop=stop)
     status.loops.append(loop)
     status.info.update(outputs="; ".join(outputs), draw_rate_hz=cfg.draw_rate_hz)
@@ -373,7 +399,7 @@ def run(cfg: VizConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceContext)
             if now >= next_status:
                 next_status = now + 1.0
                 status.counters.update(received=inbox.received, superseded=inbox.superseded,
-                                       queue_dropped=inbox.queue_dropped, **counters)
+                                       queue_dropped=inbox.queue_dropped, **counters, **batch_counts)
                 status.info.update(draw_ms_mean=round(1e3 * draw_s / max(ticks, 1), 3),
                                    draw_ms_max=round(1e3 * draw_max_s, 3))
                 if main:
