@@ -14,8 +14,12 @@ Publishes:
     svc/<host>/<instance>/status, .../params
 
 The port (USB CDC, 115 200 baud, common/codec/gimbal_link.py) gets `E<rad>\\n`
-and `A<rad>\\n` lines with 6 decimals, never an exponent, on each new setpoint
-and at least at rate_hz (200 Hz). Nothing reaches it except through the
+and `A<rad>\\n` lines with 6 decimals, never an exponent, on each new setpoint;
+a fill-in command (the gate's tick: hold, soft start, slew limit) only when
+no setpoint arrived for (1 + fill_in_slack) periods of rate_hz (7.5 ms at
+200 Hz), then every period while none arrives. A setpoint stream at about
+rate_hz (the pointing law's 200 Hz) so gets one command per setpoint, not a
+fill-in each time a setpoint is a little late. Nothing reaches it except through the
 safety gate (common/pointing/safety_gate.py): non-finite or out-of-travel
 setpoints are refused, the slew rate is limited, and when setpoints stop
 for longer than dead_man_s (250 ms) it stops following and holds the last
@@ -43,6 +47,7 @@ Config ([gimbal] table, plus the shared [travel] table):
     feedback_margin_rad = 6.283  plausible feedback: travel (+ turn offset) widened by this
     baud = 115200
     rate_hz = 200
+    fill_in_slack = 0.5     # a fill-in after (1 + this) periods without a setpoint
     armed = false           start armed (else: tracker param set gimbal.armed true)
     safety = {...}          SafetyParams (slew_el_rad_s, slew_az_rad_s, dead_man_s,
                             soft_start_s, feedback_timeout_s, max_tick_dt_s)
@@ -78,6 +83,7 @@ class GimbalConfig:
     port: str = "/dev/ttyACM0"
     baud: int = 115200
     rate_hz: float = 200.0
+    fill_in_slack: float = 0.5
     armed: bool = False
     reopen_interval_s: float = 1.0
     firmware: str = "ours"
@@ -100,6 +106,7 @@ class GimbalConfig:
         check_range("feedback_margin_rad", self.feedback_margin_rad, 0.0, 100.0)
         check_range("baud", self.baud, 300, 4_000_000)
         check_range("rate_hz", self.rate_hz, 50.0, 2000.0)
+        check_range("fill_in_slack", self.fill_in_slack, 0.0, 4.0)
         check_range("reopen_interval_s", self.reopen_interval_s, 0.05, 60.0)
 
 
@@ -154,7 +161,8 @@ def run(cfg: GimbalConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceConte
              (": turn offset learned from the feedback at start" if cfg.learn_turn_offset
               else f": turn offset el {cfg.el_turns}, az {cfg.az_turns} turn(s) as configured"))
     counts = {"feedback_frames": 0, "firmware_lines": 0, "commands_written": 0, "write_failures": 0,
-              "setpoints_in": 0, "setpoints_refused": 0, "commands_blocked": 0}
+              "setpoints_in": 0, "setpoints_refused": 0, "commands_blocked": 0,
+              "fill_in_commands": 0}
 
     def reader() -> None:
         was_open = False
@@ -191,7 +199,9 @@ def run(cfg: GimbalConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceConte
     th.start()
     loop = PacedLoop(cfg.rate_hz, stop=stop)
     status.loops.append(loop)
-    def write_command(cmd) -> None:
+    fill_in_after_s = (1.0 + cfg.fill_in_slack) / cfg.rate_hz
+
+    def write_command(cmd, on_setpoint: bool) -> None:
         if not backend.ready:
             counts["commands_blocked"] += 1
             return
@@ -200,7 +210,11 @@ def run(cfg: GimbalConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceConte
             counts["write_failures"] += 1
             return
         counts["commands_written"] += 1
-        loop.note_output()
+        if on_setpoint:
+            loop.note_output(fill_in_after_s)   # the next fill-in only if no setpoint comes by then
+        else:
+            counts["fill_in_commands"] += 1
+            loop.note_output()
         src = cmd.source
         pub_cmd.put(M.GimbalCommand(
             el_shaft_rad=cmd.el_rad, az_shaft_rad=cmd.az_rad, line=line.decode(),
@@ -224,7 +238,7 @@ def run(cfg: GimbalConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceConte
                     pub_ev.put(M.GimbalEvent(kind="refused", text=why))
             cmd = gate.tick(t)
             if cmd is not None:
-                write_command(cmd)
+                write_command(cmd, sp is not None)
             events = gate.drain_events()
         for ev in events:
             if ev.kind == "state":
