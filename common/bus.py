@@ -479,7 +479,7 @@ BATCH_MAX_BYTES = 1 << 20
 class BatchQueue:
     """One batched publisher's samples waiting for the batch thread."""
 
-    def __init__(self, bus: "Bus", topic: T.Topic, cap: int = BATCH_QUEUE_CAP):
+    def __init__(self, bus: "Bus", topic: T.Topic, key: str, cap: int = BATCH_QUEUE_CAP):
         self.topic = topic
         self._bus = bus
         self.cap = cap
@@ -487,7 +487,7 @@ class BatchQueue:
         self._lock = threading.Lock()
         self.overflow = 0
         self.sent = 0
-        self._pub = bus.publisher(T.BATCH_OF[topic.name])
+        self._pub = bus.batch_publisher(topic, key)
 
     def append(self, payload: bytes) -> None:
         """The publisher's side: never waits (a full queue drops and counts)."""
@@ -744,7 +744,7 @@ class Bus:
         with self._batcher_lock:
             if self._batcher is None:
                 self._batcher = _Batcher(T.BATCH_PERIOD_S)
-        q = BatchQueue(self, pub.topic)
+        q = BatchQueue(self, pub.topic, pub.key)
         self._batcher.add(q)
         return q
 
@@ -754,6 +754,17 @@ class Bus:
         per-source topic is published under `source` (common/topics.py)."""
         key = topic.key(self.site, host=self.host, instance=self.instance, source=source)
         p = TypedPublisher(self, topic, key)
+        self._entities.append(p)
+        return p
+
+    def batch_publisher(self, topic: T.Topic, key: str) -> TypedPublisher:
+        """The publisher of the batches of a batched topic's publisher on
+        `key`: the same key under batch/ (a per-source topic's batches are
+        per source too: batch/radio/raw/mavlink)."""
+        root = f"{T.ROOT}/{self.site}/"
+        if not key.startswith(root):
+            raise ValueError(f"{key}: not a key of site {self.site!r}")
+        p = TypedPublisher(self, T.BATCH_OF[topic.name], root + T.BATCH_PREFIX + key[len(root):])
         self._entities.append(p)
         return p
 
@@ -779,7 +790,8 @@ class Bus:
     def subscribe_batches(self, topic: T.Topic, callback: Callable[[list[BatchSample], str], None],
                           *, direct: bool = True) -> TypedSubscriber:
         """Every sample of batched `topic` from its batches: `callback(samples,
-        key)` once per batch with the BatchSample list, in publish order. A
+        key)` once per batch with the BatchSample list, in publish order, and
+        the key the samples went out on (e.g. tracker/<site>/radio/raw/mavlink). A
         sample whose header cannot be read is dropped and counted
         (decode_errors); a missing batch shows as a gap in the samples' seq."""
         bt = T.BATCH_OF.get(topic.name)
@@ -787,11 +799,15 @@ class Bus:
             raise ValueError(f"{topic.name}: not a batched topic (common/topics.py)")
         name = topic.name
         counters = self.counters
+        batch_root = f"{T.ROOT}/{self.site}/{T.BATCH_PREFIX}"
+        sample_root = f"{T.ROOT}/{self.site}/"
 
         def on_batch(b: SampleBatch, key: str) -> None:
             if b.topic != name:
                 counters.count_undecodable(key, DecodeError(f"batch of {b.topic!r} on {name}'s key"))
                 return
+            if key.startswith(batch_root):     # the samples' own key (per source)
+                key = sample_root + key[len(batch_root):]
             out = []
             for payload in b.samples:
                 h = peek_header(payload)

@@ -135,7 +135,7 @@ def test_batched_topic_every_sample_in_batches_in_order_per_publisher(router, si
             if i % 50 == 0:
                 threading.Event().wait(0.05)
         assert wait_until(lambda: len(got) == 400, 15), len(got)
-        assert keys == {T.BATCH_OF["track/state"].key(site)}
+        assert keys == {T.TRACK_STATE.key(site)}         # the samples' own key
         by_pub = {"a": [p for _, _, p in got if M.TrackState.decode(p).status == "tracking"],
                   "b": [p for _, _, p in got if M.TrackState.decode(p).status == "coasting"]}
         assert by_pub == sent                        # byte for byte, in order, per publisher

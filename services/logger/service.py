@@ -233,18 +233,19 @@ def run(cfg: LoggerConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceConte
                        time.time_ns())
         return cb
 
-    def make_batch_cb(tid: int, name: str):
+    def make_batch_cb(tid: int):
         on_message = core.on_message
 
-        def cb(samples, _key: str) -> None:
+        def cb(samples, key: str) -> None:
+            rel = key[len(root):] if key.startswith(root) else key     # gaps per publisher key
             for s in samples:
-                on_message(tid, name, s.seq, s.payload, s.t_pub_ns)
+                on_message(tid, rel, s.seq, s.payload, s.t_pub_ns)
         return cb
 
     topics = cfg.selected_topics()
     for t in topics:
         if t.batched:
-            bus.subscribe_batches(t, make_batch_cb(TOPIC_IDS[t.name], t.name))
+            bus.subscribe_batches(t, make_batch_cb(TOPIC_IDS[t.name]))
         else:
             bus.subscribe(t, make_cb(TOPIC_IDS[t.name]), decode=False, direct=True)
     log.info("logging %d topics to %s/%s_*.mrslog: %s", len(topics), cfg.directory, cfg.prefix,

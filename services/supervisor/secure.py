@@ -106,8 +106,12 @@ def _batch_keys(patterns: tuple[str, ...]) -> list[str]:
     """The batch topics (batch/<name>, common/topics.py `batched`) of the
     topics the given key patterns cover: a role that may put a batched topic
     also puts its batches (common/bus.py does, in every publisher of one)."""
-    return [T.BATCH_OF[t.name].name for t in T.TOPICS if t.batched
-            and any(zenoh.KeyExpr(pat).includes(zenoh.KeyExpr(t.name)) for pat in patterns)]
+    out = []
+    for t in T.TOPICS:
+        if t.batched and any(zenoh.KeyExpr(pat).includes(zenoh.KeyExpr(t.name)) for pat in patterns):
+            b = T.BATCH_OF[t.name].name
+            out += [b, b + "/**"] if t.per_source else [b]   # per source, like the topic
+    return out
 
 
 def _k(site: str, rel: str) -> str:
