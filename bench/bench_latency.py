@@ -15,8 +15,19 @@
             last byte of a beacon frame / of a GLOBAL_POSITION_INT to the
             first gimbal command derived from it.
 
+The chain also runs the floor, interleaved with ours (--runs, default 5;
+--runs 0: ours only): the same pty write -> read hop, then four bare
+zenoh-python processes (bench/zenoh_floor_relay.py, no project code)
+relaying payloads of our messages' sizes in their callbacks, with the same
+Zenoh configuration (client mode, the project's ZENOH_RUNTIME threads,
+control-class publishers), through the same `tracker router`, at the same
+rate, with this process subscribed to every stage as it is to ours. It
+prints, per hop and in total, the median over the runs of each run's p50
+and p99, for ours and the floor, and the ratios ours / floor (issue #21's
+targets: p50 <= 1.2x, p99 <= 1.5x).
+
 Clocks: one host, time.time_ns() on both sides.
-Run: tracker bench latency [--mode ingest|chain|sources] [--frames N] [--rate-hz R]
+Run: tracker bench latency [--mode ingest|chain|sources] [--frames N] [--rate-hz R] [--runs 5] [--peers]
 """
 
 from __future__ import annotations
@@ -24,14 +35,17 @@ from __future__ import annotations
 import argparse
 import os
 import statistics
+import subprocess
+import sys
 import tempfile
 import threading
 import time
 from pathlib import Path
 
 from bench.machine import machine_line
+from common import messages as M
 from common import topics as T
-from common.bus import Bus, BusConfig, open_session, wait_until
+from common.bus import ZENOH_RUNTIME_DEFAULT, Bus, BusConfig, open_session, wait_until
 from common.codec.beacon import encode_v2
 from common.procs import ChildProcess, free_tcp_port, wait_tcp_port
 from common.progress import Progress
@@ -70,8 +84,13 @@ HOPS = ("pty write -> ingest read", "ingest read -> fix published",
         "setpoint -> command written")
 
 
-def run(mode: str, n: int, rate_hz: float) -> list[float]:
-    print(machine_line())
+def run(mode: str, n: int, rate_hz: float, verbose: bool = True,
+        peers: bool = False) -> tuple[list[float], dict]:
+    """Ours: (one-way latencies in ms, {hop: latencies in ms} for the chain).
+    peers: the chain's services are Zenoh peers (connected to the router,
+    each listening on a loopback port of its own, so they link directly)."""
+    if verbose:
+        print(machine_line())
     tmp = Path(tempfile.mkdtemp(prefix="tracker-bench-"))
     port = free_tcp_port()
     ep = f"tcp/127.0.0.1:{port}"
@@ -81,7 +100,10 @@ def run(mode: str, n: int, rate_hz: float) -> list[float]:
     procs = [ChildProcess("router", ["router", "--listen", ep], log_path=tmp / "router.log")]
     assert wait_tcp_port(port), "router did not start"
     radio_master, radio_path = make_pty_pair()
-    procs.append(ChildProcess("ingest", ["run", "ingest", "--set", f"port={radio_path}"],
+
+    def peer_args() -> list[str]:
+        return ["--mode", "peer", "--listen", f"tcp/127.0.0.1:{free_tcp_port()}"] if peers else []
+    procs.append(ChildProcess("ingest", ["run", "ingest", "--set", f"port={radio_path}", *peer_args()],
                               env=env, log_path=tmp / "ingest.log"))
     gimbal_master = None
     if mode == "chain":
@@ -91,7 +113,7 @@ def run(mode: str, n: int, rate_hz: float) -> list[float]:
             "[site]\nlat_deg = 47.0\nlon_deg = 8.0\nheight_m = 500.0\nheight_datum = 'hae'\n"
             f"[gimbal]\nport = '{gimbal_path}'\narmed = true\n")
         for svc in ("estimator", "pointing", "gimbal"):
-            procs.append(ChildProcess(svc, ["run", svc, "-c", str(site_cfg)], env=env,
+            procs.append(ChildProcess(svc, ["run", svc, "-c", str(site_cfg), *peer_args()], env=env,
                                       log_path=tmp / f"{svc}.log"))
     cfg = BusConfig(site=site, host="bench", connect=[ep])
     bus = Bus(open_session(cfg, stop=threading.Event()), cfg, "bench")
@@ -211,21 +233,25 @@ def run(mode: str, n: int, rate_hz: float) -> list[float]:
                             for h, a, b in zip(HOPS, stamps, stamps[1:]):
                                 hops[h].append((b - a) / 1e6)
             stop_reader.set()
-            for h in HOPS:
-                if hops[h]:
-                    _report(f"  hop {h}", hops[h])
+            if verbose:
+                for h in HOPS:
+                    if hops[h]:
+                        _report(f"  hop {h}", hops[h])
         else:
+            hops = {}
             with lock:
                 for fid, t_w in sent.items():
                     if fid in received:
                         lat_ms.append((received[fid] - t_w) / 1e6)
-        _report(f"{mode} one-way latency", lat_ms)
-        if mode == "ingest":
-            print("target: p50 <= 0.5 ms, p99 <= 2 ms (original serial receive + parse: 1-5 ms)")
-        else:
-            print("target: p50 <= 1 ms, p99 <= 3 ms (original software share 2-7 ms, then its 200 Hz tick)")
-        print(f"received {len(lat_ms)} of {n}")
-        return lat_ms
+        if verbose:
+            _report(f"{mode} one-way latency", lat_ms)
+            if mode == "ingest":
+                print("target: p50 <= 0.5 ms, p99 <= 2 ms (original serial receive + parse: 1-5 ms)")
+            else:
+                print("target: p50 <= 1 ms, p99 <= 3 ms (original software share 2-7 ms, then its "
+                      "200 Hz tick)")
+            print(f"received {len(lat_ms)} of {n}")
+        return lat_ms, hops
     finally:
         bus.close()
         bus.session.close()
@@ -370,17 +396,195 @@ def run_sources(n: int, rate_hz: float, blocks: int = 4) -> dict:
             os.close(fd)
 
 
+def _message_sizes() -> list[int]:
+    """Encoded sizes of the chain's messages (fix, track, setpoint, command)
+    as the services fill them, for the floor's payloads."""
+    now = time.time_ns()
+    hdr = dict(seq=123456, t_sample_ns=now, t_pub_ns=now)
+    fix = M.BeaconFix(**hdr, beacon_id=1, frame_id=40000, frame_version=2, time_source="gps",
+                      t_rx_ns=now, t_gps_ns=now, timestamp_ms=123456, lat_deg=47.001, lon_deg=8.001,
+                      alt_msl_m=552.1, alt_hae_m=600.2, vel_enu_mps=(0.1, 20.0, -0.3), fix_type=3,
+                      fix_valid=True, hdop=0.8, h_acc_m=1.2, v_acc_m=2.1, s_acc_mps=0.3, num_sv=14)
+    trk = M.TrackState(**hdr, status="tracking", pos_enu_m=(40.1, 500.2, 100.3),
+                       vel_enu_mps=(0.1, 20.0, -0.3), cov_m=[0.123456789] * 36, updated=True,
+                       fix_seq=123456, fix_frame_id=40000, fix_t_sample_ns=now, fix_age_s=0.01,
+                       fix_t_rx_ns=now)
+    sp = M.GimbalSetpoint(**hdr, el_shaft_rad=0.2, az_shaft_rad=0.08, el_rate_rad_s=0.01,
+                          az_rate_rad_s=0.04, lead_enu_m=(40.2, 501.0, 100.1), slant_range_m=510.2,
+                          mode="track", latency_s=0.05, track_seq=123456, track_t_sample_ns=now,
+                          fix_t_rx_ns=now)
+    cmd = M.GimbalCommand(**hdr, el_shaft_rad=0.2, az_shaft_rad=0.08, line="E0.200000\nA0.080000\n",
+                          state="following", setpoint_seq=123456, setpoint_t_pub_ns=now,
+                          track_seq=123456, fix_t_rx_ns=now)
+    return [len(m.encode()) for m in (fix, trk, sp, cmd)]
+
+
+FLOOR_RELAY = Path(__file__).resolve().parent / "zenoh_floor_relay.py"
+
+
+def run_floor(n: int, rate_hz: float) -> tuple[list[float], dict]:
+    """The floor: the same pty hop, then four bare zenoh-python processes
+    relaying payloads of our sizes through a `tracker router` at the same
+    rate. Returns (one-way latencies, {hop: latencies}) in ms, as run()."""
+    import select
+    import zenoh
+    tmp = Path(tempfile.mkdtemp(prefix="tracker-bench-floor-"))
+    port = free_tcp_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    base = f"floor{os.getpid()}x{port}"
+    keys = [f"{base}/fix", f"{base}/track", f"{base}/setpoint", f"{base}/command"]
+    sizes = _message_sizes()
+    frame_len = len(_gps_frame(0))
+    router = ChildProcess("router", ["router", "--listen", ep], log_path=tmp / "router.log")
+    assert wait_tcp_port(port), "router did not start"
+    radio_master, radio_path = make_pty_pair()
+    gimbal_master, gimbal_path = make_pty_pair()
+    env = dict(os.environ, ZENOH_RUNTIME=os.environ.get("ZENOH_RUNTIME") or ZENOH_RUNTIME_DEFAULT)
+    env.pop("PYTHONPATH", None)                       # no project code in the relays
+    stages = [["first", ep, keys[0], str(sizes[0]), "--pty", radio_path, "--frame-len", str(frame_len)],
+              ["relay", ep, keys[1], str(sizes[1]), "--key-in", keys[0]],
+              ["relay", ep, keys[2], str(sizes[2]), "--key-in", keys[1]],
+              ["last", ep, keys[3], str(sizes[3]), "--key-in", keys[2], "--pty", gimbal_path]]
+    relays = [subprocess.Popen([sys.executable, str(FLOOR_RELAY), *a], env=env, cwd=tmp,
+                               stdout=open(tmp / f"relay{i}.log", "w"), stderr=subprocess.STDOUT,
+                               start_new_session=True) for i, a in enumerate(stages)]
+    cfg = BusConfig(site="floor", host="bench", connect=[ep])
+    session = open_session(cfg, stop=threading.Event())
+    lock = threading.Lock()
+    done: dict[int, list[int]] = {}
+    stop = threading.Event()
+
+    def on_cmd(sample):
+        b = sample.payload.to_bytes()
+        st = list(__import__("struct").unpack_from(f"<{b[0]}q", b, 1))
+        with lock:
+            done.setdefault(st[0], st[1:])
+
+    subs = [session.declare_subscriber(k, (on_cmd if k == keys[3] else (lambda s: None)))
+            for k in keys]                               # every stage, as in ours
+
+    def drain():
+        while not stop.is_set():
+            r, _, _ = select.select([gimbal_master], [], [], 0.2)
+            if r:
+                try:
+                    os.read(gimbal_master, 4096)
+                except OSError:
+                    return
+    th = threading.Thread(target=drain, daemon=True)
+    th.start()
+    sent: dict[int, int] = {}
+    try:
+        def alive():
+            return len(list(session.liveliness().get("floor/alive/**", timeout=0.5)))
+        if not wait_until(lambda: alive() >= 4, 60, poll_s=0.2):
+            raise SystemExit(f"floor relays did not come up; logs in {tmp}")
+
+        def blob(i: int) -> bytes:
+            return i.to_bytes(4, "little") + b"U" * (frame_len - 4)
+        warm = 1_000_000
+        while not done and warm < 1_000_200:           # until one frame makes it through
+            os.write(radio_master, blob(warm))
+            warm += 1
+            time.sleep(0.05)
+        time.sleep(0.5)
+        period = 1.0 / rate_hz
+        t_next = time.monotonic()
+        for i in range(n):
+            os.write(radio_master, blob(i))
+            sent[i] = time.time_ns()
+            t_next += period
+            d = t_next - time.monotonic()
+            if d > 0:
+                time.sleep(d)
+        time.sleep(1.0)
+        lat_ms: list[float] = []
+        hops: dict[str, list[float]] = {h: [] for h in HOPS}
+        with lock:
+            for i, t_w in sent.items():
+                st = done.get(i)
+                if st is None or len(st) != 5:
+                    continue
+                stamps = [t_w] + st
+                lat_ms.append((stamps[-1] - t_w) / 1e6)
+                for h, a, b in zip(HOPS, stamps, stamps[1:]):
+                    hops[h].append((b - a) / 1e6)
+        return lat_ms, hops
+    finally:
+        stop.set()
+        for s_ in subs:
+            s_.undeclare()
+        session.close()
+        for r in relays:
+            r.terminate()
+        for r in relays:
+            try:
+                r.wait(10)
+            except subprocess.TimeoutExpired:
+                r.kill()
+                r.wait()
+        router.stop()
+        os.close(radio_master)
+        os.close(gimbal_master)
+
+
+def compare_chain(n: int, rate_hz: float, runs: int, with_peers: bool = False) -> dict:
+    """Ours and the floor (and ours as peers), interleaved `runs` times;
+    medians of the runs' p50 and p99 per hop and in total, and the ratios."""
+    print(machine_line())
+    print(f"chain vs floor: {runs} interleaved runs of {n} frames at {rate_hz:g} Hz each "
+          f"(floor payloads {', '.join(map(str, _message_sizes()))} B)")
+    names = ["ours", "floor"] + (["peers"] if with_peers else [])
+    res: dict[str, list[dict]] = {k: [] for k in names}
+    for k in range(runs):
+        for name in names[k % len(names):] + names[:k % len(names)]:
+            if name == "floor":
+                lat, hops = run_floor(n, rate_hz)
+            else:
+                lat, hops = run("chain", n, rate_hz, verbose=False, peers=name == "peers")
+            row = {"total": (_pct(lat, 50), _pct(lat, 99), len(lat))}
+            row.update({h: (_pct(v, 50), _pct(v, 99), len(v)) for h, v in hops.items()})
+            res[name].append(row)
+            print(f"  run {k + 1} {name:<5}: p50 {row['total'][0]:.3f} ms p99 {row['total'][1]:.3f} ms "
+                  f"({len(lat)} of {n})", flush=True)
+    med = {name: {h: (statistics.median(r[h][0] for r in rows), statistics.median(r[h][1] for r in rows))
+                  for h in ("total",) + HOPS} for name, rows in res.items()}
+    print(f"{'hop':<30} {'ours p50':>9} {'floor p50':>9} {'ratio':>6}   {'ours p99':>9} "
+          f"{'floor p99':>9} {'ratio':>6}")
+    for h in HOPS + ("total",):
+        o, f = med["ours"][h], med["floor"][h]
+        print(f"{h:<30} {o[0]:9.3f} {f[0]:9.3f} {o[0] / f[0]:6.2f}   {o[1]:9.3f} {f[1]:9.3f} "
+              f"{o[1] / f[1]:6.2f}")
+    if with_peers:
+        o, f = med["peers"]["total"], med["floor"]["total"]
+        print(f"{'total, ours as peers':<30} {o[0]:9.3f} {f[0]:9.3f} {o[0] / f[0]:6.2f}   {o[1]:9.3f} "
+              f"{f[1]:9.3f} {o[1] / f[1]:6.2f}")
+        for h in HOPS:
+            o = med["peers"][h]
+            print(f"  peers {h:<24} {o[0]:9.3f}           {o[1]:9.3f}")
+    print("(ms; medians over the runs of each run's p50 / p99; targets: total p50 ratio <= 1.2, "
+          "p99 ratio <= 1.5)")
+    return med
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--mode", choices=("ingest", "chain", "sources"), default="ingest")
     p.add_argument("--frames", type=int, default=2000)
     p.add_argument("--rate-hz", type=float, default=50.0)
+    p.add_argument("--runs", type=int, default=5,
+                   help="chain: interleaved runs of ours and the floor (0: ours only)")
+    p.add_argument("--peers", action="store_true",
+                   help="chain: also ours with the chain's services as Zenoh peers, interleaved")
 
 
 def main(args) -> int:
     if args.mode == "sources":
         run_sources(args.frames, args.rate_hz)
         return 0
-    run(args.mode, args.frames, args.rate_hz)
+    if args.mode == "chain" and args.runs > 0:
+        compare_chain(args.frames, args.rate_hz, args.runs, args.peers)
+    else:
+        run(args.mode, args.frames, args.rate_hz)
     return 0
 
 

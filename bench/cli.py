@@ -9,6 +9,8 @@ never pass or fail on timing. Each also runs as `python -m bench.<module>`.
     replay     a one-hour log through the estimator and pointing cores
     viz        the viz service's CPU at full message rates
     system     CPU of every process of a running system
+    flightlog  a simulated system for a while (optionally beside a spinning process): CPU per
+               service, logger/viewer messages a second, the flight log's sequence gaps
     bus        CPU per message sent and received (the floor under every service)
     subscribers  the control loop with 20 remote subscribers and a stalled one
     align      alignment solve accuracy, sun position, survey coverage
@@ -32,6 +34,7 @@ BENCHES = {
     "replay": "bench.bench_replay",
     "viz": "bench.bench_viz",
     "system": "bench.bench_system_cpu",
+    "flightlog": "bench.bench_flightlog",
     "bus": "bench.bench_bus_cost",
     "subscribers": "bench.bench_subscribers",
     "align": "bench.bench_align",
