@@ -153,9 +153,11 @@ def test_zoom_follows_range_without_storms_and_survives_a_silent_camera(procs, b
         # start-up: address set, IF_Clear, position read back; camera_ok
         assert wait_until(lambda: states and states[-1][1].camera_ok
                           and states[-1][1].zoom_reported_pos >= 0, 20), procs.dump()
-        assert wait_until(lambda: "sim-camera" in statuses, 10)
+        # the simulator's 1 Hz status may predate the start-up: wait for one that has seen it
+        assert wait_until(lambda: "sim-camera" in statuses and all(
+            statuses["sim-camera"].counters.get(k, 0) >= 1 for k in ("address_set", "if_clear", "inquiries")),
+            10), statuses.get("sim-camera")
         c0 = statuses["sim-camera"].counters
-        assert c0["address_set"] >= 1 and c0["if_clear"] >= 1 and c0["inquiries"] >= 1
 
         # zoom follows a changing range
         n0 = c0["zoom_direct"]
