@@ -58,6 +58,7 @@ def test_ingest_mavlink_over_udp_two_vehicles_and_targets(procs, bus, tmp_path):
     bus.subscribe(T.RADIO_FIX, rec.cb("fix"))
     bus.subscribe(T.RADIO_TARGET, rec.cb("target"))
     bus.subscribe(T.RADIO_LINK, rec.cb("link"))
+    bus.subscribe(T.SVC_STATUS, rec.cb("status"))
     cfg = tmp_path / "ingest.toml"
     cfg.write_text(f'[site]\nlat_deg = 52.0\nlon_deg = 5.0\nheight_m = 0.0\n\n'
                    f'[ingest]\nsource = "mavlink"\nport = "udpin:127.0.0.1:{port}"\n')
@@ -110,6 +111,8 @@ def test_ingest_mavlink_over_udp_two_vehicles_and_targets(procs, bus, tmp_path):
         assert rows["2"]["bearing_deg"] == pytest.approx(90, abs=1)
         assert rows["1"]["type"] == "fixed_wing" and rows["1"]["source"] == "mavlink"
         assert any(m.source == "mavlink" and m.frames_ok > 0 for _, m, _ in rec.get("link"))
+        st = [m for _, m, _ in rec.get("status") if m.service == "ingest"]
+        assert st and st[-1].counters.get("rx_1_1", 0) > 30 and st[-1].counters.get("lost_2_1") == 0
     finally:
         sock.close()
 

@@ -196,9 +196,17 @@ class _MavlinkSource:
 
     def counters(self, stats) -> dict:
         c = self.core
-        return dict(frames_ok=c.messages_ok, crc_errors=c.crc_errors, bytes_discarded=c.bytes_discarded,
-                    lost_frames=c.lost_total, fixes_out=c.fixes_out, unknown_messages=c.unknown_messages,
-                    refused=c.refused, vehicles=len(c.vehicles))
+        out = dict(frames_ok=c.messages_ok, crc_errors=c.crc_errors, bytes_discarded=c.bytes_discarded,
+                   lost_frames=c.lost_total, fixes_out=c.fixes_out, unknown_messages=c.unknown_messages,
+                   refused=c.refused, vehicles=len(c.vehicles), seq_behind=c.seq_behind)
+        # per system and component (the 8-bit sequence is per sender): received / lost
+        for n, (sysid, v) in enumerate(sorted(c.vehicles.items())):
+            if n >= 16:
+                break
+            for compid, cs in sorted(v.comps.items())[:4]:
+                out[f"rx_{sysid}_{compid}"] = cs.received
+                out[f"lost_{sysid}_{compid}"] = cs.lost
+        return out
 
     def heartbeat(self) -> bytes:
         if self._gcs is None:
