@@ -345,7 +345,9 @@ class FrameCapture:
         large read per refill, the headers of a part found in one search."""
         cfg = self.cfg
         fp = resp.fp if resp.fp is not None else resp
-        read = getattr(fp, "read1", fp.read)
+        chunk = bytearray(262144)               # one receive buffer, reused (no allocation per read)
+        view = memoryview(chunk)
+        readinto = getattr(fp, "readinto1", None) or fp.readinto
         latency_ns = int(round(cfg.latency_s * 1e9))
         use_ts = cfg.use_source_timestamps
         buf = bytearray()
@@ -354,10 +356,10 @@ class FrameCapture:
         blen = len(boundary)
 
         def fill() -> None:
-            chunk = read(262144)
-            if not chunk:
+            n = readinto(view)
+            if not n:
                 raise _Stalled("the stream ended (server closed the connection)")
-            buf.extend(chunk)
+            buf.extend(view[:n])
 
         while not self._stop.is_set():
             i = buf.find(boundary, pos)
