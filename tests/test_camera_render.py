@@ -211,3 +211,14 @@ def test_sim_truth_carries_the_true_attitude():
         assert np.allclose(back.quat_wxyz, m.quat_wxyz)
         qs.append(np.asarray(m.quat_wxyz))
     assert abs(float(qs[0] @ qs[2])) < 0.999          # the heading changed
+
+
+def test_degenerate_inputs_render_a_frame_not_a_crash():
+    """A target at the pivot, right in front of the lens, behind the camera,
+    or a NaN attitude: a frame (sky only) and truth saying nothing visible."""
+    r = CameraRenderer(OpticalConfig(**CLEAR), seed=1)
+    for pos, q in [((0.0, 0.0, 0.0), LEVEL_EAST), ((0.0, 0.05, 0.0), LEVEL_EAST),
+                   ((0.0, -100.0, 0.0), LEVEL_EAST), ((0.0, 100.0, 10.0), (math.nan, 0.0, 0.0, 0.0))]:
+        img, tr = r.render(0.0, 0.0, 0.0, pos, q, math.radians(30.0))
+        assert img.shape == (360, 640, 3)
+        assert math.isnan(tr.centroid_u_px) and tr.area_px == 0.0

@@ -574,6 +574,9 @@ class CameraRenderer:
             projected.append((u, v))
         us = np.concatenate([p[0] for p in projected])
         vs = np.concatenate([p[1] for p in projected])
+        if not (np.all(np.isfinite(us)) and np.all(np.isfinite(vs))) or \
+                us.max() - us.min() > 8 * W or vs.max() - vs.min() > 8 * H:
+            return nan5          # not drawable (non-finite, or so close it is wider than 8 frames)
         bl = math.hypot(*blur_vec)
         pad = 2 + int(math.ceil(bl / 2))
         x0, x1 = int(math.floor(us.min())) - pad, int(math.ceil(us.max())) + pad + 1

@@ -229,7 +229,8 @@ class VideoProducer:
         self._rng = np.random.default_rng([int(seed), 0x7E1A])
         self._t0_mono = time.monotonic() if t0_scenario_mono is None else t0_scenario_mono
         self.counters = {"frames_rendered": 0, "frames_served": 0, "frames_late": 0,
-                         "truth_published": 0, "no_gimbal": 0, "no_target": 0}
+                         "truth_published": 0, "no_gimbal": 0, "no_target": 0, "bad_attitude": 0,
+                         "render_errors": 0}
         self.cpu_s = {"render": 0.0, "encode": 0.0}
         self._readers: tuple = ()
         self._stop = threading.Event()
@@ -267,7 +268,13 @@ class VideoProducer:
             dt = min(max(dt, 0.0), 0.5)
             vel = np.asarray(tr.vel_enu_mps, dtype=float)
             pos = np.asarray(tr.pos_enu_m, dtype=float) + vel * dt
-            q = tuple(tr.quat_wxyz) if len(tr.quat_wxyz) == 4 else (1.0, 0.0, 0.0, 0.0)
+            q = tuple(tr.quat_wxyz) if len(tr.quat_wxyz) == 4 else ()
+            nq = math.sqrt(sum(x * x for x in q)) if q and all(math.isfinite(x) for x in q) else 0.0
+            if not 0.5 < nq < 2.0:              # missing or bad attitude: level, heading north (counted)
+                self.counters["bad_attitude"] += 1
+                q = (1.0, 0.0, 0.0, 0.0)
+            else:
+                q = tuple(x / nq for x in q)
         return el, az, el_r, az_r, pos, vel, q
 
     def _make(self, k: int, t_cap_mono: float, t_cap_ns: int) -> tuple[bytes, FrameTruth | None]:
@@ -326,7 +333,13 @@ class VideoProducer:
                     t_next += period
                     k += 1
                     t_cap_ns = time.time_ns() - int(round((now - t_cap_mono) * 1e9))
-                    jpeg, truth = self._make(k, t_cap_mono, t_cap_ns)
+                    try:
+                        jpeg, truth = self._make(k, t_cap_mono, t_cap_ns)
+                    except Exception as e:           # never let one frame stop the video
+                        self.counters["render_errors"] += 1
+                        if self.counters["render_errors"] == 1:
+                            log.exception("frame %d could not be rendered (counted as render_errors): %s", k, e)
+                        continue
                     lat = self.latency_s + (float(self._rng.uniform(-self.jitter_s, self.jitter_s))
                                             if self.jitter_s > 0 else 0.0)
                     t_due = max(t_cap_mono + lat, last_due, time.monotonic())
