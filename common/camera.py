@@ -203,19 +203,20 @@ def offset_of_direction(az_shaft_rad: float, el_shaft_rad: float, direction_enu,
 def zoom_pos_at_ns(state, t_ns: int) -> float:
     """The lens's zoom position (float VISCA units) at Unix time t_ns from a
     zoom/state message (common.messages.ZoomState): the current move runs
-    from move_from_pos at move_t_start_ns to zoom_cmd_pos at move_t_end_ns at
-    a constant rate (the lens model: start delay, then constant speed).
+    from move_from_pos at move_t_start_ns to move_to_pos (zoom_cmd_pos when
+    -1) at move_t_end_ns at a constant rate (the lens model: start delay, then constant speed).
     Before the move starts: move_from_pos; after it ends: zoom_cmd_pos. A
     state without a move (move_t_end_ns == 0) gives its zoom_est_pos, else
     the reported, else the commanded position; NaN if none is known."""
     t0, t1 = state.move_t_start_ns, state.move_t_end_ns
-    if t1 > 0 and state.move_from_pos >= 0 and state.zoom_cmd_pos >= 0:
+    to = state.move_to_pos if state.move_to_pos >= 0 else state.zoom_cmd_pos
+    if t1 > 0 and state.move_from_pos >= 0 and to >= 0:
         if t_ns <= t0:
             return float(state.move_from_pos)
         if t_ns >= t1 or t1 <= t0:
-            return float(state.zoom_cmd_pos)
+            return float(to)
         a = (t_ns - t0) / (t1 - t0)
-        return state.move_from_pos + (state.zoom_cmd_pos - state.move_from_pos) * a
+        return state.move_from_pos + (to - state.move_from_pos) * a
     for p in (state.zoom_est_pos, state.zoom_reported_pos, state.zoom_cmd_pos):
         if p >= 0:          # False for NaN
             return float(p)

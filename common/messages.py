@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field, fields
+from dataclasses import MISSING, dataclass, field, fields
 from typing import Annotated, Any, ClassVar, get_args, get_type_hints
 
 import msgpack
@@ -169,7 +169,8 @@ class Message:
                 x = d[name]
             except KeyError:
                 if name in cls._ADDED:
-                    kw[name] = cls._ADDED[name]
+                    dv = cls._ADDED[name]
+                    kw[name] = dv() if callable(dv) else dv     # a list default: its factory
                     continue
                 raise DecodeError(f"{cls.__name__}: missing field {name!r}") from None
             kw[name] = _check(kind, name, x)
@@ -315,10 +316,12 @@ def message(cls):
             raise TypeError(f"{cls.__name__}.{f.name}: annotate with a field kind (F, FN, I, ...)")
         spec.append((f.name, kinds[0].name))
     cls._SPEC = tuple(spec)
-    defaults = {f.name: f.default for f in fields(cls)}
+    defaults = {f.name: (f.default_factory if f.default is MISSING else f.default) for f in fields(cls)}
     for name in cls.ADDED_FIELDS:
-        if name not in defaults or not isinstance(defaults[name], (int, float, str, bool)):
-            raise TypeError(f"{cls.__name__}.{name}: an added field needs a scalar default")
+        d = defaults.get(name, MISSING)
+        if d is MISSING or not (isinstance(d, (int, float, str, bool)) or callable(d)):
+            raise TypeError(f"{cls.__name__}.{name}: an added field needs a scalar default "
+                            f"or a default_factory")
     cls._ADDED = {name: defaults[name] for name in cls.ADDED_FIELDS}
     MESSAGE_TYPES[cls.__name__] = cls
     return cls
@@ -565,6 +568,9 @@ class ZoomState(Message):
     zoom_pos_at_ns / hfov_at_ns), between the camera's reports and while it
     zooms. -1 / 0 = not known yet."""
 
+    ADDED_FIELDS = ("fov_v_rad", "zoom_est_pos", "t_cmd_ns", "t_reported_ns", "move_from_pos",
+                    "move_t_start_ns", "move_t_end_ns", "move_to_pos")
+
     zoom_cmd_pos: I = -1
     zoom_reported_pos: I = -1
     fov_h_rad: FN = NAN          # horizontal FOV at t_sample_ns (at zoom_est_pos)
@@ -578,7 +584,9 @@ class ZoomState(Message):
     t_reported_ns: I = 0         # when zoom_reported_pos was read from the camera
     move_from_pos: I = -1        # the current move starts here ...
     move_t_start_ns: I = 0       # ... at this time (t_cmd_ns + the lens's start delay)
-    move_t_end_ns: I = 0         # and reaches zoom_cmd_pos at this time
+    move_t_end_ns: I = 0         # and reaches move_to_pos at this time
+    move_to_pos: I = -1          # where the move ends: zoom_cmd_pos, or the reported position the
+                                 # lens model was re-synchronised to (-1: zoom_cmd_pos)
 
 
 # ---- optical -----------------------------------------------------------------
@@ -652,6 +660,8 @@ class TruthState(Message):
     lat_deg: F = 0.0
     lon_deg: F = 0.0
     alt_hae_m: F = 0.0
+    ADDED_FIELDS = ("quat_wxyz",)
+
     gps_bias_enu_m: V3N = (NAN, NAN, NAN)
     scenario: S = ""
     # the true attitude quaternion, body -> NED, (w, x, y, z) as radio/attitude

@@ -173,3 +173,21 @@ def test_zoom_motion_matches_the_lens_model():
 def test_bad_image_size_is_refused():
     with pytest.raises(ValueError, match="width_px"):
         CameraModel(width_px=0)
+
+
+def test_zoom_state_move_to_a_resynchronised_position_and_older_payloads():
+    """A move re-synchronised to the reported position ends there, not at the
+    commanded one; a zoom/state or sim/truth written before the new fields
+    existed (an older flight log) still decodes, with their defaults."""
+    s = M.ZoomState(zoom_cmd_pos=0x3000, move_from_pos=0x2200, move_to_pos=0x2200,
+                    move_t_start_ns=10, move_t_end_ns=10)
+    assert zoom_pos_at_ns(s, 50) == 0x2200
+    import msgpack
+    full = msgpack.unpackb(M.ZoomState(zoom_cmd_pos=5, fov_h_rad=0.5).encode(), raw=False)
+    old = {k: v for k, v in full.items() if k not in M.ZoomState.ADDED_FIELDS}
+    back = M.ZoomState.decode(msgpack.packb(old, use_bin_type=True))
+    assert back.zoom_cmd_pos == 5 and back.move_to_pos == -1 and math.isnan(back.zoom_est_pos)
+    full = msgpack.unpackb(M.TruthState(pos_enu_m=(1.0, 2.0, 3.0)).encode(), raw=False)
+    del full["quat_wxyz"]
+    t = M.TruthState.decode(msgpack.packb(full, use_bin_type=True))
+    assert t.pos_enu_m == (1.0, 2.0, 3.0) and t.quat_wxyz == [1.0, 0.0, 0.0, 0.0]

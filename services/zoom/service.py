@@ -265,7 +265,7 @@ def run(cfg: ZoomConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceContext
 
     lens = cfg.camera.zoom_motion(0, time.monotonic())   # the lens's motion, monotonic s
     lens_known = False          # False until a report or a command fixes where it is
-    move = {"from": -1, "t_cmd": 0.0, "t_start": 0.0, "t_end": 0.0}
+    move = {"from": -1, "to": -1, "t_cmd": 0.0, "t_start": 0.0, "t_end": 0.0}
     t_rep_mono = [0.0]
 
     clock = {"off_ns": 0}       # Unix ns - monotonic ns, refreshed per message (one per message)
@@ -280,7 +280,7 @@ def run(cfg: ZoomConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceContext
         here = lens.position_at(t_mono)
         t_end = lens.command(t_mono, target)
         dur = t_end - t_mono
-        move.update({"from": here, "t_cmd": t_mono,
+        move.update({"from": here, "to": lens.target, "t_cmd": t_mono,
                      "t_start": t_mono + (cfg.camera.lens.start_delay_s if dur > 0 else 0.0),
                      "t_end": t_end})
         lens_known = True
@@ -290,7 +290,7 @@ def run(cfg: ZoomConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceContext
         t_rep_mono[0] = t_mono
         if not lens.moving(t_mono) and abs(lens.position_at(t_mono) - pos) > 0:
             lens.reset(t_mono, pos)
-            move.update({"from": pos, "t_start": t_mono, "t_end": t_mono})
+            move.update({"from": pos, "to": pos, "t_start": t_mono, "t_end": t_mono})
         lens_known = True
 
     def publish_state(t_mono: float, camera_ok: bool) -> None:
@@ -311,6 +311,7 @@ def run(cfg: ZoomConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceContext
             move_from_pos=int(move["from"]) if has_move else -1,
             move_t_start_ns=mono_to_ns(move["t_start"]) if has_move else 0,
             move_t_end_ns=mono_to_ns(move["t_end"]) if has_move else 0,
+            move_to_pos=int(move["to"]) if has_move else -1,
             detail="; ".join(status.problems.values())[:200]))
 
     counts = {k: 0 for k in ("zoom_sends", "zoom_done", "zoom_failed", "zoom_resends",
