@@ -38,8 +38,9 @@ def _scenario(tmp: Path) -> Path:
     src = (ROOT / "common" / "scenarios" / "hover.toml").read_text()
     text = re.sub(r"^seed\s*=.*$", f"seed = {SEED}", src, flags=re.M)
     text = re.sub(r"^duration_s\s*=.*$", f"duration_s = {DURATION_S}", text, flags=re.M)
-    text += ("\n[optical]\nwidth_px = 320\nheight_px = 180\nfps = 10.0\ncloud_count = 0\n"
-             "latency_s = 0.08\nlatency_jitter_s = 0.01\n")
+    from bench.tracking.real import with_optical
+    text = with_optical(text, {"width_px": 320, "height_px": 180, "fps": 10.0, "cloud_count": 0,
+                               "latency_s": 0.08, "latency_jitter_s": 0.01})
     p = tmp / "hover-optical.toml"
     p.write_text(text)
     return p

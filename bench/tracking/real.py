@@ -45,10 +45,28 @@ TOLERANCE = {"rms_deg": (0.15, 0.12),   # 0.15 deg or 12 %, whichever is larger
 WINDOW_START_S = 15.0                   # services start a few seconds after the simulators
 
 
-def scenario_file(spec, out_dir: Path, version: int = 2, optical_table: str = "") -> Path:
+def with_optical(text: str, settings: dict) -> str:
+    """A scenario file's text with these [optical] keys set (the section's other
+    keys kept; the section added if the file has none). Values are TOML literals."""
+    lines = text.splitlines()
+    try:
+        i = next(k for k, ln in enumerate(lines) if ln.split("#")[0].strip() == "[optical]")
+    except StopIteration:
+        return text.rstrip("\n") + "\n\n[optical]\n" + "".join(
+            f"{k} = {v}\n" for k, v in settings.items())
+    j = i + 1
+    while j < len(lines) and not lines[j].lstrip().startswith("["):
+        j += 1
+    body = [ln for ln in lines[i + 1:j]
+            if ln.split("=")[0].strip() not in settings or "=" not in ln]
+    new = [f"{k} = {v}" for k, v in settings.items()]
+    return "\n".join(lines[:i + 1] + new + body + lines[j:]) + "\n"
+
+
+def scenario_file(spec, out_dir: Path, version: int = 2, optical: dict | None = None) -> Path:
     """The bundled scenario with our beacon's v2 frames (and the suite's
-    duration), written as a TOML file for `tracker sim`; optical_table: an
-    [optical] section to append (the camera simulator's video)."""
+    duration), written as a TOML file for `tracker sim`; optical: [optical]
+    keys to set (the camera simulator's video)."""
     src = (ROOT / "common" / "scenarios" / f"{spec.name}.toml").read_text()
     text = re.sub(r"(\[frames\][^\[]*?)version\s*=\s*\d", rf"\g<1>version = {version}", src, flags=re.S)
     if "[frames]" not in text:
@@ -57,26 +75,29 @@ def scenario_file(spec, out_dir: Path, version: int = 2, optical_table: str = ""
         text = re.sub(r"^duration_s\s*=.*$", f"duration_s = {spec.duration_s}", text, flags=re.M)
     if re.search(r"firmware\s*=\s*\"original\"", text) and version == 2:
         text = re.sub(r"firmware\s*=\s*\"original\"", 'firmware = "ours"', text)
-    if optical_table:
-        text += "\n" + optical_table
+    if optical:
+        text = with_optical(text, optical)
     p = out_dir / f"{spec.name}-v{version}.toml"
     p.parent.mkdir(parents=True, exist_ok=True)
     p.write_text(text)
     return p
 
 
-def run_system(spec, run_dir: Path, duration_s: float, sets=(), extra=(), optical_table: str = "") -> int:
+def run_system(spec, run_dir: Path, duration_s: float, sets=(), extra=(), optical: dict | None = None) -> int:
     """Run `tracker sim` headless for duration_s; returns its exit code."""
-    scen = scenario_file(spec, run_dir, optical_table=optical_table)
+    scen = scenario_file(spec, run_dir, optical=optical)
     tracker = ROOT / ".venv" / "bin" / "tracker"
-    cmd = [str(tracker) if tracker.exists() else "tracker", "sim", "--headless", "--no-viz",
+    # this tree's tracker (its venv's entry point, else this interpreter on this tree)
+    head = [str(tracker)] if tracker.exists() else [sys.executable, "-m", "services.cli"]
+    cmd = [*head, "sim", "--headless", "--no-viz",
            "--scenario", str(scen), "--duration", str(duration_s), "--run-dir", str(run_dir)]
     for s in sets:
         cmd += ["--set", s]
     cmd += list(extra)
     with open(run_dir / "bench-stdout.txt", "w") as out:
         p = subprocess.run(cmd, stdout=out, stderr=subprocess.STDOUT, cwd=ROOT,
-                           timeout=duration_s + 180, env={**os.environ, "TRACKER_PROGRESS": "0"})
+                           timeout=duration_s + 180,
+                           env={**os.environ, "TRACKER_PROGRESS": "0", "PYTHONPATH": str(ROOT)})
     return p.returncode
 
 
@@ -206,7 +227,7 @@ def compare(specs, cfg, out_dir: Path, duration_s: float | None = None, log=prin
 
 
 # the real optical system's camera: the fast path's scene (no clouds), tracker sim's rate
-OPTICAL_TABLE = "[optical]\nwidth_px = 640\nheight_px = 360\nfps = 12.5\ncloud_count = 0\n"
+OPTICAL_SETTINGS = {"width_px": 640, "height_px": 360, "fps": 12.5, "cloud_count": 0}
 OPTICAL_FPS = 12.5
 
 
@@ -237,7 +258,7 @@ def compare_optical(specs, cfg, out_dir: Path, duration_s: float | None = None, 
         run_dir.mkdir(parents=True, exist_ok=True)
         log(f"real path: tracker sim --scenario {spec.name} with the camera for {d:.0f} s -> {run_dir}")
         t0 = time.monotonic()
-        rc = run_system(spec, run_dir, d, optical_table=OPTICAL_TABLE)
+        rc = run_system(spec, run_dir, d, optical=OPTICAL_SETTINGS)
         wall = time.monotonic() - t0
         if rc != 0:
             log(f"  tracker sim exited {rc}; see {run_dir / 'bench-stdout.txt'}")
