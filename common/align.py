@@ -389,21 +389,46 @@ class SunPosition:
         return az_el_to_unit_enu(self.az_deg * DEG, self.el_deg * DEG)
 
 
+# The sun model (NOAA / Meeus) is checked over these years; a time outside
+# them is refused rather than answered with an unverified position.
+SUN_YEARS = (1900, 2100)
+_SUN_T_MIN = datetime(SUN_YEARS[0], 1, 1, tzinfo=timezone.utc).timestamp()
+_SUN_T_MAX = datetime(SUN_YEARS[1] + 1, 1, 1, tzinfo=timezone.utc).timestamp()
+
+
 def parse_utc(t) -> float:
     """UTC time -> Unix seconds: a datetime (naive = UTC), an ISO 8601 string
-    ('2025-06-21T10:00:00Z'), or a number (Unix seconds)."""
+    ('2025-06-21T10:00:00Z'), or a number (Unix seconds); within SUN_YEARS
+    (ValueError otherwise)."""
+    given = t
     if isinstance(t, (int, float)) and not isinstance(t, bool):
-        return float(t)
-    if isinstance(t, str):
-        s = t.strip()
-        if s.endswith("Z") or s.endswith("z"):
-            s = s[:-1] + "+00:00"
-        t = datetime.fromisoformat(s)
-    if isinstance(t, datetime):
+        try:
+            ts = float(t)
+        except OverflowError:
+            ts = math.inf
+    else:
+        if isinstance(t, str):
+            s = t.strip()
+            if s.endswith("Z") or s.endswith("z"):
+                s = s[:-1] + "+00:00"
+            try:
+                t = datetime.fromisoformat(s)
+            except ValueError:
+                raise ValueError(f"time {_shown(given)}: expected an ISO 8601 UTC time such as "
+                                 f"2025-06-21T10:00:00Z") from None
+        if not isinstance(t, datetime):
+            raise ValueError(f"time {_shown(given)}: expected an ISO 8601 UTC time, a datetime "
+                             f"or Unix seconds")
         if t.tzinfo is None:
             t = t.replace(tzinfo=timezone.utc)
-        return t.timestamp()
-    raise ValueError(f"time {t!r}: expected an ISO 8601 UTC time, a datetime or Unix seconds")
+        try:
+            ts = t.timestamp()
+        except (OverflowError, ValueError, OSError):
+            ts = math.nan
+    if not _SUN_T_MIN <= ts < _SUN_T_MAX:
+        raise ValueError(f"time {_shown(given)}: allowed {SUN_YEARS[0]}-{SUN_YEARS[1]} UTC "
+                         f"(the years the sun model is checked over)")
+    return ts
 
 
 def julian_day(t_unix_s: float) -> float:
@@ -543,25 +568,46 @@ class Sighting:
 _SIGHTING_FIELDS = {f.name: f.type for f in fields(Sighting)}
 
 
+def _shown(v) -> str:
+    r = repr(v)
+    return r if len(r) <= 60 else f"{r[:40]}...({len(r)} characters)"
+
+
+def _number(v, key: str) -> float:
+    """A finite number from a TOML value or CSV text; ValueError naming the key."""
+    if isinstance(v, bool) or not isinstance(v, (int, float, str)):
+        raise ValueError(f"{key}={_shown(v)}: expected a number")
+    try:
+        x = float(v)
+    except (ValueError, OverflowError):
+        raise ValueError(f"{key}={_shown(v)}: expected a number") from None
+    if not math.isfinite(x) and not (isinstance(v, str) and v.strip().lower() == "nan"):
+        raise ValueError(f"{key}={_shown(v)}: expected a finite number")
+    return x
+
+
 def sighting_from_dict(d: dict, where: str = "") -> Sighting:
     """A sighting from a TOML table or CSV row: unknown keys are refused;
-    *_deg shaft angles (el_shaft_deg, az_shaft_deg) are accepted too."""
+    *_deg shaft angles (el_shaft_deg, az_shaft_deg) are accepted too. Every
+    refusal is a ValueError naming the key, the value and what is allowed."""
+    if not isinstance(d, dict):
+        raise ValueError(f"{where}expected a table ([[sighting]] with kind, el_shaft_rad, "
+                         f"az_shaft_rad, ...), got {_shown(d)}")
     kw = {}
     for k, v in d.items():
         if v is None or (isinstance(v, str) and v.strip() == "" and k != "name"):
             continue
         if k in ("el_shaft_deg", "az_shaft_deg"):
-            k, v = k.replace("_deg", "_rad"), float(v) * DEG
+            k, v = k.replace("_deg", "_rad"), _number(v, f"{where}{k}") * DEG
         if k not in _SIGHTING_FIELDS:
             raise ValueError(f"{where}{k}: unknown key; allowed: {', '.join(sorted(_SIGHTING_FIELDS))}, "
                              f"el_shaft_deg, az_shaft_deg")
         typ = _SIGHTING_FIELDS[k]
         if typ in ("float", float):
-            try:
-                v = float(v)
-            except (TypeError, ValueError):
-                raise ValueError(f"{where}{k}={v!r}: expected a number") from None
+            v = _number(v, f"{where}{k}")
         else:
+            if not isinstance(v, (str, int, float)) or isinstance(v, bool) and k != "name":
+                raise ValueError(f"{where}{k}={_shown(v)}: expected text")
             v = str(v)
         kw[k] = v
     for req in ("kind", "el_shaft_rad", "az_shaft_rad"):
@@ -579,9 +625,21 @@ def read_sightings(text: str, fmt: str = "toml") -> tuple[list[Sighting], dict]:
     TOML: `[[sighting]]` tables, optionally a `[site]` table (Site fields);
     CSV: a header row naming the columns (same keys), one sighting a row."""
     if fmt == "csv":
-        rows = list(csv.DictReader(io.StringIO(text)))
-        return [sighting_from_dict(r, f"row {i + 2}: ") for i, r in enumerate(rows)], {}
-    data = tomllib.loads(text)
+        try:
+            rows = list(csv.DictReader(io.StringIO(text)))
+        except csv.Error as e:
+            raise ValueError(f"not a readable CSV file: {e} (a field is limited to "
+                             f"{csv.field_size_limit()} characters)") from None
+        out = []
+        for i, r in enumerate(rows):
+            if None in r:
+                raise ValueError(f"row {i + 2}: more fields than the header names")
+            out.append(sighting_from_dict(r, f"row {i + 2}: "))
+        return out, {}
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise ValueError(f"not valid TOML: {e}") from None
     for k in data:
         if k not in ("sighting", "site"):
             raise ValueError(f"{k}: unknown table; a sightings file has [[sighting]] tables and an "
@@ -589,7 +647,10 @@ def read_sightings(text: str, fmt: str = "toml") -> tuple[list[Sighting], dict]:
     rows = data.get("sighting", [])
     if not isinstance(rows, list):
         raise ValueError("sighting: expected [[sighting]] tables")
-    return [sighting_from_dict(r, f"sighting {i + 1}: ") for i, r in enumerate(rows)], dict(data.get("site", {}))
+    site = data.get("site", {})
+    if not isinstance(site, dict):
+        raise ValueError(f"site={_shown(site)}: expected a table [site]")
+    return [sighting_from_dict(r, f"sighting {i + 1}: ") for i, r in enumerate(rows)], dict(site)
 
 
 def _toml_value(v) -> str:

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import sys
 import tomllib
 import typing
 from pathlib import Path
@@ -34,6 +35,21 @@ def load_toml(path: str | Path) -> dict:
         raise ConfigError(f"config file {str(p)!r}: not valid TOML: {e}") from None
 
 
+def _finite(value) -> bool:
+    """A finite int or float that a float can hold (an int of 400 digits
+    cannot: math.isfinite would raise OverflowError)."""
+    try:
+        return math.isfinite(value)
+    except OverflowError:
+        return False
+
+
+def _short(value) -> str:
+    """repr(value), shortened for messages (a 400-digit integer, a long string)."""
+    r = repr(value)
+    return r if len(r) <= 60 else f"{r[:40]}...({len(r)} characters)"
+
+
 def _type_name(tp) -> str:
     return getattr(tp, "__name__", str(tp))
 
@@ -42,28 +58,29 @@ def _convert(tp, value, key: str):
     origin = typing.get_origin(tp)
     if dataclasses.is_dataclass(tp):
         if not isinstance(value, dict):
-            raise ConfigError(f"{key}={value!r}: expected a table")
+            raise ConfigError(f"{key}={_short(value)}: expected a table")
         return build(tp, value, key)
     if tp is bool:
         if type(value) is not bool:
-            raise ConfigError(f"{key}={value!r}: expected true or false")
+            raise ConfigError(f"{key}={_short(value)}: expected true or false")
         return value
     if tp is int:
         if type(value) is not int:
-            raise ConfigError(f"{key}={value!r}: expected an integer")
+            raise ConfigError(f"{key}={_short(value)}: expected an integer")
         return value
     if tp is float:
-        if type(value) not in (int, float) or not math.isfinite(value):
-            raise ConfigError(f"{key}={value!r}: expected a finite number")
+        if type(value) not in (int, float) or not _finite(value):
+            raise ConfigError(f"{key}={_short(value)}: expected a finite number "
+                              f"(at most {sys.float_info.max:.3g} in magnitude)")
         return float(value)
     if tp is str:
         if type(value) is not str:
-            raise ConfigError(f"{key}={value!r}: expected a string")
+            raise ConfigError(f"{key}={_short(value)}: expected a string")
         return value
     if origin in (list, tuple):
         args = typing.get_args(tp)
         if not isinstance(value, (list, tuple)):
-            raise ConfigError(f"{key}={value!r}: expected a list")
+            raise ConfigError(f"{key}={_short(value)}: expected a list")
         inner = args[0] if args else Any
         if inner is Any:
             return list(value)
@@ -71,27 +88,43 @@ def _convert(tp, value, key: str):
         return tuple(conv) if origin is tuple else conv
     if origin is dict:
         if not isinstance(value, dict):
-            raise ConfigError(f"{key}={value!r}: expected a table")
+            raise ConfigError(f"{key}={_short(value)}: expected a table")
         return dict(value)
     return value
 
 
 def build(cls, table: dict | None, where: str = ""):
-    """Build dataclass `cls` from a TOML table, validating every key."""
+    """Build dataclass `cls` from a TOML table, validating every key.
+
+    A required field (no default) that the table leaves out is refused by
+    name; a field whose metadata has "missing" says what to give (e.g. the
+    [site] table: `-c deploy/config/site.toml`)."""
+    if table is not None and not isinstance(table, dict):
+        raise ConfigError(f"{where or 'config'}={_short(table)}: expected a table "
+                          f"([{where}] with its keys)")
     table = dict(table or {})
     hints = typing.get_type_hints(cls)
-    names = {f.name for f in dataclasses.fields(cls) if f.init}
+    fields = [f for f in dataclasses.fields(cls) if f.init]
+    names = {f.name for f in fields}
     kw = {}
     for k, v in table.items():
         key = f"{where}.{k}" if where else k
         if k not in names:
             raise ConfigError(f"{key}: unknown key; allowed: {', '.join(sorted(names))}")
         kw[k] = _convert(hints[k], v, key)
+    for f in fields:
+        if f.name not in kw and f.default is dataclasses.MISSING \
+                and f.default_factory is dataclasses.MISSING:
+            key = f"{where}.{f.name}" if where else f.name
+            what = (f"the [{f.name}] table is missing" if dataclasses.is_dataclass(hints[f.name])
+                    else f"{key}: missing (required)")
+            hint = f.metadata.get("missing", "")
+            raise ConfigError(f"{where + ': ' if where else ''}{what}{': ' + hint if hint else ''}")
     try:
         return cls(**kw)
     except ConfigError:
         raise
-    except (ValueError, TypeError) as e:
+    except (ValueError, TypeError, ArithmeticError) as e:
         msg = str(e)
         raise ConfigError(f"{where + ': ' if where else ''}{msg}") from None
 
@@ -121,8 +154,9 @@ def apply_overrides(table: dict, overrides: list[str]) -> dict:
 
 def check_range(name: str, value: float, lo: float, hi: float) -> float:
     """Raise ValueError naming `name` unless lo <= value <= hi (finite)."""
-    if not isinstance(value, (int, float)) or not math.isfinite(value) or not lo <= value <= hi:
-        raise ValueError(f"{name}={value!r}: allowed {lo}..{hi}")
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not _finite(value) \
+            or not lo <= value <= hi:
+        raise ValueError(f"{name}={_short(value)}: allowed {lo}..{hi}")
     return value
 
 

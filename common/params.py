@@ -64,10 +64,10 @@ def coerce_param(ranges: dict, name: str, value: Any) -> Any:
         raise ValueError(f"{name}={value!r}: must be a number in {r.lo}..{r.hi} {r.unit}")
     try:
         v = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name}={value!r}: must be a number in {r.lo}..{r.hi} {r.unit}") from None
+    except (TypeError, ValueError, OverflowError):
+        raise ValueError(f"{name}={_shown(value)}: must be a number in {r.lo}..{r.hi} {r.unit}") from None
     if not math.isfinite(v) or not r.lo <= v <= r.hi:
-        raise ValueError(f"{name}={value!r}: must be within {r.lo}..{r.hi} {r.unit}")
+        raise ValueError(f"{name}={_shown(value)}: must be within {r.lo}..{r.hi} {r.unit}")
     if r.kind == "int":
         if v != int(v):
             raise ValueError(f"{name}={value!r}: must be an integer in {r.lo}..{r.hi} {r.unit}")
@@ -75,10 +75,16 @@ def coerce_param(ranges: dict, name: str, value: Any) -> Any:
     return v
 
 
+def _shown(value) -> str:
+    """repr(value), shortened for messages (a 400-digit number, a long string)."""
+    r = repr(value)
+    return r if len(r) <= 60 else f"{r[:40]}...({len(r)} characters)"
+
+
 def _num_or_none(s: str):
     try:
         return float(s)
-    except ValueError:
+    except (ValueError, OverflowError):
         return None
 
 

@@ -237,11 +237,53 @@ class Param:
         return coerce_param({self.name: self.range}, self.name, value)
 
 
+PARAM_REQUEST_KEYS = ("op", "name", "value", "by")
+
+
+def parse_param_request(query) -> dict:
+    """One parameter request: {op, name, value, by}, from the query's JSON
+    payload (what `tracker param` sends) or from its selector parameters
+    (`?op=set;name=...;value=...`). A request names at most one parameter and
+    one value: a repeated key, an unknown key or a value that is not text is
+    refused (raises ValueError saying which), so a value can never smuggle in
+    a second name (`value=0.5;name=other` in a selector)."""
+    payload = query.payload
+    raw = payload.to_bytes() if payload is not None else b""
+    if raw:
+        try:
+            req = json.loads(raw)
+        except ValueError:
+            raise ValueError("parameter request: the payload is not JSON") from None
+        if not isinstance(req, dict):
+            raise ValueError("parameter request: expected a JSON object {op, name, value, by}")
+        items = list(req.items())
+    else:
+        text = str(query.parameters)
+        items = []
+        for part in (p for p in text.replace("&", ";").split(";") if p):
+            k, sep, v = part.partition("=")
+            items.append((k, v))
+    out: dict = {}
+    for k, v in items:
+        if k not in PARAM_REQUEST_KEYS:
+            raise ValueError(f"parameter request: unknown key {k!r}; allowed: "
+                             f"{', '.join(PARAM_REQUEST_KEYS)}")
+        if k in out:
+            raise ValueError(f"parameter request: {k!r} given twice: a request names one "
+                             f"parameter and one value")
+        if not isinstance(v, str):
+            raise ValueError(f"parameter request: {k} must be text, got {type(v).__name__}")
+        out[k] = v
+    return out
+
+
 class LiveParams:
     """A service's live-tunable parameters, served on a Zenoh queryable.
 
-    Query `tracker/<site>/svc/<host>/<instance>/param?op=get` or
-    `?op=set&name=<n>&value=<v>`; replies are JSON {ok, params | error}.
+    Query `tracker/<site>/svc/<host>/<instance>/param` with a JSON payload
+    {"op": "get"} or {"op": "set", "name": n, "value": v, "by": host}
+    (or the same as selector parameters, `?op=get`); replies are JSON
+    {ok, params | error}. See parse_param_request.
     Accepted sets are applied at once (the setter runs under `lock`, which
     the service loop also holds while it steps its core), published as
     ParamState, logged and saved to the state file, which is read back at the
@@ -307,7 +349,7 @@ class LiveParams:
                 with self.lock:
                     p.set(p.validate(v))
                 log.info("%s: restored parameter %s = %r", self.service, name, v)
-            except ValueError as e:
+            except (ValueError, TypeError, ArithmeticError) as e:
                 log.warning("%s: saved parameter ignored: %s", self.service, e)
 
     def _save(self) -> None:
@@ -325,10 +367,15 @@ class LiveParams:
         self.publish([], "startup")
 
     def _on_query(self, query) -> None:
-        params = dict(query.parameters)
+        try:
+            params = parse_param_request(query)
+        except ValueError as e:
+            params = {"op": "refused", "error": str(e)}
         op = params.get("op", "get")
         try:
-            if op == "get":
+            if op == "refused":
+                body = {"ok": False, "error": params["error"]}
+            elif op == "get":
                 body = {"ok": True, "params": self.values()}
             elif op == "set":
                 v = self.set(params.get("name", ""), params.get("value", ""), params.get("by", ""))
@@ -410,6 +457,10 @@ def load_service_config(spec: ServiceSpec, args: argparse.Namespace) -> tuple[An
         else:
             overrides.append(f"{section}.{ov}")
     table = C.apply_overrides(table, overrides)
+    for name in (section, "bus", *spec.shared_sections):
+        if name in table and not isinstance(table[name], dict):
+            raise C.ConfigError(f"{name}={C._short(table[name])}: expected a table "
+                                f"([{name}] with its keys)")
     svc_table = dict(table.get(section, {}))
     for shared in spec.shared_sections:
         if shared in table and shared not in svc_table:

@@ -177,11 +177,12 @@ def param_query(bus: Bus, target: str, op: str, name: str = "", value: str = "",
     or 'host/pointing'); returns the JSON replies."""
     host, _, inst = target.rpartition("/")
     key = T.param_query_key(bus.site, host or None, inst)
-    sel = f"{key}?op={op}"
+    req = {"op": op}
     if name:
-        sel += f";name={name};value={value};by={bus.host}"
+        req.update(name=name, value=str(value), by=bus.host)
     replies = []
-    for r in bus.session.get(sel, timeout=timeout_s):
+    # the request travels as a JSON payload: a value may hold any character
+    for r in bus.session.get(key, payload=json.dumps(req), timeout=timeout_s):
         if r.ok is not None:
             try:
                 body = json.loads(r.ok.payload.to_bytes())

@@ -85,7 +85,8 @@ PROBE_PERIOD_S = 1.0
 
 @dataclass
 class VizConfig:
-    site: Site
+    site: Site = field(metadata={"missing": "give the ground station's position, e.g. "
+                                            "-c deploy/config/site.toml or a [site] table"})
     mount: MountParams = field(default_factory=MountParams)
     scene: SceneOptions = field(default_factory=SceneOptions)
     draw_rate_hz: float = 30.0
