@@ -56,7 +56,13 @@ stamp=".venv/.tracker-setup-$(cat pyproject.toml | sha1sum | cut -c1-12)-${extra
 if [ ! -f "$stamp" ]; then
   echo "setup: installing the project and its dependencies (extras: $extras)"
   .venv/bin/python -m pip install -q --upgrade pip >/dev/null 2>&1 || true
-  .venv/bin/python -m pip install -q -e ".[${extras}]" 2>&1 | grep -v -E "^WARNING: Location|^$" || true
-  .venv/bin/python -c "import zenoh, msgpack, numpy, serial" || { echo "setup: install failed"; exit 1; }
+  # pip's own message says what failed; a failed install stops the set-up
+  # (a missing extra must not show up later as silently skipped tests)
+  if ! .venv/bin/python -m pip install -q -e ".[${extras}]"; then
+    echo "setup: error: pip could not install the project with extras [${extras}] (see above)" >&2
+    exit 1
+  fi
+  .venv/bin/python -c "import zenoh, msgpack, numpy, serial, scipy, cv2, pymavlink, pyModeS" \
+    || { echo "setup: error: the project's dependencies do not import (see above)" >&2; exit 1; }
   touch "$stamp"
 fi
