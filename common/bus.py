@@ -355,7 +355,20 @@ def _keep_thread_state() -> None:
     thread's Python thread state for the life of the thread. Without it,
     CPython creates and destroys a thread state (and maps and unmaps its
     frame stack) around every single callback: about a fifth of the CPU a
-    received message costs (tracker bench bus)."""
+    received message costs (tracker bench bus).
+
+    The invariant it relies on (CPython 3.11, the version pyproject allows;
+    tests/test_bus_thread_state.py checks it): zenoh-python enters each
+    callback with PyGILState_Ensure, which finds the GIL released
+    (PyGILState_UNLOCKED), and leaves with PyGILState_Release of that state.
+    The extra Ensure here is never released, so the thread's gilstate counter
+    stays >= 1 and Release never deletes the state; Release still drops the
+    GIL, because the state it was given is UNLOCKED. So each Zenoh thread
+    (a fixed, small pool) holds one detached thread state for its life; the
+    states are freed at interpreter shutdown with the interpreter's others.
+    A later CPython that deletes a thread's state when its OS thread ends,
+    or changes PyGILState's counting, must be re-checked before
+    requires-python admits it."""
     if not getattr(_thread_flags, "kept", False):
         _thread_flags.kept = True
         try:
