@@ -18,7 +18,7 @@ Figures (the issue's targets in brackets):
   false          found farther than max(3 px, size) from the target, per frame (<= 0.1 %)
   on distractor  found nearer to a distractor than to the target (0 frames)
   err RMS        centroid error of the correct detections, px (<= 0.5)
-  NEES RMS       error / reported sigma per axis, RMS (0.8..1.2), on seeds
+  NEES RMS       error / the centroid sigma per axis, RMS (0.8..1.2), on seeds
                  other than the calibration's when the model is written
   occl. lock     lock kept (tracking/coasting) through partial occlusion (clouds)
   per frame      decode + detection ms, beside the bare decode floor of the
@@ -226,8 +226,9 @@ def score(seq: Sequence, outs: list) -> dict:
             s["hit"] += 1
         ex, ey = o.centroid_x_px - tr.centroid_u_px, o.centroid_y_px - tr.centroid_v_px
         s["err"].append(math.hypot(ex, ey))
-        sx, sy = o.sigma_x_rad * f_px, o.sigma_y_rad * f_px
-        s["nx"] += [ex / sx, ey / sy]
+        # the centroid's own sigma (the angle sigma adds the capture-time and
+        # zoom terms, which pixel truth does not exercise)
+        s["nx"] += [ex / o.sigma_px, ey / o.sigma_px]
     return s
 
 

@@ -257,3 +257,19 @@ def test_error_model_file_loads_and_bad_files_are_refused(tmp_path):
         ErrorModel.load(bad)
     with pytest.raises(ValueError, match="no such file"):
         ErrorModel.load(tmp_path / "missing.json")
+
+
+def test_while_zooming_the_sigma_grows_with_the_offset():
+    """GIVEN the same frames WHEN the lens is zooming (relative FOV uncertainty)
+    THEN the reported sigma of an off-centre target is larger, by about the
+    FOV uncertainty times its offset."""
+    sc = _Scene(seed=12)
+    a, b = sc.tracker(), sc.tracker()
+    for k in range(8):
+        fr, _ = sc.frame(k)
+        oa = a.process(fr)
+        fr.zooming, fr.fov_rel_sigma = True, 0.05
+        ob = b.process(fr)
+    assert oa.found and ob.found and ob.zooming and not oa.zooming
+    assert ob.sigma_x_rad > oa.sigma_x_rad
+    assert ob.sigma_x_rad == pytest.approx(math.hypot(oa.sigma_x_rad, 0.05 * abs(ob.offset_x_rad)), rel=0.05)

@@ -123,7 +123,7 @@ class LockParams:
     max_bg_range_ratio: float = 1.0
     min_elevation_rad: float = 0.01
     wingspan_m: float = 2.0
-    time_sigma_s: float = 0.005
+    time_sigma_s: float = 0.002
 
     PARAM_RANGES = LOCK_PARAM_RANGES
 
@@ -179,6 +179,7 @@ class FrameOut:
     bbox: tuple = ()
     n_candidates: int = 0
     snr: float = NAN               # the chosen blob's peak contrast in noise sigmas
+    sigma_px: float = NAN          # the error model's centroid 1-sigma (px), before the angle terms
     rejected: dict = field(default_factory=dict)
 
 
@@ -413,6 +414,7 @@ class OpticalTracker:
         out.confidence = float(min(1.0, 0.5 + 0.5 * min(1.0, b.snr / 20.0)) * (0.6 + 0.4 * margin))
         out.bbox = b.bbox
         out.snr = b.snr
+        out.sigma_px = sig_px
         out.lock_state = self.state
         self._count("found")
         return out
