@@ -21,7 +21,8 @@ Figures (the issue's targets in brackets):
   NEES RMS       error / the centroid sigma per axis, RMS (0.8..1.2), on seeds
                  other than the calibration's when the model is written
   occl. lock     lock kept (tracking/coasting) through partial occlusion (clouds)
-  per frame      decode + detection ms, beside the bare decode floor of the
+  per frame      decode + detection ms (CPU time of the process, all threads: on a shared
+                 machine, waiting for a core is not work), beside the bare decode floor of the
                  same JPEGs measured interleaved in the same run (<= 2x), and
                  the processing alone (capture read returned -> detection built)
   CPU @25 fps    (decode + detection) x 25 / s, % of one core (<= 25 %)
@@ -170,16 +171,16 @@ def run_ours(seq: Sequence, error_model: ErrorModel | None = None):
     outs, t_proc, t_all = [], [], []
     for jpg, (t_ns, az, el, azr, elr, hfov, ts) in zip(seq.jpegs, seq.inputs):
         buf = np.frombuffer(jpg, np.uint8)
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         g = cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE)       # as the service's capture path decodes
-        t1 = time.perf_counter()
+        t1 = time.process_time()
         out = trk.process(FrameIn(t_ns=t_ns, frame_counter=len(outs), gray=g, az_shaft_rad=az, el_shaft_rad=el,
                                   az_rate_rad_s=azr, el_rate_rad_s=elr, hfov_rad=hfov,
                                   prior=predict_track(ts, t_ns)))
         det = M.OpticalDetection(frame_counter=out.frame_counter, t_sample_ns=t_ns, found=out.found,
                                  centroid_x_px=out.centroid_x_px, centroid_y_px=out.centroid_y_px)
         det.encode()
-        t2 = time.perf_counter()
+        t2 = time.process_time()
         t_proc.append(t2 - t1)
         t_all.append(t2 - t0)
         outs.append(out)
@@ -192,9 +193,9 @@ def decode_floor(seq: Sequence, flag=cv2.IMREAD_COLOR) -> list:
     ts = []
     for jpg in seq.jpegs:
         buf = np.frombuffer(jpg, np.uint8)
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         cv2.imdecode(buf, flag)
-        ts.append(time.perf_counter() - t0)
+        ts.append(time.process_time() - t0)
     return ts
 
 
@@ -525,7 +526,13 @@ def main(args) -> int:
             else:
                 lines.append(f" {json.dumps(k)}: {json.dumps(v)}")
         Path(args.model_out).write_text("{\n" + ",\n".join(lines) + "\n}\n")
-        print(f"wrote {args.model_out}; NEES RMS on held-out seeds with the previous model: {_rms(val_nx):.2f}")
+        new = ErrorModel(size_px_edges=model["size_px_edges"], snr_edges=model["snr_edges"],
+                         sigma_table=model["sigma_px"])
+        held = [r[1:] for r in all_rows if r[0] not in calib]
+        nees_new = [e / new.sigma_px(size, snr) for size, snr, _, ex, ey in held for e in (ex, ey)]
+        print(f"wrote {args.model_out} (calibration seeds {args.calib_seeds}); normalised error RMS on the "
+              f"held-out seeds: {_rms(nees_new):.2f} with the new model ({len(held)} detections), "
+              f"{_rms(val_nx):.2f} with the model the run used ({ErrorModel.load().source})")
     return 0
 
 
