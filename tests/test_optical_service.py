@@ -137,3 +137,36 @@ def test_bad_config_is_refused_with_the_key(procs):
     p2 = procs.start("run", "optical", "--set", "optical.preview_quality=500")
     assert wait_until(lambda: not p2.alive(), 30)
     assert "preview_quality" in p2.output() and "Traceback" not in p2.output()
+
+
+def test_a_stalled_source_is_reported_and_no_stale_detection_is_published(procs, bus):
+    """GIVEN the optical service on the camera simulator's stream WHEN the
+    simulator freezes (SIGSTOP) THEN the service reports the stalled source
+    and publishes nothing meanwhile; WHEN it resumes THEN detections come
+    again, each newer than the last before the stall and fresh."""
+    import signal
+    dets, statuses = [], []
+    bus.subscribe(T.OPTICAL_DETECTION, lambda m, k: dets.append((time.time_ns(), m)))
+    bus.subscribe(T.SVC_STATUS, lambda m, k: statuses.append(m) if m.service == "optical" else None)
+    cam, url = _start_sim_camera(procs, "--set", "optical.cloud_count=0", "--fps", "10",
+                                 "--width", "320", "--height", "180", "--zoom", str(ZOOM))
+    procs.start("run", "optical", "--set", f'optical.video.source="{url}"', "--set", "optical.width_px=320",
+                "--set", "optical.height_px=180", "--set", "optical.hfov_default_deg=20",
+                "--set", "optical.video.stall_timeout_s=1.0", "--set", "optical.video.reopen_interval_s=0.3")
+    assert bus.wait_for_alive(["sim-camera", "optical"], 40), procs.dump()
+    assert wait_until(lambda: len(dets) >= 5, 30), procs.dump()
+    cam.signal(signal.SIGSTOP)
+    try:
+        t_stop = time.time_ns()
+        n_before = len(dets)
+        assert wait_until(lambda: any(any("video" in p for p in s.problems) for s in statuses
+                                      if s.t_pub_ns > t_stop), 20), (procs.dump(), statuses[-1:])
+        during = [d for t, d in dets[n_before:] if t > t_stop + 300_000_000]
+        assert during == []
+        last_before = max(d.t_sample_ns for _, d in dets)
+    finally:
+        cam.signal(signal.SIGCONT)
+    n_stall = len(dets)
+    assert wait_until(lambda: len(dets) >= n_stall + 5, 30), procs.dump()
+    for t_rx, d in dets[n_stall:]:
+        assert d.t_sample_ns > last_before and t_rx - d.t_sample_ns < 1.0e9
