@@ -87,6 +87,7 @@ LOCK_PARAM_RANGES: dict[str, ParamRange] = {
     "max_bg_range_ratio": ParamRange(0.1, 100.0, "", "background spread around a blob vs its contrast (cloud edge)"),
     "min_elevation_rad": ParamRange(-0.5, 0.5, "rad", "candidates below this elevation are horizon/ground"),
     "wingspan_m": ParamRange(0.1, 50.0, "m", "the target's span (expected apparent size)"),
+    "max_offset_drift_mps": ParamRange(0.1, 100.0, "m/s", "the optical-minus-track offset (m at the track's range) may drift this fast; faster: the lock is on something else"),
     "time_sigma_s": ParamRange(0.0, 0.2, "s", "capture-time uncertainty (times the gimbal rate into sigma)"),
 }
 
@@ -123,6 +124,7 @@ class LockParams:
     max_bg_range_ratio: float = 1.0
     min_elevation_rad: float = 0.01
     wingspan_m: float = 2.0
+    max_offset_drift_mps: float = 3.0
     time_sigma_s: float = 0.002
 
     PARAM_RANGES = LOCK_PARAM_RANGES
@@ -248,6 +250,7 @@ class OpticalTracker:
         self._sigma = NAN            # last measurement's 1-sigma (rad)
         self._innov2 = {}            # predictor -> mean square error per axis while locked (rad^2)
         self._pred_opt = self._pred_prior = None
+        self._bias_hist: list = []
         self._t_last_ns = 0
         self._tent: list = []
 
@@ -326,8 +329,10 @@ class OpticalTracker:
         else:
             gate = math.inf
         exp_size = NAN
-        if math.isfinite(self._size_rad):
+        size_ratio = p.size_ratio_max        # against the wingspan at the track's range
+        if math.isfinite(self._size_rad):    # against the size it had when locked: tighter
             exp_size = self._size_rad * f_px + PSF_PX
+            size_ratio = min(p.size_ratio_max, p.size_jump_max + 0.2)
         elif prior is not None:
             exp_size = p.wingspan_m / prior.range_m * f_px
         roi = None
@@ -375,7 +380,7 @@ class OpticalTracker:
             elif b.sharpness < p.min_sharpness and self.state != "tracking":
                 why = "soft"
             elif math.isfinite(exp_size) and not (
-                    exp_size / p.size_ratio_max - 2.0 <= b.size_px <= exp_size * p.size_ratio_max + 3.0):
+                    exp_size / size_ratio - 2.0 <= b.size_px <= exp_size * size_ratio + 3.0):
                 why = "size"
             elif self._pol and b.polarity != self._pol:
                 why = "polarity"
@@ -475,7 +480,8 @@ class OpticalTracker:
                     e2 = (e[0] * e[0] + e[1] * e[1]) / 2.0     # per axis
                     old = self._innov2.get(name, NAN)
                     self._innov2[name] = e2 if not math.isfinite(old) else 0.9 * old + 0.1 * e2
-            self._update_lock(best, t, prior, f_px)
+            if not self._update_lock(best, t, prior, f_px):
+                return None, "offset_runaway"
             return best, ""
         # not locked: tentatives (consistent candidates over frames)
         need = p.reacquire_frames if self._last is not None else p.acquire_frames
@@ -581,6 +587,21 @@ class OpticalTracker:
                 self._bias = k
             else:
                 self._bias = (0.8 * self._bias[0] + 0.2 * k[0], 0.8 * self._bias[1] + 0.2 * k[1])
+            # the offset from the track is a GPS bias: it drifts slowly (metres
+            # per second at most, EKF lag in a turn included). A lock whose
+            # offset runs away follows something else (a cloud feature): drop it
+            h = self._bias_hist
+            h.append((t, self._bias[0] * prior.range_m, self._bias[1] * prior.range_m))
+            while h and t - h[0][0] > 1_000_000_000:
+                h.pop(0)
+            span = (h[-1][0] - h[0][0]) * 1e-9
+            if span >= 0.5:
+                drift = math.hypot(h[-1][1] - h[0][1], h[-1][2] - h[0][2]) / span
+                if drift > self.params.max_offset_drift_mps:
+                    self._count("offset_runaway")
+                    self._reset_memory()
+                    self.state = "searching"
+                    return False
         # the locked size follows growth at once but shrinking only slowly:
         # a partly hidden target must not teach it a smaller size
         s_rad = max(b.size_px - PSF_PX, 0.5) / f_px
@@ -594,3 +615,4 @@ class OpticalTracker:
             self._area_sr += ka * (a_sr - self._area_sr)
         self._t_last_ns = t
         self.state = "tracking"
+        return True
