@@ -1,4 +1,4 @@
-"""Typed bus messages (design.md section 3/5).
+"""Typed bus messages (docs/architecture.md sections 3 and 5).
 
 Every message is a small slotted dataclass whose field names carry units and
 frames (ENU at the ground station, heights with their datum, radians), plus

@@ -1,4 +1,4 @@
-"""The one registry of bus topics (design.md section 2).
+"""The one registry of bus topics (docs/architecture.md section 2).
 
 Every key the system publishes is declared here with its message type, the
 maximum interval between messages a healthy publisher keeps (a staleness

@@ -1,5 +1,5 @@
 // Per-axis three-tier fault state machine of the gimbal controller
-// (hardware-facts.md section 2). The reference semantics are the SPEC at the
+// (docs/wire/gimbal-link.md: fault reporting). The reference semantics are the SPEC at the
 // top of common/models/fault_machine.py (the gimbal simulator's model); this
 // is the same machine, compared tick by tick and line by line with it in
 // tests/test_firmware_host.py. In short, per axis and tick, after pushing

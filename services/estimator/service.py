@@ -23,7 +23,7 @@ their capture time, Mahalanobis-gated (rejections are track events), the
 bias taken out of the published track and kept through optical losses.
 Until the first bearing is fused the track is exactly the GPS-only one.
 
-Time of a fix (design.md section 4): v2 fixes carry GPS time (time_source
+Time of a fix (docs/architecture.md section 4): v2 fixes carry GPS time (time_source
 "gps") and are fused at it; v1 fixes are stamped at arrival minus
 `v1_latency_s`. Positions are converted once, with exact WGS-84 at the
 configured site (common/estimation/fixes.py). A v1 fix whose altitude is
