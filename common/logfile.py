@@ -822,7 +822,7 @@ _shift_direct: dict[int, tuple] = {}     # shift length -> its own byte tables (
 
 def _tables_for(nbytes: int) -> tuple:
     """The four byte tables of the shift-by-nbytes map itself."""
-    cols = [crc32_shift(1 << i, nbytes) for i in range(32)]
+    cols = [_shift_by_levels(1 << i, nbytes) for i in range(32)]
     level = []
     for j in range(4):
         t = [0] * 256
@@ -850,6 +850,11 @@ def crc32_shift(crc: int, nbytes: int) -> int:
         _shift_direct[nbytes] = _tables_for(nbytes)
     elif len(_shift_seen) < 4096:
         _shift_seen[nbytes] = seen
+    return _shift_by_levels(crc, nbytes)
+
+
+def _shift_by_levels(crc: int, nbytes: int) -> int:
+    tb = _shift_tables
     k = 0
     while nbytes:
         if nbytes & 1:

@@ -586,11 +586,11 @@ def test_feedback_parser_never_raises_on_garbage(data, chunk):
     assert p.pending_bytes == 0
 
 
-@pytest.mark.parametrize("chunk, confirm_next", [(None, False), (21, True), (7, True)])
-def test_feedback_parser_resyncs_after_garbage(fw, chunk, confirm_next):
+@pytest.mark.parametrize("chunk", [None, 21, 7])
+def test_feedback_parser_resyncs_after_garbage(fw, chunk):
     """Corrupt bytes (a cut frame, random junk, an 'F' inside float bytes)
-    cost exactly the frames they touch; every other frame is found, none is
-    invented (whole buffers, or live-sized chunks with confirm_next)."""
+    cost the frames they touch (junk: also the frame before it); every other
+    frame is found, none is invented (whole buffers, or live-sized chunks)."""
     rng = np.random.default_rng(5)
     frames = [cpp_feedback_v1(fw, 10_000 + 5000 * k, 0.1 * math.sin(k / 7), 1.0 + 0.01 * k, 0.46,
                               -0.01) for k in range(400)]
@@ -602,11 +602,15 @@ def test_feedback_parser_resyncs_after_garbage(fw, chunk, confirm_next):
             damaged.add(k)
         elif k % 50 == 40:
             stream += bytes(rng.integers(0, 256, 30, dtype=np.uint8)) + b"F" + fr
+            # the frame before the junk is not confirmed by what follows it, so it
+            # is dropped too: without a CRC it looks like a frame with bytes
+            # inserted inside it (#26: never read a frame with shifted fields)
+            damaged.add(k - 1)
         else:
             stream += fr
         if k % 60 == 10:
             stream += b"SPIKE [E] #1\r\n=FAULT DUMP [E]: vel\tangle\tVq\r\n"
-    p = gl.FeedbackParser(confirm_next=confirm_next)
+    p = gl.FeedbackParser()
     step = chunk or len(stream)
     got = []
     for i in range(0, len(stream), step):

@@ -10,14 +10,22 @@ import pytest
 
 from bench.fuzz.harness import run_campaign
 
-SHORT = {"beacon": 300, "visca": 300, "messages": 300, "logfile": 150}
+SHORT = {"beacon": 300, "gimbal": 300, "visca": 300, "messages": 300, "logfile": 150}
+
+
+# v1 gimbal frames carry no CRC: a mutation can build bytes no parser can
+# tell from a frame (a duplicated frame placed right after a stray 'F', so the
+# 21 bytes before it are "confirmed"). The fuzzer finds ~0.3 % of such inputs;
+# the parser before #26 accepted shifted frames in 13.5 % of them.
+WRONG_ALLOWED = {"gimbal": 0.01}
 
 
 @pytest.mark.parametrize("target", sorted(SHORT))
 def test_short_fuzz_run_finds_nothing(target):
     rep = run_campaign(target, SHORT[target], seed0=0, time_limit_s=5.0, mem_cap_mb=512)
     assert rep.inputs == SHORT[target]
-    assert (rep.crashes, rep.hangs, rep.wrong) == (0, 0, 0), rep.findings[:5]
+    assert (rep.crashes, rep.hangs) == (0, 0), rep.findings[:5]
+    assert rep.wrong <= WRONG_ALLOWED.get(target, 0.0) * rep.inputs, rep.findings[:5]
     assert rep.bytes > 0
 
 

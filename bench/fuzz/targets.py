@@ -71,70 +71,88 @@ class GimbalTarget(Target):
     name = "gimbal"
     what = "FeedbackParser on mutated v1/v2 feedback streams with text lines, split at random"
 
-    def __init__(self, confirm_next: bool = False):
+    def __init__(self):
         from common.codec import gimbal_link
         self.g = gimbal_link
-        self.confirm_next = confirm_next
 
     def _key(self, f) -> tuple:
         return (f.version, f.timestamp_us, f.el_rad, f.az_rad, f.vq_el_v, f.vq_az_v)
 
-    def stream(self, rng: random.Random) -> tuple[bytes, set[tuple]]:
+    def stream(self, rng: random.Random) -> tuple[bytes, set[int], set[tuple]]:
+        """(bytes, offsets where v1 frames start, v2 frame keys)."""
         g = self.g
-        parts, keys, ts = [], set(), rng.randrange(1 << 32)
+        parts, v1_at, v2_keys, ts, pos = [], set(), set(), rng.randrange(1 << 32), 0
         for _ in range(rng.randint(1, 16)):
             ts = (ts + rng.choice((5000, 5000, 4990, 10000))) & 0xFFFFFFFF
             el, az = rng.uniform(-1.5, 1.5), rng.uniform(-6, 6)
             vqe, vqa = rng.uniform(-12, 12), rng.uniform(-12, 12)
             if rng.random() < 0.75:
                 raw = g.encode_feedback_v1(ts, el, az, vqe, vqa)
-                _h, t, e, a, qe, qa = struct.unpack("<BIffff", raw)
-                keys.add((1, t, e, a, qe, qa))
+                v1_at.add(pos)
             else:
                 raw = g.encode_feedback_v2(timestamp_us=ts, el_rad=el, az_rad=az, vq_el_v=vqe,
                                            vq_az_v=vqa)
                 e, a = struct.unpack_from("<ff", raw, 10)        # v2: el, az at 10; Vq at 26
                 qe, qa = struct.unpack_from("<ff", raw, 26)
-                keys.add((2, ts, e, a, qe, qa))
+                v2_keys.add((2, ts, e, a, qe, qa))
             parts.append(raw)
+            pos += len(raw)
             if rng.random() < 0.15:
-                parts.append(rng.choice((b"SPIKE [A] #3\r\n", b"GLITCH [E]: recovered after 2000ms\r\n",
-                                         b"=FAULT DUMP [E]: vel\tangle\tVq\r\n")))
-        return b"".join(parts), keys
+                line = rng.choice((b"SPIKE [A] #3\r\n", b"GLITCH [E]: recovered after 2000ms\r\n",
+                                   b"=FAULT DUMP [E]: vel\tangle\tVq\r\n"))
+                parts.append(line)
+                pos += len(line)
+        return b"".join(parts), v1_at, v2_keys
 
     def _decode(self, data: bytes, sizes: list[int] | None):
-        p = self.g.FeedbackParser(confirm_next=self.confirm_next)
+        p = self.g.FeedbackParser()
         out = feed_in_chunks(p.feed, data, sizes) if sizes else p.feed(data)
         out += p.flush()
-        return [self._key(x) if isinstance(x, self.g.Feedback) else ("text", x.text) for x in out]
+        return out
 
     def run(self, seed):
+        g = self.g
         rng = random.Random(seed)
-        data, originals = self.stream(rng)
-        data = mutate(rng, data)
+        data, v1_at, v2_keys = self.stream(rng)
+        origin: list[int] = []
+        data = mutate(rng, data, origin=origin)
         whole = self._decode(data, None)
         split = self._decode(data, splits(rng, len(data)))
         wrong = []
-        for k in whole:
-            if k[0] != "text" and not _same_frame(k, originals, 0 if k[0] == 2 else 1):
-                wrong.append(f"v{k[0]} frame not in the stream (shifted/invented): ts={k[1]} "
-                             f"el={k[2]:.4g} az={k[3]:.4g} vq={k[4]:.3g}/{k[5]:.3g}")
-        if split != whole:
+        for x in whole:
+            if not isinstance(x, g.Feedback):
+                continue
+            if x.version == 2:
+                if self._key(x) not in v2_keys and repr(self._key(x)) not in map(repr, v2_keys):
+                    wrong.append(f"v2 frame not in the stream: ts={x.timestamp_us}")
+                continue
+            # a v1 frame must be 21 bytes that stand where a frame was sent, in
+            # order: damaged in place is possible (no CRC), shifted is not
+            ok = False
+            k = data.find(x.raw)
+            while k >= 0 and not ok:
+                ok = _v1_in_place(origin[k:k + 21], v1_at)
+                k = data.find(x.raw, k + 1)
+            if not ok:
+                wrong.append(f"v1 frame not where a frame was sent (shifted/invented): ts={x.timestamp_us} "
+                             f"el={x.el_rad:.4g} az={x.az_rad:.4g} vq={x.vq_el_v:.3g}/{x.vq_az_v:.3g}")
+        if [repr(x) for x in split] != [repr(x) for x in whole]:
             wrong.append(f"split-dependent: {len(split)} items split, {len(whole)} whole")
         return len(data), wrong
 
 
-def _same_frame(k: tuple, originals: set[tuple], fields_off: int) -> bool:
-    """k is one of the frames sent, with at most `fields_off` of its five
-    values (timestamp, el, az, Vq el, Vq az) different: a v1 frame has no
-    CRC, so a damaged byte inside one field cannot be seen, but a frame
-    read at a shifted offset differs in several (v2: CRC, exact)."""
-    if k in originals:
-        return True
-    for o in originals:
-        if o[0] == k[0] and sum(repr(a) != repr(b) for a, b in zip(k[1:], o[1:])) <= fields_off:
-            return True
-    return False
+def _v1_in_place(src: list[int], v1_at: set[int]) -> bool:
+    """21 bytes that start where a v1 frame was sent, each at its own offset
+    within a sent frame, except at most one damaged field (bytes from
+    elsewhere inside one 4-byte field: a deletion that realigned right at
+    the frame's end, which no parser can tell from damage without a CRC)."""
+    if src[0] not in v1_at:
+        return False
+    # a byte at the right offset of some sent frame is not shifted (a deletion
+    # of exactly a frame's length splices two frames: values from the next
+    # frame, each at its own offset -- no parser can see that without a CRC)
+    off = [m for m in range(21) if src[m] < 0 or (src[m] - m) not in v1_at]
+    return not off or (len(off) <= 4 and (off[0] - 1) // 4 == (off[-1] - 1) // 4 and off[0] >= 1)
 
 
 # ---------------------------------------------------------------- VISCA
@@ -326,16 +344,9 @@ class _SelfTestTarget(Target):
 TARGETS: dict[str, Callable[[], Target]] = {
     "beacon": BeaconTarget,
     "gimbal": GimbalTarget,
-    "gimbal_confirm": lambda: _named(GimbalTarget(confirm_next=True), "gimbal_confirm"),
     "visca": ViscaTarget,
     "messages": MessagesTarget,
     "logfile": LogfileTarget,
     "_selftest": _SelfTestTarget,
 }
 PARSERS = [k for k in TARGETS if not k.startswith("_")]
-
-
-def _named(t: Target, name: str) -> Target:
-    t.name = name
-    t.what += " (confirm_next=True)"
-    return t

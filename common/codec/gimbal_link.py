@@ -44,10 +44,12 @@ Gimbal -> ground: binary feedback frames and ASCII text lines on one stream
 All multi-byte fields little-endian, floats IEEE-754 single. v1 frames have
 no CRC, so FeedbackParser resynchronises with plausibility checks (finite
 values, each angle inside its axis's plausible range, |Vq| < 30 V,
-timestamp advancing by 0 < dt <= 2 s from the previous frame) and by
-checking that the next frame starts where this one ends (always when the
-timestamp cannot vouch for a frame, and whenever the following bytes are
-already there). The angle ranges come from the user (the gimbal service
+timestamp advancing by 0 < dt <= 2 s from the previous frame, never
+stepping back by up to 0.25 s) and by checking, for every frame, that the
+next frame (or a text line) starts where this one ends: a frame is emitted
+once the bytes after it are there, so a shifted frame is refused and the
+output does not depend on how the stream was split. v2 frames (CRC) must
+also carry finite, plausible values. The angle ranges come from the user (the gimbal service
 derives them from the travel limits and the firmware's turn offset); a run
 of frames that are out of range but otherwise consistent re-learns the
 range (a `ParserNote` says so). It never raises on bad bytes; everything
@@ -230,6 +232,7 @@ _V1 = struct.Struct("<BIffff")
 # length, version, seq, ts, 8 floats, 6 u8, 4 u16, flags
 _V2_BODY = struct.Struct("<BBHIffffffffBBBBBBHHHHB")
 _CRC = struct.Struct("<H")
+_U32 = struct.Struct("<I")
 assert _V1.size == FEEDBACK_V1_LEN and _V2_BODY.size == 1 + FEEDBACK_V2_LENGTH_FIELD
 
 
@@ -369,8 +372,9 @@ def _text_run(buf, j: int, end: int) -> tuple[int, bool]:
 
 # Outcomes of a candidate check (_RANGE: a consistent frame whose angles are
 # outside the plausible ranges).
-_NEED_MORE, _NO, _YES, _RANGE = 0, 1, 2, 3
+_NEED_MORE, _NO, _YES, _RANGE, _END = 0, 1, 2, 3, 4   # _END: nothing follows, end of stream
 STRUCTURAL_MAX_ABS_ANGLE_RAD = 1.0e4  # beyond this a float is not an angle, whatever the range
+STEP_BACK_MAX_US = 250_000            # a v1 timestamp this much before the last one (or equal): refused
 
 
 class FeedbackParser:
@@ -401,26 +405,26 @@ class FeedbackParser:
     never looked at unless a confirmed frame starts there (its timestamp
     follows and the next frame starts right after it).
 
-    Whatever follows a candidate and is already buffered is always checked:
-    a frame cut short by a lost USB packet (its 21 bytes run into the next
-    frame) is refused when the next frame does not start where it should.
-    When nothing follows yet, a candidate whose timestamp follows is accepted
-    at once (lowest latency); `confirm_next=True` waits for the next frame
-    (or text line) instead, one frame period later but never fooled by a cut
-    frame.
+    Every v1 frame is confirmed by what follows it: the next frame (or the
+    text lines before it) must start right after its 21 bytes, so a frame
+    cut short by a lost USB packet, or with a byte inserted inside it, is
+    refused instead of read with shifted fields. A frame is therefore
+    emitted when the next one's first 21 bytes have arrived (one frame
+    period late), and the output never depends on how the stream was split
+    into reads. v2 frames (CRC) come out at once, if their values are
+    finite and plausible.
     """
 
     MAX_TEXT_LEN = 200
     MAX_SKIP_LINES = 16  # text lines looked past when confirming a frame by the next one
 
     def __init__(self, *, max_abs_angle_rad: float = 20.0, max_abs_vq_v: float = 30.0,
-                 max_gap_us: int = 2_000_000, confirm_next: bool = False,
+                 max_gap_us: int = 2_000_000,
                  el_range_rad: tuple[float, float] | None = None,
                  az_range_rad: tuple[float, float] | None = None,
                  relearn_after: int = 20, relearn_margin_rad: float = 2.0 * math.pi) -> None:
         self.max_abs_vq_v = max_abs_vq_v
         self.max_gap_us = max_gap_us
-        self.confirm_next = confirm_next
         if relearn_after < 1:
             raise ValueError(f"relearn_after={relearn_after!r}: must be >= 1 frame")
         self.relearn_after = relearn_after
@@ -511,39 +515,95 @@ class FeedbackParser:
             f"[{self.el_range_rad[0]:.2f}, {self.el_range_rad[1]:.2f}], az "
             f"[{self.az_range_rad[0]:.2f}, {self.az_range_rad[1]:.2f}] rad"))
 
+    def _steps_back(self, ts: int) -> bool:
+        """A timestamp equal to the previous frame's or up to
+        STEP_BACK_MAX_US before it: time does not go back (a reboot restarts
+        micros() further back than that; such a frame is made of pieces)."""
+        if self._last_ts is None:
+            return False
+        return ((self._last_ts - ts) & 0xFFFFFFFF) <= STEP_BACK_MAX_US
+
     def _follows(self, prev_ts: int | None, ts: int) -> bool:
         if prev_ts is None:
             return False
         d = (ts - prev_ts) & 0xFFFFFFFF
         return 0 < d <= self.max_gap_us
 
-    def _next_starts(self, buf, j: int, ts: int, final: bool, skip_text: bool = True) -> int:
+    def _next_starts(self, buf, j: int, ts: int, final: bool, skip_text: bool = True,
+                     line_is_enough: bool = True) -> int:
         """Does the next frame start at j (right after a candidate with
         timestamp ts), or after up to MAX_SKIP_LINES complete text lines?"""
         n = len(buf)
         for _ in range(self.MAX_SKIP_LINES + 1):
             if j >= n:
-                return _YES if final else _NEED_MORE
+                return _END if final else _NEED_MORE
             b = buf[j]
             if b == 0xAA:
-                if j + 1 >= n:
-                    return _YES if final else _NEED_MORE
-                return _YES if buf[j + 1] == 0x47 else _NO
+                # a whole v2 frame with a good CRC, not just its two sync bytes
+                r = self._v2_complete(buf, j)
+                if r == _NEED_MORE:
+                    return _END if final else _NEED_MORE
+                return r
             if b == FEEDBACK_V1_HEADER:
                 if n - j < FEEDBACK_V1_LEN:
-                    return _YES if final else _NEED_MORE
-                nxt = self._structural_v1(buf, j)
-                if nxt is not None and self._follows(ts, nxt[0]):
-                    return _YES
+                    if not final:
+                        return _NEED_MORE
+                    # the stream ends inside the next frame: its timestamp, if
+                    # there (else it may be a text line starting with 'F')
+                    if n - j < 5:
+                        return _END
+                    if self._follows(ts, _U32.unpack_from(buf, j + 1)[0]):
+                        return _YES
+                else:
+                    nxt = self._structural_v1(buf, j)
+                    if nxt is not None and self._follows(ts, nxt[0]):
+                        return _YES
+                    cut = self._cut_then_frame(buf, j, ts, final)
+                    if cut != _NO:
+                        return cut
             if not skip_text:
                 return _NO
             end = min(n, j + self.MAX_TEXT_LEN + 2)
             k, cut = _text_run(buf, j, end)
             if cut or k >= n:
-                return _YES if final else _NEED_MORE
+                # at the end of the stream an unfinished line is no evidence
+                # for the frame before it (it may be that frame's displaced tail)
+                return _NO if final else _NEED_MORE
             if buf[k] != 0x0A:
                 return _NO
+            if line_is_enough and (k - j >= 2 or (k > j and buf[j] != 0x0D)):
+                # a whole, non-blank text line right after it: the firmware's
+                # line (a halt message must not wait for a frame that never comes)
+                return _YES
             j = k + 1
+        return _NO
+
+    def _cut_then_frame(self, buf, j: int, ts: int, final: bool) -> int:
+        """At j, after a candidate with timestamp ts: a frame cut short (a
+        lost USB packet: its 'F' and, if 5+ bytes of it survived, a timestamp
+        that follows ts) and then, inside its 21 bytes, a whole frame that
+        follows ts? That confirms the candidate too; a candidate with a byte
+        inserted inside it has its own displaced tail there instead."""
+        n = len(buf)
+        for m in range(1, FEEDBACK_V1_LEN):
+            p = j + m
+            if m == 5 and not self._follows(ts, _U32.unpack_from(buf, j + 1)[0]):
+                return _NO
+            if p >= n:
+                return _NO if final else _NEED_MORE
+            b = buf[p]
+            if b == FEEDBACK_V1_HEADER:
+                if n - p < FEEDBACK_V1_LEN:
+                    return _NO if final else _NEED_MORE
+                f = self._structural_v1(buf, p)
+                if f is not None and self._follows(ts, f[0]):
+                    return _YES
+            elif b == 0xAA:
+                r = self._v2_complete(buf, p)
+                if r == _YES:
+                    return _YES
+                if r == _NEED_MORE:
+                    return _NO if final else _NEED_MORE
         return _NO
 
     def _looks_like_text(self, buf, i: int, end: int) -> bool:
@@ -571,56 +631,32 @@ class FeedbackParser:
             nxt = self._next_starts(buf, i + FEEDBACK_V1_LEN, st[0], final)
             if nxt == _NEED_MORE:
                 return _NEED_MORE, None
-            return (_RANGE, st) if nxt == _YES else (_NO, None)
+            return (_RANGE, st) if nxt in (_YES, _END) else (_NO, None)
         ts = fields[0]
         ts_ok = self._follows(self._last_ts, ts)
+        if self._steps_back(ts):
+            return _NO, None
         ambiguous = self._looks_like_text(buf, i, i + FEEDBACK_V1_LEN)
-        nxt = self._next_starts(buf, i + FEEDBACK_V1_LEN, ts, final)
-        if ambiguous:  # could be a short text line: needs both kinds of evidence
-            if nxt == _NEED_MORE:
-                return _NEED_MORE, None
-            return (_YES, fields) if ts_ok and nxt == _YES else (_NO, None)
-        if ts_ok:
-            if nxt == _YES:
-                return _YES, fields
-            # A frame cut short runs into the next one: refuse it when a
-            # confirmed frame starts inside its 21 bytes.
-            ov = self._overlapped(buf, i, final)
-            if ov == _YES:
-                return _NO, None
-            if ov == _NEED_MORE and (nxt == _NO or self.confirm_next):
-                return _NEED_MORE, None
-            if nxt == _NEED_MORE and self.confirm_next:
-                return _NEED_MORE, None
-            return _YES, fields
+        # a text line after it is enough when its timestamp follows; a first
+        # frame (nothing to follow) needs a frame after the lines
+        nxt = self._next_starts(buf, i + FEEDBACK_V1_LEN, ts, final, line_is_enough=ts_ok)
+        # Every frame is confirmed by what follows it: the next frame (or the
+        # text lines before it) must start right after its 21 bytes. A frame
+        # with a byte inserted or lost inside it fails that (its fields are
+        # shifted), and deciding only once the following bytes are there
+        # makes the result independent of how the stream was split (#26).
         if nxt == _NEED_MORE:
             return _NEED_MORE, None
-        return (_YES, fields) if nxt == _YES else (_NO, None)
-
-    def _overlapped(self, buf, i: int, final: bool) -> int:
-        """Does a frame that follows the previous one, and is itself followed
-        by a frame (or text), start inside the 21 bytes of the candidate at i?"""
-        n = len(buf)
-        undecided = False
-        for k in range(i + 1, min(n, i + FEEDBACK_V1_LEN)):
-            b = buf[k]
-            if b == 0xAA:
-                r = self._v2_complete(buf, k)
-                if r == _YES:
-                    return _YES
-                undecided |= r == _NEED_MORE
-            elif b == FEEDBACK_V1_HEADER:
-                if n - k < FEEDBACK_V1_LEN:
-                    undecided = True
-                    continue
-                fields = self._plausible_v1(buf, k)
-                if fields is None or not self._follows(self._last_ts, fields[0]):
-                    continue
-                r = self._next_starts(buf, k + FEEDBACK_V1_LEN, fields[0], final)
-                if r == _YES:
-                    return _YES
-                undecided |= r == _NEED_MORE
-        return _NEED_MORE if undecided and not final else _NO
+        if nxt == _END:
+            nxt = _YES       # the stream ends after it (flush): nothing more can confirm it
+        if nxt != _YES:
+            return _NO, None
+        if ambiguous:
+            # could be a short text line ("F\n..."): it also needs its timestamp
+            # to follow the previous frame's -- unless it is the first frame,
+            # whose low timestamp byte may well be 0x0A
+            return (_YES, fields) if ts_ok or self._last_ts is None else (_NO, None)
+        return _YES, fields
 
     @staticmethod
     def _v2_complete(buf, k: int) -> int:
@@ -637,15 +673,17 @@ class FeedbackParser:
         ok = crc_hqx(bytes(buf[k + 2:end]), 0xFFFF) == (buf[end] | (buf[end + 1] << 8))
         return _YES if ok else _NO
 
-    def _confirmed_v1(self, buf, i: int) -> bool:
+    def _confirmed_v1(self, buf, i: int, final: bool) -> int:
         """Strict test for an 'F' inside a text candidate: plausible, follows
-        the previous frame and the next frame starts after it."""
+        the previous frame and the next frame starts after it (_YES / _NO /
+        _NEED_MORE: the bytes that decide are not all there yet)."""
         if len(buf) - i < FEEDBACK_V1_LEN:
-            return False
+            return _NO if final else _NEED_MORE
         fields = self._plausible_v1(buf, i)
         if fields is None or not self._follows(self._last_ts, fields[0]):
-            return False
-        return self._next_starts(buf, i + FEEDBACK_V1_LEN, fields[0], False, False) == _YES
+            return _NO
+        r = self._next_starts(buf, i + FEEDBACK_V1_LEN, fields[0], final, False)
+        return r if r != _NEED_MORE or not final else _NO
 
     def _try_v2(self, buf, i: int, final: bool):
         n = len(buf)
@@ -664,6 +702,13 @@ class FeedbackParser:
             self.crc_errors += 1
             return _NO, None
         v = _V2_BODY.unpack_from(buf, i + 2)
+        lim_a, lim_v = STRUCTURAL_MAX_ABS_ANGLE_RAD, self.max_abs_vq_v
+        # the CRC vouches for the bytes, not for the firmware: NaN and inf
+        # fail every comparison (angles, velocities, Vq, targets)
+        if not (-lim_a < v[4] < lim_a and -lim_a < v[5] < lim_a and -lim_a < v[6] < lim_a
+                and -lim_a < v[7] < lim_a and -lim_v < v[8] < lim_v and -lim_v < v[9] < lim_v
+                and -lim_a < v[10] < lim_a and -lim_a < v[11] < lim_a):
+            return _RANGE, total
         fb = Feedback(
             version=2, seq=v[2], timestamp_us=v[3], el_rad=v[4], az_rad=v[5],
             el_vel_rad_s=v[6], az_vel_rad_s=v[7], vq_el_v=v[8], vq_az_v=v[9],
@@ -687,6 +732,11 @@ class FeedbackParser:
                 res, got = self._try_v2(buf, i, final)
                 if res == _NEED_MORE:
                     break
+                if res == _RANGE:                # CRC-valid, values not plausible: skipped whole
+                    self.implausible_rejected += 1
+                    self.bytes_discarded += got
+                    i += got
+                    continue
                 if res == _YES:
                     fb, total = got
                     out.append(fb)
@@ -773,7 +823,10 @@ class FeedbackParser:
         # A confirmed v1 frame inside the run ends the garbage before it.
         k = buf.find(FEEDBACK_V1_HEADER, i + 1, j)
         while k >= 0:
-            if self._confirmed_v1(buf, k):
+            r = self._confirmed_v1(buf, k, final)
+            if r == _YES:
                 return _NO, k
+            if r == _NEED_MORE:
+                return _NEED_MORE, 0
             k = buf.find(FEEDBACK_V1_HEADER, k + 1, j)
         return _YES, j
