@@ -12,7 +12,7 @@ import pytest
 
 from common import messages as M
 from common.camera import CameraModel, direction_from_offset
-from common.models.camera_render import (FRAME_COUNTER_RECT, CameraRenderer, OpticalConfig,
+from common.models.camera_render import (CameraRenderer, OpticalConfig,
                                          encode_jpeg, read_frame_counter, stamp_frame_counter,
                                          truth_message)
 from common.models.scenario import load_scenario

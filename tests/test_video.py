@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import math
 import signal
-import socket
 import threading
 import time
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
@@ -305,9 +304,7 @@ def test_a_missing_v4l2_device_is_reported():
 def test_sim_camera_refuses_a_bad_video_option(procs):
     p = procs.start("sim", "camera", "--fps", "0")
     assert wait_until(lambda: not p.alive(), 30)
-    assert "fps" in p.output()
-    s = socket.socket()
-    s.close()
+    assert "fps" in p.output() and p.p.returncode == 2
 
 
 def test_prerendered_sequence_file_and_served_from_it(procs, tmp_path):
