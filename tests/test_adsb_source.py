@@ -260,3 +260,32 @@ def test_deploy_configs_for_the_sources_build_and_carry_the_adsb_tuning():
         assert ing.source == source and est.target_source == source
     est = build(EstimatorConfig, load_toml(ROOT / "deploy" / "config" / "adsb.toml")["estimator"], "estimator")
     assert est.filter == ADSB_ESTIMATOR
+
+
+def test_adsb_fixes_through_the_tuned_filter_a_jump_is_gated_and_a_silence_coasts_then_loses():
+    from common.estimation.adsb_tuning import ADSB_ESTIMATOR
+    from common.estimation.ekf import TrackFilter
+    from common.estimation.fixes import FixConverter
+    from common.geodesy import Site
+    site = Site(52.0, 5.0, 0.0)
+    conv = FixConverter(site, 0.0)
+    kf = TrackFilter(ADSB_ESTIMATOR)
+    core = AdsbIngestCore("beast", receiver=(52.0, 5.0))
+    core.feed(T0, beast_encode(encode_operational_status("4ca001", 9)))
+    lat0, v_deg_s = 52.01, 50.0 / 111_250.0             # northbound at 50 m/s
+    results = []
+    for k in range(30):
+        t = k * 1.0
+        lat = lat0 + v_deg_s * t + (0.01 if k == 20 else 0.0)     # fix 20: 1.1 km off
+        core.feed(T0 + int(t * 1e9), beast_encode(encode_velocity("4ca001", 0.0, 50.0, 0.0, 0)))
+        for f in core.feed(T0 + int(t * 1e9) + 1000,
+                           beast_encode(encode_airborne_position("4ca001", lat, 5.0, 3000, k % 2 == 1))).fixes:
+            fi = conv.convert(f, None)
+            results.append((k, kf.update_fix(fi, fi.t_sample_s)))
+    assert kf.status == "tracking"
+    gated = [(k, r.gate) for k, r in results if not r.accepted]
+    assert gated == [(20, "mahalanobis")], gated
+    t_last = (T0 * 1e-9) + 29.0
+    assert kf.status_at(t_last + 2.0) == "tracking"            # a 2 s gap is normal for ADS-B
+    assert kf.status_at(t_last + 4.0) == "coasting"
+    assert kf.status_at(t_last + 21.0) == "lost"
