@@ -37,7 +37,7 @@ from dataclasses import dataclass, field
 import pyModeS
 from pyModeS.position import airborne_position_pair, airborne_position_with_ref, cprNL
 
-from common.codec.mavlink_source import BootClock
+from common.codec.sourceclock import BootClock
 from common.messages import BeaconFix, LinkStats, RawFrame, TargetInfo
 
 SOURCE = "adsb"

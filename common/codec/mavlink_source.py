@@ -39,14 +39,13 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import common as mavlink2
 
+from common.codec.sourceclock import BootClock
 from common.messages import BeaconAttitude, BeaconFix, LinkStats, RawFrame, TargetInfo
 
 SOURCE = "mavlink"
 FIX_MESSAGES = ("global_position_int", "gps_raw_int")
 UNIX_TIME_MIN_US = 1_000_000_000_000_000  # 1e15 us = Sept 2001: at or above it, time_usec is UNIX time
 SEQ_BEHIND = 192             # a forward gap this large (mod 256) is a message 64 or fewer behind
-BOOT_RESET_BACK_S = 1.0      # a boot time that goes back by more than this: the autopilot rebooted
-BOOT_WINDOW_S = 30.0         # the minimum of (arrival - boot) is kept over two such windows
 MAV_TYPE_GCS = mavlink2.MAV_TYPE_GCS
 MAV_AUTOPILOT_INVALID = mavlink2.MAV_AUTOPILOT_INVALID
 MAV_MODE_FLAG_SAFETY_ARMED = mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
@@ -67,40 +66,6 @@ def euler_to_quat_wxyz(roll: float, pitch: float, yaw: float) -> list[float]:
     q = [cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
          cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy]
     return q if q[0] >= 0 else [-x for x in q]
-
-
-class BootClock:
-    """Maps an autopilot's time since boot to our clock.
-
-    offset = the smallest (arrival - boot time) seen: the boot instant plus
-    the fastest delivery, kept as the minimum over the last two windows of
-    BOOT_WINDOW_S (so a clock drift of tens of ppm is followed), reset when
-    the boot time goes back (a reboot). `min_latency_s` is subtracted: the
-    link's fastest delivery, which the minimum cannot see."""
-
-    def __init__(self, min_latency_s: float = 0.0):
-        self.min_latency_ns = int(min_latency_s * 1e9)
-        self.offset_ns: int | None = None
-        self._cur = self._prev = None
-        self._t_window_ns = 0
-        self._last_boot_ns = -1
-        self.resets = 0
-
-    def map(self, boot_ns: int, t_rx_ns: int) -> int:
-        if self._last_boot_ns >= 0 and boot_ns < self._last_boot_ns - int(BOOT_RESET_BACK_S * 1e9):
-            self._cur = self._prev = None
-            self.resets += 1
-        self._last_boot_ns = boot_ns
-        cand = t_rx_ns - boot_ns
-        if self._cur is None:
-            self._cur, self._prev, self._t_window_ns = cand, None, t_rx_ns
-        elif t_rx_ns - self._t_window_ns > BOOT_WINDOW_S * 1e9:
-            self._prev, self._cur, self._t_window_ns = self._cur, cand, t_rx_ns
-        elif cand < self._cur:
-            self._cur = cand
-        off = self._cur if self._prev is None else min(self._cur, self._prev)
-        self.offset_ns = off
-        return boot_ns + off - self.min_latency_ns
 
 
 @dataclass

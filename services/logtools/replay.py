@@ -48,7 +48,6 @@ import msgpack
 from common import messages as M
 from common import topics as T
 from common.bus import Bus, TypedPublisher, bus_config_from_args, open_session
-from common.codec.mavlink_source import MavlinkIngestCore
 from common.progress import Progress
 from common.radio import RadioIngestCore
 from common.runtime import install_stop_handlers
@@ -272,6 +271,7 @@ def run_replay(args, stop: threading.Event | None = None) -> ReplayResult:
                     if src != "mavlink":
                         res.published["unknown_source"] = res.published.get("unknown_source", 0) + 1
                         continue
+                    from common.codec.mavlink_source import MavlinkIngestCore  # pymavlink: only when needed
                     core = cores[src] = MavlinkIngestCore()
                 out = (core.feed(t_rx, raw.frame, t_ref_unix_ns=t_rx) if src == T.MRS_SOURCE
                        else core.feed(t_rx, raw.frame))

@@ -42,9 +42,6 @@ import numpy as np
 
 from common import messages as M
 from common import topics as T
-from common.codec.adsb import (FT_M, KT_MPS, beast_encode, encode_airborne_position,
-                               encode_identification, encode_operational_status, encode_velocity,
-                               sbs_line)
 from common.links import parse_host_port
 from common.models.gps_error import GpsErrorModel
 from common.models.scenario import DEFAULT_SCENARIO, load_scenario
@@ -60,6 +57,12 @@ FOLLOWED_ICAO = "4ca001"
 FOLLOWED_CALLSIGN = "TRK001"
 OTHER_CALLSIGNS = ("KLM1023", "EZY85MH", "DLH4AB", "BAW12", "RYR7TQ", "AFR90", "SAS31", "TAP5")
 QNH_SIM_HPA = 1013.25
+FT_M = 0.3048
+
+
+def _beast_encode(payload: bytes, ticks: int) -> bytes:
+    from common.codec.adsb import beast_encode
+    return beast_encode(payload, ticks)
 
 
 def msl_to_pressure_altitude_ft(msl_m: float, qnh_hpa: float = QNH_SIM_HPA) -> float:
@@ -146,6 +149,8 @@ class AdsbSim:
         self.sent = 0
 
     def _squitter(self, a: _Aircraft, kind: str, t: float) -> tuple[bytes, str]:
+        from common.codec.adsb import (KT_MPS, encode_airborne_position, encode_identification,
+                                       encode_operational_status, encode_velocity, sbs_line)
         t_unix = (self.t0_unix_ns + int(t * 1e9)) * 1e-9
         if kind == "ident":
             return encode_identification(a.icao, a.callsign), sbs_line(1, a.icao, callsign=a.callsign,
@@ -180,7 +185,7 @@ class AdsbSim:
                 ticks = int(t_arr * 12_000_000) + 1_000_000     # the receiver stamps reception
                 # the receiver's SBS line exists only for a squitter it decoded (parity good)
                 line = sbs if b == modes else ""
-                heapq.heappush(self.heap, (t_arr, self._n, beast_encode(b, ticks), line.encode()))
+                heapq.heappush(self.heap, (t_arr, self._n, _beast_encode(b, ticks), line.encode()))
             heapq.heappush(nxt, (t + period, order, i, kind, period))
 
     def due(self, t_s: float) -> list[tuple[float, bytes, bytes]]:

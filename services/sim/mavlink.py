@@ -39,11 +39,9 @@ import threading
 import time
 
 import numpy as np
-from pymavlink.dialects.v20 import common as m2
 
 from common import messages as M
 from common import topics as T
-from common.codec.mavlink_source import MavlinkWriter
 from common.links import parse_host_port
 from common.models.gps_error import GpsErrorModel
 from common.models.radio_link import SerialPacer
@@ -82,6 +80,7 @@ class _Vehicle:
         self.quaternion = quaternion
         self.mav_type = mav_type
         self.autopilot = autopilot
+        from common.codec.mavlink_source import MavlinkWriter   # pymavlink: loaded when a sim runs
         self.w = MavlinkWriter(sysid, 1)
         self.last_fix = None
         self.last_bias = (math.nan, math.nan, math.nan)
@@ -110,6 +109,8 @@ class MavlinkSim:
     generates what was sent up to t, `due(t)` the chunks to write now."""
 
     def __init__(self, scenario, t0_unix_ns: int, baud: int | None = None):
+        from pymavlink.dialects.v20 import common as m2
+        self._m2 = m2
         self.sc = scenario
         src = scenario.source
         self.t0_unix_ns = t0_unix_ns
@@ -137,6 +138,7 @@ class MavlinkSim:
         self.sent = 0
 
     def _message(self, v: _Vehicle, kind: str, t: float) -> bytes:
+        m2 = self._m2
         boot_ms = int(round((v.boot_s + t) * 1000.0))
         if kind == "hb":
             return v.w.msg("heartbeat", v.mav_type, v.autopilot,
