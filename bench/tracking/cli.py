@@ -59,6 +59,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--sources", action="store_true",
                    help="the beacon beside MAVLink (5 Hz) and ADS-B (1 Hz) sources (circle, flyby)")
     p.add_argument("--real-scenarios", default="circle,flyby", help="scenarios for --real (default circle,flyby)")
+    p.add_argument("--real-duration", type=float, default=None,
+                   help="seconds of each --real run (default: the suite's; 45 keeps the circle "
+                        "clear of the azimuth unwind the real system's later start reaches)")
     p.add_argument("--seeds", type=int, default=U.N_SEEDS, help=f"seeds per scenario (default {U.N_SEEDS})")
     p.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
     p.add_argument("--scenarios", default="", help="comma-separated subset of the suite")
@@ -210,9 +213,9 @@ def run_real(args) -> int:
     specs = [U.SUITE_BY_NAME[n] for n in names]
     if args.optical:
         from bench.tracking.configs import optical
-        res = real.compare_optical(specs, optical(), Path(args.plots))
+        res = real.compare_optical(specs, optical(), Path(args.plots), args.real_duration)
     else:
-        res = real.compare(specs, ours(), Path(args.plots))
+        res = real.compare(specs, ours(), Path(args.plots), args.real_duration)
     (Path(args.plots) / "real-vs-fast.json").write_text(json.dumps(
         [{k: v for k, v in r.items() if k != "rows"} for r in res], indent=1, default=str))
     bad = [r["scenario"] for r in res if not r["agree"]]
