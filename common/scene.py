@@ -14,7 +14,8 @@ What is drawn (entity paths mirror the registry's topic names; docs/viz.md):
     world                          ENU at the ground station, metres, z up
       ground/grid, ground/rings(/labels), ground/north      static
       station/base, station/mount  ground station; gimbal base axes (az 0, base up)
-      radio/fix                    GPS fixes (lat/lon/HAE -> site ENU), the last fix_window_s shown
+      radio/fix                    GPS fixes (lat/lon/HAE -> site ENU), the last fix_window_s shown;
+                                   other sources' targets under radio/fix/<source>/<id>
       radio/fix/rejected           fixes a TrackEvent rejected, labelled with the gate
       track/state                  EKF position, coloured and labelled by status
       track/state/velocity         1 s of velocity
@@ -504,7 +505,10 @@ class Scene:
         if not math.isfinite(alt):
             return                                        # no height: cannot be placed in 3D
         pos = tuple(float(x) for x in self.site.geodetic_to_enu(m.lat_deg, m.lon_deg, alt))
-        self.rec.log(E_FIX, rr.Points3D([pos]))
+        # the beacon on radio/fix; every other target (MAVLink vehicle, ADS-B aircraft) its own
+        # entity under it, so two vehicles never draw as one cloud
+        ent = E_FIX if m.source == "mrs" else f"{E_FIX}/{m.source}/{m.target_id or '-'}"
+        self.rec.log(ent, rr.Points3D([pos]))
         gate = self._pending_reject.pop(m.seq, None)
         if gate is not None:
             self._log_rejected(pos, gate)

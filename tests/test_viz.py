@@ -485,3 +485,28 @@ def test_the_optical_preview_is_drawn_beside_the_scene(tmp_path):
     assert pred["Points2D:positions"][0] == pytest.approx([82.0, 42.0]) and pred["Points2D:radii"] == [9.0]
     texts = [r["TextLog:text"][0] for r in rows["/" + S.log_path(T.OPTICAL_PREVIEW)]]
     assert texts == ["optical lock tracking", "optical lock coasting (gated)"]
+
+
+def test_fixes_of_other_sources_are_drawn_per_target(tmp_path):
+    """GIVEN beacon fixes and the fixes of two MAVLink vehicles WHEN drawn THEN the
+    beacon stays on radio/fix and each vehicle has its own entity (never one cloud)."""
+    t0 = 1_790_000_000_000_000_000
+    recs = []
+    for k in range(3):
+        t = t0 + k * 100_000_000
+        recs.append((T.RADIO_FIX.name, M.BeaconFix(seq=k + 1, t_sample_ns=t, lat_deg=SITE.lat_deg + 1e-4,
+                                                   lon_deg=SITE.lon_deg, alt_hae_m=SITE.alt_hae_m + 30.0,
+                                                   fix_valid=True, source="mrs", target_id="1"), t))
+        for sysid in ("1", "2"):
+            recs.append((T.RADIO_FIX.name, M.BeaconFix(seq=k + 1, t_sample_ns=t, lat_deg=SITE.lat_deg,
+                                                       lon_deg=SITE.lon_deg + 1e-4 * int(sysid),
+                                                       alt_hae_m=SITE.alt_hae_m + 40.0, fix_valid=True,
+                                                       source="mavlink", target_id=sysid), t))
+    path = tmp_path / "f.rrd"
+    S.write_rrd(path, recs, SITE, MOUNT)
+    rows, _static, _bp = read_rrd(path)
+    assert len(rows["/" + S.E_FIX]) == 3
+    for sysid in ("1", "2"):
+        r = rows[f"/{S.E_FIX}/mavlink/{sysid}"]
+        want = SITE.geodetic_to_enu(SITE.lat_deg, SITE.lon_deg + 1e-4 * int(sysid), SITE.alt_hae_m + 40.0)
+        assert len(r) == 3 and r[-1]["Points3D:positions"][0] == pytest.approx(want, abs=1e-3)
