@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import time
-from dataclasses import dataclass, replace
+from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 
@@ -137,7 +137,7 @@ def run_group(task) -> list[dict]:
                "fit": "-", "rms_deg": float(np.sqrt(np.mean(fl * fl))),
                "p95_deg": float(np.percentile(fl, 95)), "max_deg": float(np.max(fl)),
                "mean_deg": float(np.mean(fl)), "in_fov": float(np.mean(fov))}
-        key = cache.entry_key(code, sc, seed, {"name": GPS_FLOOR}, "-")
+        key = cache.entry_key(code, sc, seed, spec_key(spec, {"name": GPS_FLOOR}), "-")
         series = ({"t_s": t[m][::SERIES_DECIMATE], "err_deg": fl[::SERIES_DECIMATE]}
                   if with_series else None)
         cache.store(key, res, series)
@@ -190,8 +190,18 @@ def run_group(task) -> list[dict]:
             continue
         cfg = next(c for c in configs if c.name == r["config"])
         series = r.pop("_series", None)
-        cache.store(cache.entry_key(code, sc, seed, cfg.key(), r["fit"]), r, series)
+        cache.store(cache.entry_key(code, sc, seed, spec_key(spec, cfg.key()), r["fit"]), r, series)
     return out
+
+
+def spec_key(spec, cfg_key: dict) -> dict:
+    """A configuration's cache key within a suite entry: an optical scenario built
+    on a bundled one (spec.base) shares its simulation but not its camera scene,
+    so its name and scene are part of the key (the bundled seven keep theirs)."""
+    if not spec.base:
+        return cfg_key
+    return {**cfg_key, "_spec": spec.name, "_scene": asdict(spec.scene),
+            "_sun_on_target": spec.sun_on_target}
 
 
 def _scene(spec, sc, pos, cfg) -> "O.OpticalScene":
@@ -282,13 +292,13 @@ def plan(configs: list[TrackerConfig], specs=SUITE, n_seeds: int = N_SEEDS, fits
             wanted = ([None] if gps_floor else []) + list(configs)
             for cfg in wanted:
                 if cfg is None:
-                    r = _load(cache.entry_key(code, sc, seed, {"name": GPS_FLOOR}, "-"))
+                    r = _load(cache.entry_key(code, sc, seed, spec_key(spec, {"name": GPS_FLOOR}), "-"))
                     if r is None:
                         todo.append(None)
                     else:
                         have.append(r)
                     continue
-                rs = [_load(cache.entry_key(code, sc, seed, cfg.key(), f)) for f in fits]
+                rs = [_load(cache.entry_key(code, sc, seed, spec_key(spec, cfg.key()), f)) for f in fits]
                 if any(r is None for r in rs):
                     todo.append(cfg)
                 else:
@@ -334,7 +344,7 @@ def series_for(spec: "ScenarioSpec", cfg_key: dict, fit: str, code: str | None =
     base = spec.load()
     seed = seeds_for(base, 1)[0]
     sc = C.with_seed_fit(base, seed=seed)
-    return cache.load_series(cache.entry_key(code, sc, seed, cfg_key, fit))
+    return cache.load_series(cache.entry_key(code, sc, seed, spec_key(spec, cfg_key), fit))
 
 
 def aggregate(results: list[dict]) -> dict:
