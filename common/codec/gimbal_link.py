@@ -59,6 +59,7 @@ odd is counted.
 from __future__ import annotations
 
 import math
+import numbers
 import re
 import struct
 from binascii import crc_hqx
@@ -109,14 +110,32 @@ class Command:
     angle_rad: float
 
 
+def _shown(value) -> str:
+    """repr(value), shortened for messages (a 400-digit integer)."""
+    r = repr(value)
+    return r if len(r) <= 60 else f"{r[:40]}...({len(r)} characters)"
+
+
 def format_command(axis: str, angle_rad: float) -> bytes:
     """`E1.570796\\n` / `A-0.349000\\n`: 6 decimals, never an exponent.
 
-    Raises ValueError for an unknown axis, a non-finite angle, or one the
-    gimbal would refuse (|angle| > MAX_ABS_ANGLE_RAD)."""
+    Raises ValueError naming the argument for an unknown axis, an angle that
+    is not a real number (a string such as "1.5", a bool, None), an integer
+    too large for a float, a non-finite angle, or one the gimbal would refuse
+    (|angle| > MAX_ABS_ANGLE_RAD)."""
     if axis not in AXES:
         raise ValueError(f"axis {axis!r}: must be 'E' or 'A'")
-    a = float(angle_rad)
+    if type(angle_rad) is float:  # the hot path: the pointing loop's floats
+        a = angle_rad
+    else:
+        if isinstance(angle_rad, bool) or not isinstance(angle_rad, numbers.Real):
+            raise ValueError(f"angle_rad={_shown(angle_rad)}: must be a real number (radians), "
+                             f"not {type(angle_rad).__name__}")
+        try:
+            a = float(angle_rad)
+        except OverflowError:
+            raise ValueError(f"angle_rad={_shown(angle_rad)}: too large for a float; "
+                             f"|angle| must be <= {MAX_ABS_ANGLE_RAD}") from None
     if not math.isfinite(a):
         raise ValueError(f"angle_rad={angle_rad!r}: must be finite")
     if abs(a) > MAX_ABS_ANGLE_RAD:
