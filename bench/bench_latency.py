@@ -278,7 +278,7 @@ def _gpi_frame(w) -> tuple[bytes, int]:
 def run_sources(n: int, rate_hz: float, blocks: int = 4) -> dict:
     """The chain's latency per source, interleaved blocks in one run (see the module doc)."""
     from common.codec.mavlink_source import MavlinkWriter
-    from services.operator import param_query
+    from common.param_client import param_query
     print(machine_line())
     tmp = Path(tempfile.mkdtemp(prefix="tracker-bench-"))
     port = free_tcp_port()

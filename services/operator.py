@@ -18,6 +18,7 @@ import zenoh
 from common import topics as T
 from common.bus import Bus, bus_config_from_args, open_session
 from common.messages import ServiceStatus
+from common.param_client import param_query
 
 CLOCK_WARN_MS = 5.0
 
@@ -169,28 +170,6 @@ def cmd_status(args) -> int:
         print(f"WARNING: a host clock differs from this one by {worst:.1f} ms "
               f"(> {CLOCK_WARN_MS:g} ms; includes network delay): check chrony/NTP on the hosts")
     return 0
-
-
-def param_query(bus: Bus, target: str, op: str, name: str = "", value: str = "",
-                timeout_s: float = 3.0) -> list[dict]:
-    """Send a get/set request to every instance matching `target` ('pointing'
-    or 'host/pointing'); returns the JSON replies."""
-    host, _, inst = target.rpartition("/")
-    key = T.param_query_key(bus.site, host or None, inst)
-    req = {"op": op}
-    if name:
-        req.update(name=name, value=str(value), by=bus.host)
-    replies = []
-    # the request travels as a JSON payload: a value may hold any character
-    for r in bus.session.get(key, payload=json.dumps(req), timeout=timeout_s):
-        if r.ok is not None:
-            try:
-                body = json.loads(r.ok.payload.to_bytes())
-            except ValueError:
-                body = {"ok": False, "error": "unreadable reply"}
-            body["key"] = str(r.ok.key_expr)
-            replies.append(body)
-    return replies
 
 
 def cmd_param(args) -> int:

@@ -431,7 +431,7 @@ def test_toml_edit_refuses_an_inline_table(tmp_path):
 @pytest.mark.slow
 def test_survey_sight_and_apply_through_the_services(procs, bus, tmp_path):
     from common.bus import wait_until
-    from services.operator import param_query
+    from common.param_client import param_query
     radio = tmp_path / "radio.pty"
     # GIVEN the beacon standing still 1.5 m above the site origin (v2 frames: HAE and MSL heights)
     procs.start("sim", "beacon", "--scenario", "hover", "--link", str(radio), "--duration", "120",

@@ -198,7 +198,7 @@ def test_sim_truth_carries_the_true_attitude():
     """sim/truth gains the true attitude quaternion (body -> NED, as
     radio/attitude carries the measured one): the trajectory's, unit norm,
     and it turns with the circling target."""
-    from services.sim.beacon import BeaconSim
+    from common.models.beacon_frames import BeaconSim
     sc = load_scenario("circle")
     sim = BeaconSim(sc, 0, 230400)
     traj = sc.make_trajectory()

@@ -22,7 +22,8 @@ import pytest
 from common import messages as M
 from common import topics as T
 from common.bus import wait_until
-from services.manual.cli import JogSession, Link
+from common.manual_link import Link
+from services.manual.cli import JogSession
 
 pytestmark = pytest.mark.slow
 

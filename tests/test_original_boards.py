@@ -350,7 +350,7 @@ def test_altitude_clamp_at_the_int16_extremes_and_only_they_mean_clamped():
 
 
 def test_original_beacon_two_streams_share_one_counter_and_send_fresh_frames_without_a_fix():
-    from services.sim.beacon import BOOT_MS, BeaconSim
+    from common.models.beacon_frames import BOOT_MS, BeaconSim
 
     sc = load_scenario("circle", ['frames.firmware="original"', "frames.version=1"])
     t, fresh, idx = sc.frames.schedule(1.0)

@@ -31,7 +31,7 @@ from common import messages as M
 from common import topics as T
 from common.bus import Bus, BusConfig, open_session, wait_until
 from common.procs import ChildProcess, free_tcp_port, wait_tcp_port
-from services.operator import param_query
+from common.param_client import param_query
 from services.supervisor import secure as S
 
 ROOT = Path(__file__).resolve().parents[1]

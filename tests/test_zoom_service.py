@@ -18,7 +18,7 @@ from common.bus import wait_until
 from common.camera import zoom_pos_at_ns
 from common.codec import visca as V
 from common.models.camera_zoom import ZoomCamera
-from services.sim.camera import ViscaCamera
+from common.models.visca_camera import ViscaCamera
 from services.zoom.service import ZoomConfig
 
 
@@ -137,7 +137,7 @@ def _latest_before(states, t_ns):
 
 
 def test_zoom_follows_range_without_storms_and_survives_a_silent_camera(procs, bus):
-    from services.operator import param_query
+    from common.param_client import param_query
 
     states, cams, statuses = [], [], {}
     bus.subscribe(T.ZOOM_STATE, lambda m, k: states.append((time.monotonic(), m)))

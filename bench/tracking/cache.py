@@ -35,9 +35,9 @@ CODE_FILES = (
     "common/models/camera_zoom.py", "common/estimation/fusion.py", "bench/tracking/optical.py",
     "common/optical/error_model.json",
 )
-# from the beacon simulator only the frame generator the composer runs; from
+# from the beacon frames only the frame generator the composer runs; from
 # the suite module only the runner of one (scenario, seed) (not the tables)
-CODE_OBJECTS = (("services.sim.beacon", "BeaconSim"), ("bench.tracking.suite", "run_group"))
+CODE_OBJECTS = (("common.models.beacon_frames", "BeaconSim"), ("bench.tracking.suite", "run_group"))
 
 
 def code_hash() -> str:

@@ -8,7 +8,7 @@
       ─▶ ZoomScheduler (50 Hz, the setpoint's slant range) ─▶ ZoomCamera (FOV)
 
 The beacon side is the beacon simulator's own frame generator
-(services/sim/beacon.py `BeaconSim`, the same bytes `tracker sim` writes to
+(common/models/beacon_frames.py `BeaconSim`, the same bytes `tracker sim` writes to
 its pty), so the fast and the real path see the same frames. Every stage
 is the core the services run; this module only schedules them, the way
 the services' loops do:
@@ -147,7 +147,7 @@ class FixStream:
 def beacon_stream(sc, version: int) -> FixStream:
     """Run the beacon simulator's frame generator and link, the serial pacing and
     the ingest core over the whole scenario."""
-    from services.sim.beacon import BeaconSim  # the simulator's own (pure) frame generator
+    from common.models.beacon_frames import BeaconSim  # the simulator's own (pure) frame generator
 
     scv = with_seed_fit(sc, version=version)
     sim = BeaconSim(scv, T0_UNIX_NS, BAUD)

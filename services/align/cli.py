@@ -440,7 +440,7 @@ def cmd_solve(args) -> int:
             print(f"tracker align solve: {e}", file=sys.stderr)
             rc = 1
     if args.apply:
-        from services.operator import param_query
+        from common.param_client import param_query
         bus = _open(args)
         try:
             # the whole [mount] table: the fitted values and the signs/scales the solve assumed
@@ -484,7 +484,7 @@ def cmd_where(args) -> int:
     print(f"{s.kind}: az {az_w:.3f} deg, el {el_w:.3f} deg{rng_s}; shafts with the current calibration: "
           f"el {math.degrees(pe):.3f} deg, az {math.degrees(pa):.3f} deg")
     if args.point:
-        from services.manual.cli import Link, fmt_setpoint, who
+        from common.manual_link import Link, fmt_setpoint, who
         bus = _open(args)
         try:
             link = Link(bus, who("", bus.host))

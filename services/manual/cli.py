@@ -25,17 +25,14 @@ Portable: termios/tty on POSIX, msvcrt on Windows.
 from __future__ import annotations
 
 import argparse
-import getpass
 import math
 import os
 import select
 import sys
-import threading
 import time
 
-from common import messages as M
-from common import topics as T
 from common.bus import Bus, add_bus_arguments, bus_config_from_args, open_session
+from common.manual_link import Link, fmt_setpoint, mount_signs, who
 
 STEPS_DEG = (0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0)
 
@@ -55,72 +52,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--instance", default="pointing", help="the pointing service instance (for its signs)")
     p.add_argument("--timeout", type=float, default=3.0, help="seconds to wait for pointing to answer")
     add_bus_arguments(p)
-
-
-def who(args_by: str, host: str) -> str:
-    if args_by:
-        return args_by
-    try:
-        user = getpass.getuser()
-    except Exception:
-        user = "operator"
-    return f"{user}@{host}"
-
-
-def fmt_setpoint(sp: M.GimbalSetpoint) -> str:
-    return (f"{sp.mode}{': ' + sp.reason if sp.reason else ''} "
-            f"(shafts el {math.degrees(sp.el_shaft_rad):.2f} deg, az {math.degrees(sp.az_shaft_rad):.2f} deg)")
-
-
-class Link:
-    """Publishes ManualRequests and keeps the latest setpoint."""
-
-    def __init__(self, bus: Bus, by: str):
-        self.bus = bus
-        self.by = by
-        self.latest: M.GimbalSetpoint | None = None
-        self._cv = threading.Condition()
-        self._sub = bus.subscribe(T.POINTING_SETPOINT, self._on_sp)
-        self.pub = bus.publisher(T.POINTING_MANUAL)
-
-    def _on_sp(self, msg, _key) -> None:
-        with self._cv:
-            self.latest = msg
-            self._cv.notify_all()
-
-    def wait_ready(self, timeout_s: float) -> bool:
-        return self.pub.wait_for_subscribers(timeout_s)
-
-    def send(self, **kw) -> M.ManualRequest:
-        return self.pub.put(M.ManualRequest(by=self.by, **kw))
-
-    def wait_for(self, pred, timeout_s: float) -> M.GimbalSetpoint | None:
-        deadline = time.monotonic() + timeout_s
-        with self._cv:
-            while True:
-                if self.latest is not None and pred(self.latest):
-                    return self.latest
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    return None
-                self._cv.wait(left)
-
-
-def mount_signs(bus: Bus, instance: str) -> tuple[int, int]:
-    """(az_sign, el_sign) from the pointing service's live parameters (1, 1 if unknown)."""
-    from services.operator import param_query
-    try:
-        replies = param_query(bus, instance, "get", timeout_s=2.0)
-    except Exception:
-        return 1, 1
-    for r in replies:
-        if r.get("ok"):
-            ps = r.get("params", {})
-            try:
-                return int(ps.get("mount.az_sign", 1)), int(ps.get("mount.el_sign", 1))
-            except (TypeError, ValueError):
-                pass
-    return 1, 1
 
 
 # ---- jog: keys -> requests (pure, testable) -----------------------------------------

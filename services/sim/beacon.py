@@ -22,7 +22,6 @@ radio with nobody listening would.
 from __future__ import annotations
 
 import argparse
-import heapq
 import logging
 import math
 import os
@@ -32,11 +31,8 @@ import time
 
 import numpy as np
 
-from common import gpstime
-from common import messages as M
 from common import topics as T
-from common.codec.beacon import encode_v1, encode_v2
-from common.models.radio_link import SerialPacer
+from common.models.beacon_frames import BeaconSim
 from common.models.scenario import DEFAULT_SCENARIO, load_scenario
 from common.runtime import install_stop_handlers, setup_logging
 from services.sim.shell import add_sim_arguments, start_sim
@@ -44,7 +40,6 @@ from services.sim.shell import add_sim_arguments, start_sim
 log = logging.getLogger("sim-beacon")
 
 BAUD_DEFAULT = 230400
-BOOT_MS = 12_345  # the beacon's millis() when the scenario starts
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -55,117 +50,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=float, default=None,
                    help="seconds to run (default: the scenario's duration)")
     add_sim_arguments(p)
-
-
-class BeaconSim:
-    """Frame generation + link, in scenario time (no I/O): `due(t)` returns
-    the byte chunks whose write time has come; `truth(t)` the truth message."""
-
-    def __init__(self, scenario, t0_unix_ns: int, baud: int):
-        self.sc = scenario
-        self.t0_unix_ns = t0_unix_ns
-        self.site = scenario.site_obj
-        self.traj = scenario.make_trajectory()
-        self.gps = scenario.make_gps()
-        self.link = scenario.make_link()
-        self.pacer = SerialPacer(baud)
-        self.frames_t, self.frames_fresh, self.frames_fix = scenario.frames.schedule(
-            scenario.duration_s + 3600.0)
-        self.k = 0
-        self.heap: list = []  # (t_write_s, seq, bytes)
-        self._n = 0
-        self.fix_cache: dict[int, object] = {}
-        self.last_bias = (math.nan, math.nan, math.nan)
-        self.frames_sent = 0
-
-    def _fix(self, idx: int):
-        f = self.fix_cache.get(idx)
-        if f is None:
-            t_fix = idx / 10.0
-            st = self.traj.state(t_fix)
-            f = self.gps.fix(t_fix, st.pos_enu_m, st.vel_enu_mps)
-            self.fix_cache = {idx: f}  # only the latest is ever repeated
-        return f
-
-    def _frame(self, j: int) -> bytes:
-        fr = self.sc.frames
-        t = float(self.frames_t[j])
-        fresh = bool(self.frames_fresh[j])
-        idx = int(self.frames_fix[j])
-        q = np.asarray(self.traj.attitude_quat(t), dtype=float).reshape(4)
-        if q[0] < 0:
-            q = -q
-        ts_ms = BOOT_MS + int(round(t * 1000.0))
-        if idx < 0 and fr.firmware == "original":
-            # no NAV-PVT yet: the original sends its zero-initialised GPS data (fix type 0)
-            lat, lon, hae, vel, hdop, fix_type, ok, hacc, vacc, sacc, nsv = (
-                0.0, 0.0, self.site.geoid_sep_m, (0.0, 0.0, 0.0), 0.0, 0, False, 0.0, 0.0, 0.0, 0)
-            itow = 0
-        elif idx < 0:
-            # no fix yet: a frame with no fix (fix type 0)
-            lat, lon, hae, vel, hdop, fix_type, ok, hacc, vacc, sacc, nsv = (
-                self.site.lat_deg, self.site.lon_deg, self.site.alt_hae_m, (0.0, 0.0, 0.0), 99.0,
-                0, False, 50.0, 80.0, 5.0, 0)
-            itow = 0
-        else:
-            f = self._fix(idx)
-            self.last_bias = tuple(float(x) for x in f.bias_enu_m)
-            lat, lon, hae = (float(x) for x in self.site.enu_to_geodetic(f.pos_enu_m))
-            v = f.vel_enu_mps
-            vel = (float(v[1]), float(v[0]), -float(v[2]))  # NED
-            hdop, fix_type, ok = float(f.hdop), int(f.fix_type), bool(f.gnss_fix_ok)
-            hacc, vacc, sacc, nsv = float(f.h_acc_m), float(f.v_acc_m), float(f.s_acc_mps), int(f.num_sv)
-            t_fix_unix_ns = self.t0_unix_ns + int(round(idx / 10.0 * 1e9))
-            itow = gpstime.gps_ns_to_itow_ms(gpstime.unix_ns_to_gps_ns(t_fix_unix_ns))
-        msl = hae - self.site.geoid_sep_m
-        if fr.version == 1:
-            return encode_v1(frame_id=j, timestamp_ms=ts_ms, lat_deg=lat, lon_deg=lon, alt_msl_m=msl,
-                             vel_ned_mps=vel, quat_xyz=(q[1], q[2], q[3]), fix_type=fix_type,
-                             hdop=hdop, gps_fresh=fresh, h_acc_m=hacc,
-                             quantise="original" if fr.firmware == "original" else "ours")
-        return encode_v2(beacon_id=fr.beacon_id, frame_id=j, timestamp_ms=ts_ms, itow_ms=itow,
-                         lat_deg=lat, lon_deg=lon, alt_hae_m=hae, alt_msl_m=msl, vel_ned_mps=vel,
-                         h_acc_m=hacc, v_acc_m=vacc, s_acc_mps=sacc, quat_xyz=(q[1], q[2], q[3]),
-                         fix_type=fix_type, gnss_fix_ok=ok, gps_fresh=fresh, hdop=hdop, num_sv=nsv)
-
-    def advance(self, t_s: float) -> None:
-        """Generate (and pass through the link) every frame sent up to t_s."""
-        while self.k < len(self.frames_t) and self.frames_t[self.k] <= t_s:
-            j = self.k
-            self.k += 1
-            data = self._frame(j)
-            self.frames_sent += 1
-            for t_arr, b in self.link.transmit(float(self.frames_t[j]), data):
-                self._n += 1
-                heapq.heappush(self.heap, (t_arr, self._n, b))
-
-    def due(self, t_s: float) -> list[tuple[float, bytes]]:
-        """Chunks to write now, paced to the baud rate: (t_write_end_s, bytes)."""
-        out = []
-        while self.heap and self.heap[0][0] <= t_s:
-            t_arr, _, b = heapq.heappop(self.heap)
-            start, end = self.pacer.schedule(t_arr, len(b))
-            out.append((end, b))
-        return out
-
-    def next_event_s(self) -> float:
-        nxt = self.frames_t[self.k] if self.k < len(self.frames_t) else math.inf
-        if self.heap:
-            nxt = min(nxt, self.heap[0][0])
-        return float(nxt)
-
-    def truth(self, t_s: float) -> M.TruthState:
-        st = self.traj.state(t_s)
-        pos = np.asarray(st.pos_enu_m, dtype=float).reshape(3)
-        lat, lon, hae = self.site.enu_to_geodetic(pos)
-        return M.TruthState(
-            t_sample_ns=self.t0_unix_ns + int(round(t_s * 1e9)),
-            pos_enu_m=tuple(float(x) for x in pos),
-            vel_enu_mps=tuple(float(x) for x in np.asarray(st.vel_enu_mps).reshape(3)),
-            acc_enu_mps2=tuple(float(x) for x in np.asarray(st.acc_enu_mps2).reshape(3)),
-            lat_deg=float(lat), lon_deg=float(lon), alt_hae_m=float(hae),
-            gps_bias_enu_m=self.last_bias, scenario=self.sc.name,
-            quat_wxyz=[float(x) for x in np.asarray(self.traj.attitude_quat(t_s)).reshape(4)])
 
 
 def main(args) -> int:
