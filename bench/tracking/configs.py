@@ -24,6 +24,7 @@ import math
 from dataclasses import asdict, dataclass, field, replace
 
 from common.estimation.ekf import EstimatorParams
+from common.estimation.fixes import V1_LATENCY_S_DEFAULT
 from common.estimation.fusion import FusionParams
 from common.pointing.law import PointingParams
 from common.pointing.safety_gate import SafetyParams
@@ -31,15 +32,6 @@ from common.zoom import LockedZoomParams
 
 KINDS = ("tracker", "gimbal_floor", "optical")
 GEOMETRIES = ("wgs84", "flat")
-
-
-def _service_v1_latency_s() -> float:
-    """The estimator service's default v1 link latency (what `tracker sim` uses)."""
-    try:
-        from services.estimator.service import EstimatorConfig
-        return float(EstimatorConfig.__dataclass_fields__["v1_latency_s"].default)
-    except Exception:  # pragma: no cover - the service not importable here
-        return 0.010
 
 
 @dataclass(frozen=True)
@@ -61,7 +53,7 @@ class TrackerConfig:
     label: str
     frames_version: int | None = 2
     geometry: str = "wgs84"
-    v1_latency_s: float = 0.010
+    v1_latency_s: float = V1_LATENCY_S_DEFAULT
     estimator: EstimatorParams = field(default_factory=EstimatorParams)
     pointing: PointingParams = field(default_factory=PointingParams)
     safety: SafetyParams = field(default_factory=lambda: SafetyParams(start_armed=True))
@@ -96,7 +88,7 @@ def ours(**pointing_overrides) -> TrackerConfig:
     name = "ours" if not pointing_overrides else "ours[" + ",".join(
         f"{k}={v}" for k, v in sorted(pointing_overrides.items())) + "]"
     return TrackerConfig(name=name, label="ours (defaults, v2 frames)", frames_version=2,
-                         geometry="wgs84", v1_latency_s=_service_v1_latency_s(),
+                         geometry="wgs84", v1_latency_s=V1_LATENCY_S_DEFAULT,
                          estimator=EstimatorParams(), pointing=p)
 
 

@@ -29,6 +29,11 @@ from common.geodesy import Site
 SATURATED_V_ACC_M = 1000.0
 
 
+# the beacon's v1 link latency the estimator subtracts from a v1 frame's arrival
+# time (its default v1_latency_s; the tracking bench runs the same)
+V1_LATENCY_S_DEFAULT = 0.010
+
+
 class FixConverter:
     def __init__(self, site: Site, v1_latency_s: float):
         self.site = site

@@ -61,7 +61,7 @@ from common import topics as T
 from common.bus import Bus
 from common.config import check_range
 from common.estimation.ekf import ESTIMATOR_PARAM_RANGES, EstimatorParams
-from common.estimation.fixes import FixConverter
+from common.estimation.fixes import V1_LATENCY_S_DEFAULT, FixConverter
 from common.estimation.target import SOURCES as TARGET_SOURCES
 from common.estimation.target import TargetSelector
 from common.estimation.fusion import (FUSION_PARAM_RANGES, FusedTracker, FusionParams,
@@ -79,7 +79,7 @@ class EstimatorConfig:
     target_source: str = "mrs"
     target_id: str | int = ""      # a number is taken as its digits (a system id)
     beacon_id: int = -1
-    v1_latency_s: float = 0.010
+    v1_latency_s: float = V1_LATENCY_S_DEFAULT
     publish_rate_hz: float = 100.0
     filter: EstimatorParams = field(default_factory=EstimatorParams)
     optical: bool = True
