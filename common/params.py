@@ -1,16 +1,30 @@
-"""Live-tunable parameter tables (pure).
+"""One declaration per value: range, unit, doc, kind and live-tunability
+next to the dataclass field (pure).
 
-A service core declares its tunable parameters as a PARAM_RANGES table of
-`ParamRange` (range, unit, doc, kind); its frozen params dataclass calls
-`validate_params` in __post_init__, and the live-tuning layer
-(common/runtime.py LiveParams) validates a `set` with `coerce_param` and
-applies it with `replace_param`. A refused value names the key, the value
-and the allowed range.
+A config or params dataclass declares each checked field with `param`:
+
+    @declared
+    @dataclass(frozen=True)
+    class PointingParams:
+        latency_s: float = param(0.10, 0.0, 1.0, "s", "lead time", live=True)
+
+The declaration (a `ParamRange` in the field's metadata) is read by
+everything that needs it: construction (`declared` validates every declared
+field before the class's own __post_init__, which keeps only cross-field
+checks), configuration loading (common/config.py build, through that
+construction), live parameters (common/runtime.py LiveParams.add_table:
+the fields declared ``live=True``), `tracker param` (the same), and the
+docs generator (scripts/gen_service_docs.py: range, unit and doc columns).
+`field_ranges(cls)` gives every declared field, `live_ranges(cls)` the
+live ones (also `cls.PARAM_RANGES`). A refused value names the key, the
+value and the allowed range. Validation runs at construction only, never
+in a hot path.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import inspect
 import math
 from typing import Any, NamedTuple
 
@@ -28,6 +42,93 @@ class ParamRange(NamedTuple):
     doc: str
     kind: str = "float"
     choices: tuple = ()
+    live: bool = False      # tunable while the service runs (tracker param set)
+    lo_open: bool = False   # the value must be > lo (not >=)
+
+    def describe(self) -> str:
+        """The allowed values in words (for docs and messages)."""
+        if self.kind == "bool":
+            return "true/false"
+        if self.kind == "choice":
+            return ", ".join(map(repr, self.choices))
+        if self.kind == "str":
+            return f"a name of at most {int(self.hi)} characters"
+        lo = f"({self.lo}" if self.lo_open else f"{self.lo}"
+        return f"{lo}..{self.hi}" + (f" {self.unit}" if self.unit else "")
+
+
+_MISSING = dataclasses.MISSING
+
+
+def param(default: Any = _MISSING, lo: float = -math.inf, hi: float = math.inf, unit: str = "",
+          doc: str = "", kind: str | None = None, choices: tuple = (), *, live: bool = False,
+          lo_open: bool = False, default_factory: Any = _MISSING, **field_kw) -> Any:
+    """A dataclass field with its declaration: allowed range lo..hi (or the
+    `choices`), unit, doc, kind ("float", "int", "bool", "choice", "str";
+    inferred from the annotation when not given) and whether it is live.
+    The class must be decorated with `declared` (which checks it)."""
+    spec = ParamRange(lo, hi, unit, doc, kind or "", tuple(choices), live, lo_open)
+    md = dict(field_kw.pop("metadata", {}) or {})
+    md["param"] = spec
+    if default_factory is not _MISSING:
+        return dataclasses.field(default_factory=default_factory, metadata=md, **field_kw)
+    return dataclasses.field(default=default, metadata=md, **field_kw)
+
+
+_KIND_OF_ANNOTATION = {"float": "float", "int": "int", "bool": "bool", "str": "str"}
+
+
+def declared(cls):
+    """Class decorator (above @dataclass): validate every field declared with
+    `param` at construction, before the class's own __post_init__; set
+    `cls.PARAM_RANGES` (the live fields) and `cls.FIELD_RANGES` (all)."""
+    ranges = {}
+    annotations = {}
+    for klass in reversed(cls.__mro__):
+        annotations.update(getattr(klass, "__annotations__", {}))
+    for f in dataclasses.fields(cls):
+        spec = f.metadata.get("param")
+        if spec is None:
+            continue
+        if not spec.kind:
+            ann = annotations.get(f.name)
+            ann = ann if isinstance(ann, str) else getattr(ann, "__name__", "")
+            kind = "choice" if spec.choices else _KIND_OF_ANNOTATION.get(ann.strip())
+            if kind is None:
+                raise TypeError(f"{cls.__name__}.{f.name}: give param(kind=...) for {ann!r}")
+            spec = spec._replace(kind=kind)
+        ranges[f.name] = spec
+    cls.FIELD_RANGES = ranges
+    cls.PARAM_RANGES = {n: r for n, r in ranges.items() if r.live}
+    own = getattr(cls, "__post_init__", None)
+    if own is not None:  # dataclass's __init__ calls self.__post_init__ by name
+        def __post_init__(self, *args):
+            validate_params(self, ranges)
+            own(self, *args)
+
+        __post_init__.__qualname__ = f"{cls.__qualname__}.__post_init__"
+        cls.__post_init__ = __post_init__
+    else:  # no __post_init__ when @dataclass ran: its __init__ calls none
+        init = cls.__init__
+
+        def __init__(self, *args, **kwargs):
+            init(self, *args, **kwargs)
+            validate_params(self, ranges)
+
+        __init__.__qualname__ = f"{cls.__qualname__}.__init__"
+        __init__.__signature__ = inspect.signature(init)
+        cls.__init__ = __init__
+    return cls
+
+
+def field_ranges(cls) -> dict:
+    """Every declared field of a `declared` dataclass (class or instance)."""
+    return dict(getattr(cls, "FIELD_RANGES", {}))
+
+
+def live_ranges(cls) -> dict:
+    """The live-tunable declared fields of a `declared` dataclass."""
+    return {n: r for n, r in getattr(cls, "FIELD_RANGES", {}).items() if r.live}
 
 
 def coerce_param(ranges: dict, name: str, value: Any) -> Any:
@@ -66,7 +167,10 @@ def coerce_param(ranges: dict, name: str, value: Any) -> Any:
         v = float(value)
     except (TypeError, ValueError, OverflowError):
         raise ValueError(f"{name}={_shown(value)}: must be a number in {r.lo}..{r.hi} {r.unit}") from None
-    if not math.isfinite(v) or not r.lo <= v <= r.hi:
+    if not math.isfinite(v) or not r.lo <= v <= r.hi or (r.lo_open and v == r.lo):
+        if r.lo_open:
+            raise ValueError(f"{name}={_shown(value)}: must be within ({r.lo}..{r.hi}] {r.unit} "
+                             f"(above {r.lo})")
         raise ValueError(f"{name}={_shown(value)}: must be within {r.lo}..{r.hi} {r.unit}")
     if r.kind == "int":
         if v != int(v):
@@ -101,5 +205,5 @@ def replace_param(params: Any, name: str, value: Any) -> Any:
     """A copy of frozen params dataclass with one field set, validated.
 
     This is what the live-tuning layer calls for ``param set``."""
-    ranges = type(params).PARAM_RANGES
+    ranges = live_ranges(type(params)) or type(params).PARAM_RANGES
     return dataclasses.replace(params, **{name: coerce_param(ranges, name, value)})

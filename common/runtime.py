@@ -43,7 +43,7 @@ from common import config as C
 from common import messages as M
 from common import topics as T
 from common.bus import Bus, BusConfig, add_bus_arguments, bus_config_from_args, open_session
-from common.params import ParamRange, coerce_param, replace_param
+from common.params import ParamRange, coerce_param, live_ranges, replace_param
 
 log = logging.getLogger("runtime")
 
@@ -304,10 +304,14 @@ class LiveParams:
     def add(self, name: str, get, set_, rng: ParamRange) -> None:
         self.params[name] = Param(name, get, set_, rng)
 
-    def add_table(self, ranges: dict, get_params: Callable[[], Any],
+    def add_table(self, ranges, get_params: Callable[[], Any],
                   set_params: Callable[[Any], None], prefix: str = "") -> None:
-        """Expose every field of a frozen params dataclass listed in `ranges`;
-        a set replaces the whole dataclass (validated) through `set_params`."""
+        """Expose the live fields of a frozen params dataclass: `ranges` is the
+        `declared` dataclass itself (its fields declared ``live=True``, see
+        common/params.py) or a dict of ParamRange; a set replaces the whole
+        dataclass (validated) through `set_params`."""
+        if not isinstance(ranges, dict):
+            ranges = live_ranges(ranges)
         for name, rng in ranges.items():
             self.add(prefix + name, (lambda n=name: getattr(get_params(), n)),
                      (lambda v, n=name: set_params(replace_param(get_params(), n, v))), rng)

@@ -44,7 +44,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 
-from common.params import ParamRange, validate_params
+from common.params import declared, param
 from common.filters import WN_DT_MAX_PER_STEP, WN_MAX_RAD_S, WN_MIN_RAD_S, CriticallyDampedFilter
 from common.pointing.mount import TWO_PI as _TWO_PI
 from common.pointing.mount import MountModel, TravelLimits, camera_to_gimbal_base
@@ -54,51 +54,43 @@ _PI = math.pi
 
 LEAD_MODES = ("fixed", "measured_age")
 
-POINTING_PARAM_RANGES: dict[str, ParamRange] = {
-    "latency_s": ParamRange(0.0, 1.0, "s", "lead time: lead = pos + vel * latency_s"),
-    "lead_mode": ParamRange(0, 0, "", "fixed: tau = latency_s; measured_age: tau = latency_s + sample age",
-                            "choice", LEAD_MODES),
-    "wn_rad_s": ParamRange(WN_MIN_RAD_S, WN_MAX_RAD_S, "rad/s", "CDF natural frequency (0->90 % rise ~3.89/wn s)"),
-    "pivot_e_m": ParamRange(-100.0, 100.0, "m", "gimbal pivot east of the site origin"),
-    "pivot_n_m": ParamRange(-100.0, 100.0, "m", "gimbal pivot north of the site origin"),
-    "pivot_u_m": ParamRange(-100.0, 100.0, "m", "gimbal pivot above the site origin"),
-    "el_zenith_rad": ParamRange(1.0, math.pi / 2, "rad", "base elevation above which the azimuth target is rate-limited"),
-    "zenith_az_rate_rad_s": ParamRange(0.0, 20.0, "rad/s", "azimuth target rate limit above el_zenith_rad (0 = hold)"),
-    "staleness_s": ParamRange(0.02, 10.0, "s", "a track sample older than this is stale: hold"),
-    "follow_initialising": ParamRange(0, 1, "", "point at an initialising track (else hold)", "bool"),
-    "rate_feedforward": ParamRange(0, 1, "", "feed the target's angular rate through the CDF", "bool"),
-    "gimbal_lag_s": ParamRange(0.0, 0.5, "s", "gimbal-lag compensation: output = x + x' * gimbal_lag_s"),
-    "min_range_m": ParamRange(0.01, 1000.0, "m", "a lead point closer to the pivot than this holds"),
-}
 
-
+@declared
 @dataclass(frozen=True)
 class PointingParams:
-    """Configuration of `PointingLaw`; ranges and units in POINTING_PARAM_RANGES."""
+    """Configuration of `PointingLaw`: every field live-tunable, declared with its range and unit."""
 
     # Defaults chosen by the tracking benchmark (docs/tracking-benchmark.md):
     # the sample carried to now with its measured age, the CDF's ramp lag
     # removed by feeding the target's angular rate through it (so the filter
     # can be slow, wn 3, and quiet), and 0.1 s of lead for the gimbal's own
     # closed-loop lag (~0.08-0.12 s on azimuth for both plant fits).
-    latency_s: float = 0.10
-    lead_mode: str = "measured_age"
-    wn_rad_s: float = 3.0
-    pivot_e_m: float = 0.0
-    pivot_n_m: float = 0.0
-    pivot_u_m: float = 0.0
-    el_zenith_rad: float = math.radians(85.0)
-    zenith_az_rate_rad_s: float = 1.0
-    staleness_s: float = 0.3
-    follow_initialising: bool = False
-    rate_feedforward: bool = True
-    gimbal_lag_s: float = 0.0
-    min_range_m: float = 1.0
-
-    PARAM_RANGES = POINTING_PARAM_RANGES
-
-    def __post_init__(self) -> None:
-        validate_params(self, POINTING_PARAM_RANGES)
+    latency_s: float = param(0.10, 0.0, 1.0, "s",
+        "lead time: lead = pos + vel * latency_s", live=True)
+    lead_mode: str = param("measured_age", 0, 0, "",
+        "fixed: tau = latency_s; measured_age: tau = latency_s + sample age", "choice", LEAD_MODES, live=True)
+    wn_rad_s: float = param(3.0, WN_MIN_RAD_S, WN_MAX_RAD_S, "rad/s",
+        "CDF natural frequency (0->90 % rise ~3.89/wn s)", live=True)
+    pivot_e_m: float = param(0.0, -100.0, 100.0, "m",
+        "gimbal pivot east of the site origin", live=True)
+    pivot_n_m: float = param(0.0, -100.0, 100.0, "m",
+        "gimbal pivot north of the site origin", live=True)
+    pivot_u_m: float = param(0.0, -100.0, 100.0, "m",
+        "gimbal pivot above the site origin", live=True)
+    el_zenith_rad: float = param(math.radians(85.0), 1.0, math.pi / 2, "rad",
+        "base elevation above which the azimuth target is rate-limited", live=True)
+    zenith_az_rate_rad_s: float = param(1.0, 0.0, 20.0, "rad/s",
+        "azimuth target rate limit above el_zenith_rad (0 = hold)", live=True)
+    staleness_s: float = param(0.3, 0.02, 10.0, "s",
+        "a track sample older than this is stale: hold", live=True)
+    follow_initialising: bool = param(False, 0, 1, "",
+        "point at an initialising track (else hold)", "bool", live=True)
+    rate_feedforward: bool = param(True, 0, 1, "",
+        "feed the target's angular rate through the CDF", "bool", live=True)
+    gimbal_lag_s: float = param(0.0, 0.0, 0.5, "s",
+        "gimbal-lag compensation: output = x + x' * gimbal_lag_s", live=True)
+    min_range_m: float = param(1.0, 0.01, 1000.0, "m",
+        "a lead point closer to the pivot than this holds", live=True)
 
 
 @dataclass(frozen=True, slots=True)

@@ -59,7 +59,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from common.params import ParamRange, validate_params
+from common.params import declared, param
 
 TWO_PI = 2.0 * math.pi
 
@@ -72,14 +72,7 @@ def wrap_pi(a: float) -> float:
     return w - math.pi
 
 
-TRAVEL_PARAM_RANGES: dict[str, ParamRange] = {
-    "el_min_rad": ParamRange(-math.pi, math.pi, "rad", "elevation shaft lower travel limit"),
-    "el_max_rad": ParamRange(-math.pi, math.pi, "rad", "elevation shaft upper travel limit"),
-    "az_min_rad": ParamRange(-4.0 * math.pi, 4.0 * math.pi, "rad", "azimuth shaft lower travel limit (unwrapped)"),
-    "az_max_rad": ParamRange(-4.0 * math.pi, 4.0 * math.pi, "rad", "azimuth shaft upper travel limit (unwrapped)"),
-}
-
-
+@declared
 @dataclass(frozen=True)
 class TravelLimits:
     """Shaft travel limits, shaft radians (after the mount model).
@@ -91,15 +84,16 @@ class TravelLimits:
     target is followed for four laps before the azimuth must unwind; set
     them to the cable or slip-ring limits of the real mount)."""
 
-    el_min_rad: float = -0.35
-    el_max_rad: float = 1.6
-    az_min_rad: float = -4.0 * math.pi
-    az_max_rad: float = 4.0 * math.pi
-
-    PARAM_RANGES = TRAVEL_PARAM_RANGES
+    el_min_rad: float = param(-0.35, -math.pi, math.pi, "rad",
+        "elevation shaft lower travel limit", live=True)
+    el_max_rad: float = param(1.6, -math.pi, math.pi, "rad",
+        "elevation shaft upper travel limit", live=True)
+    az_min_rad: float = param(-4.0 * math.pi, -4.0 * math.pi, 4.0 * math.pi, "rad",
+        "azimuth shaft lower travel limit (unwrapped)", live=True)
+    az_max_rad: float = param(4.0 * math.pi, -4.0 * math.pi, 4.0 * math.pi, "rad",
+        "azimuth shaft upper travel limit (unwrapped)", live=True)
 
     def __post_init__(self) -> None:
-        validate_params(self, TRAVEL_PARAM_RANGES)
         if not self.el_min_rad < self.el_max_rad:
             raise ValueError(f"el_min_rad={self.el_min_rad!r}: must be below el_max_rad={self.el_max_rad!r}")
         if not self.az_min_rad < self.az_max_rad:
@@ -129,41 +123,31 @@ class TravelLimits:
         return min(max(az_shaft_rad, self.az_min_rad), self.az_max_rad)
 
 
-MOUNT_PARAM_RANGES: dict[str, ParamRange] = {
-    "az_offset_rad": ParamRange(-math.pi, math.pi, "rad", "base azimuth at which the azimuth shaft reads 0"),
-    "el_offset_rad": ParamRange(-math.pi / 2, math.pi / 2, "rad", "base elevation at which the elevation shaft reads 0"),
-    "tilt_east_rad": ParamRange(-0.2, 0.2, "rad", "base rotation about the east axis (north edge up > 0)"),
-    "tilt_north_rad": ParamRange(-0.2, 0.2, "rad", "base rotation about the north axis (east edge down > 0)"),
-    "az_sign": ParamRange(-1, 1, "", "+1: azimuth shaft grows clockwise seen from above", "choice", (-1, 1)),
-    "el_sign": ParamRange(-1, 1, "", "+1: elevation shaft grows upwards", "choice", (-1, 1)),
-    "az_scale": ParamRange(0.5, 2.0, "", "azimuth encoder scale (shaft reading per true radian)"),
-    "el_scale": ParamRange(0.5, 2.0, "", "elevation encoder scale (shaft reading per true radian)"),
-    "cam_az_offset_rad": ParamRange(-0.2, 0.2, "rad",
-                                    "camera boresight right of the gimbal axis (about the gimbal's up axis)"),
-    "cam_el_offset_rad": ParamRange(-0.2, 0.2, "rad",
-                                    "camera boresight above the gimbal axis (then about the camera's right axis)"),
-}
-
-
+@declared
 @dataclass(frozen=True)
 class MountParams:
     """Mount calibration (see the module docstring for each term's definition)."""
 
-    az_offset_rad: float = 0.0
-    el_offset_rad: float = 0.0
-    tilt_east_rad: float = 0.0
-    tilt_north_rad: float = 0.0
-    az_sign: int = 1
-    el_sign: int = 1
-    az_scale: float = 1.0
-    el_scale: float = 1.0
-    cam_az_offset_rad: float = 0.0
-    cam_el_offset_rad: float = 0.0
-
-    PARAM_RANGES = MOUNT_PARAM_RANGES
-
-    def __post_init__(self) -> None:
-        validate_params(self, MOUNT_PARAM_RANGES)
+    az_offset_rad: float = param(0.0, -math.pi, math.pi, "rad",
+        "base azimuth at which the azimuth shaft reads 0", live=True)
+    el_offset_rad: float = param(0.0, -math.pi / 2, math.pi / 2, "rad",
+        "base elevation at which the elevation shaft reads 0", live=True)
+    tilt_east_rad: float = param(0.0, -0.2, 0.2, "rad",
+        "base rotation about the east axis (north edge up > 0)", live=True)
+    tilt_north_rad: float = param(0.0, -0.2, 0.2, "rad",
+        "base rotation about the north axis (east edge down > 0)", live=True)
+    az_sign: int = param(1, -1, 1, "",
+        "+1: azimuth shaft grows clockwise seen from above", "choice", (-1, 1), live=True)
+    el_sign: int = param(1, -1, 1, "",
+        "+1: elevation shaft grows upwards", "choice", (-1, 1), live=True)
+    az_scale: float = param(1.0, 0.5, 2.0, "",
+        "azimuth encoder scale (shaft reading per true radian)", live=True)
+    el_scale: float = param(1.0, 0.5, 2.0, "",
+        "elevation encoder scale (shaft reading per true radian)", live=True)
+    cam_az_offset_rad: float = param(0.0, -0.2, 0.2, "rad",
+        "camera boresight right of the gimbal axis (about the gimbal's up axis)", live=True)
+    cam_el_offset_rad: float = param(0.0, -0.2, 0.2, "rad",
+        "camera boresight above the gimbal axis (then about the camera's right axis)", live=True)
 
 
 class MountModel:

@@ -31,38 +31,28 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-from common.params import ParamRange, validate_params
+from common.params import declared, param
 from common.pointing.mount import TravelLimits
-
-SAFETY_PARAM_RANGES: dict[str, ParamRange] = {
-    "slew_el_rad_s": ParamRange(0.01, 10.0, "rad/s", "elevation slew rate limit"),
-    "slew_az_rad_s": ParamRange(0.01, 15.0, "rad/s", "azimuth slew rate limit"),
-    "dead_man_s": ParamRange(0.02, 5.0, "s", "no accepted setpoint for this long -> hold"),
-    "soft_start_s": ParamRange(0.0, 30.0, "s", "soft-start duration (slew limit ramps 10 % -> 100 %)"),
-    "feedback_timeout_s": ParamRange(0.005, 10.0, "s", "feedback older than this is not a position to start from"),
-    "max_tick_dt_s": ParamRange(0.001, 1.0, "s", "longest interval one tick may slew over"),
-    "start_armed": ParamRange(0, 1, "", "armed at start-up", "bool"),
-}
 
 SOFT_START_MIN_FRACTION = 0.1
 
 
+@declared
 @dataclass(frozen=True)
 class SafetyParams:
-    """Configuration of `SafetyGate`; ranges and units in SAFETY_PARAM_RANGES."""
+    """Configuration of `SafetyGate`: each field declared with its range and unit (start_armed is not live)."""
 
-    slew_el_rad_s: float = 2.0
-    slew_az_rad_s: float = 3.0
-    dead_man_s: float = 0.25
-    soft_start_s: float = 1.0
-    feedback_timeout_s: float = 0.5
-    max_tick_dt_s: float = 0.05
-    start_armed: bool = False
-
-    PARAM_RANGES = SAFETY_PARAM_RANGES
-
-    def __post_init__(self) -> None:
-        validate_params(self, SAFETY_PARAM_RANGES)
+    slew_el_rad_s: float = param(2.0, 0.01, 10.0, "rad/s", "elevation slew rate limit", live=True)
+    slew_az_rad_s: float = param(3.0, 0.01, 15.0, "rad/s", "azimuth slew rate limit", live=True)
+    dead_man_s: float = param(0.25, 0.02, 5.0, "s",
+        "no accepted setpoint for this long -> hold", live=True)
+    soft_start_s: float = param(1.0, 0.0, 30.0, "s",
+        "soft-start duration (slew limit ramps 10 % -> 100 %)", live=True)
+    feedback_timeout_s: float = param(0.5, 0.005, 10.0, "s",
+        "feedback older than this is not a position to start from", live=True)
+    max_tick_dt_s: float = param(0.05, 0.001, 1.0, "s",
+        "longest interval one tick may slew over", live=True)
+    start_armed: bool = param(False, 0, 1, "", "armed at start-up", "bool")
 
 
 @dataclass(frozen=True, slots=True)

@@ -68,7 +68,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 
-from common.params import ParamRange, validate_params
+from common.params import declared, param
 from common.pointing.law import Setpoint, TrackSample, unwrap_within
 from common.pointing.mount import MountModel, TravelLimits
 
@@ -83,60 +83,51 @@ GOOD_STATUSES = ("tracking", "coasting")
 IDLE, WAITING, PATH, PATTERN, REACQUIRE, HANDBACK = (
     "idle", "waiting", "path", "pattern", "reacquire", "handback")
 
-SCAN_PARAM_RANGES: dict[str, ParamRange] = {
-    "mode": ParamRange(0, 0, "", "lost link: hold at the last track, or scan (path, then pattern)",
-                       "choice", SCAN_MODES),
-    "timeout_s": ParamRange(0.0, 120.0, "s", "hold this long on a lost/stale track before scanning"),
-    "predict_s": ParamRange(0.0, 120.0, "s", "follow the extrapolated track this long, then the pattern"),
-    "pattern": ParamRange(0, 0, "", "scan pattern", "choice", PATTERNS),
-    "pattern_center": ParamRange(0, 0, "", "pattern around the last known position or the predicted one",
-                                 "choice", CENTERS),
-    "scan_rate_rad_s": ParamRange(0.01, 2.0, "rad/s", "speed along the pattern"),
-    "max_rate_el_rad_s": ParamRange(0.01, 10.0, "rad/s", "elevation rate limit while scanning and handing back"),
-    "max_rate_az_rad_s": ParamRange(0.01, 15.0, "rad/s", "azimuth rate limit while scanning and handing back"),
-    "sweep_width_start_rad": ParamRange(0.0, math.pi, "rad", "half-width of the first azimuth sweep"),
-    "sweep_width_step_rad": ParamRange(0.0, math.pi, "rad", "half-width added per sweep"),
-    "sweep_width_max_rad": ParamRange(0.01, 2 * math.pi, "rad", "largest sweep half-width"),
-    "sweep_rows": ParamRange(1, 9, "", "elevation rows per sweep (0, +d, -d, +2d, ...)", "int"),
-    "sweep_row_step_rad": ParamRange(0.0, 0.5, "rad", "elevation between sweep rows"),
-    "spiral_pitch_rad": ParamRange(0.005, 0.5, "rad", "radial distance between spiral turns"),
-    "spiral_max_rad": ParamRange(0.01, 1.5, "rad", "outer radius of the spiral"),
-    "el_min_rad": ParamRange(-math.pi / 2, math.pi / 2, "rad", "lowest shaft elevation the scan goes to"),
-    "follow_initialising": ParamRange(0, 1, "", "steer to an initialising track while reacquiring", "bool"),
-    "max_tick_dt_s": ParamRange(0.001, 1.0, "s", "longest interval one step may move over"),
-    "handback_settle_s": ParamRange(0.0, 30.0, "s", "the hand-back rate limit stays on until the law has "
-                                    "been within it this long"),
-}
 
-
+@declared
 @dataclass(frozen=True)
 class ScanParams:
-    """Lost-link behaviour; ranges and units in SCAN_PARAM_RANGES (module docstring)."""
+    """Lost-link behaviour: each field declared with its range and unit."""
 
-    mode: str = "hold"
-    timeout_s: float = 2.0
-    predict_s: float = 10.0
-    pattern: str = "sweep"
-    pattern_center: str = "last"
-    scan_rate_rad_s: float = 0.25
-    max_rate_el_rad_s: float = 1.0
-    max_rate_az_rad_s: float = 1.5
-    sweep_width_start_rad: float = math.radians(10.0)
-    sweep_width_step_rad: float = math.radians(10.0)
-    sweep_width_max_rad: float = math.radians(90.0)
-    sweep_rows: int = 3
-    sweep_row_step_rad: float = math.radians(5.0)
-    spiral_pitch_rad: float = math.radians(5.0)
-    spiral_max_rad: float = math.radians(30.0)
-    el_min_rad: float = 0.0
-    follow_initialising: bool = True
-    max_tick_dt_s: float = 0.05
-    handback_settle_s: float = 1.0
-
-    PARAM_RANGES = SCAN_PARAM_RANGES
+    mode: str = param("hold", 0, 0, "",
+        "lost link: hold at the last track, or scan (path, then pattern)", "choice", SCAN_MODES, live=True)
+    timeout_s: float = param(2.0, 0.0, 120.0, "s",
+        "hold this long on a lost/stale track before scanning", live=True)
+    predict_s: float = param(10.0, 0.0, 120.0, "s",
+        "follow the extrapolated track this long, then the pattern", live=True)
+    pattern: str = param("sweep", 0, 0, "", "scan pattern", "choice", PATTERNS, live=True)
+    pattern_center: str = param("last", 0, 0, "",
+        "pattern around the last known position or the predicted one", "choice", CENTERS, live=True)
+    scan_rate_rad_s: float = param(0.25, 0.01, 2.0, "rad/s", "speed along the pattern", live=True)
+    max_rate_el_rad_s: float = param(1.0, 0.01, 10.0, "rad/s",
+        "elevation rate limit while scanning and handing back", live=True)
+    max_rate_az_rad_s: float = param(1.5, 0.01, 15.0, "rad/s",
+        "azimuth rate limit while scanning and handing back", live=True)
+    sweep_width_start_rad: float = param(math.radians(10.0), 0.0, math.pi, "rad",
+        "half-width of the first azimuth sweep", live=True)
+    sweep_width_step_rad: float = param(math.radians(10.0), 0.0, math.pi, "rad",
+        "half-width added per sweep", live=True)
+    sweep_width_max_rad: float = param(math.radians(90.0), 0.01, 2 * math.pi, "rad",
+        "largest sweep half-width", live=True)
+    sweep_rows: int = param(3, 1, 9, "",
+        "elevation rows per sweep (0, +d, -d, +2d, ...)", "int", live=True)
+    sweep_row_step_rad: float = param(math.radians(5.0), 0.0, 0.5, "rad",
+        "elevation between sweep rows", live=True)
+    spiral_pitch_rad: float = param(math.radians(5.0), 0.005, 0.5, "rad",
+        "radial distance between spiral turns", live=True)
+    spiral_max_rad: float = param(math.radians(30.0), 0.01, 1.5, "rad",
+        "outer radius of the spiral", live=True)
+    el_min_rad: float = param(0.0, -math.pi / 2, math.pi / 2, "rad",
+        "lowest shaft elevation the scan goes to", live=True)
+    follow_initialising: bool = param(True, 0, 1, "",
+        "steer to an initialising track while reacquiring", "bool", live=True)
+    max_tick_dt_s: float = param(0.05, 0.001, 1.0, "s",
+        "longest interval one step may move over", live=True)
+    handback_settle_s: float = param(1.0, 0.0, 30.0, "s",
+        "the hand-back rate limit stays on until the law has "
+                                    "been within it this long", live=True)
 
     def __post_init__(self) -> None:
-        validate_params(self, SCAN_PARAM_RANGES)
         if self.sweep_width_max_rad < self.sweep_width_start_rad:
             raise ValueError(f"sweep_width_max_rad={self.sweep_width_max_rad!r}: must be >= "
                              f"sweep_width_start_rad={self.sweep_width_start_rad!r}")

@@ -69,8 +69,8 @@ from common.bus import Bus
 from common.codec.gimbal_link import Feedback, FaultState
 from common.config import check_range
 from common.params import ParamRange
-from common.pointing.mount import TRAVEL_PARAM_RANGES, TravelLimits
-from common.pointing.safety_gate import SAFETY_PARAM_RANGES, SafetyGate, SafetyParams
+from common.pointing.mount import TravelLimits
+from common.pointing.safety_gate import SafetyGate, SafetyParams
 from common.runtime import PacedLoop, ServiceContext, ServiceSpec
 from common.serialport import SerialLink
 from services.gimbal.backend import FIRMWARES, BackendNote, make_backend
@@ -140,9 +140,8 @@ def run(cfg: GimbalConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceConte
     def set_armed(v: bool):
         (gate.arm if v else gate.disarm)(time.monotonic())
 
-    ranges = {k: v for k, v in SAFETY_PARAM_RANGES.items() if k != "start_armed"}
-    ctx.params.add_table(ranges, lambda: current["safety"], set_safety)
-    ctx.params.add_table(TRAVEL_PARAM_RANGES, lambda: current["travel"], set_travel, "travel.")
+    ctx.params.add_table(SafetyParams, lambda: current["safety"], set_safety)
+    ctx.params.add_table(TravelLimits, lambda: current["travel"], set_travel, "travel.")
     ctx.params.add("armed", lambda: gate.armed, set_armed,
                    ParamRange(0, 1, "", "armed: commands reach the gimbal", "bool"))
     ctx.params.serve()  # saved parameters are not restored for the gimbal: it starts as configured

@@ -60,12 +60,12 @@ from common import messages as M
 from common import topics as T
 from common.bus import Bus
 from common.config import check_range
-from common.pointing.law import (POINTING_PARAM_RANGES, PointingLaw, PointingParams, Setpoint,
+from common.pointing.law import (PointingLaw, PointingParams, Setpoint,
                                  TrackSample)
 from common.pointing.manual import ManualOverride
 from common.pointing.unwind import UNWIND_NOTE, UnwindWatch
-from common.pointing.scan import SCAN_PARAM_RANGES, LostLinkScan, ScanParams
-from common.pointing.mount import (MOUNT_PARAM_RANGES, TRAVEL_PARAM_RANGES, MountModel,
+from common.pointing.scan import LostLinkScan, ScanParams
+from common.pointing.mount import (MountModel,
                                    MountParams, TravelLimits)
 from common.runtime import PacedLoop, ServiceContext, ServiceSpec
 
@@ -138,10 +138,10 @@ def run(cfg: PointingConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceCon
         current["scan"] = p
         scan.set_params(p)
 
-    ctx.params.add_table(POINTING_PARAM_RANGES, lambda: current["law"], set_law)
-    ctx.params.add_table(MOUNT_PARAM_RANGES, lambda: current["mount"], set_mount, "mount.")
-    ctx.params.add_table(TRAVEL_PARAM_RANGES, lambda: current["travel"], set_travel, "travel.")
-    ctx.params.add_table(SCAN_PARAM_RANGES, lambda: current["scan"], set_scan, "scan.")
+    ctx.params.add_table(PointingParams, lambda: current["law"], set_law)
+    ctx.params.add_table(MountParams, lambda: current["mount"], set_mount, "mount.")
+    ctx.params.add_table(TravelLimits, lambda: current["travel"], set_travel, "travel.")
+    ctx.params.add_table(ScanParams, lambda: current["scan"], set_scan, "scan.")
     ctx.params.load_saved()
     ctx.params.serve()
 

@@ -1,0 +1,100 @@
+"""One declaration per value (#23 item 1): a field's range, unit, doc, kind
+and live-tunability are declared once, next to the field (common/params.py
+`param` + `declared`), and read by construction, config loading, live
+parameters and the docs generator."""
+
+import dataclasses
+import importlib
+import math
+
+import pytest
+
+from common import config as C
+from common.params import ParamRange, declared, field_ranges, live_ranges, param, replace_param
+
+
+@declared
+@dataclasses.dataclass(frozen=True)
+class _Demo:
+    rate_hz: float = param(10.0, 1.0, 100.0, "Hz", "how often", live=True)
+    count: int = param(3, 1, 9, "", "how many")
+    mode: str = param("a", choices=("a", "b"), doc="which", live=True)
+    on: bool = param(True, doc="switch")
+    sigma_m: float = param(1.0, 0.0, 5.0, "m", "spread", lo_open=True)
+    free: float = 2.0  # not declared: not checked
+
+    def __post_init__(self):
+        if self.count > 5 and self.mode == "b":
+            raise ValueError("count: at most 5 in mode 'b'")
+
+
+def test_declaration_is_read_from_the_field():
+    r = field_ranges(_Demo)
+    assert set(r) == {"rate_hz", "count", "mode", "on", "sigma_m"}
+    assert r["rate_hz"] == ParamRange(1.0, 100.0, "Hz", "how often", "float", (), True, False)
+    assert (r["count"].kind, r["mode"].kind, r["on"].kind) == ("int", "choice", "bool")
+    assert set(live_ranges(_Demo)) == {"rate_hz", "mode"} == set(_Demo.PARAM_RANGES)
+
+
+@pytest.mark.parametrize("kw, key", [({"rate_hz": 0.5}, "rate_hz"), ({"rate_hz": 10 ** 400}, "rate_hz"),
+                                     ({"count": 10}, "count"), ({"count": 2.5}, "count"),
+                                     ({"mode": "c"}, "mode"), ({"on": "maybe"}, "on"),
+                                     ({"sigma_m": 0.0}, "sigma_m"), ({"rate_hz": math.nan}, "rate_hz")])
+def test_construction_refuses_by_name(kw, key):
+    with pytest.raises(ValueError) as e:
+        _Demo(**kw)
+    assert str(e.value).startswith(f"{key}=")
+
+
+def test_cross_field_check_still_runs_after_the_declared_ones():
+    with pytest.raises(ValueError, match="count"):
+        _Demo(count=6, mode="b")
+    assert _Demo(count=6).count == 6
+    assert _Demo(rate_hz=5).rate_hz == 5.0 and type(_Demo(rate_hz=5).rate_hz) is float
+
+
+def test_config_build_reads_the_declaration():
+    assert C.build(_Demo, {"rate_hz": 20}).rate_hz == 20.0
+    with pytest.raises(C.ConfigError, match=r"rate_hz=200"):
+        C.build(_Demo, {"rate_hz": 200}, "demo")
+
+
+def test_live_set_goes_through_the_declaration_and_only_live_fields():
+    d = _Demo()
+    assert replace_param(d, "rate_hz", "50").rate_hz == 50.0
+    with pytest.raises(ValueError, match="unknown parameter 'count'"):
+        replace_param(d, "count", 2)
+    with pytest.raises(ValueError, match="rate_hz"):
+        replace_param(d, "rate_hz", 1000)
+
+
+CONVERTED = [  # module, class, the old module-level table that must be gone
+    ("common.pointing.law", "PointingParams", "POINTING_PARAM_RANGES"),
+    ("common.pointing.mount", "TravelLimits", "TRAVEL_PARAM_RANGES"),
+    ("common.pointing.mount", "MountParams", "MOUNT_PARAM_RANGES"),
+    ("common.pointing.scan", "ScanParams", "SCAN_PARAM_RANGES"),
+    ("common.pointing.safety_gate", "SafetyParams", "SAFETY_PARAM_RANGES"),
+]
+
+
+@pytest.mark.parametrize("mod, cls, table", CONVERTED)
+def test_converted_classes_have_one_declaration(mod, cls, table):
+    m = importlib.import_module(mod)
+    assert not hasattr(m, table)
+    klass = getattr(m, cls)
+    ranges = field_ranges(klass)
+    assert ranges
+    default = klass()
+    for name, r in ranges.items():  # every default is inside its own declaration
+        v = getattr(default, name)
+        if r.kind in ("float", "int"):
+            assert r.lo <= v <= r.hi, (cls, name)
+        elif r.kind == "choice":
+            assert v in r.choices, (cls, name)
+
+
+def test_safety_start_armed_is_declared_but_not_live():
+    from common.pointing.safety_gate import SafetyParams
+    assert "start_armed" in field_ranges(SafetyParams)
+    assert "start_armed" not in live_ranges(SafetyParams)
+    assert "dead_man_s" in live_ranges(SafetyParams)
