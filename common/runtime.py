@@ -74,6 +74,40 @@ def install_stop_handlers(stop: threading.Event) -> None:
     signal.signal(signal.SIGTERM, handler)
 
 
+class MonotonicClock:
+    """The real clock of a paced loop: time.monotonic() seconds; `wait`
+    blocks on an event for at most timeout_s and says whether it was set."""
+
+    def now(self) -> float:
+        return time.monotonic()
+
+    def wait(self, event: threading.Event, timeout_s: float) -> bool:
+        return event.wait(timeout_s)
+
+
+class ManualClock:
+    """A clock that moves only when told (tests, stepped runs): `advance(dt)`;
+    a wait that is not woken moves the time to its end at once."""
+
+    def __init__(self, t0_s: float = 0.0) -> None:
+        self.t_s = t0_s
+
+    def now(self) -> float:
+        return self.t_s
+
+    def advance(self, dt_s: float) -> None:
+        self.t_s += dt_s
+
+    def wait(self, event: threading.Event, timeout_s: float) -> bool:
+        if event.is_set():
+            return True
+        self.t_s += max(timeout_s, 0.0)
+        return event.is_set()
+
+
+MONOTONIC = MonotonicClock()
+
+
 class PacedLoop:
     """Fixed-rate loop on the monotonic clock that can wake early.
 
@@ -82,17 +116,20 @@ class PacedLoop:
     than one period counts as an overrun (the schedule then re-anchors
     instead of bursting to catch up). `note_output()` re-anchors the schedule
     after a message-driven output, so a service that must publish "on each
-    message and at least at R Hz" does exactly that.
+    message and at least at R Hz" does exactly that. `clock` (default the
+    monotonic clock) gives the time and the waiting: a ManualClock steps a
+    loop without real time passing.
     """
 
     def __init__(self, rate_hz: float, wake: threading.Event | None = None,
-                 stop: threading.Event | None = None):
+                 stop: threading.Event | None = None, clock: MonotonicClock | ManualClock = MONOTONIC):
         if not math.isfinite(rate_hz) or rate_hz <= 0:
             raise ValueError(f"rate_hz={rate_hz!r}: must be > 0")
         self.period_s = 1.0 / rate_hz
         self.wake = wake or threading.Event()
         self.stop = stop
-        self._next = time.monotonic() + self.period_s
+        self.clock = clock
+        self._next = clock.now() + self.period_s
         self.ticks = 0
         self.wakes = 0
         self.overruns = 0
@@ -101,7 +138,7 @@ class PacedLoop:
 
     def wait(self) -> bool:
         while True:
-            now = time.monotonic()
+            now = self.clock.now()
             remaining = self._next - now
             if remaining <= 0:
                 late = -remaining
@@ -115,7 +152,7 @@ class PacedLoop:
                 else:
                     self._next += self.period_s
                 return True
-            if self.wake.wait(remaining):
+            if self.clock.wait(self.wake, remaining):
                 self.wake.clear()
                 self.wakes += 1
                 return False
@@ -127,7 +164,7 @@ class PacedLoop:
         next periodic tick is due one period (or `after_s`) from now. Outputs
         then come at least at rate_hz without doubling up right after a
         message-driven one."""
-        self._next = time.monotonic() + (self.period_s if after_s is None else after_s)
+        self._next = self.clock.now() + (self.period_s if after_s is None else after_s)
 
     @property
     def jitter_mean_s(self) -> float:

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import math
 import threading
-import time
 from dataclasses import dataclass
 
 import msgpack
@@ -15,7 +14,7 @@ from hypothesis import strategies as st
 from common import config as C
 from common import messages as M
 from common import topics as T
-from common.runtime import PacedLoop
+from common.runtime import ManualClock, PacedLoop
 
 
 def test_round_trip_every_message_type():
@@ -127,38 +126,56 @@ def test_config_errors_name_key_value_and_allowed(tmp_path):
 
 
 def test_paced_loop_ticks_wakes_and_counts_overruns():
+    clk = ManualClock()
     wake = threading.Event()
-    loop = PacedLoop(100.0, wake=wake)
-    ticks = wakes = 0
+    loop = PacedLoop(100.0, wake=wake, clock=clk)
+    assert loop.wait() and clk.now() == pytest.approx(0.01)     # a tick each period
+    assert loop.wait() and clk.now() == pytest.approx(0.02)
+    wake.set()                                                   # a message arrives
+    assert loop.wait() is False and not wake.is_set() and clk.now() == pytest.approx(0.02)
+    assert loop.wait() and clk.now() == pytest.approx(0.03)      # the schedule is kept
+    assert (loop.ticks, loop.wakes, loop.overruns) == (3, 1, 0)
+    clk.advance(0.05)  # a stalled iteration is an overrun, then the schedule re-anchors
+    assert loop.wait() and loop.overruns == 1 and clk.now() == pytest.approx(0.08)
+    assert loop.jitter_max_s == pytest.approx(0.04)
+    assert loop.wait() and clk.now() == pytest.approx(0.09)      # no burst to catch up
+
+
+def test_paced_loop_on_the_real_clock_wakes_on_an_event():
+    wake = threading.Event()
+    loop = PacedLoop(0.1, wake=wake)                             # a 10 s period
     threading.Timer(0.05, wake.set).start()
-    t_end = time.monotonic() + 0.3
-    while time.monotonic() < t_end:
-        if loop.wait():
-            ticks += 1
-        else:
-            wakes += 1
-    assert wakes >= 1 and ticks >= 5
-    time.sleep(0.05)  # a stalled iteration is an overrun, then the schedule re-anchors
-    loop.wait()
-    assert loop.overruns >= 1
+    assert loop.wait() is False and loop.wakes == 1 and loop.ticks == 0
+
+
+class _NoteWhileWaiting(ManualClock):
+    """Another thread notes an output while the loop waits (the first wait)."""
+
+    def __init__(self, note):
+        super().__init__()
+        self.note = note
+
+    def wait(self, event, timeout_s):
+        note, self.note = self.note, None
+        if note is not None:
+            note()
+        return super().wait(event, timeout_s)
 
 
 def test_paced_loop_output_defers_the_next_tick():
     """The gimbal's fill-in rule: after an output noted with after_s, the
     next tick comes after_s later (not one period), even when another thread
     notes it while the loop already waits; then ticks resume at the period."""
-    loop = PacedLoop(2.0)                        # a 0.5 s period
-    loop.wait()
-    t0 = time.monotonic()
+    clk = ManualClock()
+    loop = PacedLoop(2.0, clock=clk)                             # a 0.5 s period
+    assert loop.wait() and clk.now() == pytest.approx(0.5)
     loop.note_output(0.15)
-    assert loop.wait()
-    assert time.monotonic() - t0 >= 0.15
-    t1 = time.monotonic()
-    threading.Timer(0.01, loop.note_output, args=(0.8,)).start()   # while the loop waits
-    assert loop.wait() and time.monotonic() - t1 >= 0.8
-    t2 = time.monotonic()
-    loop.wait()
-    assert time.monotonic() - t2 >= 0.49         # then one period
+    assert loop.wait() and clk.now() == pytest.approx(0.65)
+    assert loop.wait() and clk.now() == pytest.approx(1.15)      # then one period
+    clk = _NoteWhileWaiting(lambda: loop.note_output(0.8))
+    loop = PacedLoop(2.0, clock=clk)
+    assert loop.wait() and clk.now() == pytest.approx(0.8)       # not at 0.5: noted while waiting
+    assert loop.wait() and clk.now() == pytest.approx(1.3)
 
 
 def test_bus_message_docs_are_current():
