@@ -70,6 +70,8 @@ from dataclasses import dataclass, field, fields, replace
 from datetime import datetime, timezone
 
 import numpy as np
+import tomlkit
+from scipy.optimize import least_squares
 
 from common.geodesy import Site, az_el_to_unit_enu
 from common.pointing.mount import MountParams, wrap_pi
@@ -653,24 +655,13 @@ def read_sightings(text: str, fmt: str = "toml") -> tuple[list[Sighting], dict]:
     return [sighting_from_dict(r, f"sighting {i + 1}: ") for i, r in enumerate(rows)], dict(site)
 
 
-def _toml_value(v) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, (int, float)):
-        if isinstance(v, float) and not math.isfinite(v):
-            return "nan" if math.isnan(v) else ("inf" if v > 0 else "-inf")
-        return repr(v)
-    s = str(v).replace("\\", "\\\\").replace('"', '\\"')
-    return f'"{s}"'
-
-
 def sighting_toml(s: Sighting, comment: str = "") -> str:
     """A `[[sighting]]` block to append to a TOML sightings file."""
     lines = ["", "[[sighting]]"]
     if comment:
         lines.insert(1, f"# {comment}")
     for k, v in s.to_dict().items():
-        lines.append(f"{k} = {_toml_value(v)}")
+        lines.append(f"{k} = {tomlkit.item(v).as_string()}")   # nan is TOML too: an unset field
     return "\n".join(lines) + "\n"
 
 
@@ -764,7 +755,8 @@ def _combination(names, v) -> str:
 
 
 def _fit(u, meas_el, meas_az, w, base: MountParams, names, priors, max_iter=100):
-    """Weighted Gauss-Newton / Levenberg-Marquardt. Returns (x, J_data, r_data_fn)."""
+    """Weighted least squares within the mount model's bounds (scipy's trust-region
+    reflective solver). Returns (x, J_data, J_full, r_data_fn, cost)."""
     p0 = {n: getattr(base, n) for n in ("az_offset_rad", "el_offset_rad", "tilt_east_rad", "tilt_north_rad",
                                          "az_scale", "el_scale")}
     ks_el_sign = base.el_sign
@@ -801,32 +793,19 @@ def _fit(u, meas_el, meas_az, w, base: MountParams, names, priors, max_iter=100)
         return J
 
     x = np.array([p0[n] for n in names], dtype=float)
-    # the mount model's ranges (common/pointing/mount.py): a projected step keeps the fit inside
+    # the mount model's ranges (common/pointing/mount.py): the fit stays inside them
     # (an upside-down base, tilt pi, would otherwise fit flipped signs)
     bounds = {"tilt_east_rad": (-0.2, 0.2), "tilt_north_rad": (-0.2, 0.2), "az_scale": (0.5, 2.0),
               "el_scale": (0.5, 2.0), "el_offset_rad": (-math.pi / 2, math.pi / 2)}
     lo = np.array([bounds.get(n, (-math.inf, math.inf))[0] for n in names])
     hi = np.array([bounds.get(n, (-math.inf, math.inf))[1] for n in names])
-    x = np.clip(x, lo, hi)
-    lam = 1e-3
+    # inside the bounds (strictly: the trust-region reflective method starts from an interior point)
+    span = np.where(np.isfinite(hi - lo), hi - lo, 1.0)
+    x = np.clip(x, lo + 1e-9 * span, hi - 1e-9 * span)
+    sol = least_squares(full, x, jac=lambda z: jac(full, z), bounds=(lo, hi), method="trf",
+                        x_scale="jac", xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=50 * max_iter)
+    x = sol.x
     cost = float(np.sum(full(x) ** 2))
-    for _ in range(max_iter):
-        r = full(x)
-        J = jac(full, x)
-        A = J.T @ J
-        g = J.T @ r
-        improved = False
-        for _ in range(20):
-            step = np.linalg.solve(A + lam * np.diag(np.maximum(np.diag(A), 1e-12)), -g)
-            xn = np.clip(x + step, lo, hi)
-            cn = float(np.sum(full(xn) ** 2))
-            if cn <= cost:
-                x, cost, lam = xn, cn, max(lam / 10.0, 1e-12)
-                improved = True
-                break
-            lam *= 10.0
-        if not improved or float(np.max(np.abs(step))) < 1e-13:
-            break
     return x, jac(resid, x), jac(full, x), resid, cost
 
 

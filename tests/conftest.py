@@ -60,7 +60,8 @@ def router(tmp_path_factory):
     port = free_port()
     tmp = tmp_path_factory.mktemp("router")
     p = Proc(["router", "--listen", f"tcp/127.0.0.1:{port}"], tmp / "router.log")
-    if not wait_port(port):
+    # generous: a Python start-up with Zenoh's import takes seconds on a busy 2-core machine
+    if not wait_port(port, 90):
         out = p.output()
         p.stop()
         pytest.fail(f"router did not start:\n{out}")
