@@ -194,8 +194,11 @@ def hostile_file(path, kind: str, size: int, tail_records=(), seed: int = 26) ->
 
 def bench_hostile(tmp: str, sizes_kib: list[int], kinds: list[str]) -> None:
     print("  resynchronisation on hostile files (LogReader iteration, then read_bulk; "
-          "seconds per MiB should not grow with the size):")
-    print(f"  {'kind':16s} {'size':>9s} {'reader s':>9s} {'s/MiB':>7s} {'bulk s':>8s} {'s/MiB':>7s}  records")
+          "seconds per MiB should not grow with the size; 'x floor' = reader time over a "
+          "loop of one zlib.crc32 per 16 bytes, measured after it: a load-independent ratio):")
+    print(f"  {'kind':16s} {'size':>9s} {'reader s':>9s} {'s/MiB':>7s} {'bulk s':>8s} {'s/MiB':>7s} "
+          f"{'x floor':>8s}  records")
+    import zlib
     for kind in kinds:
         for kib in sizes_kib:
             p = os.path.join(tmp, f"hostile_{kind}_{kib}.mrslog")
@@ -208,9 +211,17 @@ def bench_hostile(tmp: str, sizes_kib: list[int], kinds: list[str]) -> None:
             t0 = time.perf_counter()
             nb = len(lf.read_bulk(p))
             t_bulk = time.perf_counter() - t0
+            # floor, measured right after under the same load: a per-record-sized
+            # Python loop over the file (one zlib.crc32 call per 16 bytes)
+            data = open(p, "rb").read()
+            mv = memoryview(data)
+            t0 = time.perf_counter()
+            for k in range(0, len(data), 16):
+                zlib.crc32(mv[k:k + 16])
+            t_floor = time.perf_counter() - t0
             os.unlink(p)
             print(f"  {kind:16s} {kib:6d} KiB {t_it:9.3f} {t_it / mib:7.3f} {t_bulk:8.3f} "
-                  f"{t_bulk / mib:7.3f}  {n}/{nb}", flush=True)
+                  f"{t_bulk / mib:7.3f} {t_it / t_floor:8.1f}  {n}/{nb}", flush=True)
     print("  (the pre-fix reader took 0.02 / 0.08 / 0.32 / 1.2 / 5.2 s for 64..1024 KiB of "
           "fitting_headers: quadratic)")
 
