@@ -30,7 +30,7 @@ def test_short_fuzz_run_finds_nothing(target):
 
 
 def test_harness_reports_hangs_blowups_crashes_and_wrong_acceptances_and_goes_on():
-    rep = run_campaign("_selftest", 8, seed0=0, time_limit_s=1.0, mem_cap_mb=256)
+    rep = run_campaign("_selftest", 8, seed0=0, time_limit_s=0.5, mem_cap_mb=256)
     kinds = {(f.kind, f.seed) for f in rep.findings}
     assert rep.inputs == 8
     assert ("hang", 1) in kinds and rep.hangs == 1

@@ -44,10 +44,11 @@ class Report:
 
 
 class _Worker:
-    def __init__(self, target: str, mem_cap_mb: int, python: str):
+    def __init__(self, target: str, mem_cap_mb: int, python: str, cpu_limit_s: float):
         env = dict(os.environ)
         env["PYTHONPATH"] = str(ROOT) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
-        self.p = subprocess.Popen([python, "-m", "bench.fuzz.worker", target, str(mem_cap_mb)],
+        self.p = subprocess.Popen([python, "-m", "bench.fuzz.worker", target, str(mem_cap_mb),
+                                   str(cpu_limit_s)],
                                   stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
                                   cwd=str(ROOT), env=env, text=True, bufsize=1)
         self._pending = ""
@@ -97,11 +98,16 @@ def run_campaign(target: str, inputs: int | None = None, *, seed0: int = 0, seco
                  time_limit_s: float = 2.0, mem_cap_mb: int = 512, batch: int = 64,
                  python: str | None = None, start_timeout_s: float = 60.0) -> Report:
     """Run seeds seed0, seed0+1, ... of `target` until `inputs` are done or
-    `seconds` have passed. Each input has `time_limit_s`; the child's
-    address space is capped at its start-up size + `mem_cap_mb`."""
+    `seconds` have passed. Each input has `time_limit_s` of CPU time (and a
+    wall-clock backstop); the child's address space is capped at its
+    start-up size + `mem_cap_mb`."""
     if inputs is None and seconds is None:
         raise ValueError("run_campaign: give inputs or seconds")
     python = python or sys.executable
+    # the child stops an input after time_limit_s of its own CPU time; the wall
+    # clock backstop (a hang in C code, a stopped child) is generous, so a
+    # loaded machine does not make hangs out of slow inputs
+    wall_limit_s = max(10.0 * time_limit_s, 20.0)
     rep = Report(target)
     t_start = time.monotonic()
     seed, end = seed0, (seed0 + inputs if inputs is not None else None)
@@ -109,7 +115,7 @@ def run_campaign(target: str, inputs: int | None = None, *, seed0: int = 0, seco
     try:
         while (end is None or seed < end) and (seconds is None or time.monotonic() - t_start < seconds):
             if w is None:
-                w = _Worker(target, mem_cap_mb, python)
+                w = _Worker(target, mem_cap_mb, python, time_limit_s)
                 line = w.readline(start_timeout_s)
                 if line != "ready":
                     w.kill()
@@ -120,11 +126,11 @@ def run_campaign(target: str, inputs: int | None = None, *, seed0: int = 0, seco
                 w = None
                 continue
             for s in range(seed, seed + count):
-                line = w.readline(time_limit_s)
-                if line is None:                               # hung: kill, go on after it
+                line = w.readline(wall_limit_s)
+                if line is None:                               # hung outside Python: kill, go on
                     rep.inputs += 1
                     rep.hangs += 1
-                    rep.add("hang", s, f"no result within {time_limit_s:g} s")
+                    rep.add("hang", s, f"no result within {wall_limit_s:g} s (wall; killed)")
                     w.kill()
                     w = None
                     seed = s + 1
@@ -139,6 +145,10 @@ def run_campaign(target: str, inputs: int | None = None, *, seed0: int = 0, seco
                     break
                 r = json.loads(line)
                 rep.inputs += 1
+                if r.get("hang"):
+                    rep.hangs += 1
+                    rep.add("hang", s, f"over {time_limit_s:g} s of CPU")
+                    continue
                 rep.bytes += r["size"]
                 if r["cpu"] > rep.slowest_s:      # CPU time: the machine's load does not move it
                     rep.slowest_s, rep.slowest_seed, rep.slowest_size = r["cpu"], s, r["size"]
