@@ -136,6 +136,16 @@ def run(seconds: float, warmup_s: float, scenario: str, spin: bool, viz: bool) -
     for inst, counter in (("logger", "msgs_in"), ("viz", "msgs_in"), ("gimbal", "commands_written"),
                           ("gimbal", "setpoints_in"), ("gimbal", "fill_in_commands")):
         rates[f"{inst}.{counter}"] = rate_in_window(sts.get(inst, []), counter, t0_ns, t1_ns)
+    # the optical chain's own topics are counted apart (issue #21): what the logger and the
+    # viewer receive of them directly, by the log's rates
+    optical_hz = sum(t.rate_hz for k, t in li.topics.items()
+                     if k.startswith("optical/") or k == "sim/frame")
+    rates["logger.msgs_in_without_optical"] = rates["logger.msgs_in"] - optical_hz
+    rates["viz.msgs_in_without_optical"] = rates["viz.msgs_in"] - sum(
+        t.rate_hz for k, t in li.topics.items() if k.startswith("optical/"))
+    per = summary["per_service"]
+    summary["services_without_optical_cpu_pct"] = (summary["services_cpu_pct"]
+                                                   - per.get("optical", {}).get("cpu_pct", 0.0))
     last_logger = sts.get("logger", [None])[-1]
     return {
         "run_dir": str(tmp), "scenario": scenario, "spin": spin, "window_s": seconds,
@@ -157,10 +167,12 @@ def print_report(r: dict) -> None:
     print(f"{'service':<16} {'procs':>5} {'cpu %':>7}  (CPU time / window, % of one core)")
     for name, d in sorted(r["per_service"].items(), key=lambda kv: -kv[1]["cpu_pct"]):
         print(f"{name:<16} {d['processes']:>5} {d['cpu_pct']:7.2f}")
-    print(f"services without viz, simulators, routers: {r['services_cpu_pct']:6.2f} % (target <= 20 %)")
+    print(f"services without viz, simulators, routers: {r['services_cpu_pct']:6.2f} %; without the "
+          f"optical service too: {r['services_without_optical_cpu_pct']:6.2f} % (target <= 20 %)")
     rt = r["rates_per_s"]
-    print(f"logger receives {rt['logger.msgs_in']:7.1f} msg/s, viewer {rt['viz.msgs_in']:7.1f} msg/s "
-          f"(target <= 150 each)")
+    print(f"logger receives {rt['logger.msgs_in']:7.1f} msg/s, viewer {rt['viz.msgs_in']:7.1f} msg/s; "
+          f"without the optical chain's topics {rt['logger.msgs_in_without_optical']:7.1f} and "
+          f"{rt['viz.msgs_in_without_optical']:7.1f} (target <= 150 each)")
     print(f"gimbal: {rt['gimbal.commands_written']:6.1f} commands/s, {rt['gimbal.setpoints_in']:6.1f} "
           f"setpoints/s, {rt['gimbal.fill_in_commands']:6.1f} fill-ins/s")
     print(f"flight log: {r['log_records']} records over {r['log_duration_s']:.1f} s; sequence gaps "

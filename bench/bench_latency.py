@@ -98,7 +98,7 @@ def run(mode: str, n: int, rate_hz: float, verbose: bool = True,
     env = {"TRACKER_CONNECT": ep, "TRACKER_SITE": site, "TRACKER_STATE_DIR": str(tmp / "state"),
            "TRACKER_LOG": "WARNING"}
     procs = [ChildProcess("router", ["router", "--listen", ep], log_path=tmp / "router.log")]
-    assert wait_tcp_port(port), "router did not start"
+    assert wait_tcp_port(port, 60), "router did not start"
     radio_master, radio_path = make_pty_pair()
 
     def peer_args() -> list[str]:
@@ -287,7 +287,7 @@ def run_sources(n: int, rate_hz: float, blocks: int = 4) -> dict:
     env = {"TRACKER_CONNECT": ep, "TRACKER_SITE": site, "TRACKER_STATE_DIR": str(tmp / "state"),
            "TRACKER_LOG": "WARNING"}
     procs = [ChildProcess("router", ["router", "--listen", ep], log_path=tmp / "router.log")]
-    assert wait_tcp_port(port), "router did not start"
+    assert wait_tcp_port(port, 60), "router did not start"
     mrs_master, mrs_path = make_pty_pair()
     mav_master, mav_path = make_pty_pair()
     gimbal_master, gimbal_path = make_pty_pair()
@@ -436,7 +436,7 @@ def run_floor(n: int, rate_hz: float) -> tuple[list[float], dict]:
     sizes = _message_sizes()
     frame_len = len(_gps_frame(0))
     router = ChildProcess("router", ["router", "--listen", ep], log_path=tmp / "router.log")
-    assert wait_tcp_port(port), "router did not start"
+    assert wait_tcp_port(port, 60), "router did not start"
     radio_master, radio_path = make_pty_pair()
     gimbal_master, gimbal_path = make_pty_pair()
     env = dict(os.environ, ZENOH_RUNTIME=os.environ.get("ZENOH_RUNTIME") or ZENOH_RUNTIME_DEFAULT)

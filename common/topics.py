@@ -33,7 +33,8 @@ key, with the last message put (common/bus.py: its publishers serve it, a
 ``LatestReader`` asks for it): for readers that need only a recent value of
 a fast topic.
 
-A topic marked ``batched`` (the fast ones, published faster than ~20 Hz) is
+A topic marked ``batched`` (the fast ones, published faster than ~20 Hz,
+and radio/fix: a latest-wins topic the flight log must have every sample of) is
 also published in batches: every sample, in order, each with its own seq,
 about every BATCH_PERIOD_S on the reliable topic ``batch/<name>``
 (`SampleBatch`, see `batch_of`). Recorders and viewers (the logger, the viz)
@@ -112,7 +113,8 @@ RADIO_RAW = _t("radio/raw", m.RawFrame, 0.5, True, "data", "exact bytes of each 
                per_source=True, batched=True)
 RADIO_FIX = _t("radio/fix", m.BeaconFix, 0.5, True, "control",
                "fresh GPS fix (beacon 10 Hz, ~4.5 Hz in the 112 Hz pattern; MAVLink 5-10 Hz; "
-               "ADS-B ~1-2 Hz per aircraft)", per_source=True)
+               "ADS-B ~1-2 Hz per aircraft); batched although slower than 20 Hz: a latest-wins "
+               "topic the flight log must not miss", per_source=True, batched=True)
 RADIO_ATTITUDE = _t("radio/attitude", m.BeaconAttitude, 0.5, True, "control", "every frame",
                     per_source=True, batched=True)
 RADIO_LINK = _t("radio/link", m.LinkStats, 2.0, True, "data", "1 Hz link statistics",

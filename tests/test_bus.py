@@ -108,7 +108,8 @@ def test_batched_topic_every_sample_in_batches_in_order_per_publisher(router, si
     exactly as it went out, in order, with its own seq, many per batch; a
     malformed sample inside a batch is dropped and counted; the per-sample
     topic stays a latest-wins topic of its own."""
-    assert T.TRACK_STATE.batched and not T.RADIO_FIX.batched and not T.SVC_STATUS.batched
+    assert T.TRACK_STATE.batched and T.RADIO_FIX.batched and not T.RADIO_LINK.batched
+    assert not T.SVC_STATUS.batched
     assert T.BATCH_OF["track/state"].qos == "data"           # reliable
     assert T.BATCH_OF["track/state"].name == "batch/track/state"
     got: list[tuple[str, int, bytes]] = []
@@ -120,7 +121,7 @@ def test_batched_topic_every_sample_in_batches_in_order_per_publisher(router, si
 
     batches = bus.subscribe_batches(T.TRACK_STATE, on_batch)
     with pytest.raises(ValueError, match="not a batched topic"):
-        bus.subscribe_batches(T.RADIO_FIX, on_batch)
+        bus.subscribe_batches(T.RADIO_LINK, on_batch)
     a = _second_client(router, site, "pub-a")
     b = _second_client(router, site, "pub-b")
     try:
@@ -176,14 +177,16 @@ def test_a_full_batch_queue_drops_and_counts_and_never_waits(router, site, bus):
     a = _second_client(router, site, "pub-c")
     try:
         pub = a.publisher(T.GIMBAL_COMMAND)
-        assert pub.wait_for_subscribers(10)
         q = pub._batch
+        assert wait_until(lambda: q.has_subscribers, 10)   # the batches' subscriber, not only the topic's
         q.cap = 10
         with a._batcher._lock:         # the batch thread is stuck meanwhile (as behind a slow link)
             for i in range(25):
                 pub.put(M.GimbalCommand(line=f"E{i}"))
             assert q.overflow == 15 and a.counters.batch_overflow == 15
-        assert wait_until(lambda: len(per_sample) == 25, 10)
+            assert a.counters.msgs_out >= 25       # every put went out at once, none waited
+        # (the per-sample topic is latest-wins: a burst may lose some to a busy machine)
+        assert wait_until(lambda: len(per_sample) > 0, 10)
         assert wait_until(lambda: len(got) == 10, 10)
         assert [s.seq for s in got] == list(range(1, 11))
         assert overflows[-1] == 15

@@ -9,7 +9,8 @@ Subscribes:
     instance), raw: the exact payload bytes go into the file, radio/raw
     included (its map carries the exact radio frame bytes). A batched topic
     (the fast ones: radio/raw, radio/attitude, track/state, pointing/setpoint,
-    gimbal/command, gimbal/feedback, sim/truth, sim/gimbal) is taken from its
+    gimbal/command, gimbal/feedback, sim/truth, sim/gimbal; and radio/fix,
+    latest-wins at 10 Hz) is taken from its
     reliable batch topic batch/<name> instead of sample by sample: ~10
     messages a second instead of 100-300, and no sample is lost to a busy
     machine. Each sample of a batch becomes one record of its own topic,
