@@ -479,7 +479,7 @@ class TrackState(Message):
 class TrackEvent(Message):
     """Fix accepted/rejected (with the gate) and status transitions."""
 
-    kind: S = ""        # fix_accepted | fix_rejected | status | fix_stale | fix_repeated | fix_late
+    kind: S = ""        # fix_accepted | fix_rejected | status | fix_stale | fix_repeated | fix_late | reacquired
                         # | bearing_rejected | bias_reset | optical_status
     gate: S = ""        # mahalanobis | acceleration | range | invalid | beacon_id | ""
                         # (bearings: nonfinite | future | stale | no_track | mahalanobis)
@@ -500,7 +500,7 @@ class GimbalSetpoint(Message):
     model). t_sample_ns: the time the setpoint is for. While `unwinding`,
     `reason` says why (the azimuth swings one turn back at the travel limit)."""
 
-    ADDED_FIELDS = ("unwinding", "notes")
+    ADDED_FIELDS = ("unwinding", "notes", "sigma_rad")
 
     el_shaft_rad: F = 0.0
     az_shaft_rad: F = 0.0
@@ -515,7 +515,8 @@ class GimbalSetpoint(Message):
     track_t_sample_ns: I = 0
     fix_t_rx_ns: I = 0     # provenance: arrival of the frame behind the track sample
     unwinding: B = False   # the azimuth is unwinding one turn (travel limit): off target meanwhile
-    notes: S = ""          # the law's notes, comma-separated: az_unwind, az_clamped, zenith, el_clamped
+    notes: S = ""          # the law's notes, comma-separated: az_unwind, az_clamped, zenith, el_clamped, reacquired
+    sigma_rad: FN = NAN    # the track's position 1-sigma seen from the pivot (rad; NaN: unknown/holding): zoom backs off
 
 
 @message

@@ -58,6 +58,27 @@ def apparent_fraction(slant_range_m: float, target_span_m: float, hfov_rad: floa
     return target_span_m / (2.0 * slant_range_m * math.tan(hfov_rad / 2.0))
 
 
+UNCERTAINTY_K_SIGMA = 2.0   # the frame's half height covers this many sigma of a growing uncertainty
+
+
+def uncertainty_ceiling_pos(fov_table: "ZoomFovTable", sigma_rad: float, slant_range_m: float,
+                            target_span_m: float = 2.0, k_sigma: float = UNCERTAINTY_K_SIGMA,
+                            aspect: float = 16.0 / 9.0) -> float | None:
+    """The most zoomed-in position whose frame still covers a pointing uncertainty:
+    half the vertical FOV >= k_sigma x sigma_rad + half the target's angular span.
+
+    sigma_rad: the track's position 1-sigma seen from the pivot (a setpoint's
+    `sigma_rad`; it grows while a track coasts or a lost one's prediction is
+    followed). None when sigma_rad or the range is not finite (no ceiling)."""
+    if not (sigma_rad >= 0.0 and slant_range_m > 0.0) or math.isinf(sigma_rad):
+        return None
+    half_v = k_sigma * sigma_rad + math.atan(target_span_m / 2.0 / slant_range_m)
+    if half_v >= math.pi / 2 * 0.99:
+        return float(fov_table.zoom_pos[0])
+    hfov = 2.0 * math.atan(math.tan(half_v) * aspect)
+    return fov_table.position_for_fov(hfov)
+
+
 def _finite(x: Any) -> bool:
     return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
 
@@ -422,9 +443,12 @@ class ZoomScheduler:
         if t_s is not None:
             self._t_last_s = t_s
 
-    def update(self, t_s: float, slant_range_m: float, floor_pos: float | None = None) -> ZoomDecision:
+    def update(self, t_s: float, slant_range_m: float, floor_pos: float | None = None,
+               ceiling_pos: float | None = None) -> ZoomDecision:
         """floor_pos: in automatic mode, zoom in at least this far (the locked
-        camera's `LockedZoom.floor_pos`); None: the table alone."""
+        camera's `LockedZoom.floor_pos`); None: the table alone. ceiling_pos:
+        zoom in at most this far (`uncertainty_ceiling_pos`: the frame covers
+        a growing track uncertainty); it wins over floor_pos."""
         p = self._params
         dt_s = 0.0 if self._t_last_s is None else t_s - self._t_last_s
         if dt_s < 0.0:      # time went backwards: no filter step, keep the rate limit sane
@@ -444,6 +468,8 @@ class ZoomScheduler:
             d = self._table.zoom_for_range(slant_range_m)
             if floor_pos is not None and floor_pos > d:
                 d = floor_pos
+            if ceiling_pos is not None and ceiling_pos < d:
+                d = ceiling_pos
             mode = "auto"
             if math.isfinite(d):
                 self._desired = d

@@ -356,8 +356,10 @@ class JointReference:
         """Returns (accepted, gate, d2)."""
         p = self.p
         rh, rv, rvh, rvv = self.r_for(fx)
-        if self.x is None or fx.t_sample_s - self.t > p.lost_after_s:
-            self.init(fx, rh, rv, rvh, rvv)  # first fix, or the track was lost
+        outage = self.x is not None and fx.t_sample_s - self.t > p.lost_after_s
+        memory = outage and p.outage_memory_s > p.lost_after_s and fx.t_sample_s - self.t <= p.outage_memory_s
+        if self.x is None or (outage and not memory):
+            self.init(fx, rh, rv, rvh, rvv)  # first fix, or the track was lost too long
             return True, "", float("nan")
         dt = fx.t_sample_s - self.t
         f, q = van_loan_discretise(self.a, self.g, self.qc, dt)
@@ -378,6 +380,10 @@ class JointReference:
         if not gate and d2 > p.mahalanobis_d2_max:
             gate = "mahalanobis"
         if gate:
+            if outage:   # after an outage the prediction disagrees: restart, one fix short
+                self.init(fx, rh, rv, rvh, rvv)
+                self.n_acc = max(1, p.init_fixes - 1)
+                return True, "", d2
             if self.n_acc < p.init_fixes:
                 self.init(fx, rh, rv, rvh, rvv)
                 return True, gate, d2

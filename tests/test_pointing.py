@@ -313,9 +313,10 @@ def test_coasting_keeps_following_lost_holds_and_says_so():
     assert law.tick(1.5).az_shaft_rad == sp_c2.az_shaft_rad
 
 
-def test_stale_track_holds_then_resumes_smoothly():
-    # GIVEN a law following a track
-    law = PointingLaw(PointingParams(latency_s=0.0, staleness_s=0.3))
+@pytest.mark.parametrize("reseed", [True, False])
+def test_stale_track_holds_then_reacquires(reseed):
+    # GIVEN a law following a track (re-seeding on reacquisition, the default, or not)
+    law = PointingLaw(PointingParams(latency_s=0.0, staleness_s=0.3, reacquire_reseed=reseed))
     traj = lambda t: ((500.0 * math.sin(0.1 * t), 500.0 * math.cos(0.1 * t), 80.0),  # noqa: E731
                       (50.0 * math.cos(0.1 * t), -50.0 * math.sin(0.1 * t), 0.0))
     sps = run_law(law, traj, 0.0, 2.0)
@@ -327,12 +328,27 @@ def test_stale_track_holds_then_resumes_smoothly():
     assert sp.mode == "hold-stale" and "stale" in sp.reason and "0.35 s" in sp.reason
     assert law.tick(3.0).az_shaft_rad == sp.az_shaft_rad
     assert sp.track_seq == last.track_seq  # nothing new was derived
-    # WHEN samples return, it follows again from where it held, without a jump
     pos, vel = traj(3.0)
     sp2 = law.on_track(sample(pos, vel, 3.0, 7), 3.0)
     sp3 = law.tick(3.005)
     assert sp2.mode == "tracking"
-    assert abs(sp3.az_shaft_rad - sp.az_shaft_rad) < 0.001
+    if reseed:
+        # WHEN samples return (a partition ended), THEN the filter is re-seeded: from
+        # where it held (no jump), with the target's rate and the reacquisition bandwidth
+        assert "reacquired" in sp2.notes and law.reacquisitions == 1
+        assert abs(sp2.az_shaft_rad - sp.az_shaft_rad) < 0.001
+        assert sp2.az_rate_rad_s == pytest.approx(0.1, rel=1e-2)   # the target's azimuth rate
+        assert "reacquired" not in sp3.notes
+        # and it is on the target (within 2 % of the 4.1 deg it was off) 0.5 s later, without
+        # overshoot, where the tracking bandwidth (wn 3) would still be 56 % off
+        e0 = sp2.target_az_shaft_rad - sp2.az_shaft_rad
+        out = run_law(law, traj, 3.01, 3.5)
+        e = [o.target_az_shaft_rad - o.az_shaft_rad for o in out]
+        assert abs(e[-1]) < 0.02 * abs(e0) and min(x * e0 for x in e) > -1e-6
+    else:
+        # WHEN samples return, it follows again from where it held, without a jump
+        assert "reacquired" not in sp2.notes and law.reacquisitions == 0
+        assert abs(sp3.az_shaft_rad - sp.az_shaft_rad) < 0.001
 
 
 def test_initialising_track_holds_by_default():

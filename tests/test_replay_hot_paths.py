@@ -55,6 +55,9 @@ class ReferenceLaw(PointingLaw):
         if not last.holding:
             self._cdf_el.reset(last.el_shaft_rad, 0.0)
             self._cdf_az.reset(last.az_shaft_rad, 0.0)
+            if not self._external:
+                self._reseed_due = 1
+            self._end_reacquisition()
         self._t_step = t
         sp = Setpoint(t, last.el_shaft_rad, last.az_shaft_rad, 0.0, 0.0, last.lead_enu_m,
                       last.slant_range_m, mode, reason, (), last.track_seq, last.track_t_s,
@@ -72,9 +75,15 @@ class ReferenceLaw(PointingLaw):
         if age > p.staleness_s:
             return self._hold(t, "hold-stale", f"track stale: no sample for {age:.2f} s "
                                               f"(limit {p.staleness_s:.2f} s)")
+        reason = ""
         if st == "lost":
-            return self._hold(t, "hold-lost", "track lost")
-        if st == "initialising":
+            fa = s.fix_age_s + age
+            if not fa <= p.follow_lost_s:
+                return self._hold(t, "hold-lost", "track lost")
+            st = "predicting"
+            reason = (f"track lost: following the prediction, last fix {fa:.1f} s ago "
+                      f"(up to {p.follow_lost_s:.1f} s)")
+        elif st == "initialising":
             if not p.follow_initialising:
                 return self._hold(t, "hold-initialising", "track initialising")
         elif st != "tracking" and st != "coasting":
@@ -135,6 +144,19 @@ class ReferenceLaw(PointingLaw):
                 caz.reset(az_t, 0.0)
             self._cdf_ready = True
             self._t_step = t
+        elif st == "predicting":
+            self._reseed_due = 1
+        elif st == "coasting":
+            if not self._reseed_due and s.fix_age_s + age > p.reacquire_coast_s and not self._external:
+                self._reseed_due = 2
+        if st != "predicting" and (self._reseed_due == 1 or (self._reseed_due == 2 and st == "tracking")):
+            if p.reacquire_reseed:
+                self._reseed(t, el_c, az_t, el_rate_t if p.rate_feedforward else 0.0,
+                             az_rate_t if p.rate_feedforward else 0.0)
+                notes.append("reacquired")
+            self._reseed_due = 0
+        elif self._t_reacq_end <= t:
+            self._end_reacquisition()
         dt = t - self._t_step
         if dt > 0.0:
             if p.rate_feedforward:
@@ -152,9 +174,10 @@ class ReferenceLaw(PointingLaw):
         el_o = lim.clamp_el(el_o)
         az_o = lim.clamp_az(az_o)
         self.mode = st
-        self.reason = ""
-        sp = Setpoint(t, el_o, az_o, el_v, az_v, lead, rng, st, "", tuple(notes), s.seq, s.t_s,
-                      el_c, az_t, tau)
+        self.reason = reason
+        self._external = False
+        sp = Setpoint(t, el_o, az_o, el_v, az_v, lead, rng, st, reason, tuple(notes), s.seq, s.t_s,
+                      el_c, az_t, tau, s.pos_sigma_m / rng)
         self._last = sp
         return sp
 
@@ -180,7 +203,9 @@ def _random_setup(rng: random.Random):
         zenith_az_rate_rad_s=rng.choice([0.0, rng.uniform(0.0, 5.0)]),
         staleness_s=rng.uniform(0.05, 1.0), follow_initialising=rng.random() < 0.5,
         rate_feedforward=rng.random() < 0.7, gimbal_lag_s=rng.choice([0.0, rng.uniform(0.0, 0.3)]),
-        min_range_m=rng.uniform(0.01, 20.0))
+        min_range_m=rng.uniform(0.01, 20.0), reacquire_reseed=rng.random() < 0.7,
+        reacquire_coast_s=rng.uniform(0.0, 3.0), reacquire_wn_rad_s=rng.uniform(1.0, 30.0),
+        reacquire_rate_el_rad_s=rng.uniform(0.1, 3.0), reacquire_rate_az_rad_s=rng.uniform(0.1, 4.0), follow_lost_s=rng.choice([0.0, rng.uniform(0.0, 12.0)]))
     if rng.random() < 0.7:
         mp = MountParams(az_offset_rad=rng.uniform(-math.pi, math.pi), el_offset_rad=rng.uniform(-0.5, 0.5),
                          tilt_east_rad=rng.uniform(-0.2, 0.2), tilt_north_rad=rng.uniform(-0.2, 0.2),
@@ -255,13 +280,16 @@ def test_flat_law_step_equals_the_composed_formulation_to_the_bit(seed):
             pos, vel = traj(t)
             ts = t - rng.choice([0.0, 0.0, 0.01, 0.2, 2.0])
             seq += 1
-            a = fast.on_track(TrackSample(seq, ts, pos, vel, status), t)
-            b = ref.on_track(TrackSample(seq, ts, pos, vel, status), t)
+            fa = rng.choice([math.nan, 0.0, rng.uniform(0.0, 15.0)])
+            sig = rng.choice([math.nan, rng.uniform(0.0, 50.0)])
+            a = fast.on_track(TrackSample(seq, ts, pos, vel, status, fa, sig), t)
+            b = ref.on_track(TrackSample(seq, ts, pos, vel, status, fa, sig), t)
         else:
             a, b = fast.tick(t), ref.tick(t)
         assert _fields(a) == _fields(b)
         assert type(a) is type(b)
         assert (fast.mode, fast.reason) == (ref.mode, ref.reason)
+        assert fast.reacquisitions == ref.reacquisitions
 
 
 def test_law_params_mount_and_limits_assigned_directly_are_used():
@@ -278,7 +306,7 @@ def test_law_params_mount_and_limits_assigned_directly_are_used():
 
 def test_the_setpoint_and_track_sample_builders_make_the_frozen_dataclasses():
     vals = (1.5, 0.2, -3.0, 0.01, -0.02, (1.0, 2.0, 3.0), 5.0, "tracking", "", ("zenith",), 7, 1.4,
-            0.21, -2.9, 0.1)
+            0.21, -2.9, 0.1, 0.003)
     sp = new_setpoint(*vals)
     ref = Setpoint(*vals)
     assert type(sp) is Setpoint
@@ -287,15 +315,18 @@ def test_the_setpoint_and_track_sample_builders_make_the_frozen_dataclasses():
     with pytest.raises(dataclasses.FrozenInstanceError):
         sp.az_shaft_rad = 0.0
     assert dataclasses.replace(sp, mode="hold-lost").holding
-    ts = new_track_sample(3, 0.5, (1.0, 2.0, 3.0), (0.1, 0.2, 0.3), "coasting")
-    assert type(ts) is TrackSample and ts == TrackSample(3, 0.5, (1.0, 2.0, 3.0), (0.1, 0.2, 0.3), "coasting")
+    ts = new_track_sample(3, 0.5, (1.0, 2.0, 3.0), (0.1, 0.2, 0.3), "coasting", 0.7, 2.5)
+    assert type(ts) is TrackSample and ts == TrackSample(3, 0.5, (1.0, 2.0, 3.0), (0.1, 0.2, 0.3), "coasting",
+                                                         0.7, 2.5)
+    assert new_setpoint(*vals[:-1]) == Setpoint(*vals[:-1])   # sigma_rad defaults to NaN in both
     with pytest.raises(dataclasses.FrozenInstanceError):
         ts.t_s = 0.0
     f = TrackFilter()
     f.update_fix(FixInput(0.0, (10.0, 20.0, 30.0), (1.0, 0.0, 0.0), fix_id=1, gps_time_known=True), 0.0)
     st = f.state_at(0.25)
     a = TrackSample.from_track_state(st, 9)
-    assert type(a) is TrackSample and a == TrackSample(9, st.t_s, st.pos_enu_m, st.vel_enu_mps, st.status)
+    assert type(a) is TrackSample and a == TrackSample(9, st.t_s, st.pos_enu_m, st.vel_enu_mps, st.status,
+                                                       0.25, math.sqrt(st.var_axes[6]))
 
 
 # -- geodesy and the fix conversion ----------------------------------------------------

@@ -11,6 +11,10 @@
     tracker bench tracking --sources       circle and flyby with the beacon (v2, 10 Hz) and
                                            other telemetry sources (MAVLink at 5 Hz, ADS-B at
                                            1 Hz) in one table, the same GPS errors for each
+    tracker bench tracking --outages       the radio silent for 2, 5 and 10 s on the circle and
+                                           the figure-8: time back on target after the first
+                                           frame, excess RMS after, in-frame during (ours, and
+                                           ours with the outage handling off)
     tracker bench tracking --real          a subset through the real multi-process system
                                            (tracker sim), compared with the fast path
     tracker bench tracking --optical       the camera in the loop (optical fusion, locked zoom)
@@ -56,6 +60,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--real", action="store_true", help="compare the fast path with the real system (tracker sim)")
     p.add_argument("--optical", action="store_true",
                    help="the camera in the loop (optical fusion) vs GPS-only, with the optical scenarios")
+    p.add_argument("--outages", action="store_true",
+                   help="radio outages of 2, 5 and 10 s on the circle and the figure-8 vs the same seeds without")
     p.add_argument("--sources", action="store_true",
                    help="the beacon beside MAVLink (5 Hz) and ADS-B (1 Hz) sources (circle, flyby)")
     p.add_argument("--real-scenarios", default="circle,flyby", help="scenarios for --real (default circle,flyby)")
@@ -267,6 +273,9 @@ def main(args) -> int:
     if args.optical:
         from bench.tracking import optical_report
         return optical_report.run(args)
+    if args.outages:
+        from bench.tracking import outages
+        return outages.run(args)
     if args.sources:
         return run_sources(args)
     if args.sweep:

@@ -48,7 +48,7 @@ from common.pointing.mount import MountModel, TravelLimits
 from common.pointing.safety_gate import SafetyGate
 from common.radio import RadioIngestCore
 from common.zoom import (DEFAULT_20X_FOV_TABLE, ZoomScheduler, ZoomSchedulerParams,
-                         apparent_size_anchor_table)
+                         apparent_size_anchor_table, uncertainty_ceiling_pos)
 
 from bench.tracking.configs import FlatEarthSite, TrackerConfig
 
@@ -253,6 +253,7 @@ def run_chain(sc, cfg: TrackerConfig, stream: FixStream | None, truth_pos=None,
     gate = SafetyGate(cfg.safety, limits)
     out = _Downstream(n, gate, el0_rad, az0_rad)
     last_range = math.nan
+    last_sigma = math.nan
     counters = {"fixes_in": 0, "fixes_invalid": 0, "fixes_accepted": 0, "fixes_rejected": 0}
 
     if cfg.kind == "gimbal_floor":
@@ -306,6 +307,7 @@ def run_chain(sc, cfg: TrackerConfig, stream: FixStream | None, truth_pos=None,
             if sp is not None:
                 gate.on_setpoint(tf, sp)
                 last_range = sp.slant_range_m
+                last_sigma = sp.sigma_rad
                 out.gate_tick(tf)
         # the 200 Hz tick: a published prediction every 10 ms, else a plain tick
         if k % ESTIMATOR_EVERY == 0 and kf.has_state:
@@ -317,7 +319,8 @@ def run_chain(sc, cfg: TrackerConfig, stream: FixStream | None, truth_pos=None,
         if sp is not None:
             gate.on_setpoint(t, sp)
             last_range = sp.slant_range_m
-        out.end_tick(k, t, last_range)
+            last_sigma = sp.sigma_rad
+        out.end_tick(k, t, last_range, last_sigma)
     counters.update(kf.counters)
     return ChainResult(t_ticks, out.cmd_el, out.cmd_az, out.zpos, counters)
 
@@ -347,14 +350,17 @@ class _Downstream:
             self.cur = (c.el_rad, c.az_rad)
             self.started = True
 
-    def end_tick(self, k: int, t: float, range_m: float) -> None:
-        """The tick's gate output and zoom step (range_m: the slant range now)."""
+    def end_tick(self, k: int, t: float, range_m: float, sigma_rad: float = math.nan) -> None:
+        """The tick's gate output and zoom step (range_m: the slant range now;
+        sigma_rad: the setpoint's track uncertainty, the zoom's ceiling)."""
         if not self.started:
             self.gate.on_feedback(t, self.el0_rad, self.az0_rad)
         self.gate_tick(t)
         self.cmd_el[k], self.cmd_az[k] = self.cur
         if k % ZOOM_EVERY == 0:
-            d = self.zoom.update(t, range_m)
+            d = self.zoom.update(t, range_m, None,
+                                 uncertainty_ceiling_pos(DEFAULT_20X_FOV_TABLE, sigma_rad, range_m,
+                                                         TARGET_SPAN_M))
             if d.send:
                 self.cam.command(t + VISCA_DELAY_S, d.target_pos)
         self.zpos[k] = self.cam.position_at(t)

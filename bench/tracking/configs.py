@@ -92,6 +92,15 @@ def ours(**pointing_overrides) -> TrackerConfig:
                          estimator=EstimatorParams(), pointing=p)
 
 
+def ours_outage_off() -> TrackerConfig:
+    """Ours with the outage handling of issue 27 switched off: no re-seed on
+    reacquisition, no following a lost track's prediction, the estimator
+    restarting from the first fix after lost_after_s (the behaviour before)."""
+    return replace(ours(), name="ours[outage handling off]", label="ours, outage handling off",
+                   estimator=replace(EstimatorParams(), outage_memory_s=0.0),
+                   pointing=replace(PointingParams(), reacquire_reseed=False, follow_lost_s=0.0))
+
+
 def ours_on(source: str, rate_hz: float, estimator: EstimatorParams | None = None,
             label: str = "") -> TrackerConfig:
     """Ours following another telemetry source at rate_hz (the estimator's

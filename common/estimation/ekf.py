@@ -57,9 +57,14 @@ one an in-order run would give.
 Track status (a function of the newest accepted fix's sample time and the
 station clock): ``initialising`` until init_fixes accepted fixes,
 ``tracking``, ``coasting`` after coast_after_s without an accepted fix,
-``lost`` after lost_after_s. A fix more than lost_after_s after the previous
-accepted one re-initialises the track; so does a gate rejection while
-initialising (a bad first fix must not lock the track out).
+``lost`` after lost_after_s. A fix more than lost_after_s (but at most
+outage_memory_s) after the previous accepted one is gated against the
+prediction over the gap and, if it agrees, fused as an ordinary update
+(velocity and acceleration kept, ``tracking`` at once, event
+``reacquired``); if it disagrees the track restarts from it one fix short
+of init_fixes (``tracking`` from the second fix). Beyond outage_memory_s
+(or with it 0) the fix re-initialises the track; so does a gate rejection
+while initialising (a bad first fix must not lock the track out).
 
 No I/O, no wall clock, no threads.
 """
@@ -104,11 +109,12 @@ ESTIMATOR_PARAM_RANGES: dict[str, ParamRange] = {
     "init_fixes": ParamRange(1, 100, "fixes", "accepted fixes before the status becomes tracking", "int"),
     "init_vel_var_m2_s2": ParamRange(1e-2, 1e5, "m^2/s^2", "initial velocity variance when the first fix has no velocity"),
     "coast_after_s": ParamRange(0.05, 60.0, "s", "no accepted fix for this long -> coasting"),
-    "lost_after_s": ParamRange(0.1, 600.0, "s", "no accepted fix for this long -> lost (the next fix re-initialises)"),
+    "lost_after_s": ParamRange(0.1, 600.0, "s", "no accepted fix for this long -> lost (the next fix is gated against the prediction, outage_memory_s)"),
     "history_s": ParamRange(0.0, 30.0, "s", "how far back a late fix is still fused (re-filtered)"),
     "max_future_s": ParamRange(0.0, 10.0, "s", "a fix stamped later than t_now by more than this is refused"),
     "repeat_tol_s": ParamRange(0.0, 0.05, "s", "GPS sample times this close are the same fix (repeated)"),
     "accel_tau_s": ParamRange(0.0, 10.0, "s", "time constant of the horizontal acceleration estimate from the fused velocities (0 = constant-velocity prediction)"),
+    "outage_memory_s": ParamRange(0.0, 600.0, "s", "a fix up to this long after the previous accepted one (and more than lost_after_s) is gated against the prediction and fused, keeping velocity and acceleration, instead of restarting the track; 0 = always restart"),
     "accel_horizon_s": ParamRange(0.0, 10.0, "s", "a prediction applies the estimated acceleration for at most this long, then goes on at constant velocity"),
 }
 
@@ -141,6 +147,7 @@ class EstimatorParams:
     repeat_tol_s: float = 0.0005
     accel_tau_s: float = 0.7     # tracking benchmark: manoeuvre-aware prediction through link gaps
     accel_horizon_s: float = 2.0
+    outage_memory_s: float = 30.0   # outages (issue 27): memory across gaps longer than lost_after_s
 
     PARAM_RANGES = ESTIMATOR_PARAM_RANGES
 
@@ -184,7 +191,7 @@ class TrackEvent:
     """A status transition or a refused/re-ordered fix.
 
     kind: "status" | "rejected" | "stale" | "repeated" | "out_of_order" |
-    "initialised" | "refilter_changed". t_s: station time it was raised."""
+    "initialised" | "reacquired" | "refilter_changed". t_s: station time it was raised."""
 
     t_s: float
     kind: str
@@ -361,7 +368,7 @@ class TrackFilter:
         self._status = STATUS_INITIALISING
         self._events: list = []
         self.counters = {"fixes": 0, "accepted": 0, "rejected": 0, "stale": 0,
-                         "repeated": 0, "out_of_order": 0, "initialised": 0}
+                         "repeated": 0, "out_of_order": 0, "initialised": 0, "reacquired": 0}
 
     # -- configuration ---------------------------------------------------
     def set_params(self, params: EstimatorParams) -> None:
@@ -385,6 +392,7 @@ class TrackFilter:
         self._hdop_thr = p.hdop_threshold
         self._atau = p.accel_tau_s
         self._ahor = p.accel_horizon_s
+        self._memory_s = p.outage_memory_s if p.outage_memory_s > p.lost_after_s else 0.0
 
     # -- public API --------------------------------------------------------
     @property
@@ -550,8 +558,18 @@ class TrackFilter:
             msg = (f"track started from fix {fix.fix_id!r}" if value != value else
                    f"track restarted from fix {fix.fix_id!r}: {value:.3f} s since the last "
                    f"accepted fix (lost after {limit:.3f} s)")
+            if d2 == d2:
+                msg += f"; it disagreed with the prediction (d2 {d2:.4g}, gate {self._d2max:.4g})"
             self._events.append(TrackEvent(t_now_s, "initialised", msg, fix.fix_id, "",
                                            value, limit))
+        elif value == value:
+            # fused after an outage longer than lost_after_s (outage memory)
+            self.counters["reacquired"] += 1
+            self._events.append(TrackEvent(
+                t_now_s, "reacquired",
+                f"track reacquired from fix {fix.fix_id!r} after {value:.3f} s: it agrees with "
+                f"the prediction (d2 {d2:.4g} <= {self._d2max:.4g}); velocity and acceleration kept",
+                fix.fix_id, "", value, limit))
         self._advance_clock(t_now_s)
         ev, self._events = self._events, []
         return UpdateResult(accepted, gate, value, limit, fix.fix_id, timing, t_now_s - t,
@@ -684,16 +702,35 @@ class TrackFilter:
             else:
                 rvh = self.params.r_vel_h_m2_s2
                 rvv = self.params.r_vel_v_m2_s2
+        else:
+            rvh = rvv = 0.0
         # (re)initialisation -----------------------------------------------
         if not self._has:
             self._init_from(fix, rh, rv, rvh if vel is not None else 0.0,
                             rvv if vel is not None else 0.0)
             return (True, "", NAN, NAN, NAN, r, snap, True)
-        if t - self._t > self._lost:
-            gap = t - self._t
+        gap = t - self._t
+        if gap > self._lost:
+            if not gap <= self._memory_s:
+                self._init_from(fix, rh, rv, rvh if vel is not None else 0.0,
+                                rvv if vel is not None else 0.0)
+                return (True, "", gap, self._lost, NAN, r, snap, True)
+            # outage memory: gate this fix against the prediction (its covariance
+            # grown over the gap) and fuse it if it agrees (below); else restart
+            # from it, one fix short of init_fixes
+            res = self._fuse(fix, t, r, rh, rv, rvh, rvv, snap, True)
+            if res[0] and not res[1]:
+                return (True, "", gap, self._lost, res[4], r, snap, False)
             self._init_from(fix, rh, rv, rvh if vel is not None else 0.0,
                             rvv if vel is not None else 0.0)
-            return (True, "", gap, self._lost, NAN, r, snap, True)
+            self._n_acc = self._ninit - 1 if self._ninit > 1 else 1
+            return (True, "", gap, self._lost, res[4], r, snap, True)
+        return self._fuse(fix, t, r, rh, rv, rvh, rvv, snap, False)
+
+    def _fuse(self, fix, t, r, rh, rv, rvh, rvv, snap, after_outage):
+        """Predict to the fix time, gate and update (the chain's in-order step)."""
+        ze, zn, zu = fix.pos_enu_m
+        vel = fix.vel_enu_mps
         # predict to the fix time ------------------------------------------
         dt = t - self._t
         pe, ve, pn, vn, pu, vu = self._x
@@ -747,9 +784,13 @@ class TrackFilter:
             acc = math.sqrt(dve * dve + dvn * dvn + dvu * dvu) / (
                 dt if dt > self._amin_dt else self._amin_dt)
             if acc > self._amax:
+                if after_outage:
+                    return (False, "accel", acc, self._amax, d2, r, snap, False)
                 return self._reject_or_reinit(fix, "accel", acc, self._amax, d2, r, snap,
                                               rh, rv, rvh, rvv)
         if d2 > self._d2max:
+            if after_outage:
+                return (False, "mahalanobis", d2, self._d2max, d2, r, snap, False)
             return self._reject_or_reinit(fix, "mahalanobis", d2, self._d2max, d2, r, snap,
                                           rh, rv, rvh if vel is not None else 0.0,
                                           rvv if vel is not None else 0.0)

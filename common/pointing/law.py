@@ -12,7 +12,16 @@ station time t_now (float s):
    ``lost``, ``initialising`` (unless follow_initialising), an unknown
    status, or no sample newer than staleness_s (age = t_now - sample.t_s)
    -> *hold*: the last setpoint is repeated with zero rates, and mode and
-   reason say why. Nothing is derived from a stale or lost track.
+   reason say why. Nothing is derived from a stale or lost track, except:
+   a ``lost`` sample whose newest fix is at most follow_lost_s old
+   (sample.fix_age_s + age) is followed as the estimator's prediction, mode
+   ``predicting`` (a fresh sample of the prediction, not stale data).
+   Reacquisition: when a track returns after a hold, a followed prediction
+   or a coast longer than reacquire_coast_s, the CDF is re-seeded (its
+   velocity at the target's rate, its bandwidth reacquire_wn_rad_s lowered
+   per axis to the reacquisition rates until 6 / wn later): critically
+   damped onto the target at about the gate's slew limits, note
+   "reacquired". setpoint.sigma_rad = pos_sigma_m / slant range.
 2. Lead: lead = pos + vel * tau, with tau = latency_s (lead_mode "fixed",
    the original's behaviour) or tau = latency_s + (t_now - sample.t_s)
    (lead_mode "measured_age": the sample is first carried to now with its
@@ -91,6 +100,21 @@ class PointingParams:
         "gimbal-lag compensation: output = x + x' * gimbal_lag_s", live=True)
     min_range_m: float = param(1.0, 0.01, 1000.0, "m",
         "a lead point closer to the pivot than this holds", live=True)
+    # outages (issue 27; docs/estimation-and-pointing.md section 3)
+    reacquire_reseed: bool = param(True, 0, 1, "",
+        "a track returning after a hold, a followed prediction or a long coast: re-seed the CDF "
+        "(critically damped onto the target within the reacquisition rates)", "bool", live=True)
+    reacquire_wn_rad_s: float = param(12.0, WN_MIN_RAD_S, WN_MAX_RAD_S, "rad/s",
+        "CDF natural frequency of a reacquisition, lowered per axis to keep within the rates below", live=True)
+    reacquire_rate_el_rad_s: float = param(1.8, 0.01, 10.0, "rad/s",
+        "peak elevation rate of a reacquisition (keep below the gate's slew limit)", live=True)
+    reacquire_rate_az_rad_s: float = param(2.7, 0.01, 15.0, "rad/s",
+        "peak azimuth rate of a reacquisition (keep below the gate's slew limit)", live=True)
+    reacquire_coast_s: float = param(1.0, 0.0, 60.0, "s",
+        "a coast longer than this (fix age) is re-seeded when the track is tracking again", live=True)
+    follow_lost_s: float = param(10.0, 0.0, 60.0, "s",
+        "follow a lost track's prediction while its last fix is at most this old (mode predicting), "
+        "then hold; 0 = hold as soon as lost", live=True)
 
 
 @dataclass(frozen=True, slots=True)
@@ -98,21 +122,33 @@ class TrackSample:
     """What the law needs of one track sample (ENU at the site).
 
     seq: the estimator's sequence number (provenance); t_s: the time the
-    state is valid, station clock; status: the estimator's track status."""
+    state is valid, station clock; status: the estimator's track status;
+    fix_age_s: t_s minus the sample time of the newest fused fix (NaN:
+    unknown); pos_sigma_m: the largest per-axis 1-sigma of the position
+    (NaN: unknown)."""
 
     seq: int
     t_s: float
     pos_enu_m: tuple
     vel_enu_mps: tuple
     status: str = "tracking"
+    fix_age_s: float = NAN
+    pos_sigma_m: float = NAN
 
     @classmethod
     def from_track_state(cls, state, seq: int) -> "TrackSample":
         """From a common.estimation.TrackState."""
+        p = state.var_axes
+        m = p[0] if p[0] > p[3] else p[3]
+        if p[6] > m:
+            m = p[6]
+        sig = math.sqrt(m) if m >= 0.0 else NAN
         if cls is TrackSample:  # the hot path (100 Hz): the fast builder below
             return _TrackSampleBuilder(seq, state.t_s, tuple(state.pos_enu_m),
-                                       tuple(state.vel_enu_mps), state.status)
-        return cls(seq, state.t_s, tuple(state.pos_enu_m), tuple(state.vel_enu_mps), state.status)
+                                       tuple(state.vel_enu_mps), state.status,
+                                       state.t_s - state.t_last_fix_s, sig)
+        return cls(seq, state.t_s, tuple(state.pos_enu_m), tuple(state.vel_enu_mps), state.status,
+                   state.t_s - state.t_last_fix_s, sig)
 
 
 @dataclass(frozen=True, slots=True)
@@ -120,11 +156,15 @@ class Setpoint:
     """A gimbal setpoint: shaft angles (rad, azimuth unwrapped) and rates (rad/s).
 
     lead_enu_m: the point aimed at (ENU, m); slant_range_m: pivot to lead
-    point; mode: "tracking" | "coasting" | "initialising" | "hold-no-track" |
+    point; mode: "tracking" | "coasting" | "initialising" | "predicting" (a
+    lost track's prediction followed, up to follow_lost_s) | "hold-no-track" |
     "hold-stale" | "hold-lost" | "hold-initialising" | "hold-status" |
     "hold-too-close"; reason: human text; notes: flags ("az_unwind",
     "az_clamped", "zenith", "el_clamped"); track_seq / track_t_s: the track
-    sample it came from; target_*: the CDF input; lead_time_s: tau used."""
+    sample it came from; target_*: the CDF input; lead_time_s: tau used;
+    sigma_rad: the track's position uncertainty seen from the pivot
+    (pos_sigma_m / slant range; NaN when unknown or holding): the zoom backs
+    off as it grows."""
 
     t_s: float
     el_shaft_rad: float
@@ -141,6 +181,7 @@ class Setpoint:
     target_el_shaft_rad: float
     target_az_shaft_rad: float
     lead_time_s: float
+    sigma_rad: float = NAN
 
     @property
     def holding(self) -> bool:
@@ -164,7 +205,7 @@ class _SetpointBuilder:
 
     def __init__(self, t_s, el_shaft_rad, az_shaft_rad, el_rate_rad_s, az_rate_rad_s, lead_enu_m,
                  slant_range_m, mode, reason, notes, track_seq, track_t_s, target_el_shaft_rad,
-                 target_az_shaft_rad, lead_time_s):
+                 target_az_shaft_rad, lead_time_s, sigma_rad=NAN):
         self.t_s = t_s
         self.el_shaft_rad = el_shaft_rad
         self.az_shaft_rad = az_shaft_rad
@@ -180,18 +221,21 @@ class _SetpointBuilder:
         self.target_el_shaft_rad = target_el_shaft_rad
         self.target_az_shaft_rad = target_az_shaft_rad
         self.lead_time_s = lead_time_s
+        self.sigma_rad = sigma_rad
         self.__class__ = Setpoint
 
 
 class _TrackSampleBuilder:
     __slots__ = TrackSample.__slots__
 
-    def __init__(self, seq, t_s, pos_enu_m, vel_enu_mps, status):
+    def __init__(self, seq, t_s, pos_enu_m, vel_enu_mps, status, fix_age_s=NAN, pos_sigma_m=NAN):
         self.seq = seq
         self.t_s = t_s
         self.pos_enu_m = pos_enu_m
         self.vel_enu_mps = vel_enu_mps
         self.status = status
+        self.fix_age_s = fix_age_s
+        self.pos_sigma_m = pos_sigma_m
         self.__class__ = TrackSample
 
 
@@ -244,6 +288,12 @@ class PointingLaw:
         self._zenith = False
         self._meas = None
         self._last: Setpoint | None = None
+        # outages: a re-seed is due when a track returns (after a hold, a followed
+        # prediction or a long coast); not after an external reset_output
+        self._reseed_due = 0    # 1: at the next followed sample; 2: at the next tracking one
+        self._t_reacq_end = NAN  # when a reacquisition's bandwidth ends (NaN: none on)
+        self._external = False
+        self.reacquisitions = 0
         self.mode = "hold-no-track"
         self.reason = "no track sample yet"
 
@@ -285,11 +335,14 @@ class PointingLaw:
                    p.el_zenith_rad, p.zenith_az_rate_rad_s,
                    lim.el_min_rad, lim.el_max_rad, lim.az_min_rad, lim.az_max_rad,
                    bool(p.rate_feedforward), p.gimbal_lag_s, self._mount.camera_offset)
+        self._k_out = (bool(p.reacquire_reseed), p.reacquire_coast_s, p.follow_lost_s,
+                       p.reacquire_wn_rad_s, p.reacquire_rate_el_rad_s, p.reacquire_rate_az_rad_s)
 
     def set_params(self, params: PointingParams) -> None:
         self.params = params
         self._cdf_el.set_wn(params.wn_rad_s)
         self._cdf_az.set_wn(params.wn_rad_s)
+        self._t_reacq_end = NAN
 
     def set_mount(self, mount: MountModel) -> None:
         self.mount = mount
@@ -316,6 +369,9 @@ class PointingLaw:
         self._t_step = t_s
         self._tgt_az = az_shaft_rad
         self._t_tgt = t_s
+        self._reseed_due = 0
+        self._external = True
+        self._end_reacquisition()
         last = self._last
         if last is not None:
             self._last = replace(last, t_s=t_s, el_shaft_rad=el_shaft_rad,
@@ -336,6 +392,38 @@ class PointingLaw:
         """The periodic step (>= 200 Hz)."""
         return self._step(t_now_s)
 
+    # -- reacquisition ------------------------------------------------------------
+    def _reseed(self, t: float, el_c: float, az_t: float, el_rate: float, az_rate: float) -> None:
+        """Re-seed the CDF for a returning track: from where the output is, with
+        the target's rate (so the error starts at rest) and, per axis, the
+        reacquisition bandwidth lowered so that the critically damped approach's
+        peak rate (wn |e0| / e) stays within the reacquisition rate; the
+        tracking bandwidth returns after 6 / wn (the error then below 2 %)."""
+        k = self._k_out
+        wn_track = self._params.wn_rad_s
+        wns = []
+        for f, e0, lim in ((self._cdf_el, el_c - self._cdf_el.x, k[4]),
+                           (self._cdf_az, az_t - self._cdf_az.x, k[5])):
+            wn = k[3]
+            a = e0 if e0 >= 0.0 else -e0
+            if a * wn > lim * math.e:
+                wn = lim * math.e / a
+            if wn < wn_track:
+                wn = wn_track
+            f.set_wn(wn)
+            wns.append(wn)
+        self._cdf_el.v = el_rate
+        self._cdf_az.v = az_rate
+        self._t_reacq_end = t + 6.0 / (wns[0] if wns[0] < wns[1] else wns[1])
+        self.reacquisitions += 1
+
+    def _end_reacquisition(self) -> None:
+        if self._t_reacq_end == self._t_reacq_end:    # not NaN: a reacquisition is on
+            wn = self._params.wn_rad_s
+            self._cdf_el.set_wn(wn)
+            self._cdf_az.set_wn(wn)
+            self._t_reacq_end = NAN
+
     # -- the law -------------------------------------------------------------------
     def _hold(self, t: float, mode: str, reason: str) -> Setpoint | None:
         self.mode = mode
@@ -347,6 +435,9 @@ class PointingLaw:
             # freeze the filter where the output is: resume from rest there
             self._cdf_el.reset(last.el_shaft_rad, 0.0)
             self._cdf_az.reset(last.az_shaft_rad, 0.0)
+            if not self._external:
+                self._reseed_due = 1        # the track's return is a reacquisition
+            self._end_reacquisition()
         self._t_step = t
         sp = _SetpointBuilder(t, last.el_shaft_rad, last.az_shaft_rad, 0.0, 0.0, last.lead_enu_m,
                               last.slant_range_m, mode, reason, (), last.track_seq, last.track_t_s,
@@ -366,9 +457,17 @@ class PointingLaw:
         if age > stale_s:
             return self._hold(t, "hold-stale", f"track stale: no sample for {age:.2f} s "
                                               f"(limit {self._params.staleness_s:.2f} s)")
+        reason = ""
         if st == "lost":
-            return self._hold(t, "hold-lost", "track lost")
-        if st == "initialising":
+            # follow the prediction of a recently lost track (not stale: a fresh
+            # sample of the estimator's prediction), then hold
+            fa = s.fix_age_s + age
+            follow_s = self._k_out[2]
+            if not fa <= follow_s:      # NaN (unknown fix age) holds too
+                return self._hold(t, "hold-lost", "track lost")
+            st = "predicting"
+            reason = f"track lost: following the prediction, last fix {fa:.1f} s ago (up to {follow_s:.1f} s)"
+        elif st == "initialising":
             if not follow_init:
                 return self._hold(t, "hold-initialising", "track initialising")
         elif st != "tracking" and st != "coasting":
@@ -476,6 +575,18 @@ class PointingLaw:
                 caz.reset(az_t, 0.0)
             self._cdf_ready = True
             self._t_step = t
+        elif st == "predicting":
+            self._reseed_due = 1
+        elif st == "coasting":
+            if not self._reseed_due and s.fix_age_s + age > self._k_out[1] and not self._external:
+                self._reseed_due = 2    # a long coast: re-seed when it is tracking again
+        if st != "predicting" and (self._reseed_due == 1 or (self._reseed_due == 2 and st == "tracking")):
+            if self._k_out[0]:
+                self._reseed(t, el_c, az_t, el_rate_t if ff else 0.0, az_rate_t if ff else 0.0)
+                notes += ("reacquired",)
+            self._reseed_due = 0
+        elif self._t_reacq_end <= t:
+            self._end_reacquisition()
         dt = t - self._t_step
         if dt > 0.0:
             if not ff:
@@ -511,8 +622,9 @@ class PointingLaw:
         if az_max < az_o:
             az_o = az_max
         self.mode = st
-        self.reason = ""
-        sp = _SetpointBuilder(t, el_o, az_o, el_v, az_v, lead, rng, st, "", notes, s.seq, s.t_s,
-                              el_c, az_t, tau)
+        self.reason = reason
+        self._external = False
+        sp = _SetpointBuilder(t, el_o, az_o, el_v, az_v, lead, rng, st, reason, notes, s.seq, s.t_s,
+                              el_c, az_t, tau, s.pos_sigma_m / rng)
         self._last = sp
         return sp

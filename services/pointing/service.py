@@ -20,10 +20,18 @@ Publishes:
 The core is common/pointing/law.py (PointingLaw): lead = pos + vel x latency_s
 (0..1 s), direction from the gimbal pivot, the mount model, continuous
 azimuth within the travel limits, elevation limits, the zenith rule, the
-critically-damped setpoint filter (zeta = 1, wn 1..30 rad/s). When the
-track is lost, or no track sample arrives for longer than staleness_s, it
-holds the last setpoint and says so (mode "hold-...", reason). A held
-setpoint carries track_seq = -1: no command is derived from stale data.
+critically-damped setpoint filter (zeta = 1, wn 1..30 rad/s). When no
+track sample arrives for longer than staleness_s, or the track is lost and
+its last fix is older than follow_lost_s, it holds the last setpoint and
+says so (mode "hold-...", reason). A held setpoint carries track_seq = -1:
+no command is derived from stale data. A lost track whose last fix is at
+most follow_lost_s old is followed along the estimator's prediction (fresh
+samples of a prediction, not stale data): mode "predicting", the reason
+says how old the last fix is, and `sigma_rad` (the position uncertainty
+seen from the pivot) grows so the zoom backs off. When the track returns
+(after a hold, a followed prediction or a coast longer than
+reacquire_coast_s) the setpoint filter is re-seeded at the target (note
+"reacquired"): the gimbal gate slews there at its limits.
 Lost-link behaviour (common/pointing/scan.py, `scan.mode`): "hold" (the
 default) holds; "scan" holds for scan.timeout_s, then follows the predicted
 path and then a pattern around the last known position (mode "scan", with
@@ -97,7 +105,16 @@ def setpoint_msg(sp, t_ns: int, provenance: dict) -> M.GimbalSetpoint:
         mode=sp.mode, reason=sp.reason, latency_s=sp.lead_time_s if math.isfinite(sp.lead_time_s) else 0.0,
         track_seq=sp.track_seq if src else -1,
         track_t_sample_ns=src[0] if src else 0, fix_t_rx_ns=src[1] if src else 0,
-        unwinding=UNWIND_NOTE in sp.notes, notes=",".join(sp.notes))
+        unwinding=UNWIND_NOTE in sp.notes, notes=",".join(sp.notes),
+        sigma_rad=math.nan if holding else sp.sigma_rad)
+
+
+def pos_sigma_m(cov_m) -> float:
+    """The largest per-axis position 1-sigma of a TrackState's 6x6 covariance (NaN if absent)."""
+    if len(cov_m) != 36:
+        return math.nan
+    v = max(cov_m[0], cov_m[7], cov_m[14])
+    return math.sqrt(v) if v >= 0.0 else math.nan
 
 
 def placeholder_setpoint(t_s: float, el_rad: float, az_rad: float, reason: str) -> Setpoint:
@@ -190,7 +207,7 @@ def run(cfg: PointingConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceCon
             while len(provenance) > 64:
                 provenance.popitem(last=False)
             sample = TrackSample(ts.seq, ts.t_sample_ns * 1e-9, ts.pos_enu_m, ts.vel_enu_mps,
-                                 ts.status)
+                                 ts.status, ts.fix_age_s, pos_sigma_m(ts.cov_m))
             scan.on_track(sample)
             sp = law.on_track(sample, t_now)
             if sp is not None:

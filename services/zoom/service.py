@@ -4,7 +4,9 @@ Owns the camera's RS-485 serial port (9600 baud 8N1, VISCA; byte formats in
 docs/wire/visca.md) and nothing else.
 
 Reads (on request, not subscribed):
-    pointing/setpoint  GimbalSetpoint  its slant_range_m drives the zoom: the latest
+    pointing/setpoint  GimbalSetpoint  its slant_range_m drives the zoom (its sigma_rad, the
+                                       track's uncertainty, caps it: the frame's half height
+                                       covers 2 sigma, common/zoom.py uncertainty_ceiling_pos): the latest
                                        setpoint, asked for every range_poll_s (a get
                                        answered by the pointing service) rather than
                                        all 200 a second; a reply older than
@@ -94,6 +96,7 @@ from common.runtime import PacedLoop, ServiceContext, ServiceSpec
 from common.serialport import SerialLink
 from common.zoom import (DEFAULT_20X_FOV_TABLE, LOCKED_ZOOM_PARAM_RANGES, ZOOM_PARAM_RANGES,
                          LockedZoom, LockedZoomParams, ZoomAnchorTable, ZoomFovTable,
+                         uncertainty_ceiling_pos,
                          ZoomScheduler, ZoomSchedulerParams, apparent_size_anchor_table)
 
 log = logging.getLogger("zoom")
@@ -406,7 +409,11 @@ def run(cfg: ZoomConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceContext
                                  f"zoom floor 0x{int(floor):04X} (measured pointing error "
                                  f"{math.degrees(ex):.2f}/{math.degrees(ey):.2f} deg RMS)"
                                  if was_locked else "zoom back to the range table")
-                    d = sched.update(t, cur_range, floor)
+                    # a growing track uncertainty (coasting, a followed prediction:
+                    # the setpoint's sigma_rad) caps the zoom so the frame still covers it
+                    ceiling = (uncertainty_ceiling_pos(cfg.fov, sp.sigma_rad, cur_range, cfg.target_span_m)
+                               if sp is not None and math.isfinite(cur_range) else None)
+                    d = sched.update(t, cur_range, floor, ceiling)
                     decision_mode = d.mode
                     if d.send:
                         counts["zoom_sends"] += 1
