@@ -448,7 +448,8 @@ class ZoomScheduler:
         """floor_pos: in automatic mode, zoom in at least this far (the locked
         camera's `LockedZoom.floor_pos`); None: the table alone. ceiling_pos:
         zoom in at most this far (`uncertainty_ceiling_pos`: the frame covers
-        a growing track uncertainty); it wins over floor_pos."""
+        a growing track uncertainty); it wins over floor_pos and is applied at
+        once (the smoothing filter is cut to it), not smoothed."""
         p = self._params
         dt_s = 0.0 if self._t_last_s is None else t_s - self._t_last_s
         if dt_s < 0.0:      # time went backwards: no filter step, keep the rate limit sane
@@ -483,6 +484,10 @@ class ZoomScheduler:
                 self._filter_ready = True
             elif dt_s > 0.0:
                 self._filter.step(desired, dt_s)
+            if ceiling_pos is not None and self._filter.x > ceiling_pos:
+                # a hard cap, not a smoothed target: zoom out at once (the lens
+                # then moves at its own speed)
+                self._filter.reset(ceiling_pos, min(self._filter.v, 0.0))
             x = min(max(self._filter.x, 0.0), float(p.max_zoom_pos))
             target = int(round(x))
             significant = self._last_sent is None or abs(target - self._last_sent) >= p.threshold_pos

@@ -167,6 +167,8 @@ geoid_sep_m = 43.0
 port = "{radio}"
 [estimator.filter]
 lost_after_s = 1.0
+[pointing.law]
+follow_lost_s = 3.0
 [pointing.scan]
 mode = "scan"
 timeout_s = 0.5
@@ -184,8 +186,13 @@ predict_s = 2.0
     t_back = next(s.t_sample_ns for s in sp_rec.get(t_scan) if s.mode == "tracking")
     time.sleep(3.0)
     sps = sp_rec.get()
-    # THEN the track was lost, and pointing scanned: predicted path first, then the pattern
+    # THEN the track was lost; pointing followed the estimator's prediction while the last
+    # fix was at most follow_lost_s (3 s) old (fresh samples: they name their track sample) ...
     assert any(m.status == "lost" for m in tr_rec.get())
+    predicting = [s for s in sps if s.t_sample_ns < t_scan and s.mode == "predicting"]
+    assert predicting and all(s.track_seq > 0 for s in predicting)
+    assert all("following the prediction" in s.reason for s in predicting)
+    # ... then held and scanned: predicted path first, then the pattern
     scan = [s for s in sps if s.mode == "scan"]
     reasons = [s.reason for s in scan]
     assert any("predicted path" in r for r in reasons), set(reasons)
@@ -196,8 +203,8 @@ predict_s = 2.0
     assert all(s.track_seq == -1 for s in scan)                 # no command from stale data
     held = [s for s in sps if s.t_sample_ns < t_scan and s.mode == "hold-lost"]
     assert held, "it held for scan.timeout_s before scanning"
-    # the scan lasted for the dropout (about 21 - 15.5 s), then it reacquired
-    assert 3.0 < (t_back - t_scan) * 1e-9 < 9.0
+    # the scan lasted for the rest of the dropout (about 21 - 17.5 s), then it reacquired
+    assert 2.0 < (t_back - t_scan) * 1e-9 < 7.0
     # and no jump beyond the rate limit from the hold through the scan and back to tracking
     window = [s for s in sps if t_scan - 1_000_000_000 <= s.t_sample_ns]
     r_el, r_az = max_rates(window)

@@ -311,8 +311,11 @@ def test_the_zoom_backs_off_as_the_track_uncertainty_grows():
     # ... so the frame's half height covers 2 sigma plus the target
     vfov = 2 * math.atan(math.tan(DEFAULT_20X_FOV_TABLE.fov_for_position(cs[1]) / 2) * 9 / 16)
     assert vfov / 2 == pytest.approx(2 * 0.06 + math.atan(1.0 / 100.0), rel=1e-6)
-    # AND the scheduler takes it over the table (and over a locked camera's floor)
-    assert sched.update(0.0, 100.0, None, cs[1]).desired_pos == pytest.approx(cs[1])
+    # AND the scheduler, zoomed in on the table, zooms out to it at once (a cap, not a
+    # smoothed target), taking it over the table and over a locked camera's floor
+    sched.reset(d_table, -1.0)
+    d = sched.update(0.0, 100.0, None, cs[1])
+    assert d.desired_pos == pytest.approx(cs[1]) and d.send and d.target_pos == round(cs[1])
     assert sched.update(0.1, 100.0, d_table + 2000.0, cs[1]).desired_pos == pytest.approx(cs[1])
     assert sched.update(0.2, 100.0, None, c1).desired_pos == pytest.approx(d_table)
     # unknown uncertainty: no ceiling

@@ -326,7 +326,7 @@ def test_the_setpoint_and_track_sample_builders_make_the_frozen_dataclasses():
     st = f.state_at(0.25)
     a = TrackSample.from_track_state(st, 9)
     assert type(a) is TrackSample and a == TrackSample(9, st.t_s, st.pos_enu_m, st.vel_enu_mps, st.status,
-                                                       0.25, math.sqrt(st.var_axes[6]))
+                                                       0.25, math.sqrt(st.var_axes[0]))
 
 
 # -- geodesy and the fix conversion ----------------------------------------------------

@@ -22,7 +22,9 @@ the services' loops do:
   command reaches the plant one 200 Hz tick later (the gimbal simulator
   reads its port on its own 200 Hz loop);
 - the zoom scheduler runs at the zoom service's 50 Hz with the latest
-  setpoint's slant range; a command reaches the camera model 10 ms later
+  setpoint's slant range (and, as the zoom service does, its sigma_rad as a
+  ceiling: common/zoom.py uncertainty_ceiling_pos; not for the original's
+  configurations); a command reaches the camera model 10 ms later
   (9 VISCA bytes at 9600 baud).
 
 The gimbal plant does not feed back into the commands (the gate starts from
@@ -251,7 +253,7 @@ def run_chain(sc, cfg: TrackerConfig, stream: FixStream | None, truth_pos=None,
     mount = MountModel()
     limits = TravelLimits()
     gate = SafetyGate(cfg.safety, limits)
-    out = _Downstream(n, gate, el0_rad, az0_rad)
+    out = _Downstream(n, gate, el0_rad, az0_rad, cfg.zoom_uncertainty)
     last_range = math.nan
     last_sigma = math.nan
     counters = {"fixes_in": 0, "fixes_invalid": 0, "fixes_accepted": 0, "fixes_rejected": 0}
@@ -331,8 +333,10 @@ class _Downstream:
     scheduler driving the simulated camera; records the commands and the
     zoom position per tick."""
 
-    def __init__(self, n: int, gate: SafetyGate, el0_rad: float, az0_rad: float):
+    def __init__(self, n: int, gate: SafetyGate, el0_rad: float, az0_rad: float,
+                 zoom_uncertainty: bool = True):
         self.gate = gate
+        self.zoom_uncertainty = zoom_uncertainty
         self.zoom = ZoomScheduler(zoom_params())
         self.cam = ZoomCamera(MAKI_ULTRA_20X, position=0, t_s=0.0)
         self.zoom.reset(0, 0.0)
@@ -358,9 +362,9 @@ class _Downstream:
         self.gate_tick(t)
         self.cmd_el[k], self.cmd_az[k] = self.cur
         if k % ZOOM_EVERY == 0:
-            d = self.zoom.update(t, range_m, None,
-                                 uncertainty_ceiling_pos(DEFAULT_20X_FOV_TABLE, sigma_rad, range_m,
-                                                         TARGET_SPAN_M))
+            ceiling = (uncertainty_ceiling_pos(DEFAULT_20X_FOV_TABLE, sigma_rad, range_m, TARGET_SPAN_M)
+                       if self.zoom_uncertainty else None)
+            d = self.zoom.update(t, range_m, None, ceiling)
             if d.send:
                 self.cam.command(t + VISCA_DELAY_S, d.target_pos)
         self.zpos[k] = self.cam.position_at(t)

@@ -63,6 +63,7 @@ class TrackerConfig:
     scene_overrides: tuple = ()      # (("stamp_jitter_s", 0.02), ...) on the scenario's OpticalScene
     source: str = "mrs"
     source_rate_hz: float = 0.0
+    zoom_uncertainty: bool = True    # the zoom capped by the setpoint's sigma_rad (ours; not the original's)
 
     def __post_init__(self):
         if self.kind not in KINDS:
@@ -79,6 +80,8 @@ class TrackerConfig:
         if d["source"] == "mrs":      # the beacon: keys (and cached results) as before sources existed
             d.pop("source")
             d.pop("source_rate_hz")
+        if d["zoom_uncertainty"]:
+            d.pop("zoom_uncertainty")
         return d
 
 
@@ -131,7 +134,8 @@ ORIGINAL_ESTIMATOR_VALUES = dict(
     mahalanobis_d2_max=14.16, accel_max_mps2=5.0 * 9.80665, accel_min_dt_s=0.05,
     range_max_m=20_000.0, init_fixes=3, init_vel_var_m2_s2=100.0, coast_after_s=0.5,
     lost_after_s=5.0, history_s=2.0, max_future_s=0.2, repeat_tol_s=0.0005,
-    accel_tau_s=0.0, accel_horizon_s=2.0)   # constant velocity: no manoeuvre-aware mean
+    accel_tau_s=0.0, accel_horizon_s=2.0,   # constant velocity: no manoeuvre-aware mean
+    outage_memory_s=0.0)                     # a fix after lost_after_s restarts the track
 ORIGINAL_ESTIMATOR = EstimatorParams(**ORIGINAL_ESTIMATOR_VALUES)
 
 ORIGINAL_WN_RAD_S = 6.0
@@ -145,7 +149,10 @@ def original_pointing_values(lead_s: float) -> dict:
         latency_s=lead_s, lead_mode="fixed", wn_rad_s=ORIGINAL_WN_RAD_S, pivot_e_m=0.0,
         pivot_n_m=0.0, pivot_u_m=0.0, el_zenith_rad=math.radians(85.0), zenith_az_rate_rad_s=1.0,
         staleness_s=0.3, follow_initialising=False, rate_feedforward=False, gimbal_lag_s=0.0,
-        min_range_m=1.0)
+        min_range_m=1.0,
+        # it holds when the track is lost and resumes from the hold at its tracking bandwidth
+        reacquire_reseed=False, reacquire_wn_rad_s=12.0, reacquire_rate_el_rad_s=1.8,
+        reacquire_rate_az_rad_s=2.7, reacquire_coast_s=1.0, follow_lost_s=0.0)
 
 
 def original_pointing(lead_s: float) -> PointingParams:
@@ -158,7 +165,7 @@ def original(lead_s: float, name: str | None = None, label: str | None = None) -
         label=label or f"original, lead {lead_s:.2f} s",
         frames_version=1, geometry="flat", v1_latency_s=0.0,
         estimator=ORIGINAL_ESTIMATOR, pointing=original_pointing(lead_s),
-        safety=SafetyParams(start_armed=True))
+        safety=SafetyParams(start_armed=True), zoom_uncertainty=False)
 
 
 def optical(name: str = "optical", label: str = "ours + camera (optical fusion, locked zoom)",

@@ -124,8 +124,8 @@ class TrackSample:
     seq: the estimator's sequence number (provenance); t_s: the time the
     state is valid, station clock; status: the estimator's track status;
     fix_age_s: t_s minus the sample time of the newest fused fix (NaN:
-    unknown); pos_sigma_m: the largest per-axis 1-sigma of the position
-    (NaN: unknown)."""
+    unknown); pos_sigma_m: the larger horizontal (east, north) 1-sigma of
+    the position (NaN: unknown)."""
 
     seq: int
     t_s: float
@@ -140,8 +140,6 @@ class TrackSample:
         """From a common.estimation.TrackState."""
         p = state.var_axes
         m = p[0] if p[0] > p[3] else p[3]
-        if p[6] > m:
-            m = p[6]
         sig = math.sqrt(m) if m >= 0.0 else NAN
         if cls is TrackSample:  # the hot path (100 Hz): the fast builder below
             return _TrackSampleBuilder(seq, state.t_s, tuple(state.pos_enu_m),

@@ -110,10 +110,11 @@ def setpoint_msg(sp, t_ns: int, provenance: dict) -> M.GimbalSetpoint:
 
 
 def pos_sigma_m(cov_m) -> float:
-    """The largest per-axis position 1-sigma of a TrackState's 6x6 covariance (NaN if absent)."""
+    """The larger horizontal (east, north) position 1-sigma of a TrackState's 6x6
+    covariance (NaN if absent): TrackSample.pos_sigma_m."""
     if len(cov_m) != 36:
         return math.nan
-    v = max(cov_m[0], cov_m[7], cov_m[14])
+    v = max(cov_m[0], cov_m[7])
     return math.sqrt(v) if v >= 0.0 else math.nan
 
 
