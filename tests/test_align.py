@@ -1,4 +1,4 @@
-"""Field set-up cores (common/align.py): the alignment solve, the sun's
+"""Field set-up cores (common/align/): the alignment solve, the sun's
 position against published values, the survey's honest uncertainty, the
 sightings file and the `tracker align` commands that need no bus."""
 
@@ -11,12 +11,12 @@ import numpy as np
 import pymap3d
 import pytest
 
+from common.align.solve import _base_angles
 from common.align import (
     SUN_WARNING,
     Sighting,
     SurveyFix,
     SurveyParams,
-    _base_angles,
     gm_mean_factor,
     read_sightings,
     sighting_csv_row,
