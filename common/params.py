@@ -50,7 +50,7 @@ class ParamRange(NamedTuple):
         if self.kind == "bool":
             return "true/false"
         if self.kind == "choice":
-            return ", ".join(map(repr, self.choices))
+            return ", ".join(str(c) if c != "" else "''" for c in self.choices)
         if self.kind == "str":
             return f"a name of at most {int(self.hi)} characters"
         lo = f"({self.lo}" if self.lo_open else f"{self.lo}"
@@ -152,7 +152,7 @@ def coerce_param(ranges: dict, name: str, value: Any) -> Any:
             if value == c or (isinstance(value, str) and not isinstance(c, str)
                               and _num_or_none(value) == c):
                 return c
-        raise ValueError(f"{name}={value!r}: allowed {', '.join(map(repr, r.choices))}")
+        raise ValueError(f"{name}={_shown(value)}: allowed {r.describe()}")
     if r.kind == "str":
         if isinstance(value, bool) or not isinstance(value, (str, int)):
             raise ValueError(f"{name}={value!r}: must be a name ({r.doc})")
@@ -167,11 +167,11 @@ def coerce_param(ranges: dict, name: str, value: Any) -> Any:
         v = float(value)
     except (TypeError, ValueError, OverflowError):
         raise ValueError(f"{name}={_shown(value)}: must be a number in {r.lo}..{r.hi} {r.unit}") from None
-    if not math.isfinite(v) or not r.lo <= v <= r.hi or (r.lo_open and v == r.lo):
-        if r.lo_open:
-            raise ValueError(f"{name}={_shown(value)}: must be within ({r.lo}..{r.hi}] {r.unit} "
-                             f"(above {r.lo})")
-        raise ValueError(f"{name}={_shown(value)}: must be within {r.lo}..{r.hi} {r.unit}")
+    if not math.isfinite(v):
+        raise ValueError(f"{name}={_shown(value)}: must be within {r.describe()} (a finite number)")
+    if not r.lo <= v <= r.hi or (r.lo_open and v == r.lo):
+        raise ValueError(f"{name}={_shown(value)}: allowed {r.describe()}"
+                         + (f" (above {r.lo})" if r.lo_open else ""))
     if r.kind == "int":
         if v != int(v):
             raise ValueError(f"{name}={value!r}: must be an integer in {r.lo}..{r.hi} {r.unit}")
@@ -207,3 +207,13 @@ def replace_param(params: Any, name: str, value: Any) -> Any:
     This is what the live-tuning layer calls for ``param set``."""
     ranges = live_ranges(type(params)) or type(params).PARAM_RANGES
     return dataclasses.replace(params, **{name: coerce_param(ranges, name, value)})
+
+
+def param_like(cls, name: str) -> Any:
+    """A field declared as field `name` of `declared` dataclass `cls` (same
+    default, range, unit, doc): for a config section that carries a core's
+    fields flat (e.g. [supervisor] and RestartPolicy) without declaring them
+    twice."""
+    f = {f.name: f for f in dataclasses.fields(cls)}[name]
+    return dataclasses.field(default=f.default, default_factory=f.default_factory,
+                             metadata=f.metadata)

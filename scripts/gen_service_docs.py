@@ -20,6 +20,8 @@ from services.cli import SERVICES  # noqa: E402
 
 
 def _fields(cls, prefix=""):
+    """(key, default, declaration or None) for every field, nested tables flattened;
+    the declaration is the field's `param` metadata (common/params.py)."""
     rows = []
     for f in dataclasses.fields(cls):
         if not f.init:
@@ -33,8 +35,12 @@ def _fields(cls, prefix=""):
         if dataclasses.is_dataclass(d):
             rows += _fields(type(d), prefix + f.name + ".")
         else:
-            rows.append((prefix + f.name, d))
+            rows.append((prefix + f.name, d, getattr(cls, "FIELD_RANGES", {}).get(f.name)))
     return rows
+
+
+def _cell(text: str) -> str:
+    return str(text).replace("|", "\\|")
 
 
 def render() -> str:
@@ -51,7 +57,11 @@ def render() -> str:
            "the service at start with exit code 2 and a message naming the key, the value",
            "and what is allowed. Every service publishes `svc/<host>/<instance>/status` once",
            "a second and declares a liveliness token; tunable ones answer",
-           "`tracker param get|set <instance>.<name> [value]`.", ""]
+           "`tracker param get|set <instance>.<name> [value]`: the keys marked live below",
+           "(`tracker param get <instance>` lists their live names). Each key's range,",
+           "unit and meaning come from its one declaration beside the field",
+           "(`common/params.py` `param`), which config loading, live parameters and",
+           "this page all read.", ""]
     for name, mod in SERVICES.items():
         try:
             spec = importlib.import_module(mod).SPEC
@@ -62,9 +72,13 @@ def render() -> str:
                 f"Configuration (`[{spec.config_section or name}]`"
                 + (f"; shared tables: {', '.join('[' + s + ']' for s in spec.shared_sections)}"
                    if spec.shared_sections else "") + "):", "",
-                "| key | default |", "|---|---|"]
-        for k, d in _fields(spec.config_cls):
-            out.append(f"| `{k}` | `{d!r}` |")
+                "| key | default | allowed | live | meaning |", "|---|---|---|---|---|"]
+        for k, d, r in _fields(spec.config_cls):
+            if r is None:
+                out.append(f"| `{k}` | `{d!r}` | | | |")
+            else:
+                out.append(f"| `{k}` | `{d!r}` | {_cell(r.describe())} | {'yes' if r.live else ''} "
+                           f"| {_cell(r.doc)} |")
         out.append("")
     return "\n".join(out) + "\n"
 

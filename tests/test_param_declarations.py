@@ -74,13 +74,18 @@ CONVERTED = [  # module, class, the old module-level table that must be gone
     ("common.pointing.mount", "MountParams", "MOUNT_PARAM_RANGES"),
     ("common.pointing.scan", "ScanParams", "SCAN_PARAM_RANGES"),
     ("common.pointing.safety_gate", "SafetyParams", "SAFETY_PARAM_RANGES"),
+    ("common.estimation.ekf", "EstimatorParams", "ESTIMATOR_PARAM_RANGES"),
+    ("common.estimation.fusion", "FusionParams", "FUSION_PARAM_RANGES"),
+    ("services.estimator.service", "EstimatorConfig", "TARGET_PARAM_RANGES"),
+    ("services.supervisor.service", "RestartPolicy", "-"),
+    ("services.supervisor.service", "SupervisorSection", "-"),
 ]
 
 
 @pytest.mark.parametrize("mod, cls, table", CONVERTED)
 def test_converted_classes_have_one_declaration(mod, cls, table):
     m = importlib.import_module(mod)
-    assert not hasattr(m, table)
+    assert not hasattr(m, table)  # the old table beside the dataclass is gone
     klass = getattr(m, cls)
     ranges = field_ranges(klass)
     assert ranges
@@ -98,3 +103,36 @@ def test_safety_start_armed_is_declared_but_not_live():
     assert "start_armed" in field_ranges(SafetyParams)
     assert "start_armed" not in live_ranges(SafetyParams)
     assert "dead_man_s" in live_ranges(SafetyParams)
+
+
+def test_estimator_v1_latency_declared_once_and_live():
+    from services.estimator.service import EstimatorConfig
+    r = field_ranges(EstimatorConfig)["v1_latency_s"]
+    assert (r.lo, r.hi, r.unit, r.live) == (0.0, 1.0, "s", True)
+    with pytest.raises(ValueError, match=r"v1_latency_s=2"):
+        EstimatorConfig(v1_latency_s=2.0)
+
+
+def test_supervisor_backoff_is_the_restart_policy_declaration():
+    from services.supervisor.service import RestartPolicy, SupervisorSection
+    sup, pol = field_ranges(SupervisorSection), field_ranges(RestartPolicy)
+    for name, r in pol.items():
+        assert sup[name] == r  # the same declaration (kind filled in per class)
+    defaults = SupervisorSection()
+    assert defaults.policy() == RestartPolicy()
+    with pytest.raises(ValueError, match=r"backoff_max_s=0.1: allowed 0.5"):
+        SupervisorSection(backoff_max_s=0.1)
+    with pytest.raises(ValueError, match=r"max_crashes=0: allowed 1..1000"):
+        RestartPolicy(max_crashes=0)
+
+
+def test_docs_generator_shows_each_declaration():
+    import importlib.util
+    from pathlib import Path
+    path = Path(__file__).resolve().parents[1] / "scripts" / "gen_service_docs.py"
+    spec = importlib.util.spec_from_file_location("gen_svc_decl", path)
+    gen = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(gen)
+    page = gen.render()
+    assert "| `law.latency_s` | `0.1` | 0.0..1.0 s | yes | lead time: lead = pos + vel * latency_s |" in page
+    assert "| `v1_latency_s` | `0.01` | 0.0..1.0 s | yes |" in page

@@ -77,7 +77,7 @@ from collections import deque
 from dataclasses import dataclass
 from typing import Any
 
-from common.params import ParamRange, coerce_param, replace_param, validate_params  # noqa: F401
+from common.params import ParamRange, coerce_param, declared, param, replace_param, validate_params  # noqa: F401
 
 G0_MPS2 = 9.80665
 NAN = float("nan")
@@ -90,69 +90,64 @@ NAN = float("nan")
 
 # -- configuration ---------------------------------------------------------
 
-ESTIMATOR_PARAM_RANGES: dict[str, ParamRange] = {
-    "q_accel_h_m2_s3": ParamRange(1e-4, 1e3, "m^2/s^3", "white-acceleration spectral density, east and north"),
-    "q_accel_v_m2_s3": ParamRange(1e-4, 1e3, "m^2/s^3", "white-acceleration spectral density, up"),
-    "r_pos_h_m2": ParamRange(1e-2, 1e4, "m^2", "position variance per horizontal axis at HDOP <= hdop_threshold"),
-    "r_pos_v_m2": ParamRange(1e-2, 1e4, "m^2", "vertical position variance at HDOP <= hdop_threshold"),
-    "r_vel_h_m2_s2": ParamRange(1e-4, 1e2, "m^2/s^2", "velocity variance per horizontal axis"),
-    "r_vel_v_m2_s2": ParamRange(1e-4, 1e2, "m^2/s^2", "vertical velocity variance"),
-    "hdop_threshold": ParamRange(0.5, 20.0, "", "HDOP above which position R is inflated"),
-    "hdop_exponent": ParamRange(0.0, 3.0, "", "R scale = (hdop / hdop_threshold) ** hdop_exponent above the threshold"),
-    "use_reported_accuracy": ParamRange(0, 1, "", "use h_acc/v_acc/s_acc from the fix when present", "bool"),
-    "r_pos_min_m2": ParamRange(1e-4, 1e2, "m^2", "floor on position variance from reported accuracy"),
-    "r_vel_min_m2_s2": ParamRange(1e-6, 1e1, "m^2/s^2", "floor on velocity variance from reported accuracy"),
-    "mahalanobis_d2_max": ParamRange(1.0, 1e4, "", "position-innovation gate, chi-squared 3 dof (14.16 = 3-sigma equivalent)"),
-    "accel_max_mps2": ParamRange(1.0, 1e3, "m/s^2", "acceleration plausibility gate"),
-    "accel_min_dt_s": ParamRange(1e-3, 1.0, "s", "floor on the interval in the acceleration gate"),
-    "range_max_m": ParamRange(1e2, 1e6, "m", "range gate: fixes farther from the site are refused"),
-    "init_fixes": ParamRange(1, 100, "fixes", "accepted fixes before the status becomes tracking", "int"),
-    "init_vel_var_m2_s2": ParamRange(1e-2, 1e5, "m^2/s^2", "initial velocity variance when the first fix has no velocity"),
-    "coast_after_s": ParamRange(0.05, 60.0, "s", "no accepted fix for this long -> coasting"),
-    "lost_after_s": ParamRange(0.1, 600.0, "s", "no accepted fix for this long -> lost (the next fix is gated against the prediction, outage_memory_s)"),
-    "history_s": ParamRange(0.0, 30.0, "s", "how far back a late fix is still fused (re-filtered)"),
-    "max_future_s": ParamRange(0.0, 10.0, "s", "a fix stamped later than t_now by more than this is refused"),
-    "repeat_tol_s": ParamRange(0.0, 0.05, "s", "GPS sample times this close are the same fix (repeated)"),
-    "accel_tau_s": ParamRange(0.0, 10.0, "s", "time constant of the horizontal acceleration estimate from the fused velocities (0 = constant-velocity prediction)"),
-    "outage_memory_s": ParamRange(0.0, 600.0, "s", "a fix up to this long after the previous accepted one (and more than lost_after_s) is gated against the prediction and fused, keeping velocity and acceleration, instead of restarting the track; 0 = always restart"),
-    "accel_horizon_s": ParamRange(0.0, 10.0, "s", "a prediction applies the estimated acceleration for at most this long, then goes on at constant velocity"),
-}
 
-
+@declared
 @dataclass(frozen=True)
 class EstimatorParams:
-    """Configuration of `TrackFilter`. Every field is in PARAM_RANGES (units there)."""
+    """Configuration of `TrackFilter`: every field live, declared with its range and unit."""
 
-    q_accel_h_m2_s3: float = 1.0
-    q_accel_v_m2_s3: float = 0.5
-    r_pos_h_m2: float = 4.0
-    r_pos_v_m2: float = 16.0
-    r_vel_h_m2_s2: float = 0.04
-    r_vel_v_m2_s2: float = 0.09
-    hdop_threshold: float = 2.0
-    hdop_exponent: float = 2.0
-    use_reported_accuracy: bool = True
-    r_pos_min_m2: float = 0.25
-    r_vel_min_m2_s2: float = 0.0025
-    mahalanobis_d2_max: float = 14.16
-    accel_max_mps2: float = 5.0 * G0_MPS2
-    accel_min_dt_s: float = 0.05
-    range_max_m: float = 20_000.0
-    init_fixes: int = 3
-    init_vel_var_m2_s2: float = 100.0
-    coast_after_s: float = 0.5
-    lost_after_s: float = 5.0
-    history_s: float = 2.0
-    max_future_s: float = 0.2
-    repeat_tol_s: float = 0.0005
-    accel_tau_s: float = 0.7     # tracking benchmark: manoeuvre-aware prediction through link gaps
-    accel_horizon_s: float = 2.0
-    outage_memory_s: float = 30.0   # outages (issue 27): memory across gaps longer than lost_after_s
-
-    PARAM_RANGES = ESTIMATOR_PARAM_RANGES
+    q_accel_h_m2_s3: float = param(1.0, 1e-4, 1e3, "m^2/s^3",
+        "white-acceleration spectral density, east and north", live=True)
+    q_accel_v_m2_s3: float = param(0.5, 1e-4, 1e3, "m^2/s^3",
+        "white-acceleration spectral density, up", live=True)
+    r_pos_h_m2: float = param(4.0, 1e-2, 1e4, "m^2",
+        "position variance per horizontal axis at HDOP <= hdop_threshold", live=True)
+    r_pos_v_m2: float = param(16.0, 1e-2, 1e4, "m^2",
+        "vertical position variance at HDOP <= hdop_threshold", live=True)
+    r_vel_h_m2_s2: float = param(0.04, 1e-4, 1e2, "m^2/s^2",
+        "velocity variance per horizontal axis", live=True)
+    r_vel_v_m2_s2: float = param(0.09, 1e-4, 1e2, "m^2/s^2",
+        "vertical velocity variance", live=True)
+    hdop_threshold: float = param(2.0, 0.5, 20.0, "",
+        "HDOP above which position R is inflated", live=True)
+    hdop_exponent: float = param(2.0, 0.0, 3.0, "",
+        "R scale = (hdop / hdop_threshold) ** hdop_exponent above the threshold", live=True)
+    use_reported_accuracy: bool = param(True, 0, 1, "",
+        "use h_acc/v_acc/s_acc from the fix when present", "bool", live=True)
+    r_pos_min_m2: float = param(0.25, 1e-4, 1e2, "m^2",
+        "floor on position variance from reported accuracy", live=True)
+    r_vel_min_m2_s2: float = param(0.0025, 1e-6, 1e1, "m^2/s^2",
+        "floor on velocity variance from reported accuracy", live=True)
+    mahalanobis_d2_max: float = param(14.16, 1.0, 1e4, "",
+        "position-innovation gate, chi-squared 3 dof (14.16 = 3-sigma equivalent)", live=True)
+    accel_max_mps2: float = param(5.0 * G0_MPS2, 1.0, 1e3, "m/s^2",
+        "acceleration plausibility gate", live=True)
+    accel_min_dt_s: float = param(0.05, 1e-3, 1.0, "s",
+        "floor on the interval in the acceleration gate", live=True)
+    range_max_m: float = param(20_000.0, 1e2, 1e6, "m",
+        "range gate: fixes farther from the site are refused", live=True)
+    init_fixes: int = param(3, 1, 100, "fixes",
+        "accepted fixes before the status becomes tracking", "int", live=True)
+    init_vel_var_m2_s2: float = param(100.0, 1e-2, 1e5, "m^2/s^2",
+        "initial velocity variance when the first fix has no velocity", live=True)
+    coast_after_s: float = param(0.5, 0.05, 60.0, "s",
+        "no accepted fix for this long -> coasting", live=True)
+    lost_after_s: float = param(5.0, 0.1, 600.0, "s",
+        "no accepted fix for this long -> lost (the next fix is gated against the prediction, outage_memory_s)", live=True)
+    history_s: float = param(2.0, 0.0, 30.0, "s",
+        "how far back a late fix is still fused (re-filtered)", live=True)
+    max_future_s: float = param(0.2, 0.0, 10.0, "s",
+        "a fix stamped later than t_now by more than this is refused", live=True)
+    repeat_tol_s: float = param(0.0005, 0.0, 0.05, "s",
+        "GPS sample times this close are the same fix (repeated)", live=True)
+    accel_tau_s: float = param(0.7, 0.0, 10.0, "s",
+        "time constant of the horizontal acceleration estimate from the fused velocities (0 = constant-velocity prediction)", live=True)  # tracking benchmark: manoeuvre-aware prediction through link gaps
+    accel_horizon_s: float = param(2.0, 0.0, 10.0, "s",
+        "a prediction applies the estimated acceleration for at most this long, then goes on at constant velocity", live=True)
+    outage_memory_s: float = param(30.0, 0.0, 600.0, "s",
+        "a fix up to this long after the previous accepted one (and more than lost_after_s) is gated against the prediction and fused, keeping velocity and acceleration, instead of restarting the track; 0 = always restart", live=True)  # outages (issue 27): memory across gaps longer than lost_after_s
 
     def __post_init__(self) -> None:
-        validate_params(self, ESTIMATOR_PARAM_RANGES)
         if not self.lost_after_s > self.coast_after_s:
             raise ValueError(
                 f"lost_after_s={self.lost_after_s!r}: must be greater than "

@@ -72,56 +72,49 @@ from typing import Any
 from common.estimation.ekf import (NAN, EstimatorParams, FixInput, TrackEvent, TrackFilter,
                                    TrackState, UpdateResult)
 from common.camera import direction_from_offset
-from common.params import ParamRange, validate_params
+from common.params import declared, param
 from common.pointing.mount import MountModel
 
 OPTICAL_NONE = "none"
 OPTICAL_LOCKED = "locked"
 OPTICAL_LOST = "lost"
 
-FUSION_PARAM_RANGES: dict[str, ParamRange] = {
-    "bias_sigma_h_m": ParamRange(0.01, 100.0, "m", "stationary sigma of the GPS bias per horizontal axis (Gauss-Markov)"),
-    "bias_sigma_v_m": ParamRange(0.01, 100.0, "m", "stationary sigma of the GPS bias, up"),
-    "bias_tau_h_s": ParamRange(1.0, 1e5, "s", "correlation time of the horizontal GPS bias"),
-    "bias_tau_v_s": ParamRange(1.0, 1e5, "s", "correlation time of the vertical GPS bias"),
-    "q_wander_m2_s": ParamRange(0.0, 100.0, "m^2/s", "extra random walk of the bias state (the GPS track's own slow wander)"),
-    "bearing_d2_max": ParamRange(1.0, 1e4, "", "bearing innovation gate, chi-squared 2 dof (11.83 = 3-sigma equivalent)"),
-    "sigma_min_rad": ParamRange(1e-6, 0.1, "rad", "floor on a bearing's 1-sigma per axis"),
-    "history_s": ParamRange(0.0, 30.0, "s", "how far behind the newest bearing a late one is still fused (re-filtered)"),
-    "max_age_s": ParamRange(0.01, 30.0, "s", "a bearing captured longer ago than this (vs t_now) is refused"),
-    "max_future_s": ParamRange(0.0, 10.0, "s", "a bearing stamped later than t_now by more than this is refused"),
-    "lock_timeout_s": ParamRange(0.05, 60.0, "s", "no bearing fused for this long: optical status lost"),
-    "reset_after_rejections": ParamRange(1, 10000, "bearings", "consecutive gate refusals after which the bias is reset to its prior", "int"),
-    "pivot_e_m": ParamRange(-100.0, 100.0, "m", "gimbal pivot east of the site origin (the pointing service's pivot)"),
-    "pivot_n_m": ParamRange(-100.0, 100.0, "m", "gimbal pivot north of the site origin"),
-    "pivot_u_m": ParamRange(-100.0, 100.0, "m", "gimbal pivot above the site origin"),
-}
 
-
+@declared
 @dataclass(frozen=True)
 class FusionParams:
-    """Configuration of the bias filter (units in FUSION_PARAM_RANGES)."""
+    """Configuration of the bias filter: each field live, declared with its range and unit."""
 
-    bias_sigma_h_m: float = 2.0
-    bias_sigma_v_m: float = 4.0
-    bias_tau_h_s: float = 60.0
-    bias_tau_v_s: float = 90.0
-    q_wander_m2_s: float = 0.02
-    bearing_d2_max: float = 11.83
-    sigma_min_rad: float = 1e-4
-    history_s: float = 2.0
-    max_age_s: float = 1.0
-    max_future_s: float = 0.2
-    lock_timeout_s: float = 0.5
-    reset_after_rejections: int = 25
-    pivot_e_m: float = 0.0
-    pivot_n_m: float = 0.0
-    pivot_u_m: float = 0.0
-
-    PARAM_RANGES = FUSION_PARAM_RANGES
-
-    def __post_init__(self) -> None:
-        validate_params(self, FUSION_PARAM_RANGES)
+    bias_sigma_h_m: float = param(2.0, 0.01, 100.0, "m",
+        "stationary sigma of the GPS bias per horizontal axis (Gauss-Markov)", live=True)
+    bias_sigma_v_m: float = param(4.0, 0.01, 100.0, "m",
+        "stationary sigma of the GPS bias, up", live=True)
+    bias_tau_h_s: float = param(60.0, 1.0, 1e5, "s",
+        "correlation time of the horizontal GPS bias", live=True)
+    bias_tau_v_s: float = param(90.0, 1.0, 1e5, "s",
+        "correlation time of the vertical GPS bias", live=True)
+    q_wander_m2_s: float = param(0.02, 0.0, 100.0, "m^2/s",
+        "extra random walk of the bias state (the GPS track's own slow wander)", live=True)
+    bearing_d2_max: float = param(11.83, 1.0, 1e4, "",
+        "bearing innovation gate, chi-squared 2 dof (11.83 = 3-sigma equivalent)", live=True)
+    sigma_min_rad: float = param(1e-4, 1e-6, 0.1, "rad",
+        "floor on a bearing's 1-sigma per axis", live=True)
+    history_s: float = param(2.0, 0.0, 30.0, "s",
+        "how far behind the newest bearing a late one is still fused (re-filtered)", live=True)
+    max_age_s: float = param(1.0, 0.01, 30.0, "s",
+        "a bearing captured longer ago than this (vs t_now) is refused", live=True)
+    max_future_s: float = param(0.2, 0.0, 10.0, "s",
+        "a bearing stamped later than t_now by more than this is refused", live=True)
+    lock_timeout_s: float = param(0.5, 0.05, 60.0, "s",
+        "no bearing fused for this long: optical status lost", live=True)
+    reset_after_rejections: int = param(25, 1, 10000, "bearings",
+        "consecutive gate refusals after which the bias is reset to its prior", "int", live=True)
+    pivot_e_m: float = param(0.0, -100.0, 100.0, "m",
+        "gimbal pivot east of the site origin (the pointing service's pivot)", live=True)
+    pivot_n_m: float = param(0.0, -100.0, 100.0, "m",
+        "gimbal pivot north of the site origin", live=True)
+    pivot_u_m: float = param(0.0, -100.0, 100.0, "m",
+        "gimbal pivot above the site origin", live=True)
 
 
 @dataclass(frozen=True, slots=True)

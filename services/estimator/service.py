@@ -59,46 +59,37 @@ from dataclasses import dataclass, field
 from common import messages as M
 from common import topics as T
 from common.bus import Bus
-from common.config import check_range
-from common.estimation.ekf import ESTIMATOR_PARAM_RANGES, EstimatorParams
+from common.estimation.ekf import EstimatorParams
 from common.estimation.fixes import V1_LATENCY_S_DEFAULT, FixConverter
 from common.estimation.target import SOURCES as TARGET_SOURCES
 from common.estimation.target import TargetSelector
-from common.estimation.fusion import (FUSION_PARAM_RANGES, FusedTracker, FusionParams,
+from common.estimation.fusion import (FusedTracker, FusionParams,
                                       bearing_from_shafts)
 from common.pointing.mount import MountModel, MountParams
 from common.geodesy import Site
-from common.params import ParamRange, coerce_param
+from common.params import declared, param
 from common.runtime import PacedLoop, ServiceContext, ServiceSpec
 
 log = logging.getLogger("estimator")
 
+@declared
 @dataclass
 class EstimatorConfig:
     site: Site = field(default_factory=lambda: Site(0.0, 0.0, 0.0))
-    target_source: str = "mrs"
-    target_id: str | int = ""      # a number is taken as its digits (a system id)
-    beacon_id: int = -1
-    v1_latency_s: float = V1_LATENCY_S_DEFAULT
-    publish_rate_hz: float = 100.0
+    target_source: str = param("mrs", choices=TARGET_SOURCES, doc="whose fixes are fused",
+                               live=True)
+    target_id: str | int = param("", 0, 32, "", "beacon id, MAVLink system id, ICAO address or "
+                                 "flight number (a number is taken as its digits); empty: the "
+                                 "first heard", kind="str", live=True)
+    beacon_id: int = param(-1, -1, 65535, "", "the beacon id to follow (-1: any)")
+    v1_latency_s: float = param(V1_LATENCY_S_DEFAULT, 0.0, 1.0, "s",
+                                "link latency subtracted from v1 arrival times", live=True)
+    publish_rate_hz: float = param(100.0, 1.0, 1000.0, "Hz", "track state publish rate")
     filter: EstimatorParams = field(default_factory=EstimatorParams)
     optical: bool = True
     fusion: FusionParams = field(default_factory=FusionParams)
     mount: MountParams = field(default_factory=MountParams)
 
-    def __post_init__(self) -> None:
-        check_range("beacon_id", self.beacon_id, -1, 65535)
-        coerce_param(TARGET_PARAM_RANGES, "target_source", self.target_source)
-        self.target_id = coerce_param(TARGET_PARAM_RANGES, "target_id", self.target_id)
-        check_range("v1_latency_s", self.v1_latency_s, 0.0, 1.0)
-        check_range("publish_rate_hz", self.publish_rate_hz, 1.0, 1000.0)
-
-
-TARGET_PARAM_RANGES = {
-    "target_source": ParamRange(0, 0, "", "whose fixes are fused", "choice", TARGET_SOURCES),
-    "target_id": ParamRange(0, 32, "", "beacon id, MAVLink system id, ICAO address or flight "
-                            "number; empty: the first heard", "str"),
-}
 
 
 _EVENT_KIND = {"rejected": "fix_rejected", "stale": "fix_stale", "repeated": "fix_repeated",
@@ -142,12 +133,12 @@ def run(cfg: EstimatorConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceCo
         holder["filter"] = p
         kf.set_params(p)
 
-    ctx.params.add_table(ESTIMATOR_PARAM_RANGES, lambda: holder["filter"], set_filter)
-    ctx.params.add_table(FUSION_PARAM_RANGES, lambda: kf.fusion, lambda p: kf.set_fusion_params(p),
+    ctx.params.add_table(EstimatorParams, lambda: holder["filter"], set_filter)
+    ctx.params.add_table(FusionParams, lambda: kf.fusion, lambda p: kf.set_fusion_params(p),
                          "fusion.")   # kf is replaced when the target changes
     ctx.params.add("v1_latency_s", lambda: conv.v1_latency_s,
                    lambda v: setattr(conv, "v1_latency_s", v),
-                   ParamRange(0.0, 1.0, "s", "link latency subtracted from v1 arrival times"))
+                   EstimatorConfig.FIELD_RANGES["v1_latency_s"])
     target = TargetSelector(cfg.target_source, cfg.target_id, cfg.beacon_id)
 
     def set_target(source: str, target_id: str) -> None:
@@ -159,9 +150,9 @@ def run(cfg: EstimatorConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceCo
         log.info("following %s (track restarted)", target.label)
 
     ctx.params.add("target_source", lambda: target.source,
-                   lambda v: set_target(v, target.target_id), TARGET_PARAM_RANGES["target_source"])
+                   lambda v: set_target(v, target.target_id), EstimatorConfig.FIELD_RANGES["target_source"])
     ctx.params.add("target_id", lambda: target.target_id,
-                   lambda v: set_target(target.source, v), TARGET_PARAM_RANGES["target_id"])
+                   lambda v: set_target(target.source, v), EstimatorConfig.FIELD_RANGES["target_id"])
     ctx.params.load_saved()
     ctx.params.serve()
     log.info("following %s", target.label)

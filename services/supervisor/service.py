@@ -90,6 +90,7 @@ from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from common.params import declared, param, param_like
 from common import config as C
 from common import topics as T
 
@@ -114,6 +115,7 @@ def _check_endpoints(key: str, eps: list[str]) -> None:
 
 
 # ---- the profile ------------------------------------------------------------------
+@declared
 @dataclass
 class RouterSection:
     enabled: bool = True
@@ -121,52 +123,68 @@ class RouterSection:
     connect: list[str] = field(default_factory=list)
     zenoh_config: str = ""
     local: str = ""
-    ready_timeout_s: float = 20.0
-    log_level: str = ""
+    ready_timeout_s: float = param(20.0, 0.5, 600.0, "s", "how long to wait for the router to listen")
+    log_level: str = param("", choices=LOG_LEVELS, doc="the router's log level ('' = the default)")
 
     def __post_init__(self) -> None:
         _check_endpoints("listen", self.listen)
         _check_endpoints("connect", self.connect)
         if self.local:
             _check_endpoints("local", [self.local])
-        C.check_range("ready_timeout_s", self.ready_timeout_s, 0.5, 600.0)
-        C.check_choice("log_level", self.log_level, LOG_LEVELS)
         if not self.enabled and not self.local:
             raise ValueError("local='': with enabled=false give the endpoint of the router "
                              "the services use, e.g. local = \"tcp/192.168.50.10:7447\"")
 
 
+# ---- the restart policy (pure core) ----------------------------------------------
+@declared
+@dataclass(frozen=True)
+class RestartPolicy:
+    """Restart back-off; the [supervisor] table's fields of the same names
+    are these declarations (`param_like`), so each is declared once."""
+
+    backoff_initial_s: float = param(0.5, 0.0, 3600.0, "s", "delay before the first restart of a crash series")
+    backoff_factor: float = param(2.0, 1.0, 10.0, "", "each further restart waits this many times longer")
+    backoff_max_s: float = param(30.0, 0.0, 3600.0, "s",
+                                 "longest delay between restarts (>= backoff_initial_s)")
+    stable_after_s: float = param(30.0, 0.0, 86400.0, "s", "a run this long ends the crash series")
+    max_crashes: int = param(5, 1, 1000, "", "crashes within crash_window_s after which the service is failed")
+    crash_window_s: float = param(60.0, 0.1, 86400.0, "s", "window over which crashes are counted")
+
+    def __post_init__(self) -> None:
+        if self.backoff_max_s < self.backoff_initial_s:
+            raise ValueError(f"backoff_max_s={self.backoff_max_s!r}: allowed "
+                             f"{self.backoff_initial_s}..3600.0 (at least backoff_initial_s)")
+
+    def delay_s(self, consecutive: int) -> float:
+        """Delay before restart number `consecutive` (1, 2, ...) of a crash series."""
+        d = self.backoff_initial_s * self.backoff_factor ** max(consecutive - 1, 0)
+        return min(d, self.backoff_max_s)
+
+
+@declared
 @dataclass
 class SupervisorSection:
-    backoff_initial_s: float = 0.5
-    backoff_factor: float = 2.0
-    backoff_max_s: float = 30.0
-    stable_after_s: float = 30.0
-    max_crashes: int = 5
-    crash_window_s: float = 60.0
-    stop_timeout_s: float = 10.0
-    status_period_s: float = 1.0
+    backoff_initial_s: float = param_like(RestartPolicy, "backoff_initial_s")
+    backoff_factor: float = param_like(RestartPolicy, "backoff_factor")
+    backoff_max_s: float = param_like(RestartPolicy, "backoff_max_s")
+    stable_after_s: float = param_like(RestartPolicy, "stable_after_s")
+    max_crashes: int = param_like(RestartPolicy, "max_crashes")
+    crash_window_s: float = param_like(RestartPolicy, "crash_window_s")
+    stop_timeout_s: float = param(10.0, 0.1, 600.0, "s", "how long a stopping service gets before it is killed")
+    status_period_s: float = param(1.0, 0.1, 60.0, "s", "supervisor status period")
     instance: str = "supervisor"
     log_dir: str = ""
     state_dir: str = ""
     runtime_dir: str = ""
-    log_level: str = ""
+    log_level: str = param("", choices=LOG_LEVELS, doc="the services' log level ('' = the default)")
 
     def __post_init__(self) -> None:
-        C.check_range("backoff_initial_s", self.backoff_initial_s, 0.0, 3600.0)
-        C.check_range("backoff_factor", self.backoff_factor, 1.0, 10.0)
-        C.check_range("backoff_max_s", self.backoff_max_s, self.backoff_initial_s, 3600.0)
-        C.check_range("stable_after_s", self.stable_after_s, 0.0, 86400.0)
-        C.check_range("max_crashes", self.max_crashes, 1, 1000)
-        C.check_range("crash_window_s", self.crash_window_s, 0.1, 86400.0)
-        C.check_range("stop_timeout_s", self.stop_timeout_s, 0.1, 600.0)
-        C.check_range("status_period_s", self.status_period_s, 0.1, 60.0)
+        self.policy()  # the cross-field check (backoff_max_s >= backoff_initial_s)
         T.check_name("instance", self.instance)
-        C.check_choice("log_level", self.log_level, LOG_LEVELS)
 
     def policy(self) -> "RestartPolicy":
-        return RestartPolicy(self.backoff_initial_s, self.backoff_factor, self.backoff_max_s,
-                             self.stable_after_s, self.max_crashes, self.crash_window_s)
+        return RestartPolicy(**{f: getattr(self, f) for f in RestartPolicy.FIELD_RANGES})
 
 
 @dataclass
@@ -184,6 +202,7 @@ class SecureSection:
         C.check_choice("role", self.role, roles)
 
 
+@declared
 @dataclass
 class ServiceEntry:
     kind: str = ""
@@ -194,14 +213,13 @@ class ServiceEntry:
     args: list[str] = field(default_factory=list)
     env: dict = field(default_factory=dict)
     enabled: bool = True
-    restart: str = "always"
+    restart: str = param("always", choices=RESTART_MODES, doc="when the supervisor restarts it")
     role: str = ""
     name: str = ""          # the table name (filled by load_profile)
 
     def __post_init__(self) -> None:
         if self.kind:
             C.check_choice("kind", self.kind, KINDS)
-        C.check_choice("restart", self.restart, RESTART_MODES)
         for ov in self.set:
             if "=" not in ov:
                 raise ValueError(f"set={ov!r}: expected key=value, e.g. \"port=/dev/ttyUSB0\"")
@@ -389,22 +407,6 @@ def _config_listen(path: str) -> list[str]:
     if isinstance(eps, dict):
         eps = eps.get("router", [])
     return list(eps or [])
-
-
-# ---- the restart policy (pure core) ----------------------------------------------
-@dataclass(frozen=True)
-class RestartPolicy:
-    backoff_initial_s: float = 0.5
-    backoff_factor: float = 2.0
-    backoff_max_s: float = 30.0
-    stable_after_s: float = 30.0
-    max_crashes: int = 5
-    crash_window_s: float = 60.0
-
-    def delay_s(self, consecutive: int) -> float:
-        """Delay before restart number `consecutive` (1, 2, ...) of a crash series."""
-        d = self.backoff_initial_s * self.backoff_factor ** max(consecutive - 1, 0)
-        return min(d, self.backoff_max_s)
 
 
 @dataclass(frozen=True)
