@@ -48,11 +48,11 @@ from common.codec.beacon import encode_v2  # noqa: E402
 from common.estimation.ekf import TrackFilter  # noqa: E402
 from common.estimation.fixes import FixConverter  # noqa: E402
 from common.geodesy import Site  # noqa: E402
+from common.log_recorder import TOPIC_IDS, LoggerCore, topic_table  # noqa: E402
 from common.models.trajectory import Circle  # noqa: E402
 from common.pointing.law import PointingLaw, TrackSample  # noqa: E402
 from common.progress import Progress  # noqa: E402
 from common.radio import RadioIngestCore  # noqa: E402
-from services.logger.service import TOPIC_IDS, LoggerCore, topic_table  # noqa: E402
 
 SITE = Site(46.95, 7.45, 560.0)
 T0_NS = 1_718_000_000_000_000_000

@@ -18,9 +18,9 @@ from common import messages as M
 from common import topics as T
 from common.bus import Bus, wait_until
 from common.codec.beacon import encode_v1, encode_v2
+from common.log_recorder import TOPIC_IDS, topic_table
 from services import cli
 from services.logtools.records import LogSet
-from services.logger.service import TOPIC_IDS, topic_table
 
 T0 = 1_718_000_000_000_000_000          # 2024-06-10T06:13:20Z
 

@@ -211,7 +211,7 @@ def test_logger_records_raw_mavlink_and_raw_replay_reproduces_the_fixes(procs, b
     from common import logfile as lf
     from common import messages as M
     from common.bus import Bus
-    from services.logger.service import TOPIC_IDS
+    from common.log_recorder import TOPIC_IDS
     port = _free_udp_port()
     logdir = tmp_path / "logs"
     procs.start("run", "logger", "--set", f"directory='{logdir}'")
