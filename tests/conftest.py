@@ -7,6 +7,7 @@ from __future__ import annotations
 import os
 import sys
 import threading
+import time
 import uuid
 from pathlib import Path
 
@@ -54,14 +55,25 @@ class Procs:
         return "\n".join(f"===== {' '.join(p.args)} =====\n{p.output()[-4000:]}" for p in self.all)
 
 
+ROUTER_START_S = 90.0   # a loaded two-core machine can take tens of seconds to start Python + Zenoh
+
+
+def wait_router(p: Proc, port: int, timeout_s: float = ROUTER_START_S) -> bool:
+    """Until the router accepts connections on `port`; False at once if it exits."""
+    deadline = time.monotonic() + timeout_s
+    while p.alive() and time.monotonic() < deadline:
+        if wait_port(port, 1.0):
+            return True
+    return False
+
+
 @pytest.fixture(scope="module")
 def router(tmp_path_factory):
     """A real Zenoh router (`tracker router`) on a free loopback port."""
     port = free_port()
     tmp = tmp_path_factory.mktemp("router")
     p = Proc(["router", "--listen", f"tcp/127.0.0.1:{port}"], tmp / "router.log")
-    # generous: a Python start-up with Zenoh's import takes seconds on a busy 2-core machine
-    if not wait_port(port, 90):
+    if not wait_router(p, port):
         out = p.output()
         p.stop()
         pytest.fail(f"router did not start:\n{out}")

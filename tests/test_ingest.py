@@ -25,6 +25,29 @@ def _frames(n_v1: int, n_v2: int, beacon_id: int = 7):
     return out
 
 
+PROBE_BEACON = 99      # another beacon's frames: its own frame-id accounting, filtered out below
+
+
+def feed_probes_until_heard(master, fixes, lock, timeout_s: float = 20.0) -> int:
+    """Write a probe frame (another beacon) until its fix comes back over the
+    bus: the pty, the ingest and its fix publisher's route to our subscriber
+    all work. Returns how many probes were written."""
+    sent = [0]
+
+    def probe() -> bool:
+        with lock:
+            if any(m.beacon_id == PROBE_BEACON for m in fixes):
+                return True
+        i = sent[0]
+        os.write(master, encode_v2(beacon_id=PROBE_BEACON, frame_id=i, timestamp_ms=100 * i,
+                                   itow_ms=200_000 + 100 * i, lat_deg=46.0, lon_deg=7.0,
+                                   alt_hae_m=500.0, alt_msl_m=450.0))
+        sent[0] += 1
+        return False
+    assert wait_until(probe, timeout_s, poll_s=0.1), "no probe fix came back"
+    return sent[0]
+
+
 def test_ingest_decodes_every_intact_frame_amid_noise(procs, bus, pty_pair):
     master, slave = pty_pair
     fixes, links, statuses = [], [], []
@@ -39,9 +62,10 @@ def test_ingest_decodes_every_intact_frame_amid_noise(procs, bus, pty_pair):
     bus.subscribe(T.SVC_STATUS, lambda m, k: statuses.append(m))
     p = procs.start("run", "ingest", "--set", f"port={slave}")
     assert bus.wait_for_alive(["ingest"], 30), procs.dump()
-    # the ingest's fix publisher must see our subscriber before we feed
-    probe = bus.publisher(T.RADIO_FIX)  # noqa: F841 (keeps routing tables warm)
-    time.sleep(0.5)
+    # the ingest's fix publisher must reach our subscriber before we feed
+    n_probes = feed_probes_until_heard(master, fixes, lock)
+    with lock:
+        del fixes[:]
 
     rng = random.Random(1)
     frames = _frames(60, 60)
@@ -64,23 +88,25 @@ def test_ingest_decodes_every_intact_frame_amid_noise(procs, bus, pty_pair):
         time.sleep(0.001)
 
     expected = {(v, f) for v, f, _ in frames} - corrupted
-    got = lambda: {("v1" if m.frame_version == 1 else "v2", m.frame_id) for m in fixes}  # noqa: E731
+    got = lambda: {("v1" if m.frame_version == 1 else "v2", m.frame_id)  # noqa: E731
+                   for m in list(fixes) if m.beacon_id != PROBE_BEACON}
     assert wait_until(lambda: got() >= expected, 20), (sorted(expected - got()), procs.dump())
     assert not (got() & corrupted), "a corrupted frame was published"
-    v2 = [m for m in fixes if m.frame_version == 2]
+    v2 = [m for m in fixes if m.frame_version == 2 and m.beacon_id != PROBE_BEACON]
     assert all(m.time_source == "gps" and m.beacon_id == 7 and m.t_gps_ns > 0 for m in v2)
     assert abs(v2[0].alt_hae_m - 1548.25) < 1e-6 and abs(v2[0].alt_msl_m - 1500.0) < 1e-6
     # NED (3, -1, 0.2) -> ENU (-1, 3, -0.2)
     assert v2[0].vel_enu_mps == (-1.0, 3.0, -0.2)
     v1 = [m for m in fixes if m.frame_version == 1]
     assert all(m.time_source == "arrival" and m.fix_valid for m in v1)
-    # the status counters say what happened
+    # the status counters say what happened (the probes are intact frames too)
+    n_ok = len(expected) + n_probes
     assert wait_until(lambda: any(s.service == "ingest" and s.counters.get("crc_errors", 0) >= len(corrupted)
-                                  and s.counters.get("frames_ok", 0) >= len(expected) for s in statuses), 10)
+                                  and s.counters.get("frames_ok", 0) >= n_ok for s in statuses), 10)
     st = [s for s in statuses if s.service == "ingest"][-1]
-    assert st.counters["frames_ok"] == len(expected)
+    assert st.counters["frames_ok"] == n_ok
     assert st.counters["bytes_discarded"] > 0
-    assert wait_until(lambda: any(ln.frames_ok == len(expected) for ln in links), 10)
+    assert wait_until(lambda: any(ln.frames_ok == n_ok for ln in links), 10)
     assert p.alive()
 
 

@@ -23,6 +23,7 @@ from common import messages as M
 from common import topics as T
 from common.bus import wait_until
 from common.manual_link import Link
+from common.models.scenario import load_scenario
 from services.manual.cli import JogSession
 
 pytestmark = pytest.mark.slow
@@ -46,6 +47,17 @@ class Recorder:
     def get(self, since_ns=0):
         with self.lock:
             return [m for m in self.items if m.t_sample_ns >= since_ns]
+
+    def wait_past(self, t_ns: int, timeout_s: float = 30.0) -> bool:
+        """Wait until a message sampled at or after t_ns has arrived (the
+        stream, not the wall clock, says that much time has been covered)."""
+        return wait_until(lambda: bool(self.get(t_ns)), timeout_s)
+
+
+def _scenario_time_s(truth: M.TruthState) -> float:
+    """A truth message's scenario time: the beacon simulator publishes one
+    every 1/truth_rate_hz from scenario time 0, its seq counting from 1."""
+    return (truth.seq - 1) / load_scenario(truth.scenario).truth_rate_hz
 
 
 def max_rates(sps):
@@ -91,7 +103,8 @@ def test_manual_takeover_jog_and_hand_back(procs, bus):
     th.start()
     try:
         assert wait_until(lambda: any(s.mode == "tracking" for s in sp_rec.get()), 15), procs.dump()
-        time.sleep(1.0)
+        t_tracking = next(s.t_sample_ns for s in sp_rec.get() if s.mode == "tracking")
+        assert sp_rec.wait_past(t_tracking + 1_000_000_000), procs.dump()     # a second of tracking
         # -- take over with the CLI: the pointing service answers with mode "manual" and who
         t_take = time.time_ns()
         cli = procs.start("point", "--az", "30", "--el", "10", "--by", "alice@field", name="point")
@@ -104,7 +117,7 @@ def test_manual_takeover_jog_and_hand_back(procs, bus):
         assert all(s.track_seq == -1 for s in man)                          # nothing from the track
         assert wait_until(lambda: "manual pointing: point by alice@field" in pointing.output(), 5)
         # the manual position holds while the track goes on underneath
-        time.sleep(0.5)
+        assert sp_rec.wait_past(man[-1].t_sample_ns + 500_000_000), procs.dump()
         assert sp_rec.get()[-1].mode == "manual"
         el0, az0 = man[-1].el_shaft_rad, man[-1].az_shaft_rad
         # -- jog: up twice, right once (1 deg steps), then a bigger step
@@ -123,7 +136,7 @@ def test_manual_takeover_jog_and_hand_back(procs, bus):
         t_rel = time.time_ns()
         jog.handle("release")
         assert wait_until(lambda: any(s.mode == "tracking" for s in sp_rec.get(t_rel)), 5)
-        time.sleep(4.0)
+        assert sp_rec.wait_past(t_rel + 4_000_000_000), procs.dump()       # four seconds after it
         after = sp_rec.get(t_rel)
         k = next(i for i, s in enumerate(after) if s.reason == "handing back to the track")
         after = after[k:]       # from the last manual setpoint (where the law restarts) on
@@ -147,13 +160,15 @@ def test_manual_takeover_jog_and_hand_back(procs, bus):
 def test_scan_during_a_gps_dropout_and_reacquire(procs, bus, tmp_path):
     sp_rec = Recorder()
     tr_rec = Recorder()
+    truth = Recorder()
     bus.subscribe(T.POINTING_SETPOINT, sp_rec)
     bus.subscribe(T.TRACK_STATE, tr_rec)
+    bus.subscribe(T.SIM_TRUTH, truth)
     radio = tmp_path / "radio.pty"
     # GIVEN the circle scenario with every fix invalid from 14 s to 21 s after the beacon starts
+    drop_start_s, drop_s = 14.0, 7.0
     procs.start("sim", "beacon", "--scenario", "circle", "--link", str(radio), "--duration", "120",
-                "--set", "gps.dropouts=[{start_s=14.0,duration_s=7.0}]", name="sim-beacon")
-    t_beacon = time.time()
+                "--set", f"gps.dropouts=[{{start_s={drop_start_s},duration_s={drop_s}}}]", name="sim-beacon")
     assert wait_until(radio.exists, 20), procs.dump()
     cfg = tmp_path / "field.toml"
     cfg.write_text(f"""
@@ -178,13 +193,21 @@ predict_s = 2.0
         procs.start("run", n, "-c", str(cfg), name=n)
     assert bus.wait_for_alive(["sim-beacon", "ingest", "estimator", "pointing"], 30), procs.dump()
     assert wait_until(lambda: any(s.mode == "tracking" for s in sp_rec.get()), 20), procs.dump()
-    assert time.time() - t_beacon < 13.0, "too slow to start: tracking only after the dropout began"
+    # the scenario's clock: its truth is stamped t0 + scenario time
+    assert wait_until(lambda: bool(truth.get()), 10), procs.dump()
+    first_truth = truth.get()[0]
+    t0_ns = first_truth.t_sample_ns - round(_scenario_time_s(first_truth) * 1e9)
+
+    def scenario_s(t_ns: int) -> float:
+        return (t_ns - t0_ns) * 1e-9
+    t_tracking = next(s.t_sample_ns for s in sp_rec.get() if s.mode == "tracking")
+    assert scenario_s(t_tracking) < drop_start_s, "too slow to start: tracking only after the dropout began"
     # WHEN the fixes stop (14 s) and come back (21 s)
     assert wait_until(lambda: any(s.mode == "scan" for s in sp_rec.get()), 20), procs.dump()
     t_scan = next(s.t_sample_ns for s in sp_rec.get() if s.mode == "scan")
     assert wait_until(lambda: any(s.mode == "tracking" for s in sp_rec.get(t_scan)), 20), procs.dump()
     t_back = next(s.t_sample_ns for s in sp_rec.get(t_scan) if s.mode == "tracking")
-    time.sleep(3.0)
+    assert sp_rec.wait_past(t_back + 3_000_000_000), procs.dump()         # three seconds after it
     sps = sp_rec.get()
     # THEN the track was lost; pointing followed the estimator's prediction while the last
     # fix was at most follow_lost_s (3 s) old (fresh samples: they name their track sample) ...
@@ -203,8 +226,11 @@ predict_s = 2.0
     assert all(s.track_seq == -1 for s in scan)                 # no command from stale data
     held = [s for s in sps if s.t_sample_ns < t_scan and s.mode == "hold-lost"]
     assert held, "it held for scan.timeout_s before scanning"
-    # the scan lasted for the rest of the dropout (about 21 - 17.5 s), then it reacquired
-    assert 2.0 < (t_back - t_scan) * 1e-9 < 7.0
+    # the scan lasted for the rest of the dropout: it began once the prediction was no longer
+    # followed (follow_lost_s after the last fix, before the dropout) and tracking came back
+    # only with the fixes (from 21 s), on the scenario's clock
+    assert scenario_s(t_scan) > drop_start_s + 3.0 - 0.2, scenario_s(t_scan)   # follow_lost_s, a fix period
+    assert scenario_s(t_back) > drop_start_s + drop_s, scenario_s(t_back)
     # and no jump beyond the rate limit from the hold through the scan and back to tracking
     window = [s for s in sps if t_scan - 1_000_000_000 <= s.t_sample_ns]
     r_el, r_az = max_rates(window)

@@ -180,6 +180,13 @@ def viz_config(tmp_path: Path, **outputs) -> Path:
     return p
 
 
+def wait_for_viz_past(statuses: list, t_ns: int, margin_s: float = 0.5, timeout_s: float = 20.0) -> bool:
+    """Until the viz process has itself run margin_s past t_ns (a status it
+    published then): what was sent before t_ns on loopback has reached it,
+    however late this test's own thread is scheduled."""
+    return wait_until(lambda: any(s.t_pub_ns > t_ns + margin_s * 1e9 for s in statuses), timeout_s)
+
+
 def start_viz(procs, bus, cfg: Path):
     p = procs.start("run", "viz", "-c", str(cfg), env={"TRACKER_LOG": "INFO"})
     assert bus.wait_for_alive(["viz"], 40), procs.dump()
@@ -189,12 +196,14 @@ def start_viz(procs, bus, cfg: Path):
 # ---- the service ------------------------------------------------------------------------
 def test_viz_service_records_a_synthetic_run(procs, bus, tmp_path):
     rrd = tmp_path / "live.rrd"
+    statuses = []
+    bus.subscribe(T.SVC_STATUS, lambda m, k: statuses.append(m), instance="viz")
     p = start_viz(procs, bus, viz_config(tmp_path, save=str(rrd)))
     feeder = Feeder(bus)
     assert feeder.wait_for_viz(), procs.dump()
-    time.sleep(0.3)
     duration = feeder.run(3.0)
-    time.sleep(0.5)
+    t_end = time.time_ns()
+    assert wait_for_viz_past(statuses, t_end), procs.dump()
     assert p.stop() == 0, p.output()
     assert "drew" in p.output()
 
@@ -388,7 +397,9 @@ def test_viz_survives_the_viewer_going_away_and_coming_back(procs, bus, tmp_path
             # a viewer that comes back gets the scene again, static layer included
             viewers.append(_viewer(port, tmp_path / "viewer2.rrd"))
             assert wait_until(lambda: statuses[-1].counters.get("viewer_attaches") == 2, 8), procs.dump()
-            time.sleep(1.5)
+            t_attach = statuses[-1].t_pub_ns
+            # it draws to the new viewer for a while: two more of its once-a-second statuses
+            assert wait_until(lambda: sum(s.t_pub_ns > t_attach for s in statuses) >= 2, 8), procs.dump()
         finally:
             stop.set()
             th.join(5)

@@ -161,7 +161,6 @@ def test_zoom_follows_range_without_storms_and_survives_a_silent_camera(procs, b
 
         # zoom follows a changing range
         n0 = c0["zoom_direct"]
-        t_ramp = time.monotonic()
         i_cam0 = len(cams)
         feeder.ramp(40.0, 300.0, 6.0)
         want = table.zoom_for_range(300.0)
@@ -183,12 +182,16 @@ def test_zoom_follows_range_without_storms_and_survives_a_silent_camera(procs, b
                 for c in ramp_cams]
         moving = [c for c in ramp_cams if c.zoom_pos != ramp_cams[-1].zoom_pos]
         assert len(moving) >= 5 and max(errs) <= 300, (errs, len(moving))
-        time.sleep(1.2)           # one more status from the simulator
-        elapsed = time.monotonic() - t_ramp
+        # at most max_rate_hz, on the zoom's own clock: each new target is stamped with the loop
+        # time it was sent at (a resend of the same target is not a new command)
+        by_time = sorted({(m.t_cmd_ns, m.zoom_cmd_pos) for _, m in states if m.t_cmd_ns})
+        sends = [t for k, (t, pos) in enumerate(by_time) if k == 0 or pos != by_time[k - 1][1]]
+        gaps_s = [(b - a) * 1e-9 for a, b in zip(sends, sends[1:])]
+        assert gaps_s and min(gaps_s) >= 1.0 / ZoomConfig().max_rate_hz - 1e-3, gaps_s
+        # and it did follow in steps: the camera received them
+        assert wait_until(lambda: statuses["sim-camera"].counters["zoom_direct"] - n0 >= 3, 10), \
+            statuses["sim-camera"].counters
         c1 = statuses["sim-camera"].counters
-        sent = c1["zoom_direct"] - n0
-        # at most 2 Hz (plus slack for the status lag), and it did follow in steps
-        assert 3 <= sent <= 2.0 * elapsed + 3, (sent, elapsed)
         assert c1["buffer_full"] == 0 and c1["max_executing"] <= 2 and c1["syntax_errors"] == 0
         cmds = [m.zoom_cmd_pos for _, m in states]
         assert cmds == sorted(cmds)        # a rising range only ever zooms in
@@ -200,9 +203,10 @@ def test_zoom_follows_range_without_storms_and_survives_a_silent_camera(procs, b
             feeder.range_m = 100.0
             assert wait_until(lambda: any("not answering" in p for p in statuses["zoom"].problems)
                               and not states[-1][1].camera_ok, 15), procs.dump()
-            time.sleep(1.0)
-            during = [m for t, m in states if t > t_stop]
-            assert len(during) >= 3 and not during[-1].camera_ok
+            # it keeps publishing meanwhile, and says the camera is not ok
+            during = lambda: [m for t, m in states if t > t_stop]   # noqa: E731
+            assert wait_until(lambda: len(during()) >= 3, 10), during()
+            assert not during()[-1].camera_ok
         finally:
             cam_proc.signal(signal.SIGCONT)
         want = table.zoom_for_range(100.0)
