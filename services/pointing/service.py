@@ -246,7 +246,8 @@ def run(cfg: PointingConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceCon
         if time.monotonic() < t_next_status:
             continue
         t_next_status = time.monotonic() + 0.2
-        status.counters.update(track_samples=st["n_tracks"], scans=scan.scans, unwinds=unwind.count)
+        status.counters.update(track_samples=st["n_tracks"], scans=scan.scans, unwinds=unwind.count,
+                               reacquisitions=law.reacquisitions)
         status.info.update(mode=last_mode or law.mode, reason=scan.reason if scan.active else law.reason,
                            latency_s=current["law"].latency_s, wn_rad_s=current["law"].wn_rad_s,
                            lost_link=current["scan"].mode, scan_phase=scan.phase,
