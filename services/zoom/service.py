@@ -35,7 +35,7 @@ Start-up: Address Set and IF_Clear (broadcast), then a zoom position inquiry
 range through the smooth-step anchor table and the scheduler's own
 critically damped filter (common/zoom.py), sent at most max_rate_hz (2 Hz)
 and only when the target moved at least threshold_pos. The VISCA client
-(common/codec/visca.py) keeps at most two commands in the camera, matches
+(common/codec/visca/client.py) keeps at most two commands in the camera, matches
 replies, times out and retries; a camera that stops answering is reported
 (status problem + log) and probed once per probe_interval_s, never blocking
 the loop; when it answers again it is re-initialised and the last target is
