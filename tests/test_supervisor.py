@@ -261,6 +261,10 @@ def _procs_with(site: str) -> list[int]:
     return out
 
 
+BACKOFF_MAX_S = 1.0     # the test profile's [supervisor]
+STOP_TIMEOUT_S = 2.0
+
+
 class Up:
     """A `tracker up` process for a generated profile, and a bus client of its router."""
 
@@ -281,8 +285,8 @@ listen = ["{self.endpoint}"]
 max_crashes = 3
 crash_window_s = 60.0
 backoff_initial_s = 0.2
-backoff_max_s = 1.0
-stop_timeout_s = 2.0
+backoff_max_s = {BACKOFF_MAX_S}
+stop_timeout_s = {STOP_TIMEOUT_S}
 state_dir = "{tmp / 'state'}"
 log_dir = "{tmp / 'logs'}"
 runtime_dir = "{tmp / f'run-{self.site}'}"
@@ -294,7 +298,7 @@ runtime_dir = "{tmp / f'run-{self.site}'}"
         self.statuses: dict[str, object] = {}
 
     def connect(self) -> Bus:
-        assert wait_tcp_port(self.port, 30), self.output()
+        assert wait_tcp_port(self.port, 90), self.output()      # tracker up starts its router first
         cfg = BusConfig(site=self.site, host="tester", connect=[self.endpoint])
         self.bus = Bus(open_session(cfg, stop=threading.Event()), cfg, "tester")
         self.bus.subscribe(T.SVC_STATUS, lambda m, k: self.statuses.__setitem__(m.instance, m))
@@ -338,9 +342,8 @@ def test_up_starts_router_then_services_and_forwards_their_logs(up):
     # the --set overrides reached the service: it reads our pty
     fixes = []
     up.bus.subscribe(T.RADIO_FIX, lambda m, k: fixes.append(m))
-    time.sleep(0.5)
 
-    def feed_and_check():
+    def feed_and_check():       # a frame each try until one comes back: the path is up
         i = len(fixes) + int(time.monotonic() * 10) % 60000
         os.write(up.master, encode_v1(frame_id=i, timestamp_ms=i * 100, lat_deg=47.0, lon_deg=8.0,
                                       alt_msl_m=400.0))
@@ -358,8 +361,10 @@ def test_kill9_restarts_the_service_and_its_token_returns(up):
     old_pid = up.statuses["ingest"].pid
     events = []
     up.bus.session.liveliness().declare_subscriber(
-        T.alive_key(up.site, "testhost", "ingest"), lambda s: events.append(str(s.kind)))
-    time.sleep(0.3)
+        T.alive_key(up.site, "testhost", "ingest"), lambda s: events.append(str(s.kind)), history=True)
+    # the live token comes first (history): the subscriber is in place before the kill
+    assert wait_until(lambda: any("PUT" in e for e in events), 10), events
+    events.clear()
     os.kill(old_pid, signal.SIGKILL)
     assert wait_until(lambda: any("DELETE" in e for e in events), 10), events
     assert wait_until(lambda: any("PUT" in e for e in events), 30), (events, up.output())
@@ -382,12 +387,28 @@ def test_a_service_that_keeps_crashing_is_marked_failed(up):
     out = up.output()
     assert "broken | " in out and "baud=12: allowed" in out
     n = out.count("broken restarted")
-    time.sleep(1.5)
-    assert up.output().count("broken restarted") == n == 2       # not restarted forever
+    # not restarted forever: statuses published later than the longest backoff
+    # (backoff_max_s, the supervisor's own clock) after it failed say the same
+    t_failed_ns = sup.t_pub_ns
+    assert wait_until(lambda: up.statuses["supervisor"].t_pub_ns > t_failed_ns + 2 * BACKOFF_MAX_S * 1e9, 20)
+    assert up.statuses["supervisor"].counters["broken.restarts"] == 2
+    assert up.output().count("broken restarted") == n == 2
     assert "ingest" in {i for _, i in up.bus.alive()}            # the others keep running
 
 
-def test_sigterm_stops_services_then_router_and_leaves_no_child(up):
+def test_sigterm_stops_services_then_router_and_leaves_no_child(tmp_path):
+    up = Up(tmp_path, """
+[services.ingest]
+set = ["port={slave}", "reopen_interval_s=0.2"]
+""")
+    try:
+        up.connect()
+        _sigterm_stops_services_then_router(up)
+    finally:
+        up.close()
+
+
+def _sigterm_stops_services_then_router(up):
     assert wait_until(lambda: up.statuses.get("supervisor") is not None
                       and up.statuses["supervisor"].info.get("router.pid", 0) > 0
                       and up.statuses["supervisor"].info.get("ingest.pid", 0) > 0, 20)
@@ -400,11 +421,11 @@ def test_sigterm_stops_services_then_router_and_leaves_no_child(up):
     t0 = time.monotonic()
     up.proc.p.send_signal(signal.SIGTERM)
     assert up.proc.p.wait(30) == 0, up.output()
-    assert time.monotonic() - t0 >= 1.9
+    assert time.monotonic() - t0 >= STOP_TIMEOUT_S - 0.1     # it waited stop_timeout_s first
     assert not [p for p in pids if _pid_alive(p)]
     assert _procs_with(up.site) == []
     out = up.output()
-    assert "ingest did not stop within 2 s: SIGKILL" in out
+    assert f"ingest did not stop within {STOP_TIMEOUT_S:g} s: SIGKILL" in out
     assert "ingest stopped (killed by SIGKILL)" in out
     assert out.index("stopping 1 service(s): ingest") < out.index("ingest stopped") \
         < out.index("router stopped") < out.index("all stopped")
