@@ -13,7 +13,7 @@ def adsb_streams(seconds: float) -> tuple[bytes, bytes]:
     from dataclasses import replace
 
     from common.models.scenario import load_scenario
-    from services.sim.adsb import AdsbSim
+    from common.models.adsb_traffic import AdsbSim
     sc = load_scenario("adsb_approach", ["link.loss_good=0", "link.corrupt_prob=0"])
     sc = replace(sc, source=replace(sc.source, rate_hz=2.0), duration_s=max(sc.duration_s, seconds))
     sim = AdsbSim(sc, T0_NS)

@@ -55,7 +55,7 @@ def mrs_case(n: int):
 
 def mavlink_stream(seconds: float, noise: bool) -> bytes:
     from common.models.scenario import load_scenario
-    from services.sim.mavlink import MavlinkSim
+    from common.models.mavlink_traffic import MavlinkSim
     sc = load_scenario("circle", ["link.loss_good=0", "link.corrupt_prob=0"])
     sim = MavlinkSim(sc, T0_NS)
     sim.advance(seconds)

@@ -17,9 +17,9 @@ import pytest
 from common import topics as T
 from common.bus import wait_until
 from common.geodesy import angle_between_rad
+from common.models.adsb_traffic import FOLLOWED_CALLSIGN, FOLLOWED_ICAO, AdsbSim
 from common.models.scenario import load_scenario
 from common.pointing.mount import MountModel
-from services.sim.adsb import FOLLOWED_CALLSIGN, FOLLOWED_ICAO, AdsbSim
 from tests.conftest import ROOT
 from tests.test_mavlink_e2e import Recorder
 

@@ -223,7 +223,7 @@ def test_selection_by_icao_and_by_flight_number_with_several_aircraft():
 
 def test_simulator_stream_positions_every_aircraft_near_truth():
     from common.models.scenario import load_scenario
-    from services.sim.adsb import FOLLOWED_ICAO, AdsbSim
+    from common.models.adsb_traffic import FOLLOWED_ICAO, AdsbSim
     sc = load_scenario("adsb_approach")
     sim = AdsbSim(sc, T0)
     sim.advance(30.0)

@@ -22,9 +22,9 @@ from common import topics as T
 from common.bus import wait_until
 from common.codec.mavlink_source import MavlinkWriter
 from common.geodesy import angle_between_rad
+from common.models.mavlink_traffic import SECOND_VEHICLE_TURN_RAD
 from common.models.scenario import load_scenario
 from common.pointing.mount import MountModel
-from services.sim.mavlink import SECOND_VEHICLE_TURN_RAD
 from tests.conftest import ROOT
 
 pytestmark = pytest.mark.slow

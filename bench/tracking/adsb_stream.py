@@ -1,5 +1,5 @@
 """The ADS-B fix stream of the tracking benchmark: the ADS-B simulator's
-squitters (services/sim/adsb.py `AdsbSim`: the followed aircraft and the
+squitters (common/models/adsb_traffic.py `AdsbSim`: the followed aircraft and the
 others, through the scenario's link model) as Beast frames, decoded by the
 ingest core (CPR, timestamps, QNH), the followed aircraft's fixes selected
 as the estimator selects them."""
@@ -13,7 +13,7 @@ from dataclasses import replace
 def adsb_fix_stream(sc, rate_hz: float, t0_unix_ns: int, fix_stream_cls):
     from common.codec.adsb import AdsbIngestCore
     from common.estimation.target import TargetSelector
-    from services.sim.adsb import FOLLOWED_ICAO, AdsbSim
+    from common.models.adsb_traffic import FOLLOWED_ICAO, AdsbSim
 
     sca = replace(sc, source=replace(sc.source, kind="adsb", rate_hz=float(rate_hz)))
     sim = AdsbSim(sca, t0_unix_ns)

@@ -173,13 +173,13 @@ def beacon_stream(sc, version: int) -> FixStream:
 
 
 def mavlink_stream(sc, rate_hz: float) -> FixStream:
-    """The MAVLink simulator's messages (services/sim/mavlink.py `MavlinkSim`: two
+    """The MAVLink simulator's messages (common/models/mavlink_traffic.py `MavlinkSim`: two
     vehicles on one 57600-baud telemetry radio through the scenario's link
     model) decoded by the ingest core; the fixes of the followed vehicle
     (system [source] system_id), selected as the estimator selects them."""
     from common.codec.mavlink_source import MavlinkIngestCore
     from common.estimation.target import TargetSelector
-    from services.sim.mavlink import MavlinkSim
+    from common.models.mavlink_traffic import MavlinkSim
 
     scm = replace(sc, source=replace(sc.source, kind="mavlink", rate_hz=float(rate_hz)))
     sim = MavlinkSim(scm, T0_UNIX_NS)
