@@ -20,9 +20,18 @@ from common import topics as T
 from common.bus import wait_until
 from common.geodesy import angle_between_rad
 from common.models.scenario import load_scenario
+from common.pointing.law import PointingParams
 from common.pointing.mount import MountModel
+from common.pointing.safety_gate import SafetyParams
 
 pytestmark = pytest.mark.slow
+
+# the pipeline runs the parameters' defaults (its config sets neither)
+STALENESS_S = PointingParams().staleness_s
+DEAD_MAN_S = SafetyParams().dead_man_s
+# how long a message may take from its decision to this test (bus, a loop tick, load)
+TRANSPORT_S = 0.3
+S_NS = 1_000_000_000
 
 
 def _config(tmp_path, scenario, radio, gimbal):
@@ -53,6 +62,11 @@ class Recorder:
         with self.lock:
             return list(self.items.get(name, []))
 
+    def wait_past(self, name, t_ns: int, timeout_s: float = 60.0) -> bool:
+        """Wait until a `name` message received at or after t_ns is here (the
+        stream, not a sleep, says the time has been covered)."""
+        return wait_until(lambda: any(t >= t_ns for t, _ in self.get(name)[-5:]), timeout_s)
+
 
 @pytest.fixture
 def pipeline(procs, bus, tmp_path):
@@ -79,9 +93,9 @@ def test_gimbal_follows_circle_and_holds_when_upstream_dies(pipeline, procs):
     mount = MountModel()
     # -- the gimbal follows: wait for commands, then let it settle and score 10 s
     assert wait_until(lambda: len(rec.get("cmd")) > 200, 60), procs.dump()
-    time.sleep(8.0)
-    t_start = time.time_ns()
-    time.sleep(10.0)
+    t_start = rec.get("cmd")[-1][0] + 8 * S_NS               # 8 s to settle, then 10 s scored
+    assert rec.wait_past("simg", t_start + 10 * S_NS) and rec.wait_past("truth", t_start + 10 * S_NS), \
+        procs.dump()
     truth = [(m.t_sample_ns, m.pos_enu_m) for _, m in rec.get("truth")]
     simg = [(t, m) for t, m in rec.get("simg") if t >= t_start]
     assert len(simg) > 200
@@ -107,12 +121,13 @@ def test_gimbal_follows_circle_and_holds_when_upstream_dies(pipeline, procs):
     t_kill = time.time_ns()
     handles["estimator"].kill9()
     assert wait_until(lambda: any(m.mode == "hold-stale" for t, m in rec.get("sp") if t > t_kill), 10)
-    time.sleep(1.0)
-    held = [m for t, m in rec.get("sp") if t > t_kill + 0.6e9]
+    t_held = t_kill + round((STALENESS_S + TRANSPORT_S) * S_NS)  # every later setpoint holds
+    assert rec.wait_past("sp", t_held + 400_000_000) and rec.wait_past("cmd", t_held + 400_000_000)
+    held = [m for t, m in rec.get("sp") if t > t_held]
     assert held and all(m.mode.startswith("hold") for m in held)
     assert all(m.track_seq == -1 for m in held)  # a held setpoint names no track sample
     last_track_rx = max(m.t_sample_ns for _, m in rec.get("track"))
-    late_cmds = [m for t, m in rec.get("cmd") if t > t_kill + 0.6e9]
+    late_cmds = [m for t, m in rec.get("cmd") if t > t_held]
     assert late_cmds, "the gimbal keeps commanding the held position"
     # no command derived from a track sample older than the staleness limit + dead-man
     assert all(m.track_seq == -1 for m in late_cmds)
@@ -122,7 +137,8 @@ def test_gimbal_follows_circle_and_holds_when_upstream_dies(pipeline, procs):
     handles["pointing"].kill9()
     assert wait_until(lambda: any(m.kind == "state" and m.text.startswith("holding")
                                   for t, m in rec.get("gev") if t > t_kill2), 10)
-    time.sleep(0.6)
-    after = [m for t, m in rec.get("cmd") if t > t_kill2 + 0.3e9]
+    t_holding = t_kill2 + round((DEAD_MAN_S + 0.05) * S_NS)      # the dead-man and one tick
+    assert rec.wait_past("cmd", t_holding + 300_000_000)
+    after = [m for t, m in rec.get("cmd") if t > t_holding]
     assert after and all(m.state == "holding" and m.setpoint_seq == -1 for m in after)
     assert last_track_rx > 0
