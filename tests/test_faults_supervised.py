@@ -13,12 +13,24 @@ import pytest
 
 from common import topics as T
 from common.bus import wait_until
+from common.config import build, load_toml
 from common.models.scenario import load_scenario
+from common.pointing.safety_gate import SafetyParams
 from tests.test_supervisor import Up
 
 pytestmark = pytest.mark.slow
 
-DEAD_MAN_S = 0.25
+# what a command's publication may trail the gate's dead-man check by: one
+# gimbal tick and its publication (the setpoint's own trip over the bus is
+# measured: the gate's age runs from the setpoint's arrival)
+TICK_AND_PUBLISH_S = 0.05
+
+
+def dead_man_s(cfg_path) -> float:
+    """The dead-man time the gimbal runs with: its [gimbal.safety] in the
+    system's config, else the safety parameters' default."""
+    table = load_toml(cfg_path).get("gimbal", {}).get("safety", {})
+    return build(SafetyParams, table, "gimbal.safety").dead_man_s
 
 
 @pytest.fixture
@@ -48,6 +60,7 @@ args = ["--scenario", "circle", "--link", "{gimbal}"]
 """
     up = Up(tmp_path, services.replace("{", "{{").replace("}", "}}"), top=f'config = ["{cfg}"]')
     up.connect()
+    up.dead_man_s = dead_man_s(cfg)
     yield up
     up.close()
 
@@ -63,6 +76,12 @@ def test_kill9_each_service_restarts_and_tracking_recovers(system):
             cmds.append(m)
 
     bus.subscribe(T.GIMBAL_COMMAND, on_cmd)
+    sp_rx_ns: dict[tuple[int, int], int] = {}        # (seq, t_pub_ns) -> when it reached us
+
+    def on_sp(m, k):
+        sp_rx_ns[(m.seq, m.t_pub_ns)] = time.time_ns()
+
+    bus.subscribe(T.POINTING_SETPOINT, on_sp)
     names = ["sim-beacon", "sim-gimbal", "ingest", "estimator", "pointing", "gimbal"]
     assert bus.wait_for_alive(names, 90), up.output()[-3000:]
 
@@ -93,5 +112,10 @@ def test_kill9_each_service_restarts_and_tracking_recovers(system):
     with lock:
         derived = [m for m in cmds if m.setpoint_seq > 0]
     assert len(derived) > 1000
-    worst = max((m.t_pub_ns - m.setpoint_t_pub_ns) * 1e-9 for m in derived)
-    assert worst <= DEAD_MAN_S + 0.05, f"a command came from a setpoint {worst:.3f} s old"
+    # each command's setpoint age as the gate sees it: from the setpoint's arrival (here, a
+    # subscriber of the same router, as at the gimbal) to the command
+    ages = [(m.t_pub_ns - sp_rx_ns[key]) * 1e-9 for m in derived
+            if (key := (m.setpoint_seq, m.setpoint_t_pub_ns)) in sp_rx_ns]
+    assert len(ages) >= 0.9 * len(derived), (len(ages), len(derived))
+    worst = max(ages)
+    assert worst <= up.dead_man_s + TICK_AND_PUBLISH_S, f"a command came from a setpoint {worst:.3f} s old"
