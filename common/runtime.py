@@ -247,7 +247,8 @@ class Status:
     def publish(self) -> None:
         self._pub.put(self.snapshot())
 
-    def run_publisher(self, stop: threading.Event, period_s: float = 1.0) -> threading.Thread:
+    def run_publisher(self, stop: threading.Event,
+                      period_s: float = 1.0 / T.SVC_STATUS.rate_hz) -> threading.Thread:
         def loop():
             while not stop.wait(period_s):
                 try:

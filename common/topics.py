@@ -2,8 +2,10 @@
 
 Every key the system publishes is declared here with its message type, the
 maximum interval between messages a healthy publisher keeps (a staleness
-limit that holds for both beacon frame patterns, not a frequency), whether
-the logger records it, and its delivery class:
+limit that holds for both beacon frame patterns, not a frequency), the
+nominal publish rate of the topics a service publishes at a fixed rate
+(`rate_hz`: the publishers' default rate), whether the logger records it,
+and its delivery class:
 
     control  latest-wins: CongestionControl.DROP + express. A slow or remote
              subscriber can never stall the control loop.
@@ -16,8 +18,10 @@ the logger records it, and its delivery class:
 Keys live under ``tracker/<site>/``; per-service keys (status, parameters)
 name the host and the service instance:
 ``tracker/<site>/svc/<host>/<instance>/status``.
-The logger, the viewer, staleness checks and ``tracker status`` read this
-registry instead of repeating key strings.
+The logger, the viewer, ``tracker status`` and the freshness monitor
+(common/freshness.py: alive, rate and age per subscribed topic in each
+service's status) read this registry instead of repeating key strings or
+limits.
 
 A topic marked ``per_source`` (the radio/* topics) is published by each
 ingest service under its source: the MRS beacon on the topic's own key
@@ -66,6 +70,7 @@ class Topic:
     per_source: bool = False          # published per ingest source (see the module doc)
     batched: bool = False             # also published in batches on batch/<name> (fast topics)
     batch_of: str = ""                # for a batch topic: the name of the topic it batches
+    rate_hz: float = 0.0              # nominal publish rate; 0 = on events / set by the source
 
     @property
     def is_per_service(self) -> bool:
@@ -92,8 +97,12 @@ MRS_SOURCE = "mrs"     # the beacon: publishes on the per-source topics' own key
 
 
 def _t(name, msg, max_interval_s, logged, qos, doc="", latest_on_request=False, per_source=False,
-       batched=False):
-    return Topic(name, msg, max_interval_s, logged, qos, doc, latest_on_request, per_source, batched)
+       batched=False, rate_hz=0.0):
+    if rate_hz and max_interval_s and not 1.0 / rate_hz < max_interval_s:
+        raise ValueError(f"{name}: rate_hz={rate_hz} leaves no margin under max_interval_s="
+                         f"{max_interval_s}")
+    return Topic(name, msg, max_interval_s, logged, qos, doc, latest_on_request, per_source, batched,
+                 rate_hz=rate_hz)
 
 
 BATCH_PREFIX = "batch/"
@@ -118,16 +127,16 @@ RADIO_FIX = _t("radio/fix", m.BeaconFix, 0.5, True, "control",
 RADIO_ATTITUDE = _t("radio/attitude", m.BeaconAttitude, 0.5, True, "control", "every frame",
                     per_source=True, batched=True)
 RADIO_LINK = _t("radio/link", m.LinkStats, 2.0, True, "data", "1 Hz link statistics",
-                per_source=True)
+                per_source=True, rate_hz=1.0)
 RADIO_TARGET = _t("radio/target", m.TargetInfo, 0.0, True, "data",
                   "1 Hz per target seen (MAVLink vehicle, ADS-B aircraft): `tracker targets`",
                   per_source=True)
 TRACK_STATE = _t("track/state", m.TrackState, 0.05, True, "control", "100 Hz + on each fused fix",
-                 batched=True)
+                 batched=True, rate_hz=100.0)
 TRACK_EVENT = _t("track/event", m.TrackEvent, 0.0, True, "data", "fix accepted/rejected, status")
 POINTING_SETPOINT = _t("pointing/setpoint", m.GimbalSetpoint, 0.02, True, "control",
                        "200 Hz + on each track sample; latest on request (zoom)",
-                       latest_on_request=True, batched=True)
+                       latest_on_request=True, batched=True, rate_hz=200.0)
 POINTING_MANUAL = _t("pointing/manual", m.ManualRequest, 0.0, True, "data",
                      "operator takeover / hand-back requests")
 GIMBAL_COMMAND = _t("gimbal/command", m.GimbalCommand, 0.02, True, "control",
@@ -136,7 +145,7 @@ GIMBAL_FEEDBACK = _t("gimbal/feedback", m.GimbalFeedback, 0.05, True, "control",
                      "feedback frames, ~200 Hz; latest on request (pointing)",
                      latest_on_request=True, batched=True)
 GIMBAL_EVENT = _t("gimbal/event", m.GimbalEvent, 0.0, True, "data", "firmware text, refusals")
-ZOOM_STATE = _t("zoom/state", m.ZoomState, 1.0, True, "data", "2 Hz")
+ZOOM_STATE = _t("zoom/state", m.ZoomState, 1.0, True, "data", "2 Hz", rate_hz=2.0)
 SIM_TRUTH = _t("sim/truth", m.TruthState, 0.05, True, "control",
                "simulation only, >= 100 Hz; latest on request (the camera simulator, per frame)",
                latest_on_request=True, batched=True)
@@ -152,7 +161,7 @@ OPTICAL_DETECTION = _t("optical/detection", m.OpticalDetection, 0.5, True, "data
 OPTICAL_PREVIEW = _t("optical/preview", m.OpticalPreview, 2.0, False, "bulk",
                      "small JPEG with the detection drawn, a few per second (viewers only)")
 SVC_STATUS = _t("svc/{host}/{instance}/status", m.ServiceStatus, 2.5, True, "data",
-                "1 Hz per service instance")
+                "1 Hz per service instance", rate_hz=1.0)
 SVC_PARAMS = _t("svc/{host}/{instance}/params", m.ParamState, 0.0, True, "data",
                 "live parameters, on change")
 

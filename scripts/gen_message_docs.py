@@ -74,12 +74,18 @@ def render() -> str:
         "",
         "## Topics",
         "",
-        "| topic | message | max interval | logged | delivery | latest on request | batched | what |",
-        "|---|---|---|---|---|---|---|---|",
+        "`nominal rate` is the rate its publishers default to (common/topics.py `rate_hz`);",
+        "`max interval` the longest gap a healthy publisher keeps: the freshness",
+        "monitor (common/freshness.py) judges each subscribed topic alive by it and",
+        "shows alive, rate and age in the subscribing service's status.",
+        "",
+        "| topic | message | nominal rate | max interval | logged | delivery | latest on request | batched | what |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for t in T.TOPICS:
         mi = f"{t.max_interval_s:g} s" if t.max_interval_s else "event"
-        out.append(f"| `{t.name}` | {t.msg.__name__} v{t.msg.SCHEMA_VERSION} | {mi} | "
+        rate = f"{t.rate_hz:g} Hz" if t.rate_hz else ""
+        out.append(f"| `{t.name}` | {t.msg.__name__} v{t.msg.SCHEMA_VERSION} | {rate} | {mi} | "
                    f"{'yes' if t.logged else 'no'} | {t.qos} | "
                    f"{'yes' if t.latest_on_request else 'no'} | "
                    f"{'yes' if t.batched else 'no'} | {t.doc} |")

@@ -84,7 +84,8 @@ class EstimatorConfig:
     beacon_id: int = param(-1, -1, 65535, "", "the beacon id to follow (-1: any)")
     v1_latency_s: float = param(V1_LATENCY_S_DEFAULT, 0.0, 1.0, "s",
                                 "link latency subtracted from v1 arrival times", live=True)
-    publish_rate_hz: float = param(100.0, 1.0, 1000.0, "Hz", "track state publish rate")
+    publish_rate_hz: float = param(T.TRACK_STATE.rate_hz, 1.0, 1000.0, "Hz",
+                                   "track state publish rate between fixes (default: the registry's)")
     filter: EstimatorParams = field(default_factory=EstimatorParams)
     optical: bool = True
     fusion: FusionParams = field(default_factory=FusionParams)

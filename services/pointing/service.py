@@ -67,7 +67,8 @@ from dataclasses import dataclass, field
 from common import messages as M
 from common import topics as T
 from common.bus import Bus
-from common.config import check_range
+from common.freshness import FreshnessMonitor
+from common.params import declared, param
 from common.pointing.law import (PointingLaw, PointingParams, Setpoint,
                                  TrackSample)
 from common.pointing.manual import ManualOverride
@@ -80,18 +81,18 @@ from common.runtime import PacedLoop, ServiceContext, ServiceSpec
 log = logging.getLogger("pointing")
 
 
+@declared
 @dataclass
 class PointingConfig:
-    rate_hz: float = 200.0
-    feedback_poll_s: float = 0.1
+    rate_hz: float = param(T.POINTING_SETPOINT.rate_hz, 50.0, 2000.0, "Hz",
+                           "setpoint rate between track samples (default: the registry's)")
+    feedback_poll_s: float = param(0.1, 0.005, 5.0, "s",
+                                   "how often the measured gimbal position is asked for")
     law: PointingParams = field(default_factory=PointingParams)
     mount: MountParams = field(default_factory=MountParams)
     travel: TravelLimits = field(default_factory=TravelLimits)
     scan: ScanParams = field(default_factory=ScanParams)
 
-    def __post_init__(self) -> None:
-        check_range("rate_hz", self.rate_hz, 50.0, 2000.0)
-        check_range("feedback_poll_s", self.feedback_poll_s, 0.005, 5.0)
 
 
 def setpoint_msg(sp, t_ns: int, provenance: dict) -> M.GimbalSetpoint:
@@ -198,12 +199,16 @@ def run(cfg: PointingConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceCon
                             f" ({scan.reason})" if scan.reason else "")
             st["last_phase"] = scan.phase
 
+    # arrivals of the inputs, judged by the registry's limits (shown in the status)
+    fresh = FreshnessMonitor([T.TRACK_STATE], t_start_s=time.monotonic())
+
     def on_track(ts: M.TrackState, _key: str) -> None:
         """Each track sample gives a setpoint at once (on the bus's thread)."""
         with lock:
             t_now_ns = time.time_ns()
             t_now = t_now_ns * 1e-9
             st["n_tracks"] += 1
+            fresh.seen(T.TRACK_STATE, time.monotonic())
             provenance[ts.seq] = (ts.t_sample_ns, ts.fix_t_rx_ns)
             while len(provenance) > 64:
                 provenance.popitem(last=False)
@@ -245,7 +250,10 @@ def run(cfg: PointingConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceCon
             last_mode = st["last_mode"]
         if time.monotonic() < t_next_status:
             continue
-        t_next_status = time.monotonic() + 0.2
+        t_mono = time.monotonic()
+        t_next_status = t_mono + 0.2
+        with lock:
+            fresh.report(status, t_mono)
         status.counters.update(track_samples=st["n_tracks"], scans=scan.scans, unwinds=unwind.count,
                                reacquisitions=law.reacquisitions)
         status.info.update(mode=last_mode or law.mode, reason=scan.reason if scan.active else law.reason,

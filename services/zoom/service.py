@@ -113,7 +113,7 @@ class ZoomConfig:
     address: int = 1
     reopen_interval_s: float = 1.0
     rate_hz: float = 50.0
-    publish_rate_hz: float = 2.0
+    publish_rate_hz: float = T.ZOOM_STATE.rate_hz   # the registry's nominal rate
     inquiry_interval_s: float = 1.0
     range_timeout_s: float = 1.0
     range_poll_s: float = 0.1
