@@ -514,6 +514,10 @@ LOCKED_ZOOM_PARAM_RANGES: dict[str, ParamRange] = {
     "aspect": ParamRange(0.5, 4.0, "", "frame width / height"),
     "lock_timeout_s": ParamRange(0.05, 10.0, "s", "no tracked detection for this long: not locked"),
     "min_detections": ParamRange(1, 1000, "", "tracked detections before the floor applies", "int"),
+    "peak_margin": ParamRange(0.0, 10.0, "", "the frame's half height also covers peak_margin x the envelope of the offsets seen (0: RMS only)"),
+    "peak_decay_s": ParamRange(0.1, 60.0, "s", "the offsets' envelope rises at once and decays with this time constant"),
+    "lead_s": ParamRange(0.0, 10.0, "s", "the envelope also takes each offset extrapolated this far along its rate (the error's growth while the lens moves)"),
+    "rate_tau_s": ParamRange(0.01, 10.0, "s", "time constant of the offsets' rate estimate"),
 }
 
 
@@ -530,6 +534,10 @@ class LockedZoomParams:
     aspect: float = 16.0 / 9.0
     lock_timeout_s: float = 0.5
     min_detections: int = 10
+    peak_margin: float = 0.0
+    peak_decay_s: float = 4.0
+    lead_s: float = 0.0
+    rate_tau_s: float = 0.3
 
     PARAM_RANGES = LOCKED_ZOOM_PARAM_RANGES
 
@@ -543,13 +551,17 @@ class LockedZoom:
     `on_detection(t_s, found, tracking, offset_x_rad, offset_y_rad)` for every
     detection (in arrival order): a found, tracked detection's offset from the
     boresight is the pointing error at its capture time; its running mean
-    square per axis (time constant err_tau_s) is the measured error.
+    square per axis (time constant err_tau_s) is the measured error. Its
+    envelope per axis rises at once to each offset (and to the offset
+    extrapolated lead_s along its smoothed rate: the error's growth in a turn,
+    seen before it happens) and decays with peak_decay_s, so the zoom backs off
+    as soon as the error grows, not one running-mean time constant later.
     `floor_pos(t_s, slant_range_m)`: None unless locked (a tracked detection
     within lock_timeout_s, and min_detections since the lock began); else
     the zoom position of the narrowest FOV with
 
-        half width  >= k_sigma * rms_x + span_margin * span / 2 / range
-        half height >= k_sigma * rms_y + span_margin * span / 2 / range
+        half width  >= max(k_sigma * rms_x, peak_margin * env_x) + span_margin * span / 2 / range
+        half height >= max(k_sigma * rms_y, peak_margin * env_y) + span_margin * span / 2 / range
 
     (height = width / aspect), at most the table's tele end. On loss the floor
     disappears and the scheduler's own filter glides back to the range table."""
@@ -559,6 +571,9 @@ class LockedZoom:
         self.params = params or LockedZoomParams()
         self.fov_table = fov_table or DEFAULT_20X_FOV_TABLE
         self._ms = [0.0, 0.0]
+        self._env = [0.0, 0.0]
+        self._rate = [0.0, 0.0]
+        self._last = [0.0, 0.0]
         self._t_last = -math.inf
         self._t_lock = math.nan
         self._n = 0
@@ -568,6 +583,8 @@ class LockedZoom:
 
     def reset(self) -> None:
         self._ms = [0.0, 0.0]
+        self._env = [0.0, 0.0]
+        self._rate = [0.0, 0.0]
         self._t_last = -math.inf
         self._n = 0
 
@@ -579,12 +596,22 @@ class LockedZoom:
         if t_s - self._t_last > p.lock_timeout_s:
             # a new lock: start from the first offsets (no memory of the last lock)
             self._ms = [offset_x_rad * offset_x_rad, offset_y_rad * offset_y_rad]
+            self._env = [abs(offset_x_rad), abs(offset_y_rad)]
+            self._rate = [0.0, 0.0]
             self._n = 0
             self._t_lock = t_s
         else:
-            g = min(1.0, max(0.0, t_s - self._t_last) / p.err_tau_s)
+            dt = max(0.0, t_s - self._t_last)
+            g = min(1.0, dt / p.err_tau_s)
             self._ms[0] += g * (offset_x_rad * offset_x_rad - self._ms[0])
             self._ms[1] += g * (offset_y_rad * offset_y_rad - self._ms[1])
+            decay = math.exp(-dt / p.peak_decay_s)
+            gr = min(1.0, dt / p.rate_tau_s)
+            for i, o in enumerate((offset_x_rad, offset_y_rad)):
+                if dt > 0.0:
+                    self._rate[i] += gr * ((o - self._last[i]) / dt - self._rate[i])
+                self._env[i] = max(self._env[i] * decay, abs(o), abs(o + p.lead_s * self._rate[i]))
+        self._last = [offset_x_rad, offset_y_rad]
         self._n += 1
         self._t_last = t_s
 
@@ -596,13 +623,17 @@ class LockedZoom:
         f = self.params.err_floor_rad
         return (max(math.sqrt(self._ms[0]), f), max(math.sqrt(self._ms[1]), f))
 
+    def envelope_rad(self) -> tuple:
+        """The offsets' envelope per axis (fast attack, slow decay, with the lead)."""
+        return (self._env[0], self._env[1])
+
     def locked_hfov_rad(self, slant_range_m: float) -> float:
         """The narrowest horizontal FOV that keeps the aircraft in frame."""
         p = self.params
         ex, ey = self.rms_err_rad()
         half_span = p.span_margin * p.target_span_m / 2.0 / max(slant_range_m, 1.0)
-        half_w = math.tan(p.k_sigma * ex + half_span)
-        half_h = math.tan(p.k_sigma * ey + half_span)
+        half_w = math.tan(max(p.k_sigma * ex, p.peak_margin * self._env[0]) + half_span)
+        half_h = math.tan(max(p.k_sigma * ey, p.peak_margin * self._env[1]) + half_span)
         return 2.0 * math.atan(max(half_w, half_h * p.aspect))
 
     def floor_pos(self, t_s: float, slant_range_m: float) -> float | None:

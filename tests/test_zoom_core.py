@@ -338,6 +338,44 @@ def test_locked_zoom_needs_a_lock_and_lets_go_on_loss():
     assert max(steps) < 0.1 * (max(tgt) - table)   # smoothly, both ways
 
 
+def test_locked_zoom_backs_off_as_soon_as_the_error_grows():
+    from common.zoom import LockedZoom, LockedZoomParams
+    # GIVEN two locked floors, RMS-only and with the envelope (and its lead),
+    # after 4 s of a steady 0.05 deg pointing error at 25 detections/s
+    rms_only = LockedZoom(LockedZoomParams(peak_margin=0.0, lead_s=0.0))
+    env = LockedZoom(LockedZoomParams(peak_margin=1.3, lead_s=1.0))
+    e0 = math.radians(0.05)
+    t = 0.0
+    for i in range(100):
+        t = i * 0.04
+        for lz in (rms_only, env):
+            lz.on_detection(t, True, True, e0, -e0)
+    w0 = env.locked_hfov_rad(150.0)
+    # WHEN the error starts growing at 1 deg/s (a turn) for 0.2 s
+    for i in range(1, 6):
+        ti = t + i * 0.04
+        o = e0 + math.radians(1.0) * i * 0.04
+        for lz in (rms_only, env):
+            lz.on_detection(ti, True, True, o, -e0)
+    t_end = t + 0.2
+    # THEN the envelope already covers the error extrapolated along its rate
+    # (0.25 deg now, more along its smoothed rate) while the running mean square lags
+    ex_env = env.envelope_rad()[0]
+    assert math.degrees(ex_env) > 0.6
+    assert env.locked_hfov_rad(150.0) > 1.4 * rms_only.locked_hfov_rad(150.0)
+    assert rms_only.locked_hfov_rad(150.0) < 1.1 * w0
+    # and once the error is steady again the envelope decays back (slowly, no jump)
+    prev = env.locked_hfov_rad(150.0)
+    o_end = e0 + math.radians(1.0) * 0.2
+    widths = []
+    for i in range(1, 500):
+        env.on_detection(t_end + i * 0.04, True, True, o_end, -e0)
+        widths.append(env.locked_hfov_rad(150.0))
+    assert widths[-1] < 0.75 * prev
+    assert max(abs(b - a) for a, b in zip([prev] + widths, widths)) < 0.05 * prev
+    assert env.floor_pos(t_end + 20.0, 150.0) is not None
+
+
 def test_locked_zoom_params_are_validated():
     from common.zoom import LockedZoomParams
     with pytest.raises(ValueError, match="k_sigma"):

@@ -167,10 +167,15 @@ class OpticalScene:
 
     clouds: ((start_s, duration_s), ...) windows when a cloud hides the target;
     sun_az_deg / sun_el_deg / sun_radius_deg: the sun and its glare (None: no sun);
-    birds_p: per frame, probability that the detector reports a bird in the frame
-    instead of the target; second aircraft: crosses the target's image at
-    second_t_s, second_rate_deg_s across, second_miss_deg below it, taken
-    instead of the target with probability second_p per frame while in frame."""
+    birds_p: per frame, probability that a bird crosses the target's blob and the
+    detector reports the merged blob (between the two: up to half the merge
+    distance, the target's half size + 2 px, off the target); the default rate in
+    the suite is the real detector's measured one (7 of 800 frames of the optical
+    benchmark's birds sequences). Second aircraft: crosses the target's image at
+    second_t_s, second_rate_deg_s across, second_miss_deg below it; only when its
+    image is within the merge distance of the target's is the merged blob reported
+    (with probability second_p per frame): the real detector's lock never took a
+    distractor apart from the target."""
 
     frame_rate_hz: float = 25.0
     image_width_px: int = 640           # the calibration's (and tracker sim's) 640x360
@@ -328,16 +333,25 @@ def run_chain_optical(sc, cfg, stream, fit: str, truth_pos: np.ndarray, scene: O
                     pm = max(pm, err.p_miss_glare)
                 if u_draw[0] >= pm:
                     det = (ox + gx * sig, oy + gy * sig, sig, "target")
-            # distractors taken instead of the target
-            if scene.second_t_s is not None:
+            # distractors, as the real detector meets them (docs/optical.md, "Figures"):
+            # it never takes a distractor apart from the target (its lock follows the
+            # prior and refuses size jumps), but when one crosses the target's blob the
+            # two merge and the detection sits between them (8 of 4800 frames)
+            merge_px = size_px / 2.0 + 2.0
+            if scene.second_t_s is not None and det is not None:
                 sx = math.radians(scene.second_rate_deg_s * (t - scene.second_t_s))
                 sy = -math.radians(scene.second_miss_deg)
-                s_ox, s_oy = ox + sx, oy + sy
-                if abs(s_ox) <= hfov / 2.0 and abs(s_oy) <= vfov / 2.0 and u_draw[1] < scene.second_p:
-                    det = (s_ox + gx * sig, s_oy + gy * sig, sig, "distractor")
-            if scene.birds_p > 0.0 and u_draw[2] < scene.birds_p:
-                bx, by = rng_scene.uniform(-0.5, 0.5, 2)
-                det = (bx * hfov, by * vfov, err.sigma_at(size_px) * px_rad, "distractor")
+                sep_px = math.hypot(sx, sy) / px_rad
+                if sep_px <= merge_px and u_draw[1] < scene.second_p:
+                    det = (det[0] + sx / 2.0, det[1] + sy / 2.0, sig, "distractor")
+            if scene.birds_p > 0.0 and det is not None and u_draw[2] < scene.birds_p:
+                ang = rng_scene.uniform(0.0, 2.0 * math.pi)
+                half = rng_scene.uniform(0.0, merge_px / 2.0) * px_rad
+                det = (det[0] + half * math.cos(ang), det[1] + half * math.sin(ang), sig, "distractor")
+            if det is not None and det[3] == "distractor":
+                counters["distractor_max_err_px"] = max(
+                    counters.get("distractor_max_err_px", 0),
+                    int(math.ceil(math.hypot(det[0] - ox, det[1] - oy) / px_rad)))
             if u_draw[3] < err.p_false:
                 bx, by = rng_scene.uniform(-0.5, 0.5, 2)
                 det = (bx * hfov, by * vfov, err.sigma_at(size_px) * px_rad, "false")

@@ -74,7 +74,7 @@ def run(args) -> int:
     p()
     p("| scenario | fit | GPS-only ° | l1l5 ref ° | **optical** ° | target ° | optical / GPS-only | "
       "in frame, GPS-only table %: l1l5 / optical (worst seed) | in frame at commanded zoom % | "
-      "apparent size vs GPS-only rule | locked % | distractor bearings fused |")
+      "apparent size vs GPS-only rule | locked % | distractor bearings fused (merged blobs) |")
     p("|" + "---|" * 12)
     targets = []
     for spec in specs:
@@ -106,7 +106,9 @@ def run(args) -> int:
               f"({_f(100 * o['in_fov_gps_table_min'], 1)}) | {_f(100 * o['in_fov'], 1)} "
               f"({_f(100 * o['in_fov_min'], 1)}) | {_f(o['apparent_ratio'])}x | "
               f"{_f(100 * o['locked_frac'], 1)} | {o.get('n_distractor_fused', 0)} of "
-              f"{o.get('n_distractor', 0)} (+{o.get('n_false_fused', 0)} of {o.get('n_false', 0)} false) |")
+              f"{o.get('n_distractor', 0)}" +
+              (f" merged, <= {o['distractor_max_err_px']} px off" if o.get("distractor_max_err_px") else "") +
+              f" (+{o.get('n_false_fused', 0)} of {o.get('n_false', 0)} false) |")
     p()
     occl = [s for s in specs if s.scene.clouds]
     if occl:
@@ -141,7 +143,10 @@ def run(args) -> int:
             if o:
                 targets.append((o.get("n_distractor_fused", 0) == 0,
                                 f"{spec.name}/{fit}: no distractor bearing fused "
-                                f"({o.get('n_distractor_fused', 0)})"))
+                                f"({o.get('n_distractor_fused', 0)}" +
+                                (f": merged blobs, the detection <= {o['distractor_max_err_px']} px "
+                                 "off the target, as the real detector reports them" if
+                                 o.get("distractor_max_err_px") else "") + ")"))
     if jit:
         p("## Sensitivity: capture-time stamp jitter, detection latency, frame rate (circle)")
         p()

@@ -79,11 +79,11 @@ OPTICAL_EXTRA = (
     ScenarioSpec("sun", base="hover", note="hover with the sun behind the target (glare)",
                  sun_on_target=True, scene=O.OpticalScene(sun_radius_deg=3.0)),
     ScenarioSpec("birds", 60.0, dynamic=True, base="circle",
-                 note="the circle; 2 % of frames report a bird somewhere in the frame",
-                 scene=O.OpticalScene(birds_p=0.02)),
+                 note="the circle; birds cross the target's blob: the merged blob reported in 7 of 800 frames (the real detector's rate)",
+                 scene=O.OpticalScene(birds_p=7.0 / 800.0)),
     ScenarioSpec("second_aircraft", base="flyby", dynamic=True,
-                 note="the flyby; a second aircraft crosses the target's image at t = 20 s",
-                 scene=O.OpticalScene(second_t_s=20.0)),
+                 note="the flyby; a second aircraft crosses through the target's image at t = 20 s",
+                 scene=O.OpticalScene(second_t_s=20.0, second_miss_deg=0.02, second_p=1.0)),
 )
 OPTICAL_SUITE = SUITE + OPTICAL_EXTRA
 SUITE_BY_NAME.update({s.name: s for s in OPTICAL_EXTRA})
@@ -391,5 +391,7 @@ def aggregate(results: list[dict]) -> dict:
                   "real_off_target"):
             if all(k in r.get("counters", {}) for r in rs):
                 a["n_" + k] = int(sum(r["counters"][k] for r in rs))
+        if any("distractor_max_err_px" in r.get("counters", {}) for r in rs):
+            a["distractor_max_err_px"] = int(max(r["counters"].get("distractor_max_err_px", 0) for r in rs))
         out[key] = a
     return out
