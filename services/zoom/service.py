@@ -64,7 +64,8 @@ Config ([zoom] table; docs/zoom.md):
                             scheduler (live parameters; manual_zoom_pos >= 0 fixes the zoom)
     optical = true          tighten while the camera is locked (optical/detection)
     locked = {...}          LockedZoomParams: k_sigma, err_tau_s, err_floor_rad, span_margin,
-                            target_span_m, aspect, lock_timeout_s, min_detections (live:
+                            target_span_m, aspect, lock_timeout_s, min_detections, peak_margin,
+                            peak_decay_s, lead_s, rate_tau_s (live:
                             locked.<field>; docs/zoom.md)
     rate_hz = 50            loop rate (also woken by every reply)
     publish_rate_hz = 2.0, inquiry_interval_s = 1.0, range_timeout_s = 1.0,
