@@ -252,7 +252,7 @@ def test_rotation_by_time(tmp_path):
 def test_flush_and_fsync_policy(tmp_path, monkeypatch):
     fsyncs = []
     real_fsync = os.fsync
-    monkeypatch.setattr(lf.os, "fsync", lambda fd: (fsyncs.append(fd), real_fsync(fd)))
+    monkeypatch.setattr(os, "fsync", lambda fd: (fsyncs.append(fd), real_fsync(fd)))
     clock = Clock()
     w = make_writer(tmp_path, clock, flush_interval_s=0.2, fsync_max_age_s=0.5)
     w.append(1, 1, b"a")
@@ -339,7 +339,7 @@ def test_permission_denied_then_retry_keeps_every_record(tmp_path, monkeypatch):
     def denied(path, *a, **k):
         raise PermissionError(errno.EACCES, "Permission denied", path)
 
-    monkeypatch.setattr(lf.os, "open", denied)
+    monkeypatch.setattr(os, "open", denied)
     clock = Clock()
     w = make_writer(tmp_path / "logs", clock, retry_interval_s=1.0)
     recs = sample_records(50)
@@ -353,7 +353,7 @@ def test_permission_denied_then_retry_keeps_every_record(tmp_path, monkeypatch):
     clock.t_s = 0.8
     w.tick()                                           # within the retry interval: no attempt
     assert w.stats.write_errors == 1
-    monkeypatch.setattr(lf.os, "open", real_open)
+    monkeypatch.setattr(os, "open", real_open)
     for r in recs[25:]:
         w.append(*r)
     clock.t_s = 1.4
@@ -382,7 +382,7 @@ def test_disk_full_mid_write_keeps_buffer_and_file_on_a_record_boundary(tmp_path
         state["budget"] -= n
         return n
 
-    monkeypatch.setattr(lf.os, "write", full_write)
+    monkeypatch.setattr(os, "write", full_write)
     for r in recs[100:]:
         w.append(*r)
     with pytest.raises(LogWriteError) as ei:
@@ -392,7 +392,7 @@ def test_disk_full_mid_write_keeps_buffer_and_file_on_a_record_boundary(tmp_path
     got, stats = read_all(w.files[0])                 # what is on disk reads clean
     assert stats.torn_tail_bytes == 0 and got == recs[:len(got)] and len(got) > 100
     assert os.path.getsize(w.files[0]) > size_before
-    monkeypatch.setattr(lf.os, "write", real_write)   # space freed
+    monkeypatch.setattr(os, "write", real_write)   # space freed
     w.flush()
     w.close()
     assert read_all(w.files[0])[0] == recs
@@ -403,7 +403,7 @@ def test_buffer_cap_drops_are_counted_and_logged(tmp_path, monkeypatch):
         raise OSError(errno.ENOSPC, "No space left on device", path)
 
     real_open = os.open
-    monkeypatch.setattr(lf.os, "open", denied)
+    monkeypatch.setattr(os, "open", denied)
     w = make_writer(tmp_path, flush_bytes=1000, buffer_cap_bytes=5000, retry_interval_s=0.0)
     kept = dropped = 0
     for i in range(100):
@@ -415,7 +415,7 @@ def test_buffer_cap_drops_are_counted_and_logged(tmp_path, monkeypatch):
     with pytest.raises(LogWriteError) as ei:
         w.flush()
     assert ei.value.dropped_records == 50 and ei.value.disk_full
-    monkeypatch.setattr(lf.os, "open", real_open)
+    monkeypatch.setattr(os, "open", real_open)
     w.close()
     assert w.stats.records_dropped == 50 and w.stats.records_written == 51   # + the meta record
     got, _ = read_all(w.files[0])
@@ -511,7 +511,8 @@ def test_crc_of_a_range_by_checkpoints_equals_the_direct_crc():
     import random
     rng = random.Random(1)
     data = bytes(rng.randrange(256) for _ in range(300_000))
-    sc = lf._Scanner(data, 0, "x", lf.ReadStats())
+    from common.logfile.reader import _Scanner
+    sc = _Scanner(data, 0, "x", lf.ReadStats())
     for _ in range(300):
         a = rng.randrange(len(data))
         b = rng.randrange(a, len(data) + 1)
@@ -542,10 +543,13 @@ def test_resynchronisation_work_is_linear_in_the_file_size(tmp_path, monkeypatch
         p = str(tmp_path / f"{kind}{size}.mrslog")
         hostile_file(p, kind, size, recs)
         z = _CountingZlib()
-        monkeypatch.setattr(lf, "zlib", z)
+        mods = [m for m in (lf.fileformat, lf.reader, lf.writer) if hasattr(m, "zlib")]
+        for m in mods:
+            monkeypatch.setattr(m, "zlib", z)
         got, stats = read_all(p)
         n_bulk = len(read_bulk(p))
-        monkeypatch.setattr(lf, "zlib", zlib)
+        for m in mods:
+            monkeypatch.setattr(m, "zlib", zlib)
         # every intact record after the damage ("alternating" has its own among the damage)
         assert got[-len(recs):] == recs and n_bulk == len(got)
         assert kind == "alternating" or len(got) == len(recs)

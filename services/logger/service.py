@@ -26,7 +26,7 @@ Publishes:
         when the memory buffer overflowed
     svc/<host>/<instance>/params
 
-File format, write and fsync policy: docs/wire/mrslog03.md (common/logfile.py
+File format, write and fsync policy: docs/wire/mrslog03.md (common/logfile/
 LogWriter). Records are appended from the Zenoh callbacks into a queue and
 written in batches from the service's own loop (tick_rate_hz); with the
 defaults at most ~0.6 s of data is at risk on power loss. A write failure
