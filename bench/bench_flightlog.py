@@ -37,7 +37,7 @@ from bench.bench_system_cpu import measure, read_cmdline, service_name, summariz
 from bench.machine import machine_line
 from common import logfile as lf
 from common import messages as M
-from services.logtools.records import seq_of
+from common.log_recorder import seq_of
 
 ROOT = Path(__file__).resolve().parents[1]
 

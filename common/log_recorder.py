@@ -1,7 +1,9 @@
 """The logger's core (no bus, no service loop): bus messages in from any
 thread, MRSLOG03 records out through a LogWriter (docs/logging.md), with the
-sequence-gap accounting per publisher key; and the file's topic table, whose
-ids are the topics' positions in the registry (common/topics.py). The logger
+sequence-gap accounting per publisher key; `seq_of`, a logged payload's
+(publisher, seq) for the gap count of `common.logfile.info`; and the file's
+topic table, whose ids are the topics' positions in the registry
+(common/topics.py). The logger
 service (services/logger/service.py) runs it; the replay benchmark and the
 log tools' tests write logs with the same table."""
 
@@ -10,11 +12,33 @@ from __future__ import annotations
 import logging
 import time
 from collections import deque
+from typing import Hashable
+
+import msgpack
 
 from common import topics as T
 from common.logfile import LogWriteError, LogWriter, LogWriterParams, TopicEntry
 
 log = logging.getLogger("logger")
+
+
+def seq_of(key: str, payload: bytes) -> tuple[Hashable, int] | None:
+    """`common.logfile.info` hook: (publisher, seq) from a msgpack payload.
+    Per-service topics share a topic id across publishers: the message's
+    host/instance tell them apart."""
+    try:
+        d = msgpack.unpackb(payload, raw=False)
+    except Exception:
+        return None
+    if not isinstance(d, dict):
+        return None
+    seq = d.get("seq")
+    if type(seq) is not int:
+        return None
+    pub: Hashable = ""
+    if key.startswith("svc/"):
+        pub = (str(d.get("host", "")), str(d.get("instance", "") or d.get("service", "")))
+    return pub, seq
 
 
 def topic_table() -> list[TopicEntry]:

@@ -12,7 +12,7 @@ from common import messages as M
 from common import topics as T
 from common.bus import wait_until
 from common.gpstime import gps_week_of
-from services.logtools.records import seq_of
+from common.log_recorder import seq_of
 
 
 def _statuses(bus, instance="logger"):

@@ -118,7 +118,8 @@ def _setup_logging() -> None:
 
 def cmd_info(args) -> int:
     from common.logfile import info
-    from services.logtools.records import expand_paths, seq_of
+    from common.log_recorder import seq_of
+    from services.logtools.records import expand_paths
 
     paths = expand_paths(args.files)
     li = info(paths, seq_of=seq_of)

@@ -15,9 +15,7 @@ import logging
 import math
 import os
 from dataclasses import dataclass, field
-from typing import Hashable, Iterable, Iterator, Sequence
-
-import msgpack
+from typing import Iterable, Iterator, Sequence
 
 from common import logfile as lf
 from common import messages as M
@@ -40,25 +38,6 @@ def expand_paths(paths: Sequence[str]) -> list[str]:
         else:
             raise FileNotFoundError(f"{p}: no such file")
     return out
-
-
-def seq_of(key: str, payload: bytes) -> tuple[Hashable, int] | None:
-    """`common.logfile.info` hook: (publisher, seq) from a msgpack payload.
-    Per-service topics share a topic id across publishers: the message's
-    host/instance tell them apart."""
-    try:
-        d = msgpack.unpackb(payload, raw=False)
-    except Exception:
-        return None
-    if not isinstance(d, dict):
-        return None
-    seq = d.get("seq")
-    if type(seq) is not int:
-        return None
-    pub: Hashable = ""
-    if key.startswith("svc/"):
-        pub = (str(d.get("host", "")), str(d.get("instance", "") or d.get("service", "")))
-    return pub, seq
 
 
 def concrete_name(topic: T.Topic, msg: M.Message | dict) -> str:
