@@ -517,6 +517,13 @@ def main(args) -> int:
         calib_rows = [r[1:] for r in all_rows if r[0] in calib]
         model = fit_model(calib_rows, recall_rows, round(tot["false"] / max(tot["frames"], 1), 5),
                           tot["distractor"], args, latency_s=lat_p50.get((640, 360), 0.0) / 1e3)
+        # one scale on the whole table so the calibration seeds' normalised
+        # error RMS is 1: the thin bins' RMS (8..30 samples) alone under-
+        # or over-states sigma, and the table's floor clips the smallest
+        raw = ErrorModel(size_px_edges=model["size_px_edges"], snr_edges=model["snr_edges"],
+                         sigma_table=model["sigma_px"])
+        cal = [e / raw.sigma_px(size, snr) for size, snr, _, ex, ey in calib_rows for e in (ex, ey)]
+        model["inflate"] = round(_rms(cal), 4) if cal else 1.0
         # one line per key (tables one row a line): small, diffable
         lines = []
         for k, v in model.items():
@@ -527,7 +534,7 @@ def main(args) -> int:
                 lines.append(f" {json.dumps(k)}: {json.dumps(v)}")
         Path(args.model_out).write_text("{\n" + ",\n".join(lines) + "\n}\n")
         new = ErrorModel(size_px_edges=model["size_px_edges"], snr_edges=model["snr_edges"],
-                         sigma_table=model["sigma_px"])
+                         sigma_table=model["sigma_px"], inflate=model["inflate"])
         held = [r[1:] for r in all_rows if r[0] not in calib]
         nees_new = [e / new.sigma_px(size, snr) for size, snr, _, ex, ey in held for e in (ex, ey)]
         print(f"wrote {args.model_out} (calibration seeds {args.calib_seeds}); normalised error RMS on the "

@@ -162,6 +162,39 @@ def test_a_bird_crossing_near_the_prediction_does_not_take_the_lock():
     assert out.found and out.lock_state == "tracking"
 
 
+def test_a_bird_merged_into_the_targets_blob_is_split_off_at_the_target_never_the_bird():
+    """GIVEN a locked target WHEN a bird crosses so close that their blobs
+    merge into one (its centroid pulled toward the bird, its size jumping)
+    THEN the tracker splits the target off at its last clean appearance on
+    the predicted path: those detections (reason "split") are within 1 px of
+    the target's own centroid and never nearer the bird; with splitting off
+    (split_max_mismatch=0) the same frames give no detection."""
+    birds = [[2.0, 3.0, -0.9, 0.12, 0.6, 0.0, 40.0, 0.35], [2.5, 3.0, 0.9, -0.1, -0.6, 0.05, 30.0, 0.3]]
+
+    def run(**lock):
+        sc = _Scene(seed=3, bird_list=birds)
+        trk = sc.tracker(**lock)
+        splits = []
+        for k in range(int(4.5 * sc.fps)):
+            fr, tr = sc.frame(k)
+            out = trk.process(fr)
+            if out.found and out.reason == "split":
+                d = tr.distractors_uv_px
+                e = _err(out, tr)
+                assert e < 1.0, (k, e)
+                assert all(math.hypot(out.centroid_x_px - d[2 * i], out.centroid_y_px - d[2 * i + 1]) > e
+                                 for i in range(len(d) // 2))
+                # the merged blob's size, not the target's, would have been reported
+                assert out.size_px <= 1.5 * tr.size_px + 3.0
+                splits.append(k)
+        return splits, trk.counts
+
+    splits, counts = run()
+    assert len(splits) >= 2 and counts.get("split", 0) == len(splits), (splits, counts)
+    none, counts_off = run(split_max_mismatch=0.0)
+    assert none == [] and "split" not in counts_off
+
+
 def test_hidden_by_a_cloud_gives_no_detection_and_is_reacquired_within_half_a_second():
     sc = _Scene(seed=4)
     t_c = 2.5

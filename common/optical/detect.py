@@ -118,6 +118,8 @@ class FrameResult:
     background_dn: float = math.nan
     problem: str = ""          # "" or why the frame cannot be used
     roi: tuple = ()            # the window searched (x0, y0, x1, y1)
+    residual: dict = field(default_factory=dict)   # polarity -> (residual window uint8, its median)
+    support_dn: float = 0.0    # the hysteresis level above the median (k_sigma_low sigmas)
 
 
 def frame_problem(gray: np.ndarray, width_px: int, height_px: int, saturation_dn: int = 250) -> str:
@@ -232,6 +234,8 @@ class Detector:
             med, sigma = self._noise[pol]
             out.noise_dn = sigma
             out.background_dn = float(bg_small.mean())
+            out.residual[pol] = (res, med)
+            out.support_dn = p.k_sigma_low * sigma
             thr = med + max(p.k_sigma * sigma, p.min_contrast_dn)
             thr_lo = med + p.k_sigma_low * sigma
             _, mask = cv2.threshold(res, thr, 255, cv2.THRESH_BINARY)
@@ -311,3 +315,106 @@ class Detector:
         kept.sort(key=lambda b: -b.peak_dn * math.sqrt(b.support_px))
         out.blobs = kept[: p.max_candidates]
         return out
+
+
+@dataclass(slots=True)
+class Appearance:
+    """The locked target's last clean look: its residual patch (grey levels
+    above the residual's median, float32) and where its centroid lies in it."""
+
+    patch: np.ndarray
+    mask: np.ndarray           # float32 1 on the silhouette and a pixel around it, else 0
+    cx_px: float               # centroid in patch pixels
+    cy_px: float
+    f_px: float                # focal length it was seen at
+    size_px: float
+    support_px: int
+    snr: float
+
+
+def appearance_of(res: FrameResult, blob: Blob, f_px: float, pad_px: int = 3) -> Appearance | None:
+    thr_lo_dn = res.support_dn
+    """The blob's patch from the frame's residual (None if out of the window)."""
+    r = res.residual.get(blob.polarity)
+    if r is None:
+        return None
+    img, med = r
+    x0, y0 = res.roi[0], res.roi[1]
+    bx0, by0, bx1, by1 = blob.bbox
+    ax0, ay0 = bx0 - x0 - pad_px, by0 - y0 - pad_px
+    ax1, ay1 = bx1 - x0 + pad_px, by1 - y0 + pad_px
+    if ax0 < 0 or ay0 < 0 or ax1 > img.shape[1] or ay1 > img.shape[0]:
+        return None
+    patch = np.maximum(img[ay0:ay1, ax0:ax1].astype(np.float32) - med, 0.0)
+    sil = (patch > thr_lo_dn).astype(np.uint8)
+    if not sil.any():
+        return None
+    mask = cv2.dilate(sil, np.ones((3, 3), np.uint8)).astype(np.float32)
+    return Appearance(patch, mask, blob.x_px - x0 - ax0, blob.y_px - y0 - ay0, f_px, blob.size_px,
+                      blob.support_px, blob.snr)
+
+
+def _parabola(a: float, b: float, c: float) -> float:
+    """Sub-pixel offset of the minimum of three samples (b the smallest);
+    NaN when the vertex is not inside the middle sample (a flat or pulled minimum)."""
+    d = a - 2.0 * b + c
+    if d <= 1e-9:
+        return math.nan
+    x = 0.5 * (a - c) / d
+    return x if abs(x) < 0.5 else math.nan
+
+
+def match_appearance(res: FrameResult, app: Appearance, polarity: int, u_px: float, v_px: float,
+                     radius_px: float) -> tuple | None:
+    """Find the target's last appearance in the frame's residual within
+    radius_px of (u_px, v_px): the split of a blob the target merged into
+    (a bird, a cloud edge). Sum of squared differences over the whole patch
+    (the sky around the silhouette must be empty too, which a bird beside it
+    is not, so the minimum sits on the target, not inside the bird); the
+    minimum refined to sub-pixel by a parabola per axis.
+    -> (u_px, v_px, mismatch, intrusion) with mismatch = SSD over the
+    silhouette / its energy (0: identical, 1: nothing there) and intrusion =
+    the energy off the silhouette inside the patch / the same (0: clear sky
+    around it), or None."""
+    r = res.residual.get(polarity)
+    if r is None:
+        return None
+    img, med = r
+    ph, pw = app.patch.shape
+    x0, y0 = res.roi[0], res.roi[1]
+    # the patch's top-left corner for a centroid at (u, v)
+    tlx, tly = u_px - x0 - app.cx_px, v_px - y0 - app.cy_px
+    rr = int(math.ceil(radius_px)) + 2      # the minimum's neighbours are in the search too
+    sx0, sy0 = int(math.floor(tlx)) - rr, int(math.floor(tly)) - rr
+    sx1, sy1 = int(math.ceil(tlx)) + rr + pw, int(math.ceil(tly)) + rr + ph
+    if sx0 < 0 or sy0 < 0 or sx1 > img.shape[1] or sy1 > img.shape[0]:
+        return None
+    area = np.maximum(img[sy0:sy1, sx0:sx1].astype(np.float32) - med, 0.0)
+    # over the silhouette (and a pixel around it) only: where a bird covers
+    # the rest of the patch does not count against the target's position
+    ssd = cv2.matchTemplate(area, app.patch, cv2.TM_SQDIFF, mask=app.mask)
+    # the minimum over positions within the radius ...
+    yy, xx = np.mgrid[0:ssd.shape[0], 0:ssd.shape[1]]
+    far = (xx + sx0 - tlx) ** 2 + (yy + sy0 - tly) ** 2 > radius_px * radius_px
+    _, _, loc, _ = cv2.minMaxLoc(np.where(far, np.float32(3.4e38), ssd))
+    mx, my = loc
+    best = float(ssd[my, mx])
+    if far[my, mx] or not (0 < mx < ssd.shape[1] - 1 and 0 < my < ssd.shape[0] - 1):
+        return None
+    # ... must be a true minimum, not one pulled against the radius from
+    # a better one outside it (the bird beside the target)
+    nb = (float(ssd[my, mx - 1]), float(ssd[my, mx + 1]), float(ssd[my - 1, mx]), float(ssd[my + 1, mx]))
+    if min(nb) < best:
+        return None
+    fx = _parabola(nb[0], best, nb[1])
+    fy = _parabola(nb[2], best, nb[3])
+    if not (math.isfinite(fx) and math.isfinite(fy)):
+        return None
+    energy = float((app.patch * app.patch * app.mask).sum())
+    if energy <= 0:
+        return None
+    # something else inside the patch but off the silhouette: a bird touching
+    # the target (its pixels may be on the silhouette too: the match is not clean)
+    win = area[my:my + ph, mx:mx + pw]
+    intrusion = float(((win * (1.0 - app.mask)) ** 2).sum()) / energy
+    return (x0 + sx0 + mx + fx + app.cx_px, y0 + sy0 + my + fy + app.cy_px, best / energy, intrusion)

@@ -53,7 +53,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from common.camera import CameraModel, direction_from_offset, offset_of_direction
-from common.optical.detect import Detector, DetectorParams, frame_problem
+from common.optical.detect import Blob, Detector, DetectorParams, appearance_of, frame_problem, match_appearance
 from common.optical.error_model import ErrorModel
 from common.params import ParamRange, validate_params
 from common.pointing.mount import MountModel, wrap_pi
@@ -89,6 +89,10 @@ LOCK_PARAM_RANGES: dict[str, ParamRange] = {
     "wingspan_m": ParamRange(0.1, 50.0, "m", "the target's span (expected apparent size)"),
     "max_offset_drift_mps": ParamRange(0.1, 100.0, "m/s", "the optical-minus-track offset (m at the track's range) may drift this fast; faster: the lock is on something else"),
     "time_sigma_s": ParamRange(0.0, 0.2, "s", "capture-time uncertainty (times the gimbal rate into sigma)"),
+    "split_max_mismatch": ParamRange(0.0, 1.0, "", "a merged blob is split at the target's last appearance only if it matches this well (SSD / its energy)"),
+    "merge_area_ratio": ParamRange(1.05, 5.0, "", "while locked, a blob this much larger (support, plus 4 px) than the locked area has merged with something"),
+    "split_radius_px": ParamRange(0.5, 50.0, "px", "the split searches at least this far from the prediction (3 predicted sigmas, at most a quarter of the target)"),
+    "split_sigma_factor": ParamRange(1.0, 10.0, "", "sigma of a split detection vs a clean one"),
 }
 
 STATES = ("searching", "tracking", "coasting", "lost")
@@ -126,6 +130,10 @@ class LockParams:
     wingspan_m: float = 2.0
     max_offset_drift_mps: float = 3.0
     time_sigma_s: float = 0.002
+    split_max_mismatch: float = 0.85
+    merge_area_ratio: float = 1.2
+    split_radius_px: float = 1.0
+    split_sigma_factor: float = 1.5
 
     PARAM_RANGES = LOCK_PARAM_RANGES
 
@@ -253,6 +261,11 @@ class OpticalTracker:
         self._bias_hist: list = []
         self._t_last_ns = 0
         self._tent: list = []
+        self._app = None             # the locked target's last clean appearance (detect.Appearance)
+        self._app_range_m = NAN      # the track range it was seen at (NaN: no track)
+        self._prior_prev = None      # (t_ns, az_el) of the previous frame's track prior
+        self._pred_sigma = NAN       # this frame's predictor miss RMS per axis (rad)
+        self._prior_rate = (0.0, 0.0)  # the track prior's angular rate (tangent, rad/s): a new lock's path
 
     def _count(self, what: str) -> None:
         self.counts[what] = self.counts.get(what, 0) + 1
@@ -297,6 +310,16 @@ class OpticalTracker:
         if prior is not None:
             out.track_seq = prior.track_seq
             prior_ae = _az_el(prior.direction_enu)
+            # the track's own angular rate: the lock starts at it (a fast
+            # crossing moves many pixels a frame)
+            pp = self._prior_prev
+            if pp is not None and 0 < t - pp[0] <= 500_000_000:
+                dtp = (t - pp[0]) * 1e-9
+                tp = _tangent(prior_ae, pp[1])
+                self._prior_rate = (tp[0] / dtp, tp[1] / dtp)
+            else:
+                self._prior_rate = (0.0, 0.0)
+            self._prior_prev = (t, prior_ae)
         # two predictors of a remembered target: its own path (last detection
         # at its angular rate: best over short gaps) and the track plus the
         # learned offset (carries the motion through long gaps)
@@ -319,6 +342,9 @@ class OpticalTracker:
             sig = math.sqrt((self._sigma if math.isfinite(self._sigma) else 2.0 / f_px) ** 2
                             + (i2 if math.isfinite(i2) else (2.0 / f_px) ** 2)
                             + (rate_sigma * min(dt_last, 5.0)) ** 2)
+            # the predictor's own miss RMS while locked, growing with the time
+            # since the last clean detection (how far a split may deviate)
+            self._pred_sigma = math.sqrt(i2) * (1.0 + min(dt_last, 5.0) / 0.1) if math.isfinite(i2) else sig
             gate = max(p.gate_sigma * sig, p.min_gate_px / f_px)
             if not self.state == "tracking":
                 gate += p.widen_rate_rad_s * max(dt_last - p.hold_s, 0.0)
@@ -400,13 +426,28 @@ class OpticalTracker:
             if not reason:
                 reason = ("no_candidate" if not blobs else
                           max(rej, key=rej.get) if rej else "no_candidate")
-            out.reason = reason
-            self._count("no_detection")
-            out.lock_state = self.state
-            return out
+            split = None
+            if reason in ("size_jump", "merged", "gated", "size") and roi != "outside":
+                split = self._split(res, blobs, out, f_px, hfov, az_s, el_s, mount, pred, gate)
+            if split is None:
+                out.reason = reason
+                self._count("no_detection")
+                out.lock_state = self.state
+                return out
+            choice = split
+            if out.reason == "split":
+                self._count("split")
+        elif self._locked and self.state == "tracking" and roi != "outside":
+            b0 = choice[1]
+            app = appearance_of(res, b0, f_px)
+            if app is not None:
+                self._app = app
+                self._app_range_m = self._range_m
 
         dist, b, ae, ox, oy = choice
         sig_px = self.error_model.sigma_px(b.size_px, b.snr)
+        if out.reason == "split":
+            sig_px *= p.split_sigma_factor
         s_x = math.hypot(sig_px / f_px, fr.fov_rel_sigma * abs(ox),
                          fr.az_rate_rad_s * math.cos(fr.el_shaft_rad if have_shafts else 0.0) * p.time_sigma_s)
         s_y = math.hypot(sig_px / f_px, fr.fov_rel_sigma * abs(oy), fr.el_rate_rad_s * p.time_sigma_s)
@@ -423,6 +464,59 @@ class OpticalTracker:
         out.lock_state = self.state
         self._count("found")
         return out
+
+    def _split(self, res, blobs, out, f_px, hfov, az_s, el_s, mount, pred, gate):
+        """The target merged with something (a bird, a cloud edge) into one
+        larger blob: find its last clean appearance (detect.match_appearance)
+        close to the prediction. Only while locked, with an appearance at
+        this zoom, and only when a blob larger than the target reaches into
+        the gate. The split is reported (reason "split", sigma x
+        split_sigma_factor) but does not update the lock. -> a candidate or None."""
+        p = self.params
+        app = self._app
+        # the appearance at the scale it was seen at: this zoom, this range
+        # and only shortly after a clean detection (state tracking): the path
+        # it is placed on is not refreshed by splits
+        if not self._locked or self.state != "tracking" or app is None or pred is None \
+                or not math.isfinite(out.pred_x_px) \
+                or abs(f_px / app.f_px - 1.0) > 0.05 or not abs(self._range_m / self._app_range_m - 1.0) <= 0.05 \
+                and math.isfinite(self._app_range_m):
+            return None
+        u, v = out.pred_x_px, out.pred_y_px
+        g_px = gate * f_px
+        reach = g_px + app.size_px
+        area = (self._area_sr * f_px + PSF_SQRT_AREA_PX) ** 2
+        if not any(b.polarity == self._pol and b.support_px > p.merge_area_ratio * area + 4.0
+                   and b.bbox[0] - reach <= u <= b.bbox[2] + reach and b.bbox[1] - reach <= v <= b.bbox[3] + reach
+                   for b in blobs):
+            return None
+        # only where the clean path predicts it: the split never steers the
+        # prediction (it does not update the lock), so it cannot walk onto the bird
+        # (3 predicted sigmas, at least split_radius_px, at most a quarter of
+        # the target: a match a bird pulled away from the path is refused)
+        sp = self._pred_sigma * f_px if math.isfinite(self._pred_sigma) else g_px / p.gate_sigma
+        r_px = max(p.split_radius_px, min(3.0 * sp, 0.25 * app.size_px))
+        m = match_appearance(res, app, self._pol, u, v, r_px)
+        if m is None or not m[2] <= p.split_max_mismatch:
+            return None
+        x, y = m[0], m[1]
+        ox, oy = self.camera.offset_of_pixel(x, y, hfov)
+        ox, oy = float(ox), float(oy)
+        ae = _az_el(direction_from_offset(az_s, el_s, ox, oy, mount))
+        if self._mode == "world" and ae[1] < p.min_elevation_rad:
+            return None
+        tx, ty = _tangent(ae, pred)
+        dist = math.hypot(tx, ty)
+        if dist > gate:
+            return None
+        h = 0.5 * app.patch.shape[1], 0.5 * app.patch.shape[0]
+        b = Blob(x_px=x, y_px=y, size_px=app.size_px, area_px=app.support_px, support_px=app.support_px,
+                 peak_dn=float(app.patch.max()), snr=app.snr, fill=1.0, elongation=1.0, polarity=self._pol,
+                 near_saturation=False, at_edge=False,
+                 bbox=(int(x - h[0]), int(y - h[1]), int(x + h[0]) + 1, int(y + h[1]) + 1))
+        cand = (dist, b, ae, ox, oy)
+        out.reason = "split"
+        return cand
 
     # -- decisions -----------------------------------------------------------------
     def _age_state(self, t_ns: int) -> None:
@@ -474,6 +568,10 @@ class OpticalTracker:
                 return None, "size_jump"
             if math.isfinite(area) and b.support_px > area * p.area_jump_max + 6.0:
                 return None, "size_jump"
+            if self._app is not None and math.isfinite(area) and b.support_px > p.merge_area_ratio * area + 4.0:
+                # grown past its recent clean look: something joined it (its
+                # centroid is pulled); the caller splits it or says "merged"
+                return None, "merged"
             for name, pr in (("opt", self._pred_opt), ("prior", self._pred_prior)):
                 if pr is not None:
                     e = _tangent(best[2], pr)
@@ -552,7 +650,7 @@ class OpticalTracker:
         self._pol = tent.pol
         self.state = "tracking"
         if self._last is None or prior is not None:
-            self._rate = (0.0, 0.0)
+            self._rate = self._prior_rate if prior is not None else (0.0, 0.0)
         if prior is None:
             self._rate = tent.vel
         self._last = c[2]
