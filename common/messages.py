@@ -602,7 +602,9 @@ class OpticalDetection(Message):
     radians; the camera model's pixel -> camera-axes mapping at the FOV of
     the capture time), with its calibrated 1-sigma. found=False: the pixel
     and angle fields are NaN and `reason` says why (no_candidate, gated,
-    ambiguous, blank, saturated, torn, wrong_size, zooming_blur, ...).
+    ambiguous, size_jump, merged, blank, saturated, torn, wrong_size,
+    zooming_blur, ...). found=True with reason "split": the target was split
+    off a blob it merged with (a bird beside it; docs/optical.md).
     lock_state: searching | tracking | coasting | lost. track_seq: seq of
     the track/state sample used as the prior (-1: no prior)."""
 
