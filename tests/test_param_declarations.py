@@ -79,6 +79,10 @@ CONVERTED = [  # module, class, the old module-level table that must be gone
     ("services.estimator.service", "EstimatorConfig", "TARGET_PARAM_RANGES"),
     ("services.supervisor.service", "RestartPolicy", "-"),
     ("services.supervisor.service", "SupervisorSection", "-"),
+    ("services.pointing.service", "PointingConfig", "-"),
+    ("common.optical.lock", "LockParams", "LOCK_PARAM_RANGES"),
+    ("common.optical.detect", "DetectorParams", "DETECTOR_PARAM_RANGES"),
+    ("common.models.gps_error", "GpsErrorConfig", "_num"),
 ]
 
 
@@ -136,3 +140,13 @@ def test_docs_generator_shows_each_declaration():
     page = gen.render()
     assert "| `law.latency_s` | `0.1` | 0.0..1.0 s | yes | lead time: lead = pos + vel * latency_s |" in page
     assert "| `v1_latency_s` | `0.01` | 0.0..1.0 s | yes |" in page
+
+
+def test_gps_error_windows_declared_with_open_lower_bound():
+    from common.models.gps_error import GpsErrorConfig, TimeWindow
+    with pytest.raises(ValueError, match=r"duration_s=0.0: allowed \(0.0..10000000.0 s \(above 0.0\)"):
+        TimeWindow(start_s=0.0, duration_s=0.0)
+    with pytest.raises(ValueError, match=r"outlier_max_m=5.0: allowed 10.0..1000.0"):
+        GpsErrorConfig(outlier_max_m=5.0)
+    with pytest.raises(ValueError, match=r"num_sv_nominal=3: allowed 4..60"):
+        GpsErrorConfig(num_sv_nominal=3)

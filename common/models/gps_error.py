@@ -45,6 +45,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from common.models import rng_stream
+from common.params import declared, param
 
 CEP_PER_SIGMA = 1.1774100225154747  # sqrt(2 ln 2): CEP of a circular Gaussian / per-axis sigma
 NO_FIX_ACC_M = 4294967.295
@@ -52,109 +53,78 @@ NO_FIX_DOP = 99.99
 _BLOCK = 1000
 
 
-def _num(name, v, lo, hi, lo_open=False):
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v > hi \
-            or v < lo or (lo_open and v == lo):
-        raise ValueError(f"{name}={v!r}: allowed {'>' if lo_open else ''}{lo}..{hi}")
-    return float(v)
-
-
+@declared
 @dataclass(frozen=True)
 class TimeWindow:
     """A scheduled window [start_s, start_s + duration_s)."""
 
-    start_s: float
-    duration_s: float
-
-    def __post_init__(self):
-        _num("start_s", self.start_s, 0.0, 1e7)
-        _num("duration_s", self.duration_s, 0.0, 1e7, lo_open=True)
+    start_s: float = param(lo=0.0, hi=1e7, unit="s")
+    duration_s: float = param(lo=0.0, hi=1e7, lo_open=True, unit="s")
 
 
+@declared
 @dataclass(frozen=True)
 class HdopSpike:
     """HDOP at least `hdop` during [start_s, start_s + duration_s)."""
 
-    start_s: float
-    duration_s: float
-    hdop: float
-
-    def __post_init__(self):
-        _num("start_s", self.start_s, 0.0, 1e7)
-        _num("duration_s", self.duration_s, 0.0, 1e7, lo_open=True)
-        _num("hdop", self.hdop, 0.5, 50.0)
+    start_s: float = param(lo=0.0, hi=1e7, unit="s")
+    duration_s: float = param(lo=0.0, hi=1e7, lo_open=True, unit="s")
+    hdop: float = param(lo=0.5, hi=50.0)
 
 
+@declared
 @dataclass(frozen=True)
 class ScheduledOutlier:
     """A position jump `offset_enu_m` during [start_s, start_s + duration_s)."""
 
-    start_s: float
-    duration_s: float
+    start_s: float = param(lo=0.0, hi=1e7, unit="s")
+    duration_s: float = param(lo=0.0, hi=60.0, lo_open=True, unit="s")
     offset_enu_m: tuple = (30.0, 0.0, 0.0)
 
     def __post_init__(self):
-        _num("start_s", self.start_s, 0.0, 1e7)
-        _num("duration_s", self.duration_s, 0.0, 60.0, lo_open=True)
         off = tuple(self.offset_enu_m)
         if len(off) != 3 or not all(isinstance(x, (int, float)) and math.isfinite(x) for x in off):
             raise ValueError(f"offset_enu_m={self.offset_enu_m!r}: must be 3 finite numbers [e, n, u] m")
         object.__setattr__(self, "offset_enu_m", tuple(float(x) for x in off))
 
 
+@declared
 @dataclass(frozen=True)
 class GpsErrorConfig:
     """GPS error model parameters (see the module docstring). Lengths m, times s."""
 
-    rate_hz: float = 10.0
-    cep_m: float = 2.5
-    white_sigma_m: float = 0.5
-    bias_tau_s: float = 60.0
-    bias_tau_v_s: float = 90.0
-    vertical_ratio: float = 2.0
-    vel_sigma_mps: float = 0.05
-    hdop_nominal: float = 0.9
-    hdop_wander: float = 0.1
-    hdop_tau_s: float = 120.0
-    hacc_per_hdop_m: float = 3.0
-    num_sv_nominal: int = 18
-    outlier_prob: float = 0.0
-    outlier_min_m: float = 10.0
-    outlier_max_m: float = 40.0
-    outlier_max_fixes: int = 3
-    dropout_per_min: float = 0.0
-    dropout_mean_s: float = 2.0
+    rate_hz: float = param(10.0, 1.0, 50.0, "Hz")
+    cep_m: float = param(2.5, 0.0, 100.0, "m", lo_open=True)
+    white_sigma_m: float = param(0.5, 0.0, 100.0, "m")
+    bias_tau_s: float = param(60.0, 0.1, 1e5, "s")
+    bias_tau_v_s: float = param(90.0, 0.1, 1e5, "s")
+    vertical_ratio: float = param(2.0, 0.1, 10.0)
+    vel_sigma_mps: float = param(0.05, 0.0, 10.0, "m/s")
+    hdop_nominal: float = param(0.9, 0.3, 20.0)
+    hdop_wander: float = param(0.1, 0.0, 1.0)
+    hdop_tau_s: float = param(120.0, 0.1, 1e5, "s")
+    hacc_per_hdop_m: float = param(3.0, 0.1, 100.0, "m")
+    num_sv_nominal: int = param(18, 4, 60)
+    outlier_prob: float = param(0.0, 0.0, 1.0)
+    outlier_min_m: float = param(10.0, 0.0, 1000.0, "m")
+    outlier_max_m: float = param(40.0, 0.0, 1000.0, "m")
+    outlier_max_fixes: int = param(3, 1, 50)
+    dropout_per_min: float = param(0.0, 0.0, 60.0, "1/min")
+    dropout_mean_s: float = param(2.0, 0.01, 600.0, "s")
     hdop_spikes: list[HdopSpike] = field(default_factory=list)
     dropouts: list[TimeWindow] = field(default_factory=list)
     outliers: list[ScheduledOutlier] = field(default_factory=list)
     seed: int | None = None
 
     def __post_init__(self):
-        _num("rate_hz", self.rate_hz, 1.0, 50.0)
-        _num("cep_m", self.cep_m, 0.0, 100.0, lo_open=True)
-        _num("white_sigma_m", self.white_sigma_m, 0.0, 100.0)
         if self.white_sigma_m >= self.horizontal_sigma_m:
             raise ValueError(
                 f"white_sigma_m={self.white_sigma_m!r}: must be < the horizontal sigma "
                 f"cep_m / {CEP_PER_SIGMA:.4f} = {self.horizontal_sigma_m:.3f} m"
             )
-        _num("bias_tau_s", self.bias_tau_s, 0.1, 1e5)
-        _num("bias_tau_v_s", self.bias_tau_v_s, 0.1, 1e5)
-        _num("vertical_ratio", self.vertical_ratio, 0.1, 10.0)
-        _num("vel_sigma_mps", self.vel_sigma_mps, 0.0, 10.0)
-        _num("hdop_nominal", self.hdop_nominal, 0.3, 20.0)
-        _num("hdop_wander", self.hdop_wander, 0.0, 1.0)
-        _num("hdop_tau_s", self.hdop_tau_s, 0.1, 1e5)
-        _num("hacc_per_hdop_m", self.hacc_per_hdop_m, 0.1, 100.0)
-        if not isinstance(self.num_sv_nominal, int) or not 4 <= self.num_sv_nominal <= 60:
-            raise ValueError(f"num_sv_nominal={self.num_sv_nominal!r}: allowed integer 4..60")
-        _num("outlier_prob", self.outlier_prob, 0.0, 1.0)
-        _num("outlier_min_m", self.outlier_min_m, 0.0, 1000.0)
-        _num("outlier_max_m", self.outlier_max_m, self.outlier_min_m, 1000.0)
-        if not isinstance(self.outlier_max_fixes, int) or not 1 <= self.outlier_max_fixes <= 50:
-            raise ValueError(f"outlier_max_fixes={self.outlier_max_fixes!r}: allowed integer 1..50")
-        _num("dropout_per_min", self.dropout_per_min, 0.0, 60.0)
-        _num("dropout_mean_s", self.dropout_mean_s, 0.01, 600.0)
+        if self.outlier_max_m < self.outlier_min_m:
+            raise ValueError(f"outlier_max_m={self.outlier_max_m!r}: allowed "
+                             f"{self.outlier_min_m}..1000.0 (at least outlier_min_m)")
         for k, typ in (("hdop_spikes", HdopSpike), ("dropouts", TimeWindow), ("outliers", ScheduledOutlier)):
             v = getattr(self, k)
             items = []

@@ -45,42 +45,29 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from common.params import ParamRange, validate_params
-
-DETECTOR_PARAM_RANGES: dict[str, ParamRange] = {
-    "k_sigma": ParamRange(3.0, 30.0, "sigma", "detection threshold in noise sigmas"),
-    "k_sigma_low": ParamRange(1.0, 10.0, "sigma", "centroid support threshold (hysteresis)"),
-    "min_contrast_dn": ParamRange(1.0, 100.0, "DN", "minimum blob contrast, grey levels"),
-    "min_area_px": ParamRange(1, 1000, "px", "smallest blob area", "int"),
-    "max_size_px": ParamRange(8, 2000, "px", "largest blob size (bounding box side)"),
-    "search_size_px": ParamRange(4, 400, "px", "largest target size a search without a size hint covers"),
-    "max_candidates": ParamRange(1, 64, "", "blobs kept per frame (by contrast)", "int"),
-    "saturation_dn": ParamRange(128, 255, "DN", "grey level counted as saturated", "int"),
-    "noise_every": ParamRange(1, 100, "frames", "noise estimate refresh period", "int"),
-}
+from common.params import declared, param
 
 POLARITIES = ("dark", "bright", "both")
 _K5 = np.ones((5, 5), np.uint8)
 
 
+@declared
 @dataclass(frozen=True)
 class DetectorParams:
-    k_sigma: float = 6.0
-    k_sigma_low: float = 2.0
-    min_contrast_dn: float = 6.0
-    min_area_px: int = 2
-    max_size_px: float = 320.0
-    search_size_px: float = 48.0
-    max_candidates: int = 12
-    saturation_dn: int = 250
-    noise_every: int = 5
+    k_sigma: float = param(6.0, 3.0, 30.0, "sigma", "detection threshold in noise sigmas")
+    k_sigma_low: float = param(2.0, 1.0, 10.0, "sigma", "centroid support threshold (hysteresis)")
+    min_contrast_dn: float = param(6.0, 1.0, 100.0, "DN", "minimum blob contrast, grey levels")
+    min_area_px: int = param(2, 1, 1000, "px", "smallest blob area", "int")
+    max_size_px: float = param(320.0, 8, 2000, "px", "largest blob size (bounding box side)")
+    search_size_px: float = param(48.0, 4, 400, "px",
+        "largest target size a search without a size hint covers")
+    max_candidates: int = param(12, 1, 64, "", "blobs kept per frame (by contrast)", "int")
+    saturation_dn: int = param(250, 128, 255, "DN", "grey level counted as saturated", "int")
+    noise_every: int = param(5, 1, 100, "frames", "noise estimate refresh period", "int")
     polarity: str = "dark"
     mask_rects: tuple = ()          # ((x0, y0, x1, y1), ...) pixel rectangles, end exclusive
 
-    PARAM_RANGES = DETECTOR_PARAM_RANGES
-
     def __post_init__(self) -> None:
-        validate_params(self, DETECTOR_PARAM_RANGES)
         if self.polarity not in POLARITIES:
             raise ValueError(f"polarity={self.polarity!r}: allowed {', '.join(POLARITIES)}")
         for r in self.mask_rects:

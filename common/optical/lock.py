@@ -55,90 +55,82 @@ import numpy as np
 from common.camera import CameraModel, direction_from_offset, offset_of_direction
 from common.optical.detect import Blob, Detector, DetectorParams, appearance_of, frame_problem, match_appearance
 from common.optical.error_model import ErrorModel
-from common.params import ParamRange, validate_params
+from common.params import declared, param
 from common.pointing.mount import MountModel, wrap_pi
 
 NAN = math.nan
-
-LOCK_PARAM_RANGES: dict[str, ParamRange] = {
-    "gate_sigma": ParamRange(2.0, 20.0, "sigma", "gate radius in predicted sigmas while locked"),
-    "min_gate_px": ParamRange(2.0, 200.0, "px", "smallest gate radius"),
-    "max_gate_rad": ParamRange(0.005, 1.0, "rad", "largest gate radius after a loss"),
-    "widen_rate_rad_s": ParamRange(0.0, 1.0, "rad/s", "gate growth per second since the last detection"),
-    "prior_bias_rad": ParamRange(0.0, 0.5, "rad", "GPS bias allowance of the track prior before the lock"),
-    "max_rate_rad_s": ParamRange(0.0, 3.0, "rad/s", "largest target angular rate a new candidate may have (no track)"),
-    "min_acquire_snr": ParamRange(3.0, 100.0, "sigma", "contrast a candidate needs to start a lock (tracking may go lower)"),
-    "min_sharpness": ParamRange(0.0, 2.0, "", "blobs softer than this are cloud gaps, not aircraft"),
-    "rate_sigma_rad_s": ParamRange(0.0, 1.0, "rad/s", "unmodelled target angular rate (prediction growth, no track)"),
-    "path_horizon_s": ParamRange(0.0, 5.0, "s", "while locked, a gap up to this long is bridged by the target's own path"),
-    "path_rate_sigma_rad_s": ParamRange(0.0, 1.0, "rad/s", "rate uncertainty of the target's own path"),
-    "bias_rate_sigma_rad_s": ParamRange(0.0, 1.0, "rad/s", "drift of the optical-minus-track offset (prediction growth)"),
-    "coast_s": ParamRange(0.0, 10.0, "s", "locked without a detection before the lock counts as lost"),
-    "hold_s": ParamRange(0.0, 2.0, "s", "a miss shorter than this keeps the state 'tracking'"),
-    "memory_s": ParamRange(0.0, 120.0, "s", "the lost target's offset is remembered this long"),
-    "acquire_frames": ParamRange(1, 50, "frames", "consistent detections to take the lock", "int"),
-    "reacquire_frames": ParamRange(1, 50, "frames", "consistent detections to retake it in the remembered gate", "int"),
-    "assoc_px": ParamRange(0.5, 50.0, "px", "frame-to-frame consistency of a candidate (plus 0.3 x its size)"),
-    "ambiguity_ratio": ParamRange(1.0, 10.0, "", "the runner-up must be this much farther than the best"),
-    "size_ratio_max": ParamRange(1.2, 20.0, "", "candidate size vs expected size, either way"),
-    "size_jump_max": ParamRange(1.1, 10.0, "", "candidate size vs the locked size, either way"),
-    "area_jump_max": ParamRange(1.1, 10.0, "", "candidate area above the locked area (a bird merging into it)"),
-    "max_elongation": ParamRange(1.0, 100.0, "", "blobs more elongated than this are edges, not aircraft"),
-    "max_bg_range_ratio": ParamRange(0.1, 100.0, "", "background spread around a blob vs its contrast (cloud edge)"),
-    "min_elevation_rad": ParamRange(-0.5, 0.5, "rad", "candidates below this elevation are horizon/ground"),
-    "wingspan_m": ParamRange(0.1, 50.0, "m", "the target's span (expected apparent size)"),
-    "max_offset_drift_mps": ParamRange(0.1, 100.0, "m/s", "the optical-minus-track offset (m at the track's range) may drift this fast; faster: the lock is on something else"),
-    "time_sigma_s": ParamRange(0.0, 0.2, "s", "capture-time uncertainty (times the gimbal rate into sigma)"),
-    "split_max_mismatch": ParamRange(0.0, 1.0, "", "a merged blob is split at the target's last appearance only if it matches this well (SSD / its energy)"),
-    "merge_area_ratio": ParamRange(1.05, 5.0, "", "while locked, a blob this much larger (support, plus 4 px) than the locked area has merged with something"),
-    "split_radius_px": ParamRange(0.5, 50.0, "px", "the split searches at least this far from the prediction (3 predicted sigmas, at most a quarter of the target)"),
-    "split_sigma_factor": ParamRange(1.0, 10.0, "", "sigma of a split detection vs a clean one"),
-}
 
 STATES = ("searching", "tracking", "coasting", "lost")
 PSF_PX = 3.0              # what blur and the thresholds add to a blob's size (px), about
 PSF_SQRT_AREA_PX = 1.5    # ... and to the square root of its area
 
 
+@declared
 @dataclass(frozen=True)
 class LockParams:
-    gate_sigma: float = 5.0
-    min_gate_px: float = 3.0
-    max_gate_rad: float = 0.15
-    widen_rate_rad_s: float = 0.02
-    prior_bias_rad: float = 0.07
-    max_rate_rad_s: float = 0.3
-    min_sharpness: float = 0.5
-    min_acquire_snr: float = 10.0
-    rate_sigma_rad_s: float = 0.03
-    bias_rate_sigma_rad_s: float = 0.006
-    path_horizon_s: float = 0.3
-    path_rate_sigma_rad_s: float = 0.01
-    coast_s: float = 1.0
-    hold_s: float = 0.25
-    memory_s: float = 20.0
-    acquire_frames: int = 3
-    reacquire_frames: int = 2
-    assoc_px: float = 4.0
-    ambiguity_ratio: float = 2.5
-    size_ratio_max: float = 4.0
-    size_jump_max: float = 1.4
-    area_jump_max: float = 1.3
-    max_elongation: float = 14.0
-    max_bg_range_ratio: float = 1.0
-    min_elevation_rad: float = 0.01
-    wingspan_m: float = 2.0
-    max_offset_drift_mps: float = 3.0
-    time_sigma_s: float = 0.002
-    split_max_mismatch: float = 0.85
-    merge_area_ratio: float = 1.2
-    split_radius_px: float = 1.0
-    split_sigma_factor: float = 1.5
-
-    PARAM_RANGES = LOCK_PARAM_RANGES
-
-    def __post_init__(self) -> None:
-        validate_params(self, LOCK_PARAM_RANGES)
+    gate_sigma: float = param(5.0, 2.0, 20.0, "sigma",
+        "gate radius in predicted sigmas while locked", live=True)
+    min_gate_px: float = param(3.0, 2.0, 200.0, "px", "smallest gate radius", live=True)
+    max_gate_rad: float = param(0.15, 0.005, 1.0, "rad",
+        "largest gate radius after a loss", live=True)
+    widen_rate_rad_s: float = param(0.02, 0.0, 1.0, "rad/s",
+        "gate growth per second since the last detection", live=True)
+    prior_bias_rad: float = param(0.07, 0.0, 0.5, "rad",
+        "GPS bias allowance of the track prior before the lock", live=True)
+    max_rate_rad_s: float = param(0.3, 0.0, 3.0, "rad/s",
+        "largest target angular rate a new candidate may have (no track)", live=True)
+    min_sharpness: float = param(0.5, 0.0, 2.0, "",
+        "blobs softer than this are cloud gaps, not aircraft", live=True)
+    min_acquire_snr: float = param(10.0, 3.0, 100.0, "sigma",
+        "contrast a candidate needs to start a lock (tracking may go lower)", live=True)
+    rate_sigma_rad_s: float = param(0.03, 0.0, 1.0, "rad/s",
+        "unmodelled target angular rate (prediction growth, no track)", live=True)
+    bias_rate_sigma_rad_s: float = param(0.006, 0.0, 1.0, "rad/s",
+        "drift of the optical-minus-track offset (prediction growth)", live=True)
+    path_horizon_s: float = param(0.3, 0.0, 5.0, "s",
+        "while locked, a gap up to this long is bridged by the target's own path", live=True)
+    path_rate_sigma_rad_s: float = param(0.01, 0.0, 1.0, "rad/s",
+        "rate uncertainty of the target's own path", live=True)
+    coast_s: float = param(1.0, 0.0, 10.0, "s",
+        "locked without a detection before the lock counts as lost", live=True)
+    hold_s: float = param(0.25, 0.0, 2.0, "s",
+        "a miss shorter than this keeps the state 'tracking'", live=True)
+    memory_s: float = param(20.0, 0.0, 120.0, "s",
+        "the lost target's offset is remembered this long", live=True)
+    acquire_frames: int = param(3, 1, 50, "frames",
+        "consistent detections to take the lock", "int", live=True)
+    reacquire_frames: int = param(2, 1, 50, "frames",
+        "consistent detections to retake it in the remembered gate", "int", live=True)
+    assoc_px: float = param(4.0, 0.5, 50.0, "px",
+        "frame-to-frame consistency of a candidate (plus 0.3 x its size)", live=True)
+    ambiguity_ratio: float = param(2.5, 1.0, 10.0, "",
+        "the runner-up must be this much farther than the best", live=True)
+    size_ratio_max: float = param(4.0, 1.2, 20.0, "",
+        "candidate size vs expected size, either way", live=True)
+    size_jump_max: float = param(1.4, 1.1, 10.0, "",
+        "candidate size vs the locked size, either way", live=True)
+    area_jump_max: float = param(1.3, 1.1, 10.0, "",
+        "candidate area above the locked area (a bird merging into it)", live=True)
+    max_elongation: float = param(14.0, 1.0, 100.0, "",
+        "blobs more elongated than this are edges, not aircraft", live=True)
+    max_bg_range_ratio: float = param(1.0, 0.1, 100.0, "",
+        "background spread around a blob vs its contrast (cloud edge)", live=True)
+    min_elevation_rad: float = param(0.01, -0.5, 0.5, "rad",
+        "candidates below this elevation are horizon/ground", live=True)
+    wingspan_m: float = param(2.0, 0.1, 50.0, "m",
+        "the target's span (expected apparent size)", live=True)
+    max_offset_drift_mps: float = param(3.0, 0.1, 100.0, "m/s",
+        "the optical-minus-track offset (m at the track's range) may drift this fast; faster: the lock is on something else", live=True)
+    time_sigma_s: float = param(0.002, 0.0, 0.2, "s",
+        "capture-time uncertainty (times the gimbal rate into sigma)", live=True)
+    split_max_mismatch: float = param(0.85, 0.0, 1.0, "",
+        "a merged blob is split at the target's last appearance only if it matches this well (SSD / its energy)", live=True)
+    merge_area_ratio: float = param(1.2, 1.05, 5.0, "",
+        "while locked, a blob this much larger (support, plus 4 px) than the locked area has merged with something", live=True)
+    split_radius_px: float = param(1.0, 0.5, 50.0, "px",
+        "the split searches at least this far from the prediction (3 predicted sigmas, at most a quarter of the target)", live=True)
+    split_sigma_factor: float = param(1.5, 1.0, 10.0, "",
+        "sigma of a split detection vs a clean one", live=True)
 
 
 @dataclass(slots=True)

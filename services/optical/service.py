@@ -69,7 +69,7 @@ from common.config import check_range
 from common.models.camera_render import FRAME_COUNTER_RECT, read_frame_counter
 from common.optical.detect import DetectorParams
 from common.optical.error_model import ErrorModel
-from common.optical.lock import LOCK_PARAM_RANGES, FrameIn, FrameOut, LockParams, OpticalTracker
+from common.optical.lock import FrameIn, FrameOut, LockParams, OpticalTracker
 from common.optical.prior import ShaftHistory, predict_track
 from common.pointing.mount import MountModel, MountParams
 from common.runtime import ServiceContext, ServiceSpec
@@ -209,7 +209,7 @@ def run(cfg: OpticalServiceConfig, bus: Bus, *, stop: threading.Event, ctx: Serv
         holder["p"] = p
         tracker.params = p
 
-    ctx.params.add_table(LOCK_PARAM_RANGES, lambda: holder["p"], set_lock)
+    ctx.params.add_table(LockParams, lambda: holder["p"], set_lock)
     ctx.params.load_saved()
     ctx.params.serve()
     log.info("error model: %s", tracker.error_model.source)
