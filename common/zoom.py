@@ -34,7 +34,7 @@ from dataclasses import dataclass, field
 from typing import Any, Iterable, Mapping
 
 from common.filters import WN_MAX_RAD_S, WN_MIN_RAD_S, CriticallyDampedFilter
-from common.params import ParamRange, replace_param, validate_params
+from common.params import declared, param, replace_param
 
 ZOOM_POS_MIN = 0x0000
 ZOOM_POS_OPTICAL_MAX = 0x4000
@@ -326,24 +326,16 @@ DEFAULT_ANCHORS: tuple[tuple[float, float], ...] = tuple(
 
 
 # --------------------------------------------------------------- scheduler
-# Live-tunable parameters (common/params.py): the live-tuning layer checks a
-# `set` against these and applies it with replace_param / ZoomScheduler.set_param.
-ZOOM_PARAM_RANGES: dict[str, ParamRange] = {
-    "wn_rad_s": ParamRange(WN_MIN_RAD_S, WN_MAX_RAD_S, "rad/s",
-                           "zoom CDF natural frequency (0->90 % rise ~3.89/wn s)"),
-    "max_rate_hz": ParamRange(0.1, 10.0, "Hz", "at most this many zoom commands per second"),
-    "threshold_pos": ParamRange(0.0, 4096.0, "zoom units",
-                                "send only when the target moved at least this much (automatic mode)"),
-    "manual_zoom_pos": ParamRange(-1, ZOOM_POS_DIGITAL_MAX, "zoom units",
-                                  "-1: automatic (by range); else a fixed zoom position", "int"),
-}
-PARAM_RANGES = ZOOM_PARAM_RANGES
+# Live-tunable parameters: declared beside their fields (common/params.py); the
+# live-tuning layer checks a `set` against them and applies it with
+# replace_param / ZoomScheduler.set_param.
 
 
+@declared
 @dataclass(frozen=True)
 class ZoomSchedulerParams:
     """Zoom scheduler configuration (maps onto the [zoom] TOML table);
-    ranges and units of the live ones in ZOOM_PARAM_RANGES.
+    the live ones declared with their ranges and units.
 
     anchors: (range_m, zoom_pos) pairs of the smooth-step table (TOML: a list
         of [range_m, zoom_pos] or of {range_m, zoom_pos}; zoom_pos may be a
@@ -358,18 +350,18 @@ class ZoomSchedulerParams:
     """
 
     anchors: tuple[Any, ...] = DEFAULT_ANCHORS
-    max_zoom_pos: int = ZOOM_POS_OPTICAL_MAX
-    wn_rad_s: float = 2.0
-    max_rate_hz: float = 2.0
-    threshold_pos: float = 128.0
-    manual_zoom_pos: int = -1
-
-    PARAM_RANGES = ZOOM_PARAM_RANGES
+    max_zoom_pos: int = param(ZOOM_POS_OPTICAL_MAX, 1, 0xFFFF, "zoom units",
+                              "the camera's top zoom position (0x4000 optical tele)")
+    wn_rad_s: float = param(2.0, WN_MIN_RAD_S, WN_MAX_RAD_S, "rad/s",
+        "zoom CDF natural frequency (0->90 % rise ~3.89/wn s)", live=True)
+    max_rate_hz: float = param(2.0, 0.1, 10.0, "Hz",
+        "at most this many zoom commands per second", live=True)
+    threshold_pos: float = param(128.0, 0.0, 4096.0, "zoom units",
+        "send only when the target moved at least this much (automatic mode)", live=True)
+    manual_zoom_pos: int = param(-1, -1, ZOOM_POS_DIGITAL_MAX, "zoom units",
+        "-1: automatic (by range); else a fixed zoom position", "int", live=True)
 
     def __post_init__(self) -> None:
-        if not isinstance(self.max_zoom_pos, int) or not 1 <= self.max_zoom_pos <= 0xFFFF:
-            raise ValueError(f"max_zoom_pos={self.max_zoom_pos!r}: allowed 1..0xFFFF")
-        validate_params(self, ZOOM_PARAM_RANGES)
         if self.manual_zoom_pos != -1 and not 0 <= self.manual_zoom_pos <= self.max_zoom_pos:
             raise ValueError(f"manual_zoom_pos={self.manual_zoom_pos!r}: allowed -1 (automatic) "
                              f"or 0..{self.max_zoom_pos}")
@@ -426,7 +418,7 @@ class ZoomScheduler:
         self._filter.set_wn(params.wn_rad_s)
 
     def set_param(self, name: str, value: Any) -> None:
-        """Live tuning of one ZOOM_PARAM_RANGES parameter (ValueError naming
+        """Live tuning of one live ZoomSchedulerParams field (ValueError naming
         the key, the value and the range if refused)."""
         self.set_params(replace_param(self._params, name, value))
 
@@ -504,45 +496,36 @@ class ZoomScheduler:
 
 
 # ----------------------------------------------------- zoom while locked
-LOCKED_ZOOM_PARAM_RANGES: dict[str, ParamRange] = {
-    "enabled": ParamRange(0, 1, "", "zoom in beyond the range table while the camera is locked", "bool"),
-    "k_sigma": ParamRange(1.0, 10.0, "", "the frame's half height covers k_sigma x the measured RMS pointing error (per axis)"),
-    "err_tau_s": ParamRange(0.1, 60.0, "s", "time constant of the measured pointing error's running mean square"),
-    "err_floor_rad": ParamRange(0.0, 0.1, "rad", "floor on the measured RMS pointing error per axis"),
-    "span_margin": ParamRange(0.0, 2.0, "", "plus this fraction of the target's half span (so the whole aircraft stays in)"),
-    "target_span_m": ParamRange(0.1, 100.0, "m", "the aircraft's span"),
-    "aspect": ParamRange(0.5, 4.0, "", "frame width / height"),
-    "lock_timeout_s": ParamRange(0.05, 10.0, "s", "no tracked detection for this long: not locked"),
-    "min_detections": ParamRange(1, 1000, "", "tracked detections before the floor applies", "int"),
-    "peak_margin": ParamRange(0.0, 10.0, "", "the frame's half height also covers peak_margin x the envelope of the offsets seen (0: RMS only)"),
-    "peak_decay_s": ParamRange(0.1, 60.0, "s", "the offsets' envelope rises at once and decays with this time constant"),
-    "lead_s": ParamRange(0.0, 10.0, "s", "the envelope also takes each offset extrapolated this far along its rate (the error's growth while the lens moves)"),
-    "rate_tau_s": ParamRange(0.01, 10.0, "s", "time constant of the offsets' rate estimate"),
-}
 
-
+@declared
 @dataclass(frozen=True)
 class LockedZoomParams:
-    """`LockedZoom` configuration (ranges and units in LOCKED_ZOOM_PARAM_RANGES)."""
+    """`LockedZoom` configuration (each field live, declared with its range and unit)."""
 
-    enabled: bool = True
-    k_sigma: float = 2.2
-    err_tau_s: float = 3.0
-    err_floor_rad: float = 0.002
-    span_margin: float = 0.5
-    target_span_m: float = 2.0
-    aspect: float = 16.0 / 9.0
-    lock_timeout_s: float = 0.5
-    min_detections: int = 10
-    peak_margin: float = 0.0
-    peak_decay_s: float = 4.0
-    lead_s: float = 0.0
-    rate_tau_s: float = 0.3
-
-    PARAM_RANGES = LOCKED_ZOOM_PARAM_RANGES
-
-    def __post_init__(self) -> None:
-        validate_params(self, LOCKED_ZOOM_PARAM_RANGES)
+    enabled: bool = param(True, 0, 1, "",
+        "zoom in beyond the range table while the camera is locked", "bool", live=True)
+    k_sigma: float = param(2.2, 1.0, 10.0, "",
+        "the frame's half height covers k_sigma x the measured RMS pointing error (per axis)", live=True)
+    err_tau_s: float = param(3.0, 0.1, 60.0, "s",
+        "time constant of the measured pointing error's running mean square", live=True)
+    err_floor_rad: float = param(0.002, 0.0, 0.1, "rad",
+        "floor on the measured RMS pointing error per axis", live=True)
+    span_margin: float = param(0.5, 0.0, 2.0, "",
+        "plus this fraction of the target's half span (so the whole aircraft stays in)", live=True)
+    target_span_m: float = param(2.0, 0.1, 100.0, "m", "the aircraft's span", live=True)
+    aspect: float = param(16.0 / 9.0, 0.5, 4.0, "", "frame width / height", live=True)
+    lock_timeout_s: float = param(0.5, 0.05, 10.0, "s",
+        "no tracked detection for this long: not locked", live=True)
+    min_detections: int = param(10, 1, 1000, "",
+        "tracked detections before the floor applies", "int", live=True)
+    peak_margin: float = param(0.0, 0.0, 10.0, "",
+        "the frame's half height also covers peak_margin x the envelope of the offsets seen (0: RMS only)", live=True)
+    peak_decay_s: float = param(4.0, 0.1, 60.0, "s",
+        "the offsets' envelope rises at once and decays with this time constant", live=True)
+    lead_s: float = param(0.0, 0.0, 10.0, "s",
+        "the envelope also takes each offset extrapolated this far along its rate (the error's growth while the lens moves)", live=True)
+    rate_tau_s: float = param(0.3, 0.01, 10.0, "s",
+        "time constant of the offsets' rate estimate", live=True)
 
 
 class LockedZoom:

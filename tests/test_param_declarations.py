@@ -83,6 +83,8 @@ CONVERTED = [  # module, class, the old module-level table that must be gone
     ("common.optical.lock", "LockParams", "LOCK_PARAM_RANGES"),
     ("common.optical.detect", "DetectorParams", "DETECTOR_PARAM_RANGES"),
     ("common.models.gps_error", "GpsErrorConfig", "_num"),
+    ("common.zoom", "ZoomSchedulerParams", "ZOOM_PARAM_RANGES"),
+    ("common.zoom", "LockedZoomParams", "LOCKED_ZOOM_PARAM_RANGES"),
 ]
 
 

@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 
 from common.config import ConfigError, build
 from common.zoom import (
-    DEFAULT_20X_FOV_TABLE, PARAM_RANGES, ZoomAnchorTable, ZoomFovTable, ZoomScheduler,
+    DEFAULT_20X_FOV_TABLE, ZoomAnchorTable, ZoomFovTable, ZoomScheduler,
     ZoomSchedulerParams, apparent_fraction, apparent_size_anchor_table, required_hfov_rad,
     smoothstep,
 )
@@ -153,7 +153,7 @@ def run(s: ZoomScheduler, times, ranges):
 
 
 def test_params_validation_and_ranges():
-    for name in PARAM_RANGES:
+    for name in ZoomSchedulerParams.PARAM_RANGES:
         assert hasattr(ZoomSchedulerParams(), name)
     with pytest.raises(ValueError, match="max_rate_hz"):
         ZoomSchedulerParams(max_rate_hz=0.0)

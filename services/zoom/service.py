@@ -95,7 +95,7 @@ from common.config import check_range
 from common.models.camera_zoom import MAKI_ULTRA_20X, ZoomLens
 from common.runtime import PacedLoop, ServiceContext, ServiceSpec
 from common.serialport import SerialLink
-from common.zoom import (DEFAULT_20X_FOV_TABLE, LOCKED_ZOOM_PARAM_RANGES, ZOOM_PARAM_RANGES,
+from common.zoom import (DEFAULT_20X_FOV_TABLE,
                          LockedZoom, LockedZoomParams, ZoomAnchorTable, ZoomFovTable,
                          uncertainty_ceiling_pos,
                          ZoomScheduler, ZoomSchedulerParams, apparent_size_anchor_table)
@@ -231,9 +231,9 @@ def run(cfg: ZoomConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceContext
         holder["p"] = p
         sched.set_params(p)
 
-    ctx.params.add_table(ZOOM_PARAM_RANGES, lambda: holder["p"], set_sched)
+    ctx.params.add_table(ZoomSchedulerParams, lambda: holder["p"], set_sched)
     locked_zoom = LockedZoom(cfg.locked, cfg._fov)
-    ctx.params.add_table(LOCKED_ZOOM_PARAM_RANGES, lambda: locked_zoom.params,
+    ctx.params.add_table(LockedZoomParams, lambda: locked_zoom.params,
                          locked_zoom.set_params, "locked.")
     ctx.params.load_saved()
     ctx.params.serve()
