@@ -25,10 +25,12 @@ wait_port = wait_tcp_port
 
 
 class Proc(ChildProcess):
-    """A child `tracker` process whose output goes to a file in the test's tmp dir."""
+    """A child `tracker` process whose output goes to a file in the test's tmp dir.
+    It dies with the test run: a pytest killed mid-test (a timeout, SIGKILL)
+    leaves no router or service behind on the 2-core machine."""
 
     def __init__(self, args: list[str], log_path: Path, env: dict | None = None):
-        super().__init__(args[0], args, env=env, log_path=log_path)
+        super().__init__(args[0], args, env=env, log_path=log_path, die_with_parent=True)
 
 
 class Procs:

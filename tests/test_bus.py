@@ -250,7 +250,7 @@ def test_live_params_get_set_validate_persist(router, site, tmp_path):
         assert r.returncode == 0, r.stderr
         assert value["latency_s"] == 0.55 and "applied" in r.stdout
         r = _cli(router, site, "param", "set", "tuner.latency_s", "1.5")
-        assert r.returncode == 1 and "within 0.0..1.0" in r.stderr
+        assert r.returncode == 1 and "allowed 0.0..1.0" in r.stderr
         assert value["latency_s"] == 0.55
         r = _cli(router, site, "param", "get", "tuner.latency_s")
         assert r.returncode == 0 and "tuner.latency_s = 0.55" in r.stdout
