@@ -504,7 +504,7 @@ class LockedZoomParams:
 
     enabled: bool = param(True, 0, 1, "",
         "zoom in beyond the range table while the camera is locked", "bool", live=True)
-    k_sigma: float = param(2.2, 1.0, 10.0, "",
+    k_sigma: float = param(1.8, 1.0, 10.0, "",
         "the frame's half height covers k_sigma x the measured RMS pointing error (per axis)", live=True)
     err_tau_s: float = param(3.0, 0.1, 60.0, "s",
         "time constant of the measured pointing error's running mean square", live=True)
@@ -518,11 +518,11 @@ class LockedZoomParams:
         "no tracked detection for this long: not locked", live=True)
     min_detections: int = param(10, 1, 1000, "",
         "tracked detections before the floor applies", "int", live=True)
-    peak_margin: float = param(0.0, 0.0, 10.0, "",
+    peak_margin: float = param(1.2, 0.0, 10.0, "",
         "the frame's half height also covers peak_margin x the envelope of the offsets seen (0: RMS only)", live=True)
     peak_decay_s: float = param(4.0, 0.1, 60.0, "s",
         "the offsets' envelope rises at once and decays with this time constant", live=True)
-    lead_s: float = param(0.0, 0.0, 10.0, "s",
+    lead_s: float = param(0.3, 0.0, 10.0, "s",
         "the envelope also takes each offset extrapolated this far along its rate (the error's growth while the lens moves)", live=True)
     rate_tau_s: float = param(0.3, 0.01, 10.0, "s",
         "time constant of the offsets' rate estimate", live=True)

@@ -297,14 +297,22 @@ def test_locked_zoom_tightens_as_far_as_the_measured_error_allows():
     half_h = math.atan(math.tan(hfov / 2) / p.aspect)
     ex, ey = lz.rms_err_rad()
     assert math.degrees(ey) == pytest.approx(0.3, rel=0.25)
-    assert half_h == pytest.approx(p.k_sigma * max(ex, ey) + p.span_margin * 1.0 / 100.0, rel=0.08)
+    # the half height covers k_sigma x the RMS or peak_margin x the offsets' envelope,
+    # whichever is larger (white offsets: their peaks plus lead_s x a noisy rate)
+    vx, vy = lz.envelope_rad()
+    assert 2.0 * ex < vx < 8.0 * ex and 2.0 * ey < vy < 8.0 * ey
+    cover = max(max(p.k_sigma * ex, p.peak_margin * vx) / p.aspect,
+                max(p.k_sigma * ey, p.peak_margin * vy))
+    assert half_h == pytest.approx(cover + p.span_margin * 1.0 / 100.0, rel=0.08)
     # and it is tighter than the GPS-only rule (a 2 m aircraft a tenth of the frame)
-    assert hfov < 0.6 * required_hfov_rad(100.0, 2.0, 0.1)
+    # (white 25 Hz offsets are the worst case for the lead: their differenced rate is noise)
+    assert hfov < 0.7 * required_hfov_rad(100.0, 2.0, 0.1)
     # a larger error zooms in less
     lz2, t2 = _locked(0.8, n=200)
     assert lz2.floor_pos(t2, 100.0) < fl
     # far away the tele end caps it
-    assert lz.floor_pos(t, 5000.0) == pytest.approx(DEFAULT_20X_FOV_TABLE.max_zoom_pos)
+    lz3, t3 = _locked(0.05, n=200)
+    assert lz3.floor_pos(t3, 5000.0) == pytest.approx(DEFAULT_20X_FOV_TABLE.max_zoom_pos)
 
 
 def test_locked_zoom_needs_a_lock_and_lets_go_on_loss():
