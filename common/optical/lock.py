@@ -129,6 +129,8 @@ class LockParams:
         "while locked, a blob this much larger (support, plus 4 px) than the locked area has merged with something", live=True)
     split_radius_px: float = param(1.0, 0.5, 50.0, "px",
         "the split searches at least this far from the prediction (3 predicted sigmas, at most a quarter of the target)", live=True)
+    pull_max_px: float = param(1.0, 0.1, 20.0, "px",
+        "a blob's centroid farther than this from the target's matched appearance is pulled by something merged into it", live=True)
     split_sigma_factor: float = param(1.5, 1.0, 10.0, "",
         "sigma of a split detection vs a clean one", live=True)
 
@@ -255,6 +257,8 @@ class OpticalTracker:
         self._tent: list = []
         self._app = None             # the locked target's last clean appearance (detect.Appearance)
         self._app_range_m = NAN      # the track range it was seen at (NaN: no track)
+        self._frame = None           # (detector result, f_px, out, split radius) while deciding
+        self._pull = False           # this frame's blob was pulled off the target's appearance
         self._prior_prev = None      # (t_ns, az_el) of the previous frame's track prior
         self._pred_sigma = NAN       # this frame's predictor miss RMS per axis (rad)
         self._prior_rate = (0.0, 0.0)  # the track prior's angular rate (tangent, rad/s): a new lock's path
@@ -413,7 +417,11 @@ class OpticalTracker:
                 continue
             cands.append((dist, b, ae, ox, oy))
 
+        self._pull = False
+        self._frame = None if roi == "outside" or self._app is None else \
+            (res, f_px, out, self._split_radius_px(f_px, gate * f_px))
         choice, reason = self._decide(cands, t, prior, f_px, pred, gate, dt_last)
+        self._frame = None
         if choice is None:
             if not reason:
                 reason = ("no_candidate" if not blobs else
@@ -457,6 +465,39 @@ class OpticalTracker:
         self._count("found")
         return out
 
+    def _split_radius_px(self, f_px: float, g_px: float) -> float:
+        p = self.params
+        sp = self._pred_sigma * f_px if math.isfinite(self._pred_sigma) else g_px / p.gate_sigma
+        return max(p.split_radius_px, min(3.0 * sp, 0.25 * self._app.size_px))
+
+    def _app_usable(self, f_px: float) -> bool:
+        """The appearance at the scale it was seen at (this zoom, this track
+        range, +-5 %), shortly after a clean detection (state tracking)."""
+        app = self._app
+        return bool(self._locked and self.state == "tracking" and app is not None
+                    and abs(f_px / app.f_px - 1.0) <= 0.05
+                    and (not math.isfinite(self._app_range_m)
+                         or abs(self._range_m / self._app_range_m - 1.0) <= 0.05))
+
+    def _pulled(self, b) -> bool:
+        """A blob that passed every test but whose centroid is more than
+        `pull_max_px` from where the target's last clean appearance matches
+        on the predicted path: something (a bird coming closer) has joined
+        its edge slowly enough not to jump its size. Also a blob larger than
+        that appearance where the appearance does not match at all."""
+        fr = self._frame
+        if fr is None or not self._app_usable(fr[1]) or not math.isfinite(fr[2].pred_x_px):
+            return False
+        m = match_appearance(fr[0], self._app, self._pol, fr[2].pred_x_px, fr[2].pred_y_px, fr[3])
+        if m is None or not m[2] <= self.params.split_max_mismatch:
+            # the target's look is not on its path, and the blob there is
+            # larger than that look: not the target as it was
+            return b.support_px > self.params.merge_area_ratio * self._app.support_px
+        if math.hypot(m[0] - b.x_px, m[1] - b.y_px) > self.params.pull_max_px:
+            self._pull = True
+            return True
+        return False
+
     def _split(self, res, blobs, out, f_px, hfov, az_s, el_s, mount, pred, gate):
         """The target merged with something (a bird, a cloud edge) into one
         larger blob: find its last clean appearance (detect.match_appearance)
@@ -469,16 +510,13 @@ class OpticalTracker:
         # the appearance at the scale it was seen at: this zoom, this range
         # and only shortly after a clean detection (state tracking): the path
         # it is placed on is not refreshed by splits
-        if not self._locked or self.state != "tracking" or app is None or pred is None \
-                or not math.isfinite(out.pred_x_px) \
-                or abs(f_px / app.f_px - 1.0) > 0.05 or not abs(self._range_m / self._app_range_m - 1.0) <= 0.05 \
-                and math.isfinite(self._app_range_m):
+        if not self._app_usable(f_px) or pred is None or not math.isfinite(out.pred_x_px):
             return None
         u, v = out.pred_x_px, out.pred_y_px
         g_px = gate * f_px
         reach = g_px + app.size_px
         area = (self._area_sr * f_px + PSF_SQRT_AREA_PX) ** 2
-        if not any(b.polarity == self._pol and b.support_px > p.merge_area_ratio * area + 4.0
+        if not self._pull and not any(b.polarity == self._pol and b.support_px > p.merge_area_ratio * area + 4.0
                    and b.bbox[0] - reach <= u <= b.bbox[2] + reach and b.bbox[1] - reach <= v <= b.bbox[3] + reach
                    for b in blobs):
             return None
@@ -486,9 +524,7 @@ class OpticalTracker:
         # prediction (it does not update the lock), so it cannot walk onto the bird
         # (3 predicted sigmas, at least split_radius_px, at most a quarter of
         # the target: a match a bird pulled away from the path is refused)
-        sp = self._pred_sigma * f_px if math.isfinite(self._pred_sigma) else g_px / p.gate_sigma
-        r_px = max(p.split_radius_px, min(3.0 * sp, 0.25 * app.size_px))
-        m = match_appearance(res, app, self._pol, u, v, r_px)
+        m = match_appearance(res, app, self._pol, u, v, self._split_radius_px(f_px, g_px))
         if m is None or not m[2] <= p.split_max_mismatch:
             return None
         x, y = m[0], m[1]
@@ -563,6 +599,8 @@ class OpticalTracker:
             if self._app is not None and math.isfinite(area) and b.support_px > p.merge_area_ratio * area + 4.0:
                 # grown past its recent clean look: something joined it (its
                 # centroid is pulled); the caller splits it or says "merged"
+                return None, "merged"
+            if self._pulled(b):
                 return None, "merged"
             for name, pr in (("opt", self._pred_opt), ("prior", self._pred_prior)):
                 if pr is not None:
