@@ -415,21 +415,31 @@ def test_gimbal_core_run_on_the_m7(vector_runs):
     out = vector_runs["m7"]
     (gs,) = [ln for ln in out if ln.startswith("gs ")]
     assert f"ge {vector_runs['gimbal_ticks']}" in out
+    stream = bytes.fromhex(gs.split()[1])
     p = gl.FeedbackParser()
-    got = p.feed(bytes.fromhex(gs.split()[1])) + p.flush()
+    got = p.feed(stream) + p.flush()
     frames = [g for g in got if isinstance(g, gl.Feedback)]
     text = [g.text for g in got if isinstance(g, gl.TextLine)]
-    assert p.bytes_discarded == 0 and len(frames) == vector_runs["gimbal_ticks"] // 10
-    assert [f.seq for f in frames] == list(range(len(frames)))
+    n = vector_runs["gimbal_ticks"] // 10
+    # the frames that report a NaN sensor reading are CRC-valid but carry a
+    # non-finite angle: the ground parser refuses them whole and counts them
+    # (they must never reach the safety gate as a position); every other byte is used
+    missing = sorted(set(range(n)) - {f.seq for f in frames})
+    assert missing and p.implausible_rejected == len(missing)
+    assert p.bytes_discarded == len(missing) * gl.FEEDBACK_V2_LEN
+    assert [f.seq for f in frames] == [k for k in range(n) if k not in missing]
     assert text[0] == "SPIKE [A] #1" and "GLITCH [A]: recovered after 2000ms" in text
     assert frames[-1].cmd_ok == 3 and frames[-1].cmd_rejected == 2
     assert abs(frames[-1].el_target_rad + 0.1) < 1e-6
-    nan_frames = [f for f in frames if math.isnan(f.el_rad)]
-    assert nan_frames and all(not f.flags & 0x01 for f in nan_frames)  # not driven on NaN
+    body = struct.Struct("<BBHIffffffffBBBBBBHHHHB")   # the v2 frame after its sync (docs/wire/gimbal-link.md)
+    for k in missing:                                  # the refused frames: NaN reading, not driven on it
+        at = stream.index(gl.FEEDBACK_V2_SYNC + bytes([gl.FEEDBACK_V2_LENGTH_FIELD, 2]) + struct.pack("<H", k))
+        v = body.unpack_from(stream, at + 2)
+        assert math.isnan(v[4]) and not v[22] & 0x01
     # ... and no non-finite reading stays in the loop state afterwards (the
     # notch once kept a NaN for good: every later Vq was NaN while driven).
     assert all(math.isfinite(f.vq_el_v) and math.isfinite(f.vq_az_v) for f in frames)
-    after = [f for f in frames if f.seq > nan_frames[-1].seq]
+    after = [f for f in frames if f.seq > missing[-1]]
     assert after and all(f.flags & 0x01 for f in after)
 
 
