@@ -63,6 +63,7 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
+from common.params import declared, param
 from common import messages as M
 from common import topics as T
 from common.config import check_range
@@ -156,33 +157,29 @@ LATEST_WINS: frozenset[str] = frozenset(
     t.name for t in DRAWN_TOPICS if 0.0 < t.max_interval_s < FAST_INTERVAL_S)
 
 
+@declared
 @dataclass(frozen=True)
 class SceneOptions:
     """How the scene looks; the [viz] config's `scene` table."""
 
     ring_radii_m: tuple[float, ...] = (50.0, 100.0, 200.0, 500.0)
-    grid_extent_m: float = 500.0
+    grid_extent_m: float = param(500.0, 1.0, 1e5, "m")
     grid_spacing_m: float = 50.0
-    mount_height_m: float = 1.5        # the gimbal above the ground (drawing only)
-    trail_s: float = 30.0              # track trail and truth path shown
-    trail_point_s: float = 0.2         # one trail segment per this much sample time
-    fix_window_s: float = 15.0         # fixes (accepted and rejected) shown
-    ray_length_m: float = 300.0        # ray length while no slant range is known
-    plot_window_s: float = 60.0        # time series show the last ... seconds
+    mount_height_m: float = param(1.5, 0.0, 100.0,
+                                 "m", "the gimbal above the ground (drawing only)")
+    trail_s: float = param(30.0, 0.0, 3600.0, "s", "track trail and truth path shown")
+    trail_point_s: float = param(0.2, 0.01, 10.0,
+                                "s", "one trail segment per this much sample time")
+    fix_window_s: float = param(15.0, 0.0, 3600.0, "s", "fixes (accepted and rejected) shown")
+    ray_length_m: float = param(300.0, 1.0, 1e5, "m", "ray length while no slant range is known")
+    plot_window_s: float = param(60.0, 1.0, 86400.0, "s", "time series show the last ... seconds")
     eye_position_m: tuple[float, ...] = (-40.0, -120.0, 95.0)   # default viewpoint (ENU m)
     eye_target_m: tuple[float, ...] = (35.0, 105.0, 20.0)
 
     def __post_init__(self) -> None:
         if not self.ring_radii_m or any(not 0 < r <= 1e5 for r in self.ring_radii_m):
             raise ValueError(f"ring_radii_m={self.ring_radii_m!r}: positive radii up to 1e5 m")
-        check_range("grid_extent_m", self.grid_extent_m, 1.0, 1e5)
         check_range("grid_spacing_m", self.grid_spacing_m, self.grid_extent_m / 200, self.grid_extent_m)
-        check_range("mount_height_m", self.mount_height_m, 0.0, 100.0)
-        check_range("trail_s", self.trail_s, 0.0, 3600.0)
-        check_range("trail_point_s", self.trail_point_s, 0.01, 10.0)
-        check_range("fix_window_s", self.fix_window_s, 0.0, 3600.0)
-        check_range("ray_length_m", self.ray_length_m, 1.0, 1e5)
-        check_range("plot_window_s", self.plot_window_s, 1.0, 86400.0)
         for name in ("eye_position_m", "eye_target_m"):
             v = getattr(self, name)
             if len(v) != 3 or not all(math.isfinite(x) for x in v):

@@ -71,7 +71,6 @@ No I/O, no wall clock, no threads.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from collections import deque
 from dataclasses import dataclass

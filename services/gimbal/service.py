@@ -67,8 +67,7 @@ from common import messages as M
 from common import topics as T
 from common.bus import Bus
 from common.codec.gimbal_link import Feedback, FaultState
-from common.config import check_range
-from common.params import ParamRange
+from common.params import ParamRange, declared, param
 from common.pointing.mount import TravelLimits
 from common.pointing.safety_gate import SafetyGate, SafetyParams
 from common.runtime import PacedLoop, ServiceContext, ServiceSpec
@@ -78,19 +77,20 @@ from services.gimbal.backend import FIRMWARES, BackendNote, make_backend
 log = logging.getLogger("gimbal")
 
 
+@declared
 @dataclass
 class GimbalConfig:
     port: str = "/dev/ttyACM0"
-    baud: int = 115200
-    rate_hz: float = 200.0
-    fill_in_slack: float = 0.5
+    baud: int = param(115200, 300, 4_000_000)
+    rate_hz: float = param(200.0, 50.0, 2000.0, "Hz")
+    fill_in_slack: float = param(0.5, 0.0, 4.0)
     armed: bool = False
-    reopen_interval_s: float = 1.0
+    reopen_interval_s: float = param(1.0, 0.05, 60.0, "s")
     firmware: str = "ours"
     learn_turn_offset: bool = True
     el_turns: int = 0
     az_turns: int = 0
-    feedback_margin_rad: float = 2.0 * math.pi
+    feedback_margin_rad: float = param(2.0 * math.pi, 0.0, 100.0, "rad")
     safety: SafetyParams = field(default_factory=SafetyParams)
     travel: TravelLimits = field(default_factory=TravelLimits)
 
@@ -103,11 +103,6 @@ class GimbalConfig:
             v = getattr(self, k)
             if isinstance(v, bool) or not isinstance(v, int) or not -10 <= v <= 10:
                 raise ValueError(f"{k}={v!r}: whole turns, -10..10")
-        check_range("feedback_margin_rad", self.feedback_margin_rad, 0.0, 100.0)
-        check_range("baud", self.baud, 300, 4_000_000)
-        check_range("rate_hz", self.rate_hz, 50.0, 2000.0)
-        check_range("fill_in_slack", self.fill_in_slack, 0.0, 4.0)
-        check_range("reopen_interval_s", self.reopen_interval_s, 0.05, 60.0)
 
 
 def _fault_name(state: int) -> str:

@@ -52,11 +52,11 @@ import threading
 import time
 from dataclasses import dataclass, field
 
+from common.params import declared, param
 from common import topics as T
 from common.bus import Bus
 from common.codec.adsb import AdsbIngestCore
 from common.codec.mavlink_source import FIX_MESSAGES, MavlinkIngestCore, MavlinkWriter
-from common.config import check_choice, check_range
 from common.geodesy import Site
 from common.links import check_link_spec, open_link
 from common.messages import TargetInfo
@@ -72,63 +72,53 @@ NETWORK_PREFIXES = ("udpin:", "udpout:", "tcp:", "socket://")
 TARGET_MAX_AGE_S = 60.0      # a target silent this long leaves radio/target
 
 
+@declared
 @dataclass
 class MavlinkSourceConfig:
     """[ingest.mavlink]: what feeds the estimator and how it is stamped."""
 
-    fix_message: str = "global_position_int"
-    latency_s: float = 0.05          # subtracted from arrival when a message carries no time
-    boot_min_latency_s: float = 0.0  # the link's fastest delivery, subtracted from boot-mapped stamps
-    gps_raw_max_age_s: float = 3.0   # a GPS_RAW_INT's accuracy applies this long
+    fix_message: str = param("global_position_int", choices=FIX_MESSAGES)
+    latency_s: float = param(0.05, 0.0, 2.0,
+                            "s", "subtracted from arrival when a message carries no time")
+    boot_min_latency_s: float = param(0.0, 0.0, 1.0,
+                                     "s", "the link's fastest delivery, subtracted from boot-mapped stamps")
+    gps_raw_max_age_s: float = param(3.0, 0.1, 60.0,
+                                    "s", "a GPS_RAW_INT's accuracy applies this long")
     gcs_heartbeat: bool = True       # UDP/TCP links: a 1 Hz GCS HEARTBEAT (servers then stream to us)
-    gcs_system_id: int = 255
-
-    def __post_init__(self) -> None:
-        check_choice("fix_message", self.fix_message, FIX_MESSAGES)
-        check_range("latency_s", self.latency_s, 0.0, 2.0)
-        check_range("boot_min_latency_s", self.boot_min_latency_s, 0.0, 1.0)
-        check_range("gps_raw_max_age_s", self.gps_raw_max_age_s, 0.1, 60.0)
-        check_range("gcs_system_id", self.gcs_system_id, 1, 255)
+    gcs_system_id: int = param(255, 1, 255)
 
 
+@declared
 @dataclass
 class AdsbSourceConfig:
     """[ingest.adsb]: the receiver stream's format and the barometric conversion."""
 
-    format: str = "beast"
-    qnh_hpa: float = 1013.25         # the area's QNH: barometric altitude -> height above MSL
-    latency_s: float = 0.0           # subtracted from arrival when a message has no receiver time
-
-    def __post_init__(self) -> None:
-        check_choice("format", self.format, ADSB_FORMATS)
-        check_range("qnh_hpa", self.qnh_hpa, 900.0, 1100.0)
-        check_range("latency_s", self.latency_s, 0.0, 5.0)
+    format: str = param("beast", choices=ADSB_FORMATS)
+    qnh_hpa: float = param(1013.25, 900.0, 1100.0,
+                          "hPa", "the area's QNH: barometric altitude -> height above MSL")
+    latency_s: float = param(0.0, 0.0, 5.0,
+                            "s", "subtracted from arrival when a message has no receiver time")
 
 
+@declared
 @dataclass
 class IngestConfig:
-    source: str = "mrs"
+    source: str = param("mrs", choices=SOURCES)
     port: str = ""
-    baud: int = 230400
-    beacon_id: int = -1
-    reopen_interval_s: float = 1.0
-    leap_seconds: int = 18
-    link_stats_period_s: float = 1.0
+    baud: int = param(230400, 300, 4_000_000)
+    beacon_id: int = param(-1, -1, 65535)
+    reopen_interval_s: float = param(1.0, 0.05, 60.0, "s")
+    leap_seconds: int = param(18, 0, 60)
+    link_stats_period_s: float = param(1.0, 0.1, 60.0, "s")
     mavlink: MavlinkSourceConfig = field(default_factory=MavlinkSourceConfig)
     adsb: AdsbSourceConfig = field(default_factory=AdsbSourceConfig)
     site: Site = field(default_factory=lambda: Site(0.0, 0.0, 0.0))
 
     def __post_init__(self) -> None:
-        check_choice("source", self.source, SOURCES)
         if not self.port:
             self.port = (ADSB_DEFAULT_PORT[self.adsb.format] if self.source == "adsb"
                          else "/dev/ttyUSB0")
         check_link_spec(self.port, "port")
-        check_range("baud", self.baud, 300, 4_000_000)
-        check_range("beacon_id", self.beacon_id, -1, 65535)
-        check_range("reopen_interval_s", self.reopen_interval_s, 0.05, 60.0)
-        check_range("leap_seconds", self.leap_seconds, 0, 60)
-        check_range("link_stats_period_s", self.link_stats_period_s, 0.1, 60.0)
 
 
 class _MrsSource:

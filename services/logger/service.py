@@ -56,9 +56,9 @@ import threading
 import time
 from dataclasses import dataclass, field
 
+from common.params import declared, param
 from common import topics as T
 from common.bus import Bus
-from common.config import check_range
 from common.log_recorder import TOPIC_IDS, LoggerCore
 from common.logfile import LogWriterParams
 from common.runtime import PacedLoop, ServiceContext, ServiceSpec
@@ -66,6 +66,7 @@ from common.runtime import PacedLoop, ServiceContext, ServiceSpec
 log = logging.getLogger("logger")
 
 
+@declared
 @dataclass
 class LoggerConfig:
     directory: str = "logs"
@@ -77,18 +78,15 @@ class LoggerConfig:
     fsync_max_age_s: float = 0.5
     buffer_cap_bytes: int = 64 * 1024 * 1024
     retry_interval_s: float = 1.0
-    tick_rate_hz: float = 20.0
-    gap_window_s: float = 10.0
-    queue_cap: int = 500_000
+    tick_rate_hz: float = param(20.0, 10.0, 1000.0, "Hz")
+    gap_window_s: float = param(10.0, 0.0, 3600.0, "s")
+    queue_cap: int = param(500_000, 1000, 100_000_000)
     topics: list = field(default_factory=list)
     exclude: list = field(default_factory=list)
 
     def __post_init__(self) -> None:
         if not self.directory:
             raise ValueError("directory='': give the directory logs are written to")
-        check_range("tick_rate_hz", self.tick_rate_hz, 10.0, 1000.0)
-        check_range("gap_window_s", self.gap_window_s, 0.0, 3600.0)
-        check_range("queue_cap", self.queue_cap, 1000, 100_000_000)
         for key in ("topics", "exclude"):
             for name in getattr(self, key):
                 t = T.BY_NAME.get(name)

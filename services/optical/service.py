@@ -60,12 +60,12 @@ from dataclasses import dataclass, field, replace
 import cv2
 import numpy as np
 
+from common.params import declared, param
 from common import messages as M
 from common import topics as T
 from common.bus import Bus
 from common.camera import CameraModel, hfov_at_ns, zooming_at_ns
 from common.capture import CaptureConfig, FrameCapture
-from common.config import check_range
 from common.models.camera_render import FRAME_COUNTER_RECT, read_frame_counter
 from common.optical.detect import DetectorParams
 from common.optical.error_model import ErrorModel
@@ -87,35 +87,26 @@ def counter_mask() -> tuple:
     return ((x, y, x + w + 2, y + h + 2),)
 
 
+@declared
 @dataclass
 class OpticalServiceConfig:
     video: CaptureConfig = field(default_factory=CaptureConfig)
-    width_px: int = 640
-    height_px: int = 360
-    hfov_default_deg: float = 0.0
-    zoom_fov_rel_sigma: float = 0.03
-    max_frame_age_s: float = 1.0
-    feedback_gap_s: float = 0.1
-    track_max_age_s: float = 1.0
-    preview_rate_hz: float = 3.0
-    preview_width_px: int = 320
-    preview_quality: int = 60
+    width_px: int = param(640, 16, 8192, "px")
+    height_px: int = param(360, 16, 8192, "px")
+    hfov_default_deg: float = param(0.0, 0.0, 170.0, "deg")
+    zoom_fov_rel_sigma: float = param(0.03, 0.0, 1.0)
+    max_frame_age_s: float = param(1.0, 0.05, 10.0, "s")
+    feedback_gap_s: float = param(0.1, 0.005, 2.0, "s")
+    track_max_age_s: float = param(1.0, 0.05, 10.0, "s")
+    preview_rate_hz: float = param(3.0, 0.0, 30.0, "Hz")
+    preview_width_px: int = param(320, 32, 1920, "px")
+    preview_quality: int = param(60, 10, 95)
     error_model: str = ""
     mount: MountParams = field(default_factory=MountParams)
     detector: DetectorParams = field(default_factory=DetectorParams)
     lock: LockParams = field(default_factory=LockParams)
 
     def __post_init__(self) -> None:
-        check_range("width_px", self.width_px, 16, 8192)
-        check_range("height_px", self.height_px, 16, 8192)
-        check_range("hfov_default_deg", self.hfov_default_deg, 0.0, 170.0)
-        check_range("zoom_fov_rel_sigma", self.zoom_fov_rel_sigma, 0.0, 1.0)
-        check_range("max_frame_age_s", self.max_frame_age_s, 0.05, 10.0)
-        check_range("feedback_gap_s", self.feedback_gap_s, 0.005, 2.0)
-        check_range("track_max_age_s", self.track_max_age_s, 0.05, 10.0)
-        check_range("preview_rate_hz", self.preview_rate_hz, 0.0, 30.0)
-        check_range("preview_width_px", self.preview_width_px, 32, 1920)
-        check_range("preview_quality", self.preview_quality, 10, 95)
         if self.video.decode != "gray":
             self.video = replace(self.video, decode="gray")
         # the frame counter's corner is never a target

@@ -68,6 +68,7 @@ from pathlib import Path
 
 import rerun as rr
 
+from common.params import declared, param
 from common import topics as T
 from common.bus import Bus
 from common.config import ConfigError, check_range
@@ -83,13 +84,14 @@ GRPC_SCHEMES = ("rerun://", "rerun+http://", "rerun+https://")
 PROBE_PERIOD_S = 1.0
 
 
+@declared
 @dataclass
 class VizConfig:
     site: Site = field(metadata={"missing": "give the ground station's position, e.g. "
                                             "-c deploy/config/site.toml or a [site] table"})
     mount: MountParams = field(default_factory=MountParams)
     scene: SceneOptions = field(default_factory=SceneOptions)
-    draw_rate_hz: float = 30.0
+    draw_rate_hz: float = param(30.0, 1.0, 120.0, "Hz")
     save: str = ""
     serve: bool = False
     serve_bind: str = "0.0.0.0"
@@ -99,14 +101,11 @@ class VizConfig:
     spawn: bool = False
     spawn_port: int = 9876
     connect: str = ""
-    batch_s: float = 0.0
-    queue_len: int = 2000
+    batch_s: float = param(0.0, 0.0, 60.0, "s")
+    queue_len: int = param(2000, 10, 1_000_000)
     recording_name: str = ""
 
     def __post_init__(self) -> None:
-        check_range("draw_rate_hz", self.draw_rate_hz, 1.0, 120.0)
-        check_range("queue_len", self.queue_len, 10, 1_000_000)
-        check_range("batch_s", self.batch_s, 0.0, 60.0)
         for name in ("spawn_port", "grpc_port", "web_port"):
             check_range(name, getattr(self, name), 1, 65535)
         if not (self.spawn or self.connect or self.serve or self.save):

@@ -86,12 +86,12 @@ import time
 from collections import deque
 from dataclasses import dataclass, field
 
+from common.params import declared, param
 from common import messages as M
 from common import topics as T
 from common.bus import Bus
 from common.codec import visca as V
 from common.camera import CameraModel
-from common.config import check_range
 from common.models.camera_zoom import MAKI_ULTRA_20X, ZoomLens
 from common.runtime import PacedLoop, ServiceContext, ServiceSpec
 from common.serialport import SerialLink
@@ -107,29 +107,31 @@ log = logging.getLogger("zoom")
 _RESEND_REASONS = ("timeout", "completion_timeout", "cleared", "lost", "dropped")
 
 
+@declared
 @dataclass
 class ZoomConfig:
     port: str = "/dev/ttyUSB1"
-    baud: int = 9600
-    address: int = 1
-    reopen_interval_s: float = 1.0
-    rate_hz: float = 50.0
-    publish_rate_hz: float = T.ZOOM_STATE.rate_hz   # the registry's nominal rate
-    inquiry_interval_s: float = 1.0
-    range_timeout_s: float = 1.0
-    range_poll_s: float = 0.1
-    start_timeout_s: float = 3.0
+    baud: int = param(9600, 300, 115200)
+    address: int = param(1, V.ADDRESS_MIN, V.ADDRESS_MAX)
+    reopen_interval_s: float = param(1.0, 0.05, 60.0, "s")
+    rate_hz: float = param(50.0, 5.0, 1000.0, "Hz")
+    publish_rate_hz: float = param(T.ZOOM_STATE.rate_hz, 0.1, 50.0,
+                                  "Hz", "the registry's nominal rate")
+    inquiry_interval_s: float = param(1.0, 0.1, 60.0, "s")
+    range_timeout_s: float = param(1.0, 0.05, 60.0, "s")
+    range_poll_s: float = param(0.1, 0.01, 10.0, "s")
+    start_timeout_s: float = param(3.0, 0.1, 60.0, "s")
     # range -> zoom position
     anchors: list = field(default_factory=list)
     target_span_m: float = 2.0
     frame_fraction: float = 0.1
-    n_anchors: int = 16
+    n_anchors: int = param(16, 2, 256)
     fov_table: list = field(default_factory=list)
     max_zoom_pos: int = V.ZOOM_POS_OPTICAL_MAX
-    full_travel_s: float = MAKI_ULTRA_20X.full_travel_s
-    start_delay_s: float = MAKI_ULTRA_20X.start_delay_s
-    image_width_px: int = 640
-    image_height_px: int = 360
+    full_travel_s: float = param(MAKI_ULTRA_20X.full_travel_s, 0.1, 60.0, "s")
+    start_delay_s: float = param(MAKI_ULTRA_20X.start_delay_s, 0.0, 5.0, "s")
+    image_width_px: int = param(640, 16, 8192, "px")
+    image_height_px: int = param(360, 16, 8192, "px")
     # scheduler (live)
     wn_rad_s: float = 2.0
     max_rate_hz: float = 2.0
@@ -148,24 +150,10 @@ class ZoomConfig:
     def __post_init__(self) -> None:
         if not self.port:
             raise ValueError("port='': give a device path or pyserial URL, e.g. /dev/ttyUSB1")
-        check_range("baud", self.baud, 300, 115200)
-        check_range("address", self.address, V.ADDRESS_MIN, V.ADDRESS_MAX)
-        check_range("reopen_interval_s", self.reopen_interval_s, 0.05, 60.0)
-        check_range("rate_hz", self.rate_hz, 5.0, 1000.0)
-        check_range("publish_rate_hz", self.publish_rate_hz, 0.1, 50.0)
-        check_range("inquiry_interval_s", self.inquiry_interval_s, 0.1, 60.0)
-        check_range("range_timeout_s", self.range_timeout_s, 0.05, 60.0)
-        check_range("range_poll_s", self.range_poll_s, 0.01, 10.0)
-        check_range("start_timeout_s", self.start_timeout_s, 0.1, 60.0)
-        check_range("n_anchors", self.n_anchors, 2, 256)
         if not isinstance(self.max_zoom_pos, int) or not 1 <= self.max_zoom_pos <= 0xFFFF:
             raise ValueError(f"max_zoom_pos={self.max_zoom_pos!r}: allowed 1..65535 (0x4000 optical tele)")
         self._fov = self._build_fov_table()
         self._anchors = self._build_anchor_table()
-        check_range("full_travel_s", self.full_travel_s, 0.1, 60.0)
-        check_range("start_delay_s", self.start_delay_s, 0.0, 5.0)
-        check_range("image_width_px", self.image_width_px, 16, 8192)
-        check_range("image_height_px", self.image_height_px, 16, 8192)
         self._camera = CameraModel(int(self.image_width_px), int(self.image_height_px),
                                    ZoomLens(name="configured", fov=self._fov,
                                             full_travel_s=float(self.full_travel_s),
