@@ -40,6 +40,7 @@ from common.models.gps_error import GpsErrorConfig, GpsErrorModel
 from common.models.imu import ImuConfig
 from common.models.radio_link import LinkConfig, RadioLink
 from common.models.trajectory import TRAJECTORY_KINDS, Trajectory, make_trajectory
+from common.params import declared, param
 
 SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
 DEFAULT_SCENARIO = "circle"
@@ -180,6 +181,7 @@ class FramesConfig:
 SOURCE_KINDS = ("mrs", "mavlink", "adsb")
 
 
+@declared
 @dataclass(frozen=True)
 class SourceSection:
     """[source]: which telemetry the target sends (`tracker sim` starts that
@@ -195,29 +197,13 @@ class SourceSection:
     the receiver's two streams `tracker sim` points the ingest at ("beast" |
     "sbs")."""
 
-    kind: str = "mrs"
-    rate_hz: float = 5.0
-    system_id: int = 1
+    kind: str = param("mrs", choices=SOURCE_KINDS, doc="the target's telemetry")
+    rate_hz: float = param(5.0, 0.2, 50, "Hz", "position message rate (mavlink, adsb)")
+    system_id: int = param(1, 1, 250, "", "MAVLink system id")
     second_vehicle: bool = True
-    baud: int = 57600
-    other_aircraft: int = 3
-    adsb_format: str = "beast"
-
-    def __post_init__(self):
-        if self.adsb_format not in ("beast", "sbs"):
-            raise ValueError(f"adsb_format={self.adsb_format!r}: allowed beast, sbs")
-        if self.kind not in SOURCE_KINDS:
-            raise ValueError(f"kind={self.kind!r}: allowed {', '.join(SOURCE_KINDS)}")
-        if not _is_num(self.rate_hz) or not 0.2 <= self.rate_hz <= 50.0:
-            raise ValueError(f"rate_hz={self.rate_hz!r}: allowed 0.2..50")
-        if isinstance(self.system_id, bool) or not isinstance(self.system_id, int) \
-                or not 1 <= self.system_id <= 250:
-            raise ValueError(f"system_id={self.system_id!r}: allowed integer 1..250")
-        if isinstance(self.baud, bool) or not isinstance(self.baud, int) or not 1200 <= self.baud <= 4_000_000:
-            raise ValueError(f"baud={self.baud!r}: allowed integer 1200..4000000")
-        if isinstance(self.other_aircraft, bool) or not isinstance(self.other_aircraft, int) \
-                or not 0 <= self.other_aircraft <= 50:
-            raise ValueError(f"other_aircraft={self.other_aircraft!r}: allowed integer 0..50")
+    baud: int = param(57600, 1200, 4_000_000, "baud", "the telemetry radio's serial rate (mavlink)")
+    other_aircraft: int = param(3, 0, 50, "", "more aircraft in range (adsb)")
+    adsb_format: str = param("beast", choices=("beast", "sbs"), doc="the receiver stream the ingest reads")
 
 
 @dataclass(frozen=True)
@@ -273,13 +259,14 @@ class TruthSample:
     alt_msl_m: np.ndarray
 
 
+@declared
 @dataclass(frozen=True)
 class Scenario:
     """A whole simulation set-up (see the module docstring and docs/simulators.md)."""
 
     name: str
     seed: int
-    duration_s: float
+    duration_s: float = param(lo=0, hi=86400, unit="s", lo_open=True, doc="simulated time")
     site: SiteConfig
     trajectory: TrajectoryConfig
     gps: GpsErrorConfig = field(default_factory=GpsErrorConfig)
@@ -289,7 +276,7 @@ class Scenario:
     imu: ImuConfig = field(default_factory=ImuConfig)
     optical: OpticalConfig = field(default_factory=OpticalConfig)
     source: SourceSection = field(default_factory=SourceSection)
-    truth_rate_hz: float = 100.0
+    truth_rate_hz: float = param(100.0, 100, 2000, "Hz", "sim/truth rate")
     description: str = ""
 
     def __post_init__(self):
@@ -297,10 +284,6 @@ class Scenario:
             raise ValueError(f"name={self.name!r}: allowed 1-64 characters A-Z a-z 0-9 _ . -")
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise ValueError(f"seed={self.seed!r}: must be an integer >= 0")
-        if not _is_num(self.duration_s) or not 0 < self.duration_s <= 86400:
-            raise ValueError(f"duration_s={self.duration_s!r}: allowed 0 < duration_s <= 86400")
-        if not _is_num(self.truth_rate_hz) or not 100.0 <= self.truth_rate_hz <= 2000.0:
-            raise ValueError(f"truth_rate_hz={self.truth_rate_hz!r}: allowed 100..2000")
 
     # -- model factories ------------------------------------------------
     @cached_property

@@ -71,7 +71,7 @@ import rerun as rr
 from common.params import declared, param
 from common import topics as T
 from common.bus import Bus
-from common.config import ConfigError, check_range
+from common.config import ConfigError
 from common.geodesy import Site
 from common.pointing.mount import MountParams
 from common.runtime import PacedLoop, ServiceContext, ServiceSpec
@@ -95,19 +95,17 @@ class VizConfig:
     save: str = ""
     serve: bool = False
     serve_bind: str = "0.0.0.0"
-    grpc_port: int = 9876
-    web_port: int = 9090
+    grpc_port: int = param(9876, 1, 65535, "", "the viewer's gRPC port (serve)")
+    web_port: int = param(9090, 1, 65535, "", "the web viewer's port (serve)")
     server_memory_limit: str = "512MiB"
     spawn: bool = False
-    spawn_port: int = 9876
+    spawn_port: int = param(9876, 1, 65535, "", "port of the spawned viewer (spawn)")
     connect: str = ""
     batch_s: float = param(0.0, 0.0, 60.0, "s")
     queue_len: int = param(2000, 10, 1_000_000)
     recording_name: str = ""
 
     def __post_init__(self) -> None:
-        for name in ("spawn_port", "grpc_port", "web_port"):
-            check_range(name, getattr(self, name), 1, 65535)
         if not (self.spawn or self.connect or self.serve or self.save):
             raise ValueError("no output: set one or more of save='<file>.rrd', serve=true (gRPC + web "
                              "viewer), spawn=true (local viewer), "
