@@ -77,8 +77,8 @@ CONVERTED = [  # module, class, the old module-level table that must be gone
     ("common.estimation.ekf", "EstimatorParams", "ESTIMATOR_PARAM_RANGES"),
     ("common.estimation.fusion", "FusionParams", "FUSION_PARAM_RANGES"),
     ("services.estimator.service", "EstimatorConfig", "TARGET_PARAM_RANGES"),
-    ("services.supervisor.service", "RestartPolicy", "-"),
-    ("services.supervisor.service", "SupervisorSection", "-"),
+    ("services.supervisor.profile", "RestartPolicy", "-"),
+    ("services.supervisor.profile", "SupervisorSection", "-"),
     ("services.pointing.service", "PointingConfig", "-"),
     ("common.optical.lock", "LockParams", "LOCK_PARAM_RANGES"),
     ("common.optical.detect", "DetectorParams", "DETECTOR_PARAM_RANGES"),
@@ -120,7 +120,7 @@ def test_estimator_v1_latency_declared_once_and_live():
 
 
 def test_supervisor_backoff_is_the_restart_policy_declaration():
-    from services.supervisor.service import RestartPolicy, SupervisorSection
+    from services.supervisor.profile import RestartPolicy, SupervisorSection
     sup, pol = field_ranges(SupervisorSection), field_ranges(RestartPolicy)
     for name, r in pol.items():
         assert sup[name] == r  # the same declaration (kind filled in per class)

@@ -20,8 +20,9 @@ from common.bus import Bus, BusConfig, open_session, wait_until
 from common.codec.beacon import encode_v1
 from common.config import ConfigError
 from common.procs import ChildProcess, free_tcp_port, wait_tcp_port
-from services.supervisor.service import (Profile, RestartPolicy, RestartTracker, Supervisor,
-                                         describe_exit, load_profile, local_endpoint)
+from services.supervisor.process import Supervisor
+from services.supervisor.profile import Profile, RestartPolicy, load_profile, local_endpoint
+from services.supervisor.restart import RestartTracker, describe_exit
 
 ROOT = Path(__file__).resolve().parents[1]
 POLICY = RestartPolicy(backoff_initial_s=0.5, backoff_factor=2.0, backoff_max_s=4.0,
