@@ -135,9 +135,11 @@ class FreshnessMonitor:
                 out.append(name)
         return out
 
-    def report(self, status, t_s: float) -> None:
+    def report(self, status, t_s: float, problems: bool = True) -> None:
         """Into a StatusReporter (common/runtime.py): info["in <topic>"] = "alive
-        99.8 Hz, age 0.004 s" per topic, and a problem naming each dead one."""
+        99.8 Hz, age 0.004 s" per topic, and (unless `problems` is False: a
+        service whose own check already reports the loss) a problem naming
+        each dead one."""
         for name, s in self.summary(t_s).items():
             if s["count"] == 0:
                 text = "waiting (none yet)"
@@ -145,6 +147,8 @@ class FreshnessMonitor:
                 state = ("alive" if s["alive"] else "STALE") if s["max_interval_s"] > 0 else "event"
                 text = f"{state} {s['rate_hz']:.1f} Hz, age {s['age_s']:.3f} s"
             status.info[f"in {name}"] = text
+        if not problems:
+            return
         dead = self.dead(t_s)
         status.problem("inputs", None if not dead else
                        "no recent message on " + ", ".join(

@@ -82,3 +82,10 @@ def test_registry_rates_fit_their_limits_and_are_the_services_defaults():
     assert ZoomConfig().publish_rate_hz == T.ZOOM_STATE.rate_hz == 2.0
     with pytest.raises(ValueError, match="no margin"):
         T._t("x/y", T.m.ZoomState, 0.1, False, "data", rate_hz=5.0)
+
+
+def test_report_without_problems_shows_the_info_only():
+    f = FreshnessMonitor([T.POINTING_SETPOINT], t_start_s=0.0)
+    st = _Status()
+    f.report(st, 100.0, problems=False)
+    assert st.info["in pointing/setpoint"].startswith("waiting") and st.problems == {}

@@ -67,6 +67,7 @@ from common import messages as M
 from common import topics as T
 from common.bus import Bus
 from common.codec.gimbal_link import Feedback, FaultState
+from common.freshness import FreshnessMonitor
 from common.params import ParamRange, declared, param
 from common.pointing.mount import TravelLimits
 from common.pointing.safety_gate import SafetyGate, SafetyParams
@@ -226,6 +227,7 @@ def run(cfg: GimbalConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceConte
             t = time.monotonic()
             if sp is not None:
                 counts["setpoints_in"] += 1
+                fresh.seen(T.POINTING_SETPOINT, t)
                 ok, why = gate.on_setpoint(t, sp)
                 if not ok:
                     counts["setpoints_refused"] += 1
@@ -241,6 +243,10 @@ def run(cfg: GimbalConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceConte
                 log.warning("refused: %s", ev.reason)
             pub_ev.put(M.GimbalEvent(kind=ev.kind, text=f"{ev.state}: {ev.reason}"))
 
+    # setpoint arrivals judged by the registry (status info only: the hold on
+    # missing setpoints is the safety gate's dead-man, dead_man_s, and its
+    # "gate" problem)
+    fresh = FreshnessMonitor([T.POINTING_SETPOINT], t_start_s=time.monotonic())
     setpoints = bus.subscribe(T.POINTING_SETPOINT, lambda sp, _k: step(sp), direct=True)
     status.state = "running"
     t_next_status = 0.0
@@ -256,6 +262,8 @@ def run(cfg: GimbalConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceConte
                                        feedback_range_relearned=parser.range_relearned)
                 status.info.update(gate_state=gate.state, armed=gate.armed, port_open=link.is_open,
                                    **backend.info())
+                with lock:
+                    fresh.report(status, time.monotonic(), problems=False)
                 status.problem("port", link.last_error or None)
                 status.problem("firmware", backend.blocked or None)
                 status.problem("halted", f"controller halted: {backend.halted}" if backend.halted else None)
