@@ -354,6 +354,13 @@ class LiveParams:
             self.add(prefix + name, (lambda n=name: getattr(get_params(), n)),
                      (lambda v, n=name: set_params(replace_param(get_params(), n, v))), rng)
 
+    def declarations(self) -> dict[str, str]:
+        """Each parameter's declaration in words (allowed values, unit: meaning),
+        from the field's one declaration (common/params.py); `tracker param get`
+        prints it beside the value."""
+        return {n: f"{p.range.describe()}" + (f": {p.range.doc}" if p.range.doc else "")
+                for n, p in self.params.items()}
+
     def values(self) -> dict[str, Any]:
         return {n: p.get() for n, p in self.params.items()}
 
@@ -418,7 +425,7 @@ class LiveParams:
             if op == "refused":
                 body = {"ok": False, "error": params["error"]}
             elif op == "get":
-                body = {"ok": True, "params": self.values()}
+                body = {"ok": True, "params": self.values(), "declared": self.declarations()}
             elif op == "set":
                 v = self.set(params.get("name", ""), params.get("value", ""), params.get("by", ""))
                 body = {"ok": True, "params": self.values(), "set": {params.get("name"): v}}

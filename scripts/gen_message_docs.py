@@ -46,7 +46,7 @@ def render() -> str:
         "`tracker/<site>/svc/<host>/<instance>/...`; liveliness tokens",
         "`tracker/<site>/alive/<host>/<instance>`; live-parameter queryable",
         "`tracker/<site>/svc/<host>/<instance>/param?op=get|set;name=..;value=..`",
-        "(reply: JSON `{ok, params | error}`).",
+        "(reply: JSON `{ok, params | error}`; a get also has `declared`: each parameter's allowed values, unit and meaning, from its declaration).",
         "",
         "Delivery: `control` topics are latest-wins (CongestionControl.DROP, express,",
         "real-time priority): a slow subscriber never stalls the publisher. `data`",

@@ -194,16 +194,22 @@ def cmd_param(args) -> int:
             rc = 1
             continue
         params = r.get("params", {})
+        declared = r.get("declared") if isinstance(r.get("declared"), dict) else {}
+
+        def _decl(k: str) -> str:
+            d = declared.get(k)
+            return f"    # {d}" if isinstance(d, str) and d else ""
+
         if args.op == "get" and name:
             if name not in params:
                 print(f"{r['key']}: no parameter {name!r}; known: {', '.join(sorted(params))}",
                       file=sys.stderr)
                 rc = 1
             else:
-                print(f"{target}.{name} = {params[name]}")
+                print(f"{target}.{name} = {params[name]}{_decl(name)}")
         elif args.op == "get":
             for k in sorted(params):
-                print(f"{target}.{k} = {params[k]}")
+                print(f"{target}.{k} = {params[k]}{_decl(k)}")
         else:
             print(f"{target}.{name} = {params.get(name)}  (applied)")
     return rc

@@ -254,6 +254,7 @@ def test_live_params_get_set_validate_persist(router, site, tmp_path):
         assert value["latency_s"] == 0.55
         r = _cli(router, site, "param", "get", "tuner.latency_s")
         assert r.returncode == 0 and "tuner.latency_s = 0.55" in r.stdout
+        assert "# 0.0..1.0 s" in r.stdout   # the declaration, printed beside the value
         r = _cli(router, site, "param", "get", "nobody.x")
         assert r.returncode == 1 and "no service instance" in r.stderr
         lp.close()
