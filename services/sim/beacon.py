@@ -23,19 +23,17 @@ from __future__ import annotations
 
 import argparse
 import logging
-import math
 import os
 import sys
 import threading
 import time
 
-import numpy as np
 
 from common import topics as T
 from common.models.beacon_frames import BeaconSim
 from common.models.scenario import DEFAULT_SCENARIO, load_scenario
 from common.runtime import install_stop_handlers, setup_logging
-from services.sim.shell import add_sim_arguments, start_sim
+from services.sim.shell import add_sim_arguments, run_radio_stream, start_sim
 
 log = logging.getLogger("sim-beacon")
 
@@ -71,42 +69,14 @@ def main(args) -> int:
         return 0
     fd, sb = started
     bus, status = sb.bus, sb.status
-    pub_truth = bus.publisher(T.SIM_TRUTH)
-    t0_mono = time.monotonic()
     sim = BeaconSim(scenario, time.time_ns(), args.baud)
     log.info("scenario %s: %s frames v%d %s, %.0f s", scenario.name, scenario.frames.pattern,
              scenario.frames.version, scenario.trajectory.kind, duration)
-    truth_dt = 1.0 / scenario.truth_rate_hz
-    t_truth = 0.0
-    bytes_dropped = 0
-    pending: list[tuple[float, bytes]] = []
     try:
-        while not stop.is_set():
-            t = time.monotonic() - t0_mono
-            if t >= duration:
-                break
-            sim.advance(t)
-            pending += sim.due(t)
-            while pending and pending[0][0] <= t + 0.0005:
-                _, b = pending.pop(0)
-                try:
-                    os.write(fd, b)
-                except BlockingIOError:
-                    bytes_dropped += len(b)  # nobody reading: the radio talks to the air
-                except OSError as e:
-                    log.debug("write failed: %s", e)
-                    bytes_dropped += len(b)
-            while t_truth <= t:
-                pub_truth.put(sim.truth(t_truth))
-                t_truth += truth_dt
-            nxt = min(sim.next_event_s(), t_truth, pending[0][0] if pending else math.inf)
-            wait = nxt - (time.monotonic() - t0_mono)
-            if wait > 0:
-                stop.wait(min(wait, 0.05))
-            st = sim.link.stats
-            status.counters.update(frames_generated=sim.frames_sent, bytes_dropped_no_reader=bytes_dropped,
-                                   **{f"link_{k}": int(v) for k, v in vars(st).items()
-                                      if isinstance(v, (int, np.integer))})
+        run_radio_stream(sim, lambda b: os.write(fd, b), stop=stop, duration_s=duration,
+                         pub_truth=bus.publisher(T.SIM_TRUTH), truth_rate_hz=scenario.truth_rate_hz,
+                         status=status, generated_key="frames_generated",
+                         generated=lambda: sim.frames_sent)
     finally:
         stop.set()
         sb.close()

@@ -30,21 +30,19 @@ from __future__ import annotations
 
 import argparse
 import logging
-import math
 import os
 import socket
 import sys
 import threading
 import time
 
-import numpy as np
 
 from common import topics as T
 from common.links import parse_host_port
 from common.models.mavlink_traffic import MavlinkSim
 from common.models.scenario import DEFAULT_SCENARIO, load_scenario
 from common.runtime import install_stop_handlers, setup_logging
-from services.sim.shell import add_sim_arguments, join_bus, open_port
+from services.sim.shell import add_sim_arguments, join_bus, open_port, run_radio_stream
 
 log = logging.getLogger("sim-mavlink")
 
@@ -83,47 +81,27 @@ def main(args) -> int:
     if sb is None:
         return 0
     bus, status = sb.bus, sb.status
-    pub_truth = bus.publisher(T.SIM_TRUTH)
-    t0_mono = time.monotonic()
     sim = MavlinkSim(scenario, time.time_ns(), None if udp is None else 10_000_000)
     log.info("scenario %s: %d vehicle(s), GLOBAL_POSITION_INT at %g Hz, %.0f s", scenario.name,
              len(sim.vehicles), sim.rate_hz, duration)
-    truth_dt = 1.0 / scenario.truth_rate_hz
-    t_truth = 0.0
-    dropped = 0
-    pending: list[tuple[float, bytes]] = []
+
+    def write(b: bytes) -> None:
+        if sock is not None:
+            sock.sendto(b, udp)
+        else:
+            os.write(fd, b)
+
+    def read_gcs() -> None:
+        if fd is not None:
+            try:
+                os.read(fd, 4096)     # a GCS heartbeat from ingest: read and ignore
+            except OSError:
+                pass
     try:
-        while not stop.is_set():
-            t = time.monotonic() - t0_mono
-            if t >= duration:
-                break
-            sim.advance(t)
-            pending += sim.due(t)
-            while pending and pending[0][0] <= t + 0.0005:
-                _, b = pending.pop(0)
-                try:
-                    if sock is not None:
-                        sock.sendto(b, udp)
-                    else:
-                        os.write(fd, b)
-                except OSError:      # nobody reading (pty full, UDP refused): the radio talks to the air
-                    dropped += len(b)
-            if fd is not None:
-                try:
-                    os.read(fd, 4096)     # a GCS heartbeat from ingest: read and ignore
-                except OSError:
-                    pass
-            while t_truth <= t:
-                pub_truth.put(sim.truth(t_truth))
-                t_truth += truth_dt
-            nxt = min(sim.next_event_s(), t_truth, pending[0][0] if pending else math.inf)
-            wait = nxt - (time.monotonic() - t0_mono)
-            if wait > 0:
-                stop.wait(min(wait, 0.05))
-            st = sim.link.stats
-            status.counters.update(messages_generated=sim.sent, bytes_dropped_no_reader=dropped,
-                                   **{f"link_{k}": int(v) for k, v in vars(st).items()
-                                      if isinstance(v, (int, np.integer))})
+        run_radio_stream(sim, write, stop=stop, duration_s=duration,
+                         pub_truth=bus.publisher(T.SIM_TRUTH), truth_rate_hz=scenario.truth_rate_hz,
+                         status=status, generated_key="messages_generated",
+                         generated=lambda: sim.sent, after_write=read_gcs)
     finally:
         stop.set()
         sb.close()

@@ -6,9 +6,14 @@ from __future__ import annotations
 
 import argparse
 import logging
+import math
 import os
 import threading
+import time
 from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
 
 from common.bus import Bus, add_bus_arguments, bus_config_from_args, open_session
 from common.runtime import Status
@@ -80,3 +85,50 @@ def start_sim(args, name: str, stop: threading.Event) -> tuple[int, SimBus] | No
         os.close(fd)
         return None
     return fd, sb
+
+
+def run_radio_stream(sim, write: Callable[[bytes], None], *, stop: threading.Event,
+                     duration_s: float, pub_truth, truth_rate_hz: float, status,
+                     generated_key: str, generated: Callable[[], int],
+                     after_write: Callable[[], None] | None = None) -> int:
+    """The real-time loop of a simulator that streams a radio's bytes (the
+    beacon, the MAVLink vehicles): advance the model to the wall clock, write
+    every chunk that is due (a write that fails — nobody reading a full pty,
+    UDP refused — is dropped and counted: the radio talks to the air),
+    publish sim/truth at its rate, sleep until the next event, report the
+    counters (`generated_key`, bytes_dropped_no_reader, link_*). `sim` has
+    advance(t), due(t) -> [(t, bytes)], next_event_s(), truth(t) and
+    link.stats. Returns the bytes dropped."""
+    t0_mono = time.monotonic()
+    truth_dt = 1.0 / truth_rate_hz
+    t_truth = 0.0
+    dropped = 0
+    pending: list[tuple[float, bytes]] = []
+    while not stop.is_set():
+        t = time.monotonic() - t0_mono
+        if t >= duration_s:
+            break
+        sim.advance(t)
+        pending += sim.due(t)
+        while pending and pending[0][0] <= t + 0.0005:
+            _, b = pending.pop(0)
+            try:
+                write(b)
+            except OSError as e:
+                if not isinstance(e, BlockingIOError):
+                    log.debug("write failed: %s", e)
+                dropped += len(b)
+        if after_write is not None:
+            after_write()
+        while t_truth <= t:
+            pub_truth.put(sim.truth(t_truth))
+            t_truth += truth_dt
+        nxt = min(sim.next_event_s(), t_truth, pending[0][0] if pending else math.inf)
+        wait = nxt - (time.monotonic() - t0_mono)
+        if wait > 0:
+            stop.wait(min(wait, 0.05))
+        st = sim.link.stats
+        status.counters.update({generated_key: generated(), "bytes_dropped_no_reader": dropped},
+                               **{f"link_{k}": int(v) for k, v in vars(st).items()
+                                  if isinstance(v, (int, np.integer))})
+    return dropped
