@@ -339,7 +339,11 @@ def test_prerendered_sequence_file_and_served_from_it(procs, tmp_path):
     cap = FrameCapture(CaptureConfig(source=url, queue_len=200)).start()
     try:
         assert wait_until(lambda: cap.counters["frames"] >= 30, 20), cap.status()
-        got = [f.source_counter for f in iter(lambda: cap.get(0.05), None)]
+        # the server loops for ever: take a bounded number of frames (draining
+        # "until none comes within 50 ms" never ends on a machine that keeps up)
+        got = []
+        while len(got) < 30 and (f := cap.get(5.0)) is not None:
+            got.append(f.source_counter)
     finally:
         cap.close()
     # the file's counters, in order, looping 12 -> 1
