@@ -13,6 +13,7 @@ import numpy as np
 
 from common import gpstime
 from common import messages as M
+from common.models.truth import truth_state
 from common.codec.beacon import encode_v1, encode_v2
 from common.models.radio_link import SerialPacer
 
@@ -118,13 +119,6 @@ class BeaconSim:
 
     def truth(self, t_s: float) -> M.TruthState:
         st = self.traj.state(t_s)
-        pos = np.asarray(st.pos_enu_m, dtype=float).reshape(3)
-        lat, lon, hae = self.site.enu_to_geodetic(pos)
-        return M.TruthState(
-            t_sample_ns=self.t0_unix_ns + int(round(t_s * 1e9)),
-            pos_enu_m=tuple(float(x) for x in pos),
-            vel_enu_mps=tuple(float(x) for x in np.asarray(st.vel_enu_mps).reshape(3)),
-            acc_enu_mps2=tuple(float(x) for x in np.asarray(st.acc_enu_mps2).reshape(3)),
-            lat_deg=float(lat), lon_deg=float(lon), alt_hae_m=float(hae),
-            gps_bias_enu_m=self.last_bias, scenario=self.sc.name,
-            quat_wxyz=[float(x) for x in np.asarray(self.traj.attitude_quat(t_s)).reshape(4)])
+        return truth_state(self.site, self.t0_unix_ns, t_s, st.pos_enu_m, st.vel_enu_mps,
+                           st.acc_enu_mps2, self.last_bias, self.sc.name,
+                           quat_wxyz=self.traj.attitude_quat(t_s))

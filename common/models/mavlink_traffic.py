@@ -14,6 +14,7 @@ import math
 import numpy as np
 
 from common import messages as M
+from common.models.truth import truth_state
 from common.models.gps_error import GpsErrorModel
 from common.models.radio_link import SerialPacer
 
@@ -167,12 +168,7 @@ class MavlinkSim:
     def truth(self, t_s: float) -> M.TruthState:
         v = self.vehicles[0]
         pos, vel, acc = v.truth(t_s)
-        lat, lon, hae = self.site.enu_to_geodetic(pos)
-        return M.TruthState(
-            t_sample_ns=self.t0_unix_ns + int(round(t_s * 1e9)), pos_enu_m=tuple(float(x) for x in pos),
-            vel_enu_mps=tuple(float(x) for x in vel), acc_enu_mps2=tuple(float(x) for x in acc),
-            lat_deg=float(lat), lon_deg=float(lon), alt_hae_m=float(hae),
-            gps_bias_enu_m=v.last_bias, scenario=self.sc.name)
+        return truth_state(self.site, self.t0_unix_ns, t_s, pos, vel, acc, v.last_bias, self.sc.name)
 
 
 def _i16(x: float) -> int:
