@@ -450,6 +450,7 @@ def main(args) -> int:
     print(f"load average at start: {os.getloadavg()[0]:.2f} (other work shares the machine: ratios travel, "
           "absolute figures don't)")
     all_rows, recall_rows, val_nx = [], [], []
+    used_model = ErrorModel.load()
     lat_p50: dict = {}
     tot = dict(frames=0, false=0, distractor=0)
     for (w, h) in sizes:
@@ -488,7 +489,13 @@ def main(args) -> int:
                         if hit:
                             ex = o.centroid_x_px - tr.centroid_u_px
                             ey = o.centroid_y_px - tr.centroid_v_px
-                            all_rows.append((seed, tr.size_px, o.snr, tr.motion_blur_px, ex, ey))
+                            # binned by what the tracker looks the model up
+                            # with (the blob's size and contrast, not the
+                            # truth's), the error in units of the sigma a
+                            # clean detection has there (a split reports
+                            # split_sigma_factor times that)
+                            k = o.sigma_px / used_model.sigma_px(o.size_px, o.snr)
+                            all_rows.append((seed, o.size_px, o.snr, tr.motion_blur_px, ex / k, ey / k))
                 if seed not in calib:
                     val_nx += s["nx"]
                 proc_all += proc

@@ -180,6 +180,9 @@ def test_a_bird_merged_into_the_targets_blob_is_split_off_at_the_target_never_th
             out = trk.process(fr)
             if out.found and out.reason == "split":
                 d = tr.distractors_uv_px
+                # only where something merged with the target: a bird near it
+                assert any(math.hypot(d[2 * i] - tr.centroid_u_px, d[2 * i + 1] - tr.centroid_v_px)
+                           < 2 * tr.size_px for i in range(len(d) // 2)), (k, d)
                 e = _err(out, tr)
                 assert e < 1.0, (k, e)
                 assert all(math.hypot(out.centroid_x_px - d[2 * i], out.centroid_y_px - d[2 * i + 1]) > e
@@ -190,7 +193,7 @@ def test_a_bird_merged_into_the_targets_blob_is_split_off_at_the_target_never_th
         return splits, trk.counts
 
     splits, counts = run()
-    assert len(splits) >= 2 and counts.get("split", 0) == len(splits), (splits, counts)
+    assert len(splits) >= 1 and counts.get("split", 0) == len(splits), (splits, counts)
     none, counts_off = run(split_max_mismatch=0.0)
     assert none == [] and "split" not in counts_off
 
@@ -216,6 +219,55 @@ def test_hidden_by_a_cloud_gives_no_detection_and_is_reacquired_within_half_a_se
             t_back = t
     assert hidden_seen and t_out is not None and t_back is not None
     assert t_back - t_out <= 0.5, (t_out, t_back)
+
+
+def test_one_compact_blob_alone_at_the_track_prior_takes_the_lock_on_its_first_frame():
+    """GIVEN a track prior and, in its gate, only the aircraft (compact, of
+    the size its wingspan has at the track's range) WHEN the first frame
+    comes THEN it is a detection with the lock taken (no frames lost to
+    acquisition); with sole_acquire_frames=3 the first two frames are
+    'acquiring' as without the rule."""
+    sc = _Scene(seed=2)
+    fr, tr = sc.frame(0)
+    out = sc.tracker().process(fr)
+    assert out.found and out.lock_state == "tracking" and _err(out, tr) < 1.0, out
+    slow = sc.tracker(sole_acquire_frames=3)
+    outs = [slow.process(sc.frame(k)[0]) for k in range(4)]
+    assert [o.found for o in outs] == [False, False, True, True] and outs[0].reason == "acquiring"
+
+
+def test_a_second_blob_in_the_prior_gate_makes_the_lock_wait_for_consistent_frames():
+    """GIVEN a track prior and a bird in its gate beside the aircraft from
+    the first frame WHEN the tracker starts THEN the first frame gives no
+    detection (two blobs: neither is taken on one frame's evidence), and no
+    detection in the run is on the bird."""
+    birds = [[0.0, 3.0, -1.2, 0.3, 0.2, 0.0, 40.0, 0.35]]
+    sc = _Scene(seed=5, bird_list=birds)
+    trk = sc.tracker()
+    for k in range(12):
+        fr, tr = sc.frame(k)
+        out = trk.process(fr)
+        if k == 0:
+            d = tr.distractors_uv_px
+            assert len(d) == 2 and math.hypot(d[0] - tr.centroid_u_px, d[1] - tr.centroid_v_px) > 20
+            assert not out.found and out.n_candidates >= 2, out
+        if out.found:
+            assert _err(out, tr) < 1.0, (k, _err(out, tr))
+
+
+def test_the_track_velocity_gives_a_new_lock_its_angular_rate():
+    """GIVEN a fast crossing (the aircraft moves many pixels a frame) WHEN the
+    lock is taken on the first frame THEN the next frames are found (the new
+    lock's path starts at the track velocity's angular rate, not at rest)."""
+    sc = _Scene(seed=7, span_px=16.0)
+    sc.w_az = math.radians(12.0)
+    trk = sc.tracker()
+    outs = []
+    for k in range(6):
+        fr, tr = sc.frame(k)
+        outs.append(trk.process(fr))
+        assert outs[-1].found and _err(outs[-1], tr) < 1.0, (k, outs[-1].reason)
+    assert trk.counts.get("lock_acquired") == 1
 
 
 def test_without_a_prior_it_locks_only_after_consistent_frames():

@@ -99,6 +99,12 @@ class LockParams:
         "the lost target's offset is remembered this long", live=True)
     acquire_frames: int = param(3, 1, 50, "frames",
         "consistent detections to take the lock", "int", live=True)
+    sole_acquire_frames: int = param(1, 1, 50, "frames",
+        "detections to take the lock when one compact blob of the expected size is alone in the track prior's gate", "int", live=True)
+    sole_max_elongation: float = param(2.5, 1.0, 100.0, "",
+        "a sole blob more elongated than this (a bird's wings) waits for acquire_frames", live=True)
+    sole_size_ratio: float = param(1.5, 1.0, 20.0, "",
+        "a sole blob's size vs the wingspan at the track's range, either way", live=True)
     reacquire_frames: int = param(2, 1, 50, "frames",
         "consistent detections to retake it in the remembered gate", "int", live=True)
     assoc_px: float = param(4.0, 0.5, 50.0, "px",
@@ -259,6 +265,7 @@ class OpticalTracker:
         self._app_range_m = NAN      # the track range it was seen at (NaN: no track)
         self._frame = None           # (detector result, f_px, out, split radius) while deciding
         self._pull = False           # this frame's blob was pulled off the target's appearance
+        self._sole = False           # this frame's only candidate is alone in the prior's gate (sole_*)
         self._prior_prev = None      # (t_ns, az_el) of the previous frame's track prior
         self._pred_sigma = NAN       # this frame's predictor miss RMS per axis (rad)
         self._prior_rate = (0.0, 0.0)  # the track prior's angular rate (tangent, rad/s): a new lock's path
@@ -309,7 +316,15 @@ class OpticalTracker:
             # the track's own angular rate: the lock starts at it (a fast
             # crossing moves many pixels a frame)
             pp = self._prior_prev
-            if pp is not None and 0 < t - pp[0] <= 500_000_000:
+            vel = getattr(prior, "vel_enu_mps", (NAN, NAN, NAN))
+            if all(math.isfinite(c) for c in vel):
+                # from the track's velocity: no frame-to-frame position noise
+                # (0.3 m of it at 300 m is 2-3 px a frame at 25 fps)
+                dt_v = 0.1
+                ahead = _az_el(tuple(a + dt_v * b for a, b in zip(prior.pos_enu_m, vel)))
+                tp = _tangent(ahead, prior_ae)
+                self._prior_rate = (tp[0] / dt_v, tp[1] / dt_v)
+            elif pp is not None and 0 < t - pp[0] <= 500_000_000:
                 dtp = (t - pp[0]) * 1e-9
                 tp = _tangent(prior_ae, pp[1])
                 self._prior_rate = (tp[0] / dtp, tp[1] / dtp)
@@ -380,6 +395,7 @@ class OpticalTracker:
         # ---- per-candidate tests -------------------------------------------
         cands = []   # (dist_rad or nan, blob, az_el, ox, oy)
         rej = out.rejected
+        n_near = 0   # blobs inside the gate, whatever their tests said
         for b in blobs:
             ox, oy = cam.offset_of_pixel(b.x_px, b.y_px, hfov)
             ox, oy = float(ox), float(oy)
@@ -412,6 +428,7 @@ class OpticalTracker:
                 dist = math.hypot(tx, ty)
                 if not why and dist > gate:
                     why = "gated"
+            n_near += not dist > gate
             if why:
                 rej[why] = rej.get(why, 0) + 1
                 continue
@@ -420,6 +437,11 @@ class OpticalTracker:
         self._pull = False
         self._frame = None if roi == "outside" or self._app is None else \
             (res, f_px, out, self._split_radius_px(f_px, gate * f_px))
+        self._sole = len(cands) == 1 and n_near == 1 and prior is not None and math.isfinite(exp_size)
+        if self._sole:
+            b = cands[0][1]
+            self._sole = bool(b.snr >= p.min_acquire_snr and b.elongation <= p.sole_max_elongation
+                              and exp_size / p.sole_size_ratio - 2.0 <= b.size_px <= exp_size * p.sole_size_ratio + 3.0)
         choice, reason = self._decide(cands, t, prior, f_px, pred, gate, dt_last)
         self._frame = None
         if choice is None:
@@ -659,6 +681,12 @@ class OpticalTracker:
                 new_tent.append(tnew)
         self._tent = new_tent[:16]
         ready = [x for x in self._tent if x.n >= need and x.t_ns == t]
+        if not ready and self._sole:
+            # one compact blob of the expected size, alone in the track
+            # prior's gate: the track says the aircraft is here and nothing
+            # else is; the lock is taken now (a bird or a second aircraft in
+            # the gate makes two blobs, and the consistency test runs)
+            ready = [x for x in self._tent if x.n >= p.sole_acquire_frames and x.t_ns == t]
         if not ready:
             return None, "acquiring" if cands else ""
         if len([x for x in self._tent if x.t_ns == t and x.n >= 2]) > 1:

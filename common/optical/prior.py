@@ -88,6 +88,7 @@ class TrackPrior:
     sigma_pos_m: float        # 1-sigma position uncertainty (RMS of the axes)
     track_seq: int
     t_ns: int
+    vel_enu_mps: tuple = (NAN, NAN, NAN)   # the track's velocity (NaN: unknown)
 
 
 USABLE_TRACK = ("tracking", "coasting")
@@ -114,4 +115,5 @@ def predict_track(track, t_ns: int, max_age_s: float = 1.0) -> TrackPrior | None
             sig = math.sqrt(tr / 3.0)
     if not math.isfinite(sig):
         sig = 5.0
-    return TrackPrior((x, y, z), r, (x / r, y / r, z / r), sig, track.seq, t_ns)
+    vel = tuple(float(c) for c in v) if all(math.isfinite(c) for c in v) else (NAN, NAN, NAN)
+    return TrackPrior((x, y, z), r, (x / r, y / r, z / r), sig, track.seq, t_ns, vel)
