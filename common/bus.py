@@ -685,7 +685,9 @@ class LatestReader:
     Replies that fail validation are dropped and counted like a
     subscriber's (`bus.counters.decode_errors`)."""
 
-    def __init__(self, bus: "Bus", topic: T.Topic, key: str, period_s: float):
+    def __init__(self, bus: "Bus", topic: T.Topic, key: str, period_s: float, clock=None):
+        # clock: the service's (common/runtime.py; None: time.monotonic), which stamps replies
+        self._now = time.monotonic if clock is None else clock.now
         if not topic.latest_on_request:
             raise ValueError(f"{topic.name}: its publishers do not answer latest-value gets "
                              f"(not latest_on_request in common/topics.py)")
@@ -702,7 +704,7 @@ class LatestReader:
         self._t_asked = -math.inf
 
     def poll(self, t_mono_s: float | None = None) -> None:
-        t = time.monotonic() if t_mono_s is None else t_mono_s
+        t = self._now() if t_mono_s is None else t_mono_s
         if t - self._t_asked < self.period_s:
             return
         self._t_asked = t
@@ -727,10 +729,10 @@ class LatestReader:
         bus.counters.msgs_in += 1
         self.received += 1
         self.latest = msg
-        self.t_mono_s = time.monotonic()
+        self.t_mono_s = self._now()
 
     def age_s(self, t_mono_s: float | None = None) -> float:
-        t = time.monotonic() if t_mono_s is None else t_mono_s
+        t = self._now() if t_mono_s is None else t_mono_s
         return t - self.t_mono_s
 
 
@@ -782,10 +784,12 @@ class Bus:
         return p
 
     def latest_reader(self, topic: T.Topic, period_s: float, *, host: str | None = None,
-                      instance: str | None = None) -> LatestReader:
+                      instance: str | None = None, clock=None) -> LatestReader:
         """The latest message of `topic`, asked for at most every `period_s`
-        (see LatestReader); the topic must be marked latest_on_request."""
-        return LatestReader(self, topic, topic.key(self.site, host=host, instance=instance), period_s)
+        (see LatestReader); the topic must be marked latest_on_request.
+        `clock`: the service's clock (None: the monotonic clock)."""
+        return LatestReader(self, topic, topic.key(self.site, host=host, instance=instance), period_s,
+                            clock)
 
     def subscribe(self, topic: T.Topic, callback=None, *, queue_len: int = 0,
                   wake: threading.Event | None = None, host: str | None = None,

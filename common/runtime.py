@@ -13,6 +13,13 @@
         woken early by an arriving message; counts overruns and keeps the
         tick jitter for status.
 
+    MonotonicClock / ManualClock
+        the service's clock (`ctx.clock`): `now()` monotonic seconds for
+        loops, timers and the freshness monitor, `time_ns()` the station
+        time stamped on messages, `wait(event, timeout_s)`. run_service gives
+        the real one; a test runs a service's `run` with a ManualClock
+        (blocking=True) and steps it in simulated time.
+
     Status(bus, service)
         counters and info a service sets; published once a second as
         ServiceStatus with the bus counters (messages in/out, sequence gaps,
@@ -75,33 +82,65 @@ def install_stop_handlers(stop: threading.Event) -> None:
 
 
 class MonotonicClock:
-    """The real clock of a paced loop: time.monotonic() seconds; `wait`
+    """The real clock of a paced loop and a service: time.monotonic() seconds
+    (`now`), the station time in ns (`time_ns`: time.time_ns()); `wait`
     blocks on an event for at most timeout_s and says whether it was set."""
 
     def now(self) -> float:
         return time.monotonic()
+
+    def time_ns(self) -> int:
+        return time.time_ns()
 
     def wait(self, event: threading.Event, timeout_s: float) -> bool:
         return event.wait(timeout_s)
 
 
 class ManualClock:
-    """A clock that moves only when told (tests, stepped runs): `advance(dt)`;
-    a wait that is not woken moves the time to its end at once."""
+    """A clock that moves only when told (tests, stepped runs): `advance(dt)`.
 
-    def __init__(self, t0_s: float = 0.0) -> None:
+    Single-threaded (the default): a wait that is not woken moves the time to
+    its end at once. `blocking=True` (a service's threads stepped by a test):
+    a wait blocks until the event is set or another thread has advanced the
+    time to its end (or `release()` ends every wait: shutting down).
+    `time_ns()` is the station time: epoch_ns + now() in ns."""
+
+    POLL_S = 0.002      # how often a blocking wait looks at its event (real time)
+
+    def __init__(self, t0_s: float = 0.0, *, epoch_ns: int = 0, blocking: bool = False) -> None:
         self.t_s = t0_s
+        self.epoch_ns = epoch_ns
+        self.blocking = blocking
+        self._cond = threading.Condition()
+        self._released = False
 
     def now(self) -> float:
         return self.t_s
 
+    def time_ns(self) -> int:
+        return self.epoch_ns + round(self.t_s * 1e9)
+
     def advance(self, dt_s: float) -> None:
-        self.t_s += dt_s
+        with self._cond:
+            self.t_s += dt_s
+            self._cond.notify_all()
+
+    def release(self) -> None:
+        """Every wait, now and later, returns at once (blocking mode: shut down)."""
+        with self._cond:
+            self._released = True
+            self._cond.notify_all()
 
     def wait(self, event: threading.Event, timeout_s: float) -> bool:
         if event.is_set():
             return True
-        self.t_s += max(timeout_s, 0.0)
+        if not self.blocking:
+            self.t_s += max(timeout_s, 0.0)
+            return event.is_set()
+        with self._cond:
+            t_end = self.t_s + max(timeout_s, 0.0)
+            while not event.is_set() and self.t_s < t_end and not self._released:
+                self._cond.wait(self.POLL_S)
         return event.is_set()
 
 
@@ -179,9 +218,10 @@ class PacedLoop:
 class Status:
     """A service's health: counters and info, published once a second."""
 
-    def __init__(self, bus: Bus, service: str):
+    def __init__(self, bus: Bus, service: str, clock: MonotonicClock | ManualClock = MONOTONIC):
         self.bus = bus
         self.service = service
+        self.clock = clock
         self.counters: dict[str, int] = {}
         self.info: dict[str, Any] = {}
         self.problems: dict[str, str] = {}
@@ -189,7 +229,7 @@ class Status:
         self.loops: list[PacedLoop] = []
         self._batch_overflow_seen = 0
         self.state = "starting"
-        self._t0 = time.monotonic()
+        self._t0 = clock.now()
         self._pub = bus.publisher(T.SVC_STATUS)
 
     def count(self, name: str, n: int = 1) -> None:
@@ -202,7 +242,7 @@ class Status:
         and when it clears; while it persists with a changing text (counts),
         at most once every PROBLEM_RELOG_S. Status always has the latest text."""
         old = self.problems.get(key)
-        now = time.monotonic()
+        now = self.clock.now()
         if text is None:
             if old is not None:
                 del self.problems[key]
@@ -241,7 +281,7 @@ class Status:
             state = "degraded"
         return M.ServiceStatus(
             service=self.service, instance=self.bus.instance, host=self.bus.host, pid=os.getpid(),
-            state=state, uptime_s=time.monotonic() - self._t0, counters=counters, info=info,
+            state=state, uptime_s=self.clock.now() - self._t0, counters=counters, info=info,
             problems=list(self.problems.values()))
 
     def publish(self) -> None:
@@ -250,7 +290,7 @@ class Status:
     def run_publisher(self, stop: threading.Event,
                       period_s: float = 1.0 / T.SVC_STATUS.rate_hz) -> threading.Thread:
         def loop():
-            while not stop.wait(period_s):
+            while not self.clock.wait(stop, period_s):
                 try:
                     self.publish()
                 except Exception as e:  # the session may be closing
@@ -451,11 +491,15 @@ class LiveParams:
 # ---- running a service ----------------------------------------------------------
 @dataclass
 class ServiceContext:
-    """What run_service hands a service besides its config and bus."""
+    """What run_service hands a service besides its config and bus: its
+    status, live parameters, arguments, and the clock its loops, timers,
+    freshness monitor and message stamps read (the real one; a ManualClock
+    steps the service in simulated time)."""
 
     status: Status
     params: LiveParams
     args: argparse.Namespace | None = None
+    clock: MonotonicClock | ManualClock = MONOTONIC
 
 
 @dataclass
