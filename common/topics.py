@@ -30,7 +30,11 @@ ingest service under its source: the MRS beacon on the topic's own key
 different sources run at once, each with its own sequence numbers; the
 messages also name their source and target in fields (a flight log keeps
 those, not keys). Subscribers get every source (``radio/fix/**`` matches
-``radio/fix`` itself).
+``radio/fix`` itself). The sources do not publish at one rate (the beacon's
+fixes at 10 Hz, an ADS-B aircraft's at ~1 Hz with gaps of 1-2 s), so a
+per-source topic may declare its nominal rate and max interval per source
+(`source_timing`; `Topic.rate_for(source)`, `max_interval_for(source)`);
+a source it does not name has the topic's own.
 
 A topic marked ``latest_on_request`` is also answered on a Zenoh get of its
 key, with the last message put (common/bus.py: its publishers serve it, a
@@ -71,10 +75,34 @@ class Topic:
     batched: bool = False             # also published in batches on batch/<name> (fast topics)
     batch_of: str = ""                # for a batch topic: the name of the topic it batches
     rate_hz: float = 0.0              # nominal publish rate; 0 = on events / set by the source
+    # per-source timing of a per-source topic: ((source, rate_hz, max_interval_s), ...);
+    # a source not named has the topic's own rate_hz / max_interval_s
+    source_timing: tuple = ()
 
     @property
     def is_per_service(self) -> bool:
         return "{" in self.name
+
+    def _timing(self, source: str | None) -> tuple[float, float]:
+        for src, rate, max_interval in self.source_timing:
+            if src == (source or MRS_SOURCE):
+                return rate, max_interval
+        return self.rate_hz, self.max_interval_s
+
+    def rate_for(self, source: str | None) -> float:
+        """The nominal rate of `source`'s messages on this topic (None: the beacon's)."""
+        return self._timing(source)[0]
+
+    def max_interval_for(self, source: str | None) -> float:
+        """The longest gap a healthy `source` keeps on this topic (None: the beacon's)."""
+        return self._timing(source)[1]
+
+    def source_name(self, source: str | None) -> str:
+        """The topic's name as `source` publishes it: its own for the beacon
+        (or None), <name>/<source> for any other (as in its key)."""
+        if not source or source == MRS_SOURCE or not self.per_source:
+            return self.name
+        return f"{self.name}/{source}"
 
     def key(self, site: str, *, host: str | None = None, instance: str | None = None,
             source: str | None = None) -> str:
@@ -97,12 +125,15 @@ MRS_SOURCE = "mrs"     # the beacon: publishes on the per-source topics' own key
 
 
 def _t(name, msg, max_interval_s, logged, qos, doc="", latest_on_request=False, per_source=False,
-       batched=False, rate_hz=0.0):
-    if rate_hz and max_interval_s and not 1.0 / rate_hz < max_interval_s:
-        raise ValueError(f"{name}: rate_hz={rate_hz} leaves no margin under max_interval_s="
-                         f"{max_interval_s}")
+       batched=False, rate_hz=0.0, source_timing=()):
+    for what, rate, mi in (("", rate_hz, max_interval_s),
+                           *((f" ({src})", r, i) for src, r, i in source_timing)):
+        if rate and mi and not 1.0 / rate < mi:
+            raise ValueError(f"{name}{what}: rate_hz={rate} leaves no margin under max_interval_s={mi}")
+    if source_timing and not per_source:
+        raise ValueError(f"{name}: source_timing needs a per-source topic")
     return Topic(name, msg, max_interval_s, logged, qos, doc, latest_on_request, per_source, batched,
-                 rate_hz=rate_hz)
+                 rate_hz=rate_hz, source_timing=tuple(source_timing))
 
 
 BATCH_PREFIX = "batch/"
@@ -115,17 +146,29 @@ def _batch_topic(t: Topic) -> Topic:
         raise ValueError(f"{t.name}: per-service topics cannot be batched")
     return Topic(BATCH_PREFIX + t.name, m.SampleBatch, t.max_interval_s + 3 * BATCH_PERIOD_S,
                  False, "data", f"every sample of {t.name}, ~{1 / BATCH_PERIOD_S:g} batches/s "
-                 f"(recorders, viewers)", per_source=t.per_source, batch_of=t.name)
+                 f"(recorders, viewers)", per_source=t.per_source, batch_of=t.name,
+                 source_timing=tuple((src, 0.0, mi + 3 * BATCH_PERIOD_S if mi else 0.0)
+                                     for src, _r, mi in t.source_timing))
 
 
+# Per-source timing (Topic.source_timing): an ADS-B aircraft's positions come at
+# ~1-2 Hz with gaps of 1-2 s (missed squitters, the even/odd alternation), so
+# its radio/* topics allow 3 s (the ADS-B tuning coasts after 3 s without a fix);
+# ADS-B has no attitude. The beacon (10 Hz, ~4.5 Hz in the 112 Hz pattern) and
+# MAVLink (5-10 Hz) keep the topics' own 0.5 s.
+ADSB_SOURCE = "adsb"
+ADSB_MAX_INTERVAL_S = 3.0
 RADIO_RAW = _t("radio/raw", m.RawFrame, 0.5, True, "data", "exact bytes of each intact frame",
-               per_source=True, batched=True)
+               per_source=True, batched=True,
+               source_timing=((ADSB_SOURCE, 0.0, ADSB_MAX_INTERVAL_S),))
 RADIO_FIX = _t("radio/fix", m.BeaconFix, 0.5, True, "control",
                "fresh GPS fix (beacon 10 Hz, ~4.5 Hz in the 112 Hz pattern; MAVLink 5-10 Hz; "
                "ADS-B ~1-2 Hz per aircraft); batched although slower than 20 Hz: a latest-wins "
-               "topic the flight log must not miss", per_source=True, batched=True)
+               "topic the flight log must not miss", per_source=True, batched=True,
+               source_timing=(("mrs", 10.0, 0.5), ("mavlink", 5.0, 0.5),
+                              (ADSB_SOURCE, 1.0, ADSB_MAX_INTERVAL_S)))
 RADIO_ATTITUDE = _t("radio/attitude", m.BeaconAttitude, 0.5, True, "control", "every frame",
-                    per_source=True, batched=True)
+                    per_source=True, batched=True, source_timing=((ADSB_SOURCE, 0.0, 0.0),))
 RADIO_LINK = _t("radio/link", m.LinkStats, 2.0, True, "data", "1 Hz link statistics",
                 per_source=True, rate_hz=1.0)
 RADIO_TARGET = _t("radio/target", m.TargetInfo, 0.0, True, "data",

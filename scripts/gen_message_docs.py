@@ -77,7 +77,10 @@ def render() -> str:
         "`nominal rate` is the rate its publishers default to (common/topics.py `rate_hz`);",
         "`max interval` the longest gap a healthy publisher keeps: the freshness",
         "monitor (common/freshness.py) judges each subscribed topic alive by it and",
-        "shows alive, rate and age in the subscribing service's status.",
+        "shows alive, rate and age in the subscribing service's status. A per-source",
+        "topic may give them per source (`source_timing`: an ADS-B aircraft's fixes",
+        "come at ~1 Hz with gaps of 1-2 s, so radio/fix allows it 3 s; \"none\": that",
+        "source does not publish the topic); a source not named has the topic's own.",
         "",
         "| topic | message | nominal rate | max interval | logged | delivery | latest on request | batched | what |",
         "|---|---|---|---|---|---|---|---|---|",
@@ -85,6 +88,11 @@ def render() -> str:
     for t in T.TOPICS:
         mi = f"{t.max_interval_s:g} s" if t.max_interval_s else "event"
         rate = f"{t.rate_hz:g} Hz" if t.rate_hz else ""
+        if t.source_timing:     # per source (Topic.source_timing)
+            rate = "; ".join(f"{src} {r:g} Hz" for src, r, _ in t.source_timing if r) or rate
+            mi += " (" + "; ".join(f"{src} {i:g} s" if i else f"{src}: none" for src, _, i in t.source_timing
+                                   if i != t.max_interval_s) + ")" if any(
+                i != t.max_interval_s for _, _, i in t.source_timing) else ""
         out.append(f"| `{t.name}` | {t.msg.__name__} v{t.msg.SCHEMA_VERSION} | {rate} | {mi} | "
                    f"{'yes' if t.logged else 'no'} | {t.qos} | "
                    f"{'yes' if t.latest_on_request else 'no'} | "

@@ -120,3 +120,9 @@ armed = true
     assert min(near_other) > 30.0
     est = [m for _, m, _ in rec.get("status") if m.service == "estimator"]
     assert est and est[-1].counters.get("fixes_other_target", 0) > 0
+    # the registry's ADS-B timing (~1 Hz, gaps of 1-2 s, 3 s allowed): its fixes are
+    # not reported stale at their normal rate (radio/fix's own 0.5 s is the beacon's)
+    late = [m for m in est if m.uptime_s > 10.0]
+    assert late and all(m.info.get("in radio/fix/adsb", "").startswith("alive") for m in late[-3:]), \
+        [m.info.get("in radio/fix/adsb") for m in late[-3:]]
+    assert not any("no recent message" in p for m in late for p in m.problems), late[-1].problems

@@ -123,9 +123,15 @@ def test_gimbal_follows_circle_and_holds_when_upstream_dies(pipeline, procs):
     assert wait_until(lambda: any(m.mode == "hold-stale" for t, m in rec.get("sp") if t > t_kill), 10)
     t_held = t_kill + round((STALENESS_S + TRANSPORT_S) * S_NS)  # every later setpoint holds
     assert rec.wait_past("sp", t_held + 400_000_000) and rec.wait_past("cmd", t_held + 400_000_000)
-    held = [m for t, m in rec.get("sp") if t > t_held]
-    assert held and all(m.mode.startswith("hold") for m in held)
+    # on pointing's own clock, not this test's: every setpoint stamped more than
+    # staleness_s after the newest track sample any setpoint came from holds (a
+    # followed one names its sample; 1 us: station seconds are floats)
+    newest_ns = max(m.track_t_sample_ns for _, m in rec.get("sp") if m.track_seq >= 0)
+    held = [m for _, m in rec.get("sp") if m.t_sample_ns > newest_ns + round(STALENESS_S * S_NS) + 1000]
+    assert held and all(m.mode.startswith("hold") for m in held), \
+        [(m.t_sample_ns - newest_ns, m.mode) for m in held if not m.mode.startswith("hold")][:5]
     assert all(m.track_seq == -1 for m in held)  # a held setpoint names no track sample
+    assert any(m.mode == "hold-stale" for m in held)
     last_track_rx = max(m.t_sample_ns for _, m in rec.get("track"))
     late_cmds = [m for t, m in rec.get("cmd") if t > t_held]
     assert late_cmds, "the gimbal keeps commanding the held position"

@@ -24,6 +24,8 @@ import numpy as np
 import pytest
 
 from common import messages as M
+from common import topics as T
+from common.freshness import FreshnessMonitor
 from common.estimation import FixInput, TrackFilter
 from common.estimation.fixes import SATURATED_V_ACC_M, FixConverter
 from common.geodesy import Site
@@ -65,7 +67,7 @@ class ReferenceLaw(PointingLaw):
         self._last = sp
         return sp
 
-    def _step(self, t):
+    def _step(self, t, verdict=None):   # judges the sample's age itself, as before the monitor
         p = self.params
         s = self._sample
         if s is None:
@@ -244,13 +246,21 @@ def _trajectory(rng: random.Random):
 
 @pytest.mark.parametrize("seed", range(40))
 def test_flat_law_step_equals_the_composed_formulation_to_the_bit(seed):
+    """GIVEN random params, mounts, limits, trajectories and timing
+    WHEN the flat law is stepped on its own (judging staleness by the monitor's
+    rule itself) and, beside it, fed the verdict of a FreshnessMonitor as the
+    pointing service feeds it
+    THEN both equal the composed formulation, every field to the bit."""
     rng = random.Random(seed)
     params, mp, limits = _random_setup(rng)
     fast = PointingLaw(params, MountModel(mp), limits)
+    fed = PointingLaw(params, MountModel(mp), limits)
     ref = ReferenceLaw(params, MountModel(mp), limits)
+    monitor = FreshnessMonitor([T.TRACK_STATE], sample_age_limits={T.TRACK_STATE.name: params.staleness_s})
     if rng.random() < 0.5:
         m = (rng.uniform(-0.3, 1.5), rng.uniform(-10.0, 10.0))
         fast.set_measured_position(*m)
+        fed.set_measured_position(*m)
         ref.set_measured_position(*m)
     traj = _trajectory(rng)
     t, seq, status = 0.0, 0, "tracking"
@@ -264,18 +274,19 @@ def test_flat_law_step_equals_the_composed_formulation_to_the_bit(seed):
             status = "tracking"
         if rng.random() < 0.003:
             el, az = rng.uniform(0.0, 1.0), rng.uniform(-10.0, 10.0)
-            fast.reset_output(el, az, t)
-            ref.reset_output(el, az, t)
+            for x in (fast, fed, ref):
+                x.reset_output(el, az, t)
         if rng.random() < 0.002:
-            q = dataclasses.replace(params, wn_rad_s=rng.uniform(1.0, 30.0), latency_s=rng.uniform(0.0, 1.0))
-            fast.set_params(q)
-            ref.set_params(q)
+            q = dataclasses.replace(params, wn_rad_s=rng.uniform(1.0, 30.0), latency_s=rng.uniform(0.0, 1.0),
+                                    staleness_s=rng.uniform(0.05, 1.0))
+            for x in (fast, fed, ref):
+                x.set_params(q)
+            monitor.set_sample_age_limit(T.TRACK_STATE, q.staleness_s)
         if rng.random() < 0.002:
             mp2, lim2 = _random_setup(rng)[1:]
-            fast.set_mount(MountModel(mp2))
-            ref.set_mount(MountModel(mp2))
-            fast.set_limits(lim2)
-            ref.set_limits(lim2)
+            for x in (fast, fed, ref):
+                x.set_mount(MountModel(mp2))
+                x.set_limits(lim2)
         if rng.random() < 0.5:
             pos, vel = traj(t)
             ts = t - rng.choice([0.0, 0.0, 0.01, 0.2, 2.0])
@@ -284,9 +295,14 @@ def test_flat_law_step_equals_the_composed_formulation_to_the_bit(seed):
             sig = rng.choice([math.nan, rng.uniform(0.0, 50.0)])
             a = fast.on_track(TrackSample(seq, ts, pos, vel, status, fa, sig), t)
             b = ref.on_track(TrackSample(seq, ts, pos, vel, status, fa, sig), t)
+            monitor.seen(T.TRACK_STATE, t, t_sample_s=ts)
+            c = fed.on_track(TrackSample(seq, ts, pos, vel, status, fa, sig), t,
+                             monitor.sample_verdict(T.TRACK_STATE, t))
         else:
             a, b = fast.tick(t), ref.tick(t)
-        assert _fields(a) == _fields(b)
+            c = fed.tick(t, monitor.sample_verdict(T.TRACK_STATE, t))
+        assert _fields(a) == _fields(b) == _fields(c)
+        assert (fed.mode, fed.reason) == (ref.mode, ref.reason)
         assert type(a) is type(b)
         assert (fast.mode, fast.reason) == (ref.mode, ref.reason)
         assert fast.reacquisitions == ref.reacquisitions

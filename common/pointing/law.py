@@ -11,7 +11,10 @@ station time t_now (float s):
    (coasting: the estimator keeps predicting, so does the lead);
    ``lost``, ``initialising`` (unless follow_initialising), an unknown
    status, or no sample newer than staleness_s (age = t_now - sample.t_s)
-   -> *hold*: the last setpoint is repeated with zero rates, and mode and
+   -> *hold*. The staleness verdict is the freshness monitor's
+   (common/freshness.py `sample_age_verdict`): the service passes its
+   monitor's `sample_verdict` of track/state as `verdict`; without one the
+   law applies the same rule to its sample with staleness_s. Hold: the last setpoint is repeated with zero rates, and mode and
    reason say why. Nothing is derived from a stale or lost track, except:
    a ``lost`` sample whose newest fix is at most follow_lost_s old
    (sample.fix_age_s + age) is followed as the estimator's prediction, mode
@@ -53,6 +56,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 
+from common.freshness import sample_age_verdict
 from common.params import declared, param
 from common.filters import WN_DT_MAX_PER_STEP, WN_MAX_RAD_S, WN_MIN_RAD_S, CriticallyDampedFilter
 from common.pointing.mount import TWO_PI as _TWO_PI
@@ -380,15 +384,18 @@ class PointingLaw:
         return self._last
 
     # -- inputs ------------------------------------------------------------------
-    def on_track(self, sample: TrackSample, t_now_s: float) -> Setpoint | None:
-        """A new track sample (an older one than held is ignored: latest wins)."""
+    def on_track(self, sample: TrackSample, t_now_s: float,
+                 verdict: tuple[float, bool] | None = None) -> Setpoint | None:
+        """A new track sample (an older one than held is ignored: latest wins).
+        `verdict`: (age_s, stale) of the newest sample at t_now_s, from the
+        freshness monitor (None: judged here by the same rule)."""
         if self._sample is None or sample.t_s >= self._sample.t_s:
             self._sample = sample
-        return self._step(t_now_s)
+        return self._step(t_now_s, verdict)
 
-    def tick(self, t_now_s: float) -> Setpoint | None:
-        """The periodic step (>= 200 Hz)."""
-        return self._step(t_now_s)
+    def tick(self, t_now_s: float, verdict: tuple[float, bool] | None = None) -> Setpoint | None:
+        """The periodic step (>= 200 Hz); `verdict` as for on_track."""
+        return self._step(t_now_s, verdict)
 
     # -- reacquisition ------------------------------------------------------------
     def _reseed(self, t: float, el_c: float, az_t: float, el_rate: float, az_rate: float) -> None:
@@ -443,16 +450,16 @@ class PointingLaw:
         self._last = sp
         return sp
 
-    def _step(self, t: float) -> Setpoint | None:
+    def _step(self, t: float, verdict: tuple[float, bool] | None = None) -> Setpoint | None:
         s = self._sample
         if s is None:
             return self._hold(t, "hold-no-track", "no track sample yet")
         (stale_s, lead_fixed, latency, piv_e, piv_n, piv_u, min_rng, follow_init,
          r0, r1, r2, r3, r4, r5, r6, r7, r8, ks_el, ks_az, el_off, az_off, period,
          el_zen, zen_rate, el_min, el_max, az_min, az_max, ff, lag, cam) = self._k
-        age = t - s.t_s
+        age, stale = sample_age_verdict(s.t_s, t, stale_s) if verdict is None else verdict
         st = s.status
-        if age > stale_s:
+        if stale:
             return self._hold(t, "hold-stale", f"track stale: no sample for {age:.2f} s "
                                               f"(limit {self._params.staleness_s:.2f} s)")
         reason = ""

@@ -11,6 +11,11 @@ Publishes:
                                  its value), status transitions, stale / repeated /
                                  out-of-order fixes
     svc/<host>/<instance>/status, .../params
+The status shows each input's freshness (common/freshness.py, judged by the
+registry's timing per source: "in radio/fix/adsb" alive at ~1 Hz within
+3 s): the target source's radio/fix is a problem when silent; other
+sources and optical/detection are shown only. The track's own coast / lost
+timing is the filter's (coast_after_s, lost_after_s), per source as tuned.
 
 The core is common/estimation/ekf.py (TrackFilter): Van Loan process noise,
 Mahalanobis / acceleration / range gates, HDOP- or accuracy-adaptive R,
@@ -53,7 +58,6 @@ from __future__ import annotations
 import logging
 import math
 import threading
-import time
 from dataclasses import dataclass, field
 
 from common import messages as M
@@ -65,6 +69,7 @@ from common.estimation.target import SOURCES as TARGET_SOURCES
 from common.estimation.target import TargetSelector
 from common.estimation.fusion import (FusedTracker, FusionParams,
                                       bearing_from_shafts)
+from common.freshness import FreshnessMonitor
 from common.pointing.mount import MountModel, MountParams
 from common.geodesy import Site
 from common.params import declared, param
@@ -124,6 +129,7 @@ def state_msg(st, t_now_ns: int, updated: bool) -> M.TrackState:
 
 def run(cfg: EstimatorConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceContext) -> None:
     status = ctx.status
+    clock = ctx.clock
     kf = FusedTracker(cfg.filter, cfg.fusion)
     mount = MountModel(cfg.mount)
     conv = FixConverter(cfg.site, cfg.v1_latency_s)
@@ -141,12 +147,21 @@ def run(cfg: EstimatorConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceCo
                    lambda v: setattr(conv, "v1_latency_s", v),
                    EstimatorConfig.FIELD_RANGES["v1_latency_s"])
     target = TargetSelector(cfg.target_source, cfg.target_id, cfg.beacon_id)
+    # the inputs' freshness, by the registry's timing per source (the target
+    # source's fixes expected; detections shown only: the optical service is optional)
+    fresh = FreshnessMonitor([(T.RADIO_FIX, target.source)]
+                             + ([(T.OPTICAL_DETECTION, None)] if cfg.optical else []),
+                             t_start_s=clock.now())
+    fresh.expect_source(T.RADIO_FIX, target.source)
+    if cfg.optical:
+        fresh.show_only(T.OPTICAL_DETECTION)
 
     def set_target(source: str, target_id: str) -> None:
         nonlocal kf
         if (source, target_id) == (target.source, target.target_id):
             return
         target.select(source, target_id)
+        fresh.expect_source(T.RADIO_FIX, target.source)
         kf = FusedTracker(holder["filter"], kf.fusion)   # a new target: its own track from its first fix
         log.info("following %s (track restarted)", target.label)
 
@@ -160,7 +175,7 @@ def run(cfg: EstimatorConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceCo
 
     pub_state = bus.publisher(T.TRACK_STATE)
     pub_event = bus.publisher(T.TRACK_EVENT)
-    loop = PacedLoop(cfg.publish_rate_hz, stop=stop)
+    loop = PacedLoop(cfg.publish_rate_hz, stop=stop, clock=clock)
     n = {"in": 0, "accepted": 0, "rejected": 0, "other_beacon": 0, "invalid": 0, "other_target": 0}
 
     def on_fix(m: M.BeaconFix, _key: str) -> None:
@@ -168,12 +183,13 @@ def run(cfg: EstimatorConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceCo
         lock) and the new state published at once, before its events."""
         with lock:
             n["in"] += 1
+            fresh.seen(T.RADIO_FIX, clock.now(), source=m.source)
             if not target.matches(m.source, m.target_id, m.target_name, m.beacon_id):
                 n["other_beacon" if m.source == target.source == "mrs" else "other_target"] += 1
                 return
             if target.just_locked:
                 log.info("following %s (the first %s target heard)", target.label, target.source)
-            t_now_ns = time.time_ns()
+            t_now_ns = clock.time_ns()
             if not m.fix_valid:
                 n["invalid"] += 1
                 pub_event.put(M.TrackEvent(
@@ -208,10 +224,11 @@ def run(cfg: EstimatorConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceCo
         time on arrival (the published track picks it up at the next tick)."""
         with lock:
             nb["in"] += 1
+            fresh.seen(T.OPTICAL_DETECTION, clock.now())
             if not m.found:
                 nb["not_found"] += 1
                 return
-            t_now_ns = time.time_ns()
+            t_now_ns = clock.time_ns()
             br = bearing_from_shafts(mount, m.t_sample_ns * 1e-9, m.el_shaft_rad, m.az_shaft_rad,
                                      m.offset_x_rad, m.offset_y_rad, m.sigma_x_rad,
                                      m.sigma_y_rad, m.frame_counter)
@@ -226,12 +243,13 @@ def run(cfg: EstimatorConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceCo
     status.state = "running"
     last_status = kf.status
     last_optical = kf.optical_status
+    t_next_status = 0.0
     while not stop.is_set():
         # between fixes: the prediction at publish_rate_hz, and the status clock
         if not loop.wait():
             continue
         with lock:
-            t_now_ns = time.time_ns()
+            t_now_ns = clock.time_ns()
             t_now = t_now_ns * 1e-9
             kf.predict_to(t_now)
             for ev in kf.drain_events():
@@ -259,6 +277,11 @@ def run(cfg: EstimatorConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceCo
                                    bearings_gated=bc["mahalanobis"], bias_resets=bc["bias_resets"])
             status.info["optical_status"] = kf.optical_status
         status.info["target"] = target.label
+        t_mono = clock.now()
+        if t_mono >= t_next_status:
+            t_next_status = t_mono + 0.2
+            with lock:
+                fresh.report(status, t_mono)
     fixes.undeclare()
     if dets is not None:
         dets.undeclare()

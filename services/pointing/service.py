@@ -21,7 +21,9 @@ The core is common/pointing/law.py (PointingLaw): lead = pos + vel x latency_s
 (0..1 s), direction from the gimbal pivot, the mount model, continuous
 azimuth within the travel limits, elevation limits, the zenith rule, the
 critically-damped setpoint filter (zeta = 1, wn 1..30 rad/s). When no
-track sample arrives for longer than staleness_s, or the track is lost and
+track sample newer than staleness_s is held (the freshness monitor's verdict
+on track/state's sample age, common/freshness.py; shown in the status as
+"in track/state"), or the track is lost and
 its last fix is older than follow_lost_s, it holds the last setpoint and
 says so (mode "hold-...", reason). A held setpoint carries track_seq = -1:
 no command is derived from stale data. A lost track whose last fix is at
@@ -60,7 +62,6 @@ from __future__ import annotations
 import logging
 import math
 import threading
-import time
 from collections import OrderedDict
 from dataclasses import dataclass, field
 
@@ -129,6 +130,7 @@ def placeholder_setpoint(t_s: float, el_rad: float, az_rad: float, reason: str) 
 
 def run(cfg: PointingConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceContext) -> None:
     status = ctx.status
+    clock = ctx.clock
     law = PointingLaw(cfg.law, MountModel(cfg.mount), cfg.travel)
     manual = ManualOverride(cfg.travel, MountModel(cfg.mount))
     scan = LostLinkScan(cfg.scan, MountModel(cfg.mount), cfg.travel,
@@ -136,9 +138,15 @@ def run(cfg: PointingConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceCon
     lock = ctx.params.lock
     current = {"law": cfg.law, "mount": cfg.mount, "travel": cfg.travel, "scan": cfg.scan}
 
+    # arrivals of the inputs, judged by the registry's limits, and the track
+    # samples' own age, judged against staleness_s: the law's staleness verdict
+    fresh = FreshnessMonitor([T.TRACK_STATE], t_start_s=clock.now(),
+                             sample_age_limits={T.TRACK_STATE.name: cfg.law.staleness_s})
+
     def set_law(p):
         current["law"] = p
         law.set_params(p)
+        fresh.set_sample_age_limit(T.TRACK_STATE, p.staleness_s)
         scan.set_pivot((p.pivot_e_m, p.pivot_n_m, p.pivot_u_m))
 
     def set_mount(p):
@@ -166,11 +174,11 @@ def run(cfg: PointingConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceCon
 
     # the measured position matters only before the first target: a recent
     # value, asked for at 10 Hz, not every 200 Hz feedback frame
-    feedback = bus.latest_reader(T.GIMBAL_FEEDBACK, cfg.feedback_poll_s)
+    feedback = bus.latest_reader(T.GIMBAL_FEEDBACK, cfg.feedback_poll_s, clock=clock)
     wake = threading.Event()
     manual_reqs = bus.subscribe(T.POINTING_MANUAL, queue_len=64, wake=wake)
     pub = bus.publisher(T.POINTING_SETPOINT)
-    loop = PacedLoop(cfg.rate_hz, wake=wake, stop=stop)
+    loop = PacedLoop(cfg.rate_hz, wake=wake, stop=stop, clock=clock)
     status.loops.append(loop)
     status.state = "running"
     provenance: OrderedDict[int, tuple[int, int]] = OrderedDict()
@@ -199,23 +207,21 @@ def run(cfg: PointingConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceCon
                             f" ({scan.reason})" if scan.reason else "")
             st["last_phase"] = scan.phase
 
-    # arrivals of the inputs, judged by the registry's limits (shown in the status)
-    fresh = FreshnessMonitor([T.TRACK_STATE], t_start_s=time.monotonic())
-
     def on_track(ts: M.TrackState, _key: str) -> None:
         """Each track sample gives a setpoint at once (on the bus's thread)."""
         with lock:
-            t_now_ns = time.time_ns()
+            t_now_ns = clock.time_ns()
             t_now = t_now_ns * 1e-9
             st["n_tracks"] += 1
-            fresh.seen(T.TRACK_STATE, time.monotonic())
+            t_sample = ts.t_sample_ns * 1e-9
+            fresh.seen(T.TRACK_STATE, clock.now(), t_sample_s=t_sample)
             provenance[ts.seq] = (ts.t_sample_ns, ts.fix_t_rx_ns)
             while len(provenance) > 64:
                 provenance.popitem(last=False)
-            sample = TrackSample(ts.seq, ts.t_sample_ns * 1e-9, ts.pos_enu_m, ts.vel_enu_mps,
+            sample = TrackSample(ts.seq, t_sample, ts.pos_enu_m, ts.vel_enu_mps,
                                  ts.status, ts.fix_age_s, pos_sigma_m(ts.cov_m))
             scan.on_track(sample)
-            sp = law.on_track(sample, t_now)
+            sp = law.on_track(sample, t_now, fresh.sample_verdict(T.TRACK_STATE, t_now))
             if sp is not None:
                 emit(sp, t_now, t_now_ns)
 
@@ -226,7 +232,7 @@ def run(cfg: PointingConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceCon
         feedback.poll()
         fb = feedback.latest
         with lock:
-            t_now_ns = time.time_ns()
+            t_now_ns = clock.time_ns()
             t_now = t_now_ns * 1e-9
             if fb is not None:
                 law.set_measured_position(fb.el_shaft_rad, fb.az_shaft_rad)
@@ -240,7 +246,7 @@ def run(cfg: PointingConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceCon
                 msg = manual.request(req, t_now, ref)
                 log.warning("manual pointing: %s", msg)
             if ticked or reqs:
-                sp = law.tick(t_now)
+                sp = law.tick(t_now, fresh.sample_verdict(T.TRACK_STATE, t_now))
                 if sp is None and (manual.active or manual.release_pending):
                     # no track yet (alignment before the beacon flies): manual pointing still works
                     sp = placeholder_setpoint(t_now, manual.el_shaft_rad, manual.az_shaft_rad,
@@ -248,12 +254,12 @@ def run(cfg: PointingConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceCon
                 if sp is not None:
                     emit(sp, t_now, t_now_ns)
             last_mode = st["last_mode"]
-        if time.monotonic() < t_next_status:
+        if clock.now() < t_next_status:
             continue
-        t_mono = time.monotonic()
+        t_mono = clock.now()
         t_next_status = t_mono + 0.2
         with lock:
-            fresh.report(status, t_mono)
+            fresh.report(status, t_mono, t_sample_now_s=clock.time_ns() * 1e-9)
         status.counters.update(track_samples=st["n_tracks"], scans=scan.scans, unwinds=unwind.count,
                                reacquisitions=law.reacquisitions)
         status.info.update(mode=last_mode or law.mode, reason=scan.reason if scan.active else law.reason,
@@ -261,7 +267,7 @@ def run(cfg: PointingConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceCon
                            lost_link=current["scan"].mode, scan_phase=scan.phase,
                            manual=manual.by if manual.active else "",
                            unwinding=unwind.reason if unwind.active else "",
-                           unwind_time_s=round(unwind.total_s(time.time()), 2))
+                           unwind_time_s=round(unwind.total_s(clock.time_ns() * 1e-9), 2))
         status.problem("hold", law.reason if last_mode.startswith("hold") and last_mode != "hold-no-track"
                        else None)
         status.problem("scan", f"lost link: scanning ({scan.phase})" if last_mode == "scan" else None)

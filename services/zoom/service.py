@@ -82,7 +82,6 @@ from __future__ import annotations
 import logging
 import math
 import threading
-import time
 from collections import deque
 from dataclasses import dataclass, field
 
@@ -91,6 +90,7 @@ from common import messages as M
 from common import topics as T
 from common.bus import Bus
 from common.codec import visca as V
+from common.freshness import FreshnessMonitor
 from common.camera import CameraModel
 from common.models.camera_zoom import MAKI_ULTRA_20X, ZoomLens
 from common.runtime import PacedLoop, ServiceContext, ServiceSpec
@@ -210,6 +210,7 @@ class ZoomConfig:
 
 def run(cfg: ZoomConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceContext) -> None:
     status = ctx.status
+    clock = ctx.clock
     lock = ctx.params.lock
     sched = ZoomScheduler(cfg.scheduler_params())
     client = V.ViscaClient(cfg.client_params())
@@ -231,13 +232,18 @@ def run(cfg: ZoomConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceContext
     link = SerialLink(cfg.port, cfg.baud, reopen_interval_s=cfg.reopen_interval_s, name="camera",
                       read_timeout_s=0.05)
     pub_state = bus.publisher(T.ZOOM_STATE)
-    setpoints = bus.latest_reader(T.POINTING_SETPOINT, cfg.range_poll_s)
+    setpoints = bus.latest_reader(T.POINTING_SETPOINT, cfg.range_poll_s, clock=clock)
     n_det = {"in": 0}
+
+    # the inputs' freshness by the registry (shown only: the optical service is
+    # optional, and a missing range already holds the zoom: range_timeout_s)
+    fresh = FreshnessMonitor([T.OPTICAL_DETECTION] if cfg.optical else [], t_start_s=clock.now())
 
     def on_detection(m, _key: str) -> None:
         with lock:
             n_det["in"] += 1
-            locked_zoom.on_detection(time.monotonic(), m.found, m.lock_state == "tracking",
+            fresh.seen(T.OPTICAL_DETECTION, clock.now())
+            locked_zoom.on_detection(clock.now(), m.found, m.lock_state == "tracking",
                                      m.offset_x_rad, m.offset_y_rad)
 
     dets = bus.subscribe(T.OPTICAL_DETECTION, on_detection, direct=True) if cfg.optical else None
@@ -249,21 +255,21 @@ def run(cfg: ZoomConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceContext
         while not stop.is_set():
             data = link.read_some()
             if data:
-                rx.append((time.monotonic(), data))
+                rx.append((clock.now(), data))
                 wake.set()
 
     th = threading.Thread(target=reader, name="zoom-reader", daemon=True)
     th.start()
 
-    lens = cfg.camera.zoom_motion(0, time.monotonic())   # the lens's motion, monotonic s
+    lens = cfg.camera.zoom_motion(0, clock.now())   # the lens's motion, monotonic s
     lens_known = False          # False until a report or a command fixes where it is
     move = {"from": -1, "to": -1, "t_cmd": 0.0, "t_start": 0.0, "t_end": 0.0}
     t_rep_mono = [0.0]
 
-    clock = {"off_ns": 0}       # Unix ns - monotonic ns, refreshed per message (one per message)
+    wall = {"off_ns": 0}        # Unix ns - monotonic ns, refreshed per message (one per message)
 
     def mono_to_ns(t_mono: float) -> int:
-        return clock["off_ns"] + int(round(t_mono * 1e9))
+        return wall["off_ns"] + int(round(t_mono * 1e9))
 
     def lens_command(t_mono: float, target: int) -> None:
         nonlocal lens_known
@@ -291,7 +297,7 @@ def run(cfg: ZoomConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceContext
         est = float(lens.position_at(t_mono)) if lens_known else (
             float(rep_pos) if rep_pos >= 0 else float(cmd) if cmd >= 0 else math.nan)
         fov = cfg.camera.hfov_rad(est) if math.isfinite(est) else math.nan
-        clock["off_ns"] = time.time_ns() - int(round(time.monotonic() * 1e9))
+        wall["off_ns"] = clock.time_ns() - int(round(clock.now() * 1e9))
         t_ns = mono_to_ns(t_mono)
         has_move = move["from"] >= 0 and cmd >= 0
         pub_state.put(M.ZoomState(
@@ -310,7 +316,7 @@ def run(cfg: ZoomConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceContext
                              "zoom_refused", "camera_lost", "camera_recovered", "write_failures",
                              "inquiries", "states_on_command")}
     client.queue_init()
-    t0 = time.monotonic()
+    t0 = clock.now()
     started = False                 # scheduler running (camera reported, or start timeout)
     resend_due = False
     t_last_resend = -math.inf
@@ -320,13 +326,13 @@ def run(cfg: ZoomConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceContext
     decision_mode = "hold"
     cur_range = math.nan
     last_opens = 0
-    loop = PacedLoop(cfg.rate_hz, wake=wake, stop=stop)
+    loop = PacedLoop(cfg.rate_hz, wake=wake, stop=stop, clock=clock)
     status.loops.append(loop)
     status.state = "running"
     try:
         while not stop.is_set():
             loop.wait()
-            t = time.monotonic()
+            t = clock.now()
             events = []
             while rx:
                 t_rx, data = rx.popleft()
@@ -447,6 +453,8 @@ def run(cfg: ZoomConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceContext
                                    in_camera=client.in_camera(), awaiting=st.awaiting,
                                    optical_locked=was_locked)
                 status.problem("port", link.last_error or None)
+                with lock:
+                    fresh.report(status, t, problems=False)
     finally:
         stop.set()
         th.join(timeout=1.0)
