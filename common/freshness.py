@@ -211,7 +211,7 @@ class FreshnessMonitor:
     def sample_verdict(self, topic: Topic | str, t_now_s: float) -> tuple[float, bool]:
         """(age_s, stale) of the newest sample at `t_now_s` against the topic's
         sample-age limit (sample_age_verdict: stale when older, or none yet)."""
-        e = self._entry(topic)
+        e = self._entries.get(topic if isinstance(topic, str) else topic.name) or self._entry(topic)
         return sample_age_verdict(e.t_sample, t_now_s, e.sample_limit_s)
 
     def summary(self, t_s: float, t_sample_now_s: float = NAN) -> dict[str, dict[str, Any]]:
