@@ -19,6 +19,8 @@ import typing
 from pathlib import Path
 from typing import Any
 
+from common.params import check_param
+
 
 class ConfigError(ValueError):
     """A bad configuration value: the message names key, value and what is allowed."""
@@ -153,17 +155,15 @@ def apply_overrides(table: dict, overrides: list[str]) -> dict:
 
 
 def check_range(name: str, value: float, lo: float, hi: float) -> float:
-    """Raise ValueError naming `name` unless lo <= value <= hi (finite)."""
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not _finite(value) \
-            or not lo <= value <= hi:
-        raise ValueError(f"{name}={_short(value)}: allowed {lo}..{hi}")
+    """Raise ValueError naming `name` unless lo <= value <= hi (a finite
+    number, not text): common/params.py check_param, the declared fields' rule."""
+    check_param(name, value, lo, hi, strict=True)
     return value
 
 
 def check_choice(name: str, value, allowed) -> Any:
-    if value not in allowed:
-        raise ValueError(f"{name}={value!r}: allowed {', '.join(map(str, allowed))}")
-    return value
+    """Raise ValueError naming `name` unless value is one of `allowed` (check_param)."""
+    return check_param(name, value, kind="choice", choices=tuple(allowed))
 
 
 def to_table(obj) -> dict:

@@ -19,6 +19,12 @@ docs generator (scripts/gen_service_docs.py: range, unit and doc columns).
 live ones (also `cls.PARAM_RANGES`). A refused value names the key, the
 value and the allowed range. Validation runs at construction only, never
 in a hot path.
+
+A value that is not a declared field (a function's argument) or whose
+bounds follow another field (grid_spacing_m within grid_extent_m) is checked
+with `check_param`: the same rule and message (common/config.py's
+check_range and check_choice are it too). `strict=True` refuses a number
+given as text.
 """
 
 from __future__ import annotations
@@ -44,6 +50,7 @@ class ParamRange(NamedTuple):
     choices: tuple = ()
     live: bool = False      # tunable while the service runs (tracker param set)
     lo_open: bool = False   # the value must be > lo (not >=)
+    strict: bool = False    # a number must be given as a number (not as text such as "1.5")
 
     def describe(self) -> str:
         """The allowed values in words (for docs and messages)."""
@@ -53,8 +60,15 @@ class ParamRange(NamedTuple):
             return ", ".join(str(c) if c != "" else "''" for c in self.choices)
         if self.kind == "str":
             return f"a name of at most {int(self.hi)} characters"
+        unit = f" {self.unit}" if self.unit else ""
+        if math.isinf(self.hi):     # open-ended: "> 0.0 m", "a finite number"
+            if math.isinf(self.lo):
+                return "a finite number" + (f" ({self.unit})" if self.unit else "")
+            return f"{'>' if self.lo_open else '>='} {self.lo}{unit}"
+        if math.isinf(self.lo):
+            return f"<= {self.hi}{unit}"
         lo = f"({self.lo}" if self.lo_open else f"{self.lo}"
-        return f"{lo}..{self.hi}" + (f" {self.unit}" if self.unit else "")
+        return f"{lo}..{self.hi}{unit}"
 
 
 _MISSING = dataclasses.MISSING
@@ -62,12 +76,13 @@ _MISSING = dataclasses.MISSING
 
 def param(default: Any = _MISSING, lo: float = -math.inf, hi: float = math.inf, unit: str = "",
           doc: str = "", kind: str | None = None, choices: tuple = (), *, live: bool = False,
-          lo_open: bool = False, default_factory: Any = _MISSING, **field_kw) -> Any:
+          lo_open: bool = False, strict: bool = False, default_factory: Any = _MISSING,
+          **field_kw) -> Any:
     """A dataclass field with its declaration: allowed range lo..hi (or the
     `choices`), unit, doc, kind ("float", "int", "bool", "choice", "str";
     inferred from the annotation when not given) and whether it is live.
     The class must be decorated with `declared` (which checks it)."""
-    spec = ParamRange(lo, hi, unit, doc, kind or "", tuple(choices), live, lo_open)
+    spec = ParamRange(lo, hi, unit, doc, kind or "", tuple(choices), live, lo_open, strict)
     md = dict(field_kw.pop("metadata", {}) or {})
     md["param"] = spec
     if default_factory is not _MISSING:
@@ -161,22 +176,46 @@ def coerce_param(ranges: dict, name: str, value: Any) -> Any:
             raise ValueError(f"{name}={value!r}: must be a name of at most {int(r.hi)} letters, "
                              f"digits, '_', '-', '.' ({r.doc})")
         return s
-    if isinstance(value, bool):
-        raise ValueError(f"{name}={value!r}: must be a number in {r.lo}..{r.hi} {r.unit}")
+    if isinstance(value, bool) or isinstance(value, str) and r.kind in ("float", "int") and r.strict:
+        raise ValueError(f"{name}={_shown(value)}: must be {_number_text(r)}")
     try:
         v = float(value)
     except (TypeError, ValueError, OverflowError):
-        raise ValueError(f"{name}={_shown(value)}: must be a number in {r.lo}..{r.hi} {r.unit}") from None
+        raise ValueError(f"{name}={_shown(value)}: must be {_number_text(r)}") from None
     if not math.isfinite(v):
         raise ValueError(f"{name}={_shown(value)}: must be within {r.describe()} (a finite number)")
     if not r.lo <= v <= r.hi or (r.lo_open and v == r.lo):
         raise ValueError(f"{name}={_shown(value)}: allowed {r.describe()}"
-                         + (f" (above {r.lo})" if r.lo_open else ""))
+                         + (f" (above {r.lo})" if r.lo_open and not math.isinf(r.hi) else ""))
     if r.kind == "int":
         if v != int(v):
             raise ValueError(f"{name}={value!r}: must be an integer in {r.lo}..{r.hi} {r.unit}")
         return int(v)
     return v
+
+
+def _number_text(r: ParamRange) -> str:
+    """'a number in 0.0..1.0 s' / 'a finite number' / 'a number > 0.0 m' (messages)."""
+    what = "an integer" if r.kind == "int" else "a number"
+    if math.isinf(r.lo) and math.isinf(r.hi):
+        return f"a finite number{' (' + r.unit + ')' if r.unit else ''}" if r.kind != "int" else \
+            "an integer"
+    if math.isinf(r.lo) or math.isinf(r.hi):
+        return f"{what} {r.describe()}"
+    return f"{what} in {r.lo}..{r.hi} {r.unit}".rstrip()
+
+
+def check_param(name: str, value: Any, lo: float = -math.inf, hi: float = math.inf, unit: str = "",
+                *, kind: str = "float", choices: tuple = (), lo_open: bool = False,
+                strict: bool = False) -> Any:
+    """The declared check for a value that is not a declared field: a
+    function's argument, or a field whose bound depends on another field
+    (a cross-field check in __post_init__). The same rule and message as a
+    `param` field (coerce_param): names the key, the value and what is
+    allowed; returns the value coerced to its kind. `strict`: a number must
+    be given as one (not as text)."""
+    spec = ParamRange(lo, hi, unit, "", kind, tuple(choices), False, lo_open, strict)
+    return coerce_param({name: spec}, name, value)
 
 
 def _shown(value) -> str:

@@ -63,10 +63,9 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from common.params import declared, param
+from common.params import check_param, declared, param
 from common import messages as M
 from common import topics as T
-from common.config import check_range
 from common.geodesy import Site
 from common.pointing.mount import MountModel, MountParams
 
@@ -164,7 +163,8 @@ class SceneOptions:
 
     ring_radii_m: tuple[float, ...] = (50.0, 100.0, 200.0, 500.0)
     grid_extent_m: float = param(500.0, 1.0, 1e5, "m")
-    grid_spacing_m: float = 50.0
+    grid_spacing_m: float = param(50.0, 0.0, 1e5, "m",
+                                  "grid line spacing: grid_extent_m / 200 .. grid_extent_m", lo_open=True)
     mount_height_m: float = param(1.5, 0.0, 100.0,
                                  "m", "the gimbal above the ground (drawing only)")
     trail_s: float = param(30.0, 0.0, 3600.0, "s", "track trail and truth path shown")
@@ -179,7 +179,9 @@ class SceneOptions:
     def __post_init__(self) -> None:
         if not self.ring_radii_m or any(not 0 < r <= 1e5 for r in self.ring_radii_m):
             raise ValueError(f"ring_radii_m={self.ring_radii_m!r}: positive radii up to 1e5 m")
-        check_range("grid_spacing_m", self.grid_spacing_m, self.grid_extent_m / 200, self.grid_extent_m)
+        # its bounds follow grid_extent_m (a cross-field check, the declared rule)
+        check_param("grid_spacing_m", self.grid_spacing_m, self.grid_extent_m / 200, self.grid_extent_m,
+                    "m", strict=True)
         for name in ("eye_position_m", "eye_target_m"):
             v = getattr(self, name)
             if len(v) != 3 or not all(math.isfinite(x) for x in v):
@@ -375,7 +377,7 @@ class Scene:
 
     def __init__(self, rec: rr.RecordingStream, site: Site, mount: MountModel | MountParams | None = None,
                  options: SceneOptions | None = None, *, plot_batch_s: float = 0.2):
-        check_range("plot_batch_s", plot_batch_s, 0.0, 60.0)
+        check_param("plot_batch_s", plot_batch_s, 0.0, 60.0, "s", strict=True)
         self.rec = rec
         self.site = site
         self.mount = mount if isinstance(mount, MountModel) else MountModel(mount)
@@ -748,7 +750,7 @@ class Decimator:
     of sample time; every other topic passes."""
 
     def __init__(self, max_rate_hz: float = 30.0):
-        check_range("max_rate_hz", max_rate_hz, 0.01, 1e6)
+        check_param("max_rate_hz", max_rate_hz, 0.01, 1e6, "Hz", strict=True)
         self.period_ns = int(1e9 / max_rate_hz)
         self._slot: dict[str, int] = {}
         self.dropped = 0

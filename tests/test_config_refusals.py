@@ -214,3 +214,99 @@ def test_random_configs_build_or_name_a_key(service, data):
     except C.ConfigError as e:
         msg = str(e)
         assert msg and ("=" in msg or ":" in msg), msg
+
+
+# ---- the last hand checks, on the one declaration (#23 item 1) ---------------------------
+_SCENARIO = """seed = 1
+duration_s = 10
+[site]
+lat_deg = 52.0
+lon_deg = 0.1
+height_m = 10.0
+[trajectory]
+kind = "{kind}"
+{line}
+"""
+
+
+@pytest.mark.parametrize("kind, line, match", [
+    ("circle", "radius_m = -1", r"trajectory.*radius_m=-1: allowed > 0.0 m$"),
+    ("circle", "radius_m = 0", r"radius_m=0: allowed > 0.0 m"),
+    ("circle", 'speed_mps = "20"', r"speed_mps='20': must be a number > 0.0 m/s"),
+    ("circle", f"speed_mps = {HUGE}", r"speed_mps=1000.*characters\): must be a number > 0.0 m/s"),
+    ("circle", "phase_deg = nan", r"phase_deg=nan: must be within a finite number \(deg\)"),
+    ("circle", "phase_deg = true", r"phase_deg=True: must be a finite number \(deg\)"),
+    ("flyby", "abeam_m = inf", r"abeam_m=inf: must be within a finite number \(m\)"),
+    ("hover", "drift_m = 101", r"drift_m=101: allowed 0.0..100.0 m"),
+    ("hover", "drift_period_s = -5", r"drift_period_s=-5: allowed > 0.0 s"),
+    ("figure8", "peak_lateral_accel_mps2 = 0", r"peak_lateral_accel_mps2=0: allowed \(0.0..50.0 m/s\^2 \(above 0.0\)"),
+    ("figure8", "peak_lateral_accel_mps2 = 51", r"peak_lateral_accel_mps2=51: allowed \(0.0..50.0"),
+    ("climb_dive", "vertical_period_s = 0", r"vertical_period_s=0: allowed > 0.0 s"),
+    ("climb_dive", "up_min_m = 200", r"up_max_m=120.0: must be >= up_min_m=200.0"),
+    ("waypoints", "speed_mps = -3", r"speed_mps=-3: allowed > 0.0 m/s"),
+])
+def test_bad_trajectory_numbers_are_refused_by_their_declaration(tmp_path, kind, line, match):
+    """GIVEN a scenario file with one bad trajectory number (negative, zero, text,
+    400 digits, NaN, inf, a boolean, out of range, crossing another field)
+    WHEN it is loaded as `tracker sim --scenario FILE` loads it
+    THEN a ConfigError names the file, the key, the value and what is allowed."""
+    from common.models.scenario import load_scenario
+    p = tmp_path / "bad.toml"
+    p.write_text(_SCENARIO.format(kind=kind, line=line))
+    with pytest.raises(C.ConfigError) as e:
+        load_scenario(str(p))
+    assert str(e.value).startswith("bad.toml: "), e.value
+    assert __import__("re").search(match, str(e.value)), e.value
+
+
+def test_a_good_trajectory_keeps_its_values():
+    from common.models.trajectory import Circle, Hover
+    c = Circle(radius_m=100, speed_mps=20)            # ints: stored as floats, same motion
+    assert c.radius_m == 100.0 and isinstance(c.radius_m, float)
+    assert Circle.FIELD_RANGES["radius_m"].describe() == "> 0.0 m"
+    assert Hover().drift_m == 0.0
+
+
+@pytest.mark.parametrize("text, match", [
+    ("[viz.scene]\ngrid_spacing_m = 1.0\n", r"viz\.scene: grid_spacing_m=1.0: allowed 2.5..500.0 m"),
+    ("[viz.scene]\ngrid_extent_m = 100.0\ngrid_spacing_m = 200.0\n",
+     r"grid_spacing_m=200.0: allowed 0.5..100.0 m"),
+    ("[viz.scene]\ngrid_spacing_m = 'x'\n", r"grid_spacing_m='x'"),
+    ("[viz.scene]\ngrid_spacing_m = 0.0\n", r"grid_spacing_m=0.0: allowed \(0.0..100000.0 m"),
+])
+def test_the_scene_grid_spacing_is_checked_against_its_extent_by_name(text, match):
+    """GIVEN a [viz.scene] whose grid_spacing_m does not fit grid_extent_m (a bound
+    that follows another field) WHEN the viz config is built THEN the refusal names
+    the key, the value and the allowed range computed from the extent."""
+    with pytest.raises(C.ConfigError, match=match):
+        _load("viz", "[site]\nlat_deg = 1.0\nlon_deg = 2.0\nheight_m = 3.0\n" + text)
+
+
+def test_scene_arguments_are_refused_by_name():
+    from common.scene import Decimator
+    for bad, match in ((0.0, r"max_rate_hz=0.0: allowed 0.01..1000000.0 Hz"),
+                       ("30", r"max_rate_hz='30': must be a number in 0.01..1000000.0 Hz"),
+                       (float("nan"), r"max_rate_hz=nan"), (True, r"max_rate_hz=True")):
+        with pytest.raises(ValueError, match=match):
+            Decimator(bad)
+    assert Decimator(30).period_ns == int(1e9 / 30)
+
+
+@pytest.mark.parametrize("text, match", [
+    ('[services.ingest]\nkind = "daemon"\n', r"kind='daemon': allowed '', run, sim"),
+    ('[services.ingest]\nkind = 5\n', r"services.ingest.kind=5: expected a string"),
+    ('[services.ingest]\nrole = "boss"\n', r"role='boss': allowed '', supervisor, ingest"),
+    ('[secure]\ncerts_dir = "/c"\nrole = "router"\n', r"role='router': allowed supervisor, ingest"),
+    ('[secure]\ncerts_dir = "/c"\n[services.sim-beacon]\n',
+     r"services.sim-beacon.role='': allowed supervisor, .*simulators have no role of their own"),
+])
+def test_supervisor_kind_and_role_are_refused_by_their_declaration(tmp_path, text, match):
+    """GIVEN a host profile with a bad kind or role (declared choices; a simulator's
+    missing role only matters with [secure]) WHEN it is loaded THEN the refusal
+    names the file, the key, the value and the allowed values."""
+    from services.supervisor.profile import load_profile
+    p = tmp_path / "host.toml"
+    p.write_text(text)
+    with pytest.raises(C.ConfigError, match=match) as e:
+        load_profile(p)
+    assert str(p) in str(e.value)

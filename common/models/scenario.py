@@ -50,10 +50,6 @@ BEACON_FIRMWARES = ("ours", "original")
 ORIGINAL_BEACON_LOOP_S = 0.004  # the original airborne firmware's main loop (250 Hz)
 
 
-def _is_num(v) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-
-
 @dataclass(frozen=True)
 class SiteConfig:
     """Ground-station position: height_m above `height_datum` ('hae' | 'msl');

@@ -30,6 +30,8 @@ from typing import ClassVar
 
 import numpy as np
 
+from common.params import declared, param
+
 G0_MPS2 = 9.80665
 #: below this horizontal speed the heading is the trajectory's own heading_deg
 MIN_HEADING_SPEED_MPS = 0.5
@@ -46,23 +48,20 @@ class TrajectoryState:
 
 
 # --------------------------------------------------------------------------
-# validation helpers (messages name the key, the value and what is allowed)
+# validation (messages name the key, the value and what is allowed): each
+# number is declared on its field (common/params.py `param`, checked at
+# construction, given as a number: text is refused); `_vec3` checks a point.
+_INF = math.inf
 
 
-def _is_num(v) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+def _positive(default: float, unit: str, doc: str = "") -> float:
+    """A field that must be a finite number > 0."""
+    return param(default, 0.0, _INF, unit, doc, lo_open=True, strict=True)
 
 
-def _pos(name: str, v) -> float:
-    if not _is_num(v) or v <= 0:
-        raise ValueError(f"{name}={v!r}: must be a finite number > 0")
-    return float(v)
-
-
-def _finite(name: str, v) -> float:
-    if not _is_num(v):
-        raise ValueError(f"{name}={v!r}: must be a finite number")
-    return float(v)
+def _number(default: float, unit: str, doc: str = "") -> float:
+    """A field that must be a finite number."""
+    return param(default, -_INF, _INF, unit, doc, strict=True)
 
 
 def _vec3(name: str, v) -> tuple:
@@ -196,6 +195,7 @@ def _bcast(t: np.ndarray, vec) -> np.ndarray:
 # kinds
 
 
+@declared
 @dataclass(frozen=True)
 class Hover(Trajectory):
     """Hovering at `center_enu_m`, optionally wandering by up to ~`drift_m`
@@ -203,16 +203,12 @@ class Hover(Trajectory):
 
     kind: ClassVar[str] = "hover"
     center_enu_m: tuple = (66.45, 66.45, 34.2)
-    drift_m: float = 0.0
-    drift_period_s: float = 60.0
-    heading_deg: float = 0.0
+    drift_m: float = param(0.0, 0.0, 100.0, "m", "wander amplitude", strict=True)
+    drift_period_s: float = _positive(60.0, "s", "wander period")
+    heading_deg: float = _number(0.0, "deg", "heading while hovering")
 
     def __post_init__(self):
         object.__setattr__(self, "center_enu_m", _vec3("center_enu_m", self.center_enu_m))
-        if not _is_num(self.drift_m) or not 0 <= self.drift_m <= 100:
-            raise ValueError(f"drift_m={self.drift_m!r}: allowed 0..100")
-        _pos("drift_period_s", self.drift_period_s)
-        _finite("heading_deg", self.heading_deg)
 
     # (amplitude factor, period factor, phase) per axis
     _DRIFT = ((1.0, 1.0, 0.0), (1.0, 1.37, 1.0), (0.3, 0.77, 2.0))
@@ -231,6 +227,7 @@ class Hover(Trajectory):
         return p, v, a
 
 
+@declared
 @dataclass(frozen=True)
 class Flyby(Trajectory):
     """Straight, level pass at constant speed.
@@ -241,18 +238,11 @@ class Flyby(Trajectory):
     (negative abeam_m: course-90 deg)."""
 
     kind: ClassVar[str] = "flyby"
-    speed_mps: float = 15.0
-    abeam_m: float = 50.0
-    course_deg: float = 90.0
-    up_m: float = 30.0
-    t_cpa_s: float = 30.0
-
-    def __post_init__(self):
-        _pos("speed_mps", self.speed_mps)
-        _finite("abeam_m", self.abeam_m)
-        _finite("course_deg", self.course_deg)
-        _finite("up_m", self.up_m)
-        _finite("t_cpa_s", self.t_cpa_s)
+    speed_mps: float = _positive(15.0, "m/s")
+    abeam_m: float = _number(50.0, "m")
+    course_deg: float = _number(90.0, "deg")
+    up_m: float = _number(30.0, "m")
+    t_cpa_s: float = _number(30.0, "s")
 
     @property
     def heading_deg(self) -> float:  # type: ignore[override]
@@ -266,6 +256,7 @@ class Flyby(Trajectory):
         return p, _bcast(t, d * self.speed_mps), np.zeros_like(p)
 
 
+@declared
 @dataclass(frozen=True)
 class Circle(Trajectory):
     """Level circle of `radius_m` about `center_enu_m` at constant `speed_mps`.
@@ -275,19 +266,16 @@ class Circle(Trajectory):
     Lateral acceleration speed^2 / radius (r 100 m at 20 m/s: 4 m/s^2)."""
 
     kind: ClassVar[str] = "circle"
-    radius_m: float = 100.0
-    speed_mps: float = 20.0
+    radius_m: float = _positive(100.0, "m")
+    speed_mps: float = _positive(20.0, "m/s")
     center_enu_m: tuple = (0.0, 0.0, 40.0)
     clockwise: bool = False
-    phase_deg: float = 0.0
+    phase_deg: float = _number(0.0, "deg")
 
     def __post_init__(self):
-        _pos("radius_m", self.radius_m)
-        _pos("speed_mps", self.speed_mps)
         object.__setattr__(self, "center_enu_m", _vec3("center_enu_m", self.center_enu_m))
         if not isinstance(self.clockwise, bool):
             raise ValueError(f"clockwise={self.clockwise!r}: must be true or false")
-        _finite("phase_deg", self.phase_deg)
 
     @property
     def lateral_accel_mps2(self) -> float:
@@ -308,6 +296,7 @@ class Circle(Trajectory):
         return p + np.asarray(self.center_enu_m), v, a
 
 
+@declared
 @dataclass(frozen=True)
 class Figure8(Trajectory):
     """Level figure-eight (1:2 Lissajous) about `center_enu_m`.
@@ -320,21 +309,14 @@ class Figure8(Trajectory):
 
     kind: ClassVar[str] = "figure8"
     center_enu_m: tuple = (0.0, 200.0, 40.0)
-    half_length_m: float = 150.0
-    half_width_m: float = 60.0
-    peak_lateral_accel_mps2: float = 3.0
-    axis_deg: float = 90.0
+    half_length_m: float = _positive(150.0, "m")
+    half_width_m: float = _positive(60.0, "m")
+    peak_lateral_accel_mps2: float = param(3.0, 0.0, 50.0, "m/s^2", lo_open=True, strict=True)
+    axis_deg: float = _number(90.0, "deg")
     _w: float = field(init=False, repr=False, compare=False, default=0.0)
 
     def __post_init__(self):
         object.__setattr__(self, "center_enu_m", _vec3("center_enu_m", self.center_enu_m))
-        _pos("half_length_m", self.half_length_m)
-        _pos("half_width_m", self.half_width_m)
-        if not _is_num(self.peak_lateral_accel_mps2) or not 0 < self.peak_lateral_accel_mps2 <= 50:
-            raise ValueError(
-                f"peak_lateral_accel_mps2={self.peak_lateral_accel_mps2!r}: allowed 0 < a <= 50"
-            )
-        _finite("axis_deg", self.axis_deg)
         # lateral acceleration at w = 1, maximised over a lap; it scales as w^2
         u = np.linspace(0.0, 2 * math.pi, 20001)
         L, W = self.half_length_m, self.half_width_m
@@ -368,6 +350,7 @@ class Figure8(Trajectory):
         return p, v, a
 
 
+@declared
 @dataclass(frozen=True)
 class ClimbDive(Circle):
     """A circle (horizontal `speed_mps`) whose height swings smoothly between
@@ -376,20 +359,17 @@ class ClimbDive(Circle):
     amp * 2 pi / period. `center_enu_m`'s up component is ignored."""
 
     kind: ClassVar[str] = "climb_dive"
-    radius_m: float = 150.0
-    speed_mps: float = 18.0
+    radius_m: float = _positive(150.0, "m")
+    speed_mps: float = _positive(18.0, "m/s")
     center_enu_m: tuple = (0.0, 0.0, 0.0)
-    up_min_m: float = 20.0
-    up_max_m: float = 120.0
-    vertical_period_s: float = 40.0
+    up_min_m: float = _number(20.0, "m")
+    up_max_m: float = _number(120.0, "m")
+    vertical_period_s: float = _positive(40.0, "s")
 
     def __post_init__(self):
         super().__post_init__()
-        _finite("up_min_m", self.up_min_m)
-        _finite("up_max_m", self.up_max_m)
         if self.up_max_m < self.up_min_m:
             raise ValueError(f"up_max_m={self.up_max_m!r}: must be >= up_min_m={self.up_min_m!r}")
-        _pos("vertical_period_s", self.vertical_period_s)
 
     @property
     def peak_vertical_speed_mps(self) -> float:
@@ -408,6 +388,7 @@ class ClimbDive(Circle):
         return p, v, a
 
 
+@declared
 @dataclass(frozen=True)
 class Waypoints(Trajectory):
     """Constant-speed flight through a list of ENU waypoints.
@@ -423,7 +404,7 @@ class Waypoints(Trajectory):
     kind: ClassVar[str] = "waypoints"
     waypoints_enu_m: tuple = ((-150.0, 0.0, 40.0), (0.0, 150.0, 60.0), (150.0, 0.0, 40.0),
                               (0.0, -150.0, 30.0))
-    speed_mps: float = 12.0
+    speed_mps: float = _positive(12.0, "m/s")
     loop: bool = True
     _coef: np.ndarray = field(init=False, repr=False, compare=False, default=None)
     _s_tab: np.ndarray = field(init=False, repr=False, compare=False, default=None)
@@ -441,7 +422,6 @@ class Waypoints(Trajectory):
             raise ValueError(
                 f"waypoints_enu_m has {len(pts)} points: at least 2 (3 with loop = true) needed"
             )
-        _pos("speed_mps", self.speed_mps)
         if not isinstance(self.loop, bool):
             raise ValueError(f"loop={self.loop!r}: must be true or false")
         P = np.array(pts)

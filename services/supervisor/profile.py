@@ -13,11 +13,14 @@ from pathlib import Path
 
 from common import config as C
 from common import topics as T
-from common.params import declared, param, param_like
+from common.params import check_param, declared, param, param_like
+from services.supervisor.secure import ROLES
 
 log = logging.getLogger("up")
 
 KINDS = ("run", "sim")
+# the roles a service or the supervisor may hold (the router's is the router's own)
+SERVICE_ROLES = tuple(r for r in ROLES if r != "router")
 SIMULATORS = ("beacon", "gimbal", "camera")
 RESTART_MODES = ("always", "on-failure", "never")
 LOG_LEVELS = ("", "DEBUG", "INFO", "WARNING", "ERROR")
@@ -108,25 +111,24 @@ class SupervisorSection:
         return RestartPolicy(**{f: getattr(self, f) for f in RestartPolicy.FIELD_RANGES})
 
 
+@declared
 @dataclass
 class SecureSection:
     certs_dir: str = ""
-    role: str = "supervisor"
+    role: str = param("supervisor", choices=SERVICE_ROLES, doc="the supervisor's own certificate role")
     site_only: bool = True
 
     def __post_init__(self) -> None:
-        from services.supervisor.secure import ROLES
         if not self.certs_dir:
             raise ValueError("certs_dir='': give the directory holding ca.pem and the role "
                              "certificates (deploy/secure/make-certs.sh)")
-        roles = [r for r in ROLES if r != "router"]
-        C.check_choice("role", self.role, roles)
 
 
 @declared
 @dataclass
 class ServiceEntry:
-    kind: str = ""
+    kind: str = param("", choices=("", *KINDS),
+                      doc="run: a service; sim: a simulator; '' = from the name (sim-* are simulators)")
     service: str = ""
     instance: str = ""
     config: list[str] = field(default_factory=list)
@@ -135,12 +137,11 @@ class ServiceEntry:
     env: dict = field(default_factory=dict)
     enabled: bool = True
     restart: str = param("always", choices=RESTART_MODES, doc="when the supervisor restarts it")
-    role: str = ""
+    role: str = param("", choices=("", *SERVICE_ROLES),
+                      doc="its certificate role with [secure] ('' = the service's own; simulators name one)")
     name: str = ""          # the table name (filled by load_profile)
 
     def __post_init__(self) -> None:
-        if self.kind:
-            C.check_choice("kind", self.kind, KINDS)
         for ov in self.set:
             if "=" not in ov:
                 raise ValueError(f"set={ov!r}: expected key=value, e.g. \"port=/dev/ttyUSB0\"")
@@ -278,13 +279,14 @@ def _build_profile(path: Path, table: dict) -> Profile:
             e.config = common_cfg + [_resolve_file(base, f"{where}.config[{i}]", c)
                                      for i, c in enumerate(e.config)]
         if sec is not None:
-            from services.supervisor.secure import ROLES
+            # the role (declared on ServiceEntry.role) defaults to the service's own,
+            # which must be a role too; a simulator has none of its own
             role = e.role or (e.service if e.kind == "run" else "")
-            roles = [x for x in ROLES if x != "router"]
-            if role not in roles:
-                raise C.ConfigError(f"{where}.role={role!r}: allowed {', '.join(roles)}"
-                                    + (" (simulators have no role of their own: name one)"
-                                       if e.kind == "sim" and not e.role else ""))
+            try:
+                check_param(f"{where}.role", role, kind="choice", choices=SERVICE_ROLES)
+            except ValueError as ex:
+                raise C.ConfigError(str(ex) + (" (simulators have no role of their own: name one)"
+                                               if e.kind == "sim" and not e.role else "")) from None
             e.role = role
         services[name] = e
     instances = [e.instance for e in services.values() if e.instance] + [sup.instance]
