@@ -1,7 +1,7 @@
 """A whole simulated system for a while, then its flight log and its costs
 (figures, never pass/fail).
 
-    tracker bench flightlog [--seconds 120] [--spin] [--scenario circle] [--no-viz] [--json]
+    tracker bench flightlog [--seconds 120] [--spin] [--scenario circle] [--no-viz] [--no-optical] [--json]
     python -m bench.bench_flightlog --seconds 120 --spin
 
 Runs `tracker sim --headless` (router, simulators, every service, the
@@ -86,7 +86,8 @@ def rate_in_window(sts: list[M.ServiceStatus], counter: str, t0_ns: int, t1_ns: 
     return (w[-1].counters[counter] - w[0].counters[counter]) / (w[-1].uptime_s - w[0].uptime_s)
 
 
-def run(seconds: float, warmup_s: float, scenario: str, spin: bool, viz: bool) -> dict:
+def run(seconds: float, warmup_s: float, scenario: str, spin: bool, viz: bool,
+        optical: bool = True) -> dict:
     tmp = Path(tempfile.mkdtemp(prefix="tracker-bench-flightlog-"))
     site = f"benchlog{os.getpid()}"
     duration = warmup_s + seconds + 60.0       # stopped once measured (SIGINT)
@@ -94,6 +95,8 @@ def run(seconds: float, warmup_s: float, scenario: str, spin: bool, viz: bool) -
            "--duration", f"{duration:g}", "--run-dir", str(tmp), "--site", site]
     if not viz:
         cmd.append("--no-viz")
+    if not optical:
+        cmd.append("--no-optical")     # the camera still renders; nothing detects or subscribes
     env = dict(os.environ, PYTHONPATH=str(ROOT), TRACKER_STATE_DIR=str(tmp / "state"))
     spinner = None
     if spin:
@@ -188,11 +191,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenario", default="circle", help="scenario (default circle: v2 beacon, 10 Hz)")
     p.add_argument("--spin", action="store_true", help="another process spinning on one core meanwhile")
     p.add_argument("--no-viz", action="store_true", help="without the viewer")
+    p.add_argument("--no-optical", action="store_true",
+                   help="without the optical service (and so without its 200 Hz feedback subscription)")
     p.add_argument("--json", action="store_true", help="print the figures as JSON")
 
 
 def main(args: argparse.Namespace) -> int:
-    r = run(args.seconds, args.warmup, args.scenario, args.spin, not args.no_viz)
+    r = run(args.seconds, args.warmup, args.scenario, args.spin, not args.no_viz, not args.no_optical)
     if args.json:
         print(json.dumps(r, default=str))
     else:

@@ -123,6 +123,18 @@ class SerialLink:
         if ser is None:
             return False
         try:
+            fd = getattr(ser, "fd", None)
+            if isinstance(fd, int) and fd >= 0:
+                # a tty or pty: one write() call; pyserial's write adds a select and
+                # timeout bookkeeping to every line. What the device cannot take at
+                # once goes through pyserial (its write timeout then applies).
+                try:
+                    n = os.write(fd, data)
+                except BlockingIOError:
+                    n = 0
+                if n < len(data):
+                    ser.write(data[n:])
+                return True
             ser.write(data)
             return True
         except (serial.SerialException, OSError) as e:
