@@ -44,6 +44,8 @@ def test_estimator_fuses_detections_and_gates_a_wrong_one(procs, bus, tmp_path):
 
     bus.subscribe(T.TRACK_STATE, on_state)
     bus.subscribe(T.TRACK_EVENT, on_event)
+    statuses = []
+    bus.subscribe(T.SVC_STATUS, lambda m, _k: statuses.append(m), instance="estimator")
     pub_fix = bus.publisher(T.RADIO_FIX)
     pub_det = bus.publisher(T.OPTICAL_DETECTION)
     procs.start("run", "estimator", "-c", str(cfg), name="estimator")
@@ -77,6 +79,15 @@ def test_estimator_fuses_detections_and_gates_a_wrong_one(procs, bus, tmp_path):
             time.sleep(0.05)
     assert wait_until(lambda: any(m.optical_status == "locked" for m in list(states)), 10), \
         procs.dump()
+    # its inputs' freshness in the status (common/freshness.py, the registry's limits):
+    # while fed, both alive; once the fixes stop, radio/fix (the target source's) is a
+    # problem, optical/detection only shown
+    fed = [m for m in list(statuses) if m.info.get("in radio/fix", "").startswith("alive")
+           and m.info.get("in optical/detection", "").startswith("alive")]
+    assert fed, [m.info for m in statuses[-3:]]
+    assert wait_until(lambda: any("no recent message on radio/fix (expected every 0.5 s)" in p
+                                  for p in statuses[-1].problems), 15), statuses[-1:]
+    assert not any("optical/detection" in p for m in list(statuses) for p in m.problems)
     with lock:
         last = [m for m in states if m.optical_status == "locked"][-1]
     # the published track points at the true target, not at the biased GPS

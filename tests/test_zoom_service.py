@@ -158,6 +158,11 @@ def test_zoom_follows_range_without_storms_and_survives_a_silent_camera(procs, b
             statuses["sim-camera"].counters.get(k, 0) >= 1 for k in ("address_set", "if_clear", "inquiries")),
             10), statuses.get("sim-camera")
         c0 = statuses["sim-camera"].counters
+        # its input's freshness, from the registry, is shown (no optical service runs
+        # here: waiting, and no problem, the optical input being optional)
+        assert wait_until(lambda: "zoom" in statuses and "in optical/detection" in statuses["zoom"].info, 10), \
+            statuses.get("zoom")
+        assert statuses["zoom"].info["in optical/detection"].startswith("waiting")
 
         # zoom follows a changing range
         n0 = c0["zoom_direct"]

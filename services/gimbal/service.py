@@ -60,7 +60,6 @@ from __future__ import annotations
 import logging
 import math
 import threading
-import time
 from dataclasses import dataclass, field, replace
 
 from common import messages as M
@@ -118,6 +117,7 @@ def feedback_msg(fb: Feedback, t_rx_ns: int) -> M.GimbalFeedback:
 
 
 def run(cfg: GimbalConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceContext) -> None:
+    clock = ctx.clock     # the service's clock (common/runtime.py): loops, timers, stamps
     status = ctx.status
     safety = replace(cfg.safety, start_armed=cfg.armed)
     gate = SafetyGate(safety, cfg.travel)
@@ -134,7 +134,7 @@ def run(cfg: GimbalConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceConte
         backend.set_travel(p)
 
     def set_armed(v: bool):
-        (gate.arm if v else gate.disarm)(time.monotonic())
+        (gate.arm if v else gate.disarm)(clock.now())
 
     ctx.params.add_table(SafetyParams, lambda: current["safety"], set_safety)
     ctx.params.add_table(TravelLimits, lambda: current["travel"], set_travel, "travel.")
@@ -171,12 +171,12 @@ def run(cfg: GimbalConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceConte
                     backend.reset()  # resynchronise from scratch on a new connection
             if not data:
                 continue
-            t_rx = time.time_ns()
+            t_rx = clock.time_ns()
             for item in backend.feed(data):
                 if isinstance(item, Feedback):
                     counts["feedback_frames"] += 1
                     with lock:
-                        gate.on_feedback(time.monotonic(), item.el_rad, item.az_rad)
+                        gate.on_feedback(clock.now(), item.el_rad, item.az_rad)
                     pub_fb.put(feedback_msg(item, t_rx))
                 elif isinstance(item, BackendNote):
                     level = logging.INFO if item.kind == "turn_offset" else logging.WARNING
@@ -192,7 +192,7 @@ def run(cfg: GimbalConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceConte
 
     th = threading.Thread(target=reader, name="gimbal-reader", daemon=True)
     th.start()
-    loop = PacedLoop(cfg.rate_hz, stop=stop)
+    loop = PacedLoop(cfg.rate_hz, stop=stop, clock=clock)
     status.loops.append(loop)
     fill_in_after_s = (1.0 + cfg.fill_in_slack) / cfg.rate_hz
 
@@ -224,7 +224,7 @@ def run(cfg: GimbalConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceConte
         Runs on each setpoint as it arrives (the bus's thread) and on the loop's
         ticks, always under the lock, so lines never interleave."""
         with lock:
-            t = time.monotonic()
+            t = clock.now()
             if sp is not None:
                 counts["setpoints_in"] += 1
                 fresh.seen(T.POINTING_SETPOINT, t)
@@ -246,7 +246,7 @@ def run(cfg: GimbalConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceConte
     # setpoint arrivals judged by the registry (status info only: the hold on
     # missing setpoints is the safety gate's dead-man, dead_man_s, and its
     # "gate" problem)
-    fresh = FreshnessMonitor([T.POINTING_SETPOINT], t_start_s=time.monotonic())
+    fresh = FreshnessMonitor([T.POINTING_SETPOINT], t_start_s=clock.now())
     setpoints = bus.subscribe(T.POINTING_SETPOINT, lambda sp, _k: step(sp), direct=True)
     status.state = "running"
     t_next_status = 0.0
@@ -254,8 +254,8 @@ def run(cfg: GimbalConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceConte
         while not stop.is_set():
             if loop.wait():
                 step()
-            if time.monotonic() >= t_next_status:
-                t_next_status = time.monotonic() + 0.2
+            if clock.now() >= t_next_status:
+                t_next_status = clock.now() + 0.2
                 status.counters.update(counts, feedback_implausible=parser.implausible_rejected,
                                        feedback_bytes_discarded=parser.bytes_discarded,
                                        feedback_range_rejected=parser.range_rejected,
@@ -263,7 +263,7 @@ def run(cfg: GimbalConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceConte
                 status.info.update(gate_state=gate.state, armed=gate.armed, port_open=link.is_open,
                                    **backend.info())
                 with lock:
-                    fresh.report(status, time.monotonic(), problems=False)
+                    fresh.report(status, clock.now(), problems=False)
                 status.problem("port", link.last_error or None)
                 status.problem("firmware", backend.blocked or None)
                 status.problem("halted", f"controller halted: {backend.halted}" if backend.halted else None)

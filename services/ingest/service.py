@@ -49,7 +49,6 @@ from __future__ import annotations
 
 import logging
 import threading
-import time
 from dataclasses import dataclass, field
 
 from common.params import declared, param
@@ -241,6 +240,7 @@ def make_source(cfg: IngestConfig):
 
 
 def run(cfg: IngestConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceContext) -> None:
+    clock = ctx.clock     # the service's clock (common/runtime.py): loops, timers, stamps
     status = ctx.status
     src = make_source(cfg)
     name = src.name
@@ -252,7 +252,7 @@ def run(cfg: IngestConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceConte
     link = open_link(cfg.port, cfg.baud, reopen_interval_s=cfg.reopen_interval_s, name="radio")
     status.state = "running"
     period = cfg.link_stats_period_s
-    next_stats = time.monotonic() + period
+    next_stats = clock.now() + period
     seen: set[str] = set()
     network = cfg.port.startswith(NETWORK_PREFIXES)   # heartbeats only where a server needs them
     log.info("source %s on %s", name, cfg.port)
@@ -260,7 +260,7 @@ def run(cfg: IngestConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceConte
         while not stop.is_set():
             data = link.read_some()
             if data:
-                t_rx = time.time_ns()
+                t_rx = clock.time_ns()
                 out = src.feed(t_rx, data)
                 for m in out.fixes:
                     pub_fix.put(m)
@@ -268,10 +268,10 @@ def run(cfg: IngestConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceConte
                     pub_raw.put(m)
                 for m in out.attitudes:
                     pub_att.put(m)
-            now = time.monotonic()
+            now = clock.now()
             if now >= next_stats:
                 next_stats = now + period
-                t_ns = time.time_ns()
+                t_ns = clock.time_ns()
                 stats = src.link_stats(t_ns, cfg.port, link.is_open)
                 pub_link.put(stats)
                 targets = src.targets(t_ns, period)

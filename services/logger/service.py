@@ -53,7 +53,6 @@ from __future__ import annotations
 import errno as errno_mod
 import logging
 import threading
-import time
 from dataclasses import dataclass, field
 
 from common.params import declared, param
@@ -110,6 +109,7 @@ class LoggerConfig:
 
 
 def run(cfg: LoggerConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceContext) -> None:
+    clock = ctx.clock     # the service's clock (common/runtime.py): loops, timers, stamps
     status = ctx.status
     ctx.params.serve()
     core = LoggerCore(cfg.writer_params(), site=bus.site, host=bus.host, queue_cap=cfg.queue_cap,
@@ -122,7 +122,7 @@ def run(cfg: LoggerConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceConte
         def cb(item, key: str) -> None:
             msg, payload = item
             on_message(tid, key[len(root):] if key.startswith(root) else key, msg.seq, payload,
-                       time.time_ns())
+                       clock.time_ns())
         return cb
 
     def make_batch_cb(tid: int):
@@ -142,7 +142,7 @@ def run(cfg: LoggerConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceConte
             bus.subscribe(t, make_cb(TOPIC_IDS[t.name]), decode=False, direct=True)
     log.info("logging %d topics to %s/%s_*.mrslog: %s", len(topics), cfg.directory, cfg.prefix,
              ", ".join(t.name + (" (batches)" if t.batched else "") for t in topics))
-    loop = PacedLoop(cfg.tick_rate_hz, stop=stop)
+    loop = PacedLoop(cfg.tick_rate_hz, stop=stop, clock=clock)
     status.loops.append(loop)
     status.state = "running"
     t_next_status = 0.0
@@ -150,7 +150,7 @@ def run(cfg: LoggerConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceConte
         while not stop.is_set():
             loop.wait()
             core.tick()
-            now = time.monotonic()
+            now = clock.now()
             if now < t_next_status:
                 continue
             t_next_status = now + 0.5

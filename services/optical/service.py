@@ -191,6 +191,7 @@ class _Inputs:
 
 
 def run(cfg: OpticalServiceConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceContext) -> None:
+    clock = ctx.clock     # the service's clock (common/runtime.py): loops, timers, stamps
     status = ctx.status
     cam = cfg.camera
     tracker = OpticalTracker(cam, MountModel(cfg.mount), cfg.lock, cfg.detector, cfg._error_model)
@@ -229,19 +230,19 @@ def run(cfg: OpticalServiceConfig, bus: Bus, *, stop: threading.Event, ctx: Serv
     cap.start()
     t_last_capture = 0
     t_next_preview = 0.0
-    t_next_status = time.monotonic()
+    t_next_status = clock.now()
     n_found_window = n_frames_window = 0
-    t_window = time.monotonic()
+    t_window = clock.now()
     status.state = "running"
     try:
         while not stop.is_set():
             fr = cap.get(timeout_s=0.2)
-            now_mono = time.monotonic()
+            now_mono = clock.now()
             if fr is not None:
                 t_read = time.perf_counter()
                 counts["frames"] += 1
                 n_frames_window += 1
-                now_ns = time.time_ns()
+                now_ns = clock.time_ns()
                 if fr.t_capture_ns <= t_last_capture:
                     counts["out_of_order"] += 1
                 elif now_ns - fr.t_capture_ns > cfg.max_frame_age_s * 1e9:
@@ -276,7 +277,7 @@ def run(cfg: OpticalServiceConfig, bus: Bus, *, stop: threading.Event, ctx: Serv
                     counts["published"] += 1
                     t_done = time.perf_counter()
                     proc_ms.append((t_done - t_read) * 1e3)
-                    lat_ms.append((time.time_ns() - t_cap) * 1e-6)
+                    lat_ms.append((clock.time_ns() - t_cap) * 1e-6)
                     if out.found:
                         counts["found"] += 1
                         n_found_window += 1

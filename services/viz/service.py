@@ -315,6 +315,7 @@ class PushOutput:
 
 # ---- the service -------------------------------------------------------------------------
 def run(cfg: VizConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceContext) -> None:
+    clock = ctx.clock     # the service's clock (common/runtime.py): loops, timers, stamps
     status = ctx.status
     live = cfg.serve or cfg.spawn
     batch_s = cfg.batch_s or (0.2 if live else 2.0)
@@ -356,7 +357,7 @@ def run(cfg: VizConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceContext)
             bus.subscribe_batches(topic, on_batch)
         else:
             bus.subscribe(topic, lambda msg, key, name=topic.name: inbox.put(name, msg))
-    loop = PacedLoop(cfg.draw_rate_hz, stop=stop)
+    loop = PacedLoop(cfg.draw_rate_hz, stop=stop, clock=clock)
     status.loops.append(loop)
     status.info.update(outputs="; ".join(outputs), draw_rate_hz=cfg.draw_rate_hz)
     status.state = "running"
@@ -382,7 +383,7 @@ def run(cfg: VizConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceContext)
             for sc in scenes:                    # the stream paused: send the buffered series
                 sc.flush()
 
-    next_status = time.monotonic() + 1.0
+    next_status = clock.now() + 1.0
     try:
         while not stop.is_set():
             loop.wait()
@@ -393,7 +394,7 @@ def run(cfg: VizConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceContext)
             ticks += 1
             draw_s += dt
             draw_max_s = max(draw_max_s, dt)
-            now = time.monotonic()
+            now = clock.now()
             if now >= next_status:
                 next_status = now + 1.0
                 status.counters.update(received=inbox.received, superseded=inbox.superseded,
