@@ -95,3 +95,30 @@ def test_pointing_holds_exactly_when_the_sample_is_older_than_staleness_on_its_c
     assert "STALE, limit 0.3 s" in st.info["in track/state"], st.info
     assert any("track stale" in p for p in st.problems), st.problems
 
+
+
+def test_a_blocking_manual_clock_waits_for_the_test_to_step_it():
+    """GIVEN a blocking ManualClock WHEN a thread waits 1 s on it THEN the wait
+    ends only when another thread has advanced the clock by 1 s (or the event is
+    set, or the clock is released), and time_ns is the epoch plus the clock."""
+    clock = ManualClock(epoch_ns=EPOCH_NS, blocking=True)
+    ev, done = threading.Event(), []
+    th = threading.Thread(target=lambda: done.append(clock.wait(ev, 1.0)), daemon=True)
+    th.start()
+    clock.advance(0.6)
+    th.join(0.2)
+    assert th.is_alive() and not done            # 0.6 s of the 1 s: still waiting
+    clock.advance(0.4)
+    th.join(10.0)
+    assert done == [False] and clock.time_ns() == EPOCH_NS + 1_000_000_000
+    th = threading.Thread(target=lambda: done.append(clock.wait(ev, 5.0)), daemon=True)
+    th.start()
+    ev.set()
+    th.join(10.0)
+    assert done[-1] is True and clock.now() == 1.0   # woken: the time does not move
+    ev.clear()
+    th = threading.Thread(target=lambda: done.append(clock.wait(ev, 5.0)), daemon=True)
+    th.start()
+    clock.release()
+    th.join(10.0)
+    assert not th.is_alive() and done[-1] is False  # released: every wait returns
