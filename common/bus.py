@@ -75,32 +75,44 @@ DEFAULT_ROUTER_PORT = 7447
 DEFAULT_CONNECT = f"tcp/127.0.0.1:{DEFAULT_ROUTER_PORT}"
 MODES = ("client", "peer", "router")
 # Reconnect quickly after a router restart or a link outage: retry every
-# 100 ms at first, never less often than every 250 ms.
-RETRY = {"period_init_ms": 100, "period_max_ms": 250, "period_increase_factor": 1.5}
+# 50 ms at first, never less often than every 100 ms. After a partition the
+# link is back within one attempt's timeout plus one retry period of the
+# moment it returns (an attempt made during the partition lost its SYN and
+# waits out ROUTER_CONNECT_TIMEOUT_MS): at most 0.3 + 0.1 s.
+RETRY = {"period_init_ms": 50, "period_max_ms": 100, "period_increase_factor": 1.5}
 FAST_RETRY = json.dumps(RETRY)
 # Routers (the links between hosts): a router that hears nothing from
 # another for LEASE_MS declares the link dead (keep-alives every LEASE_MS /
 # KEEP_ALIVE), so a partition longer than that ends with a fresh connection
 # the moment the link is back, instead of a stalled TCP stream waiting out its
-# retransmission backoff. Measured in tests/test_netns.py (5 s silent
-# partition, two hosts): first message across 1.5-1.8 s after the link
-# returned with Zenoh's default 10 s lease, 0.6 s with 2 s, 0.3-0.4 s with 1 s;
-# but with 1 s the tripod's own pointing -> gimbal traffic stalled at the
-# moment the dead link was closed in 1 of 3 three-host runs, so 2 s it is
-# (docs/deploy.md). A handshake that does not complete within
-# OPEN_TIMEOUT_MS is abandoned and retried. Clients (a host's services on
-# loopback) keep Zenoh's lease: a client starved of CPU for a second on a
-# busy machine must not be dropped.
+# retransmission backoff. A handshake that does not complete within
+# OPEN_TIMEOUT_MS is abandoned and retried (Zenoh bounds a connection attempt
+# by it as well as by ROUTER_CONNECT_TIMEOUT_MS). Clients (a host's services
+# on loopback) keep Zenoh's lease: a client starved of CPU for a second on a
+# busy machine must not be dropped. Measured in tests/test_netns.py (a 5 s
+# silent partition; docs/deploy.md section 5a).
 LEASE_MS = 2000
 KEEP_ALIVE = 4
-OPEN_TIMEOUT_MS = 500
-LINK_TIMING = {"transport": {"link": {"tx": {"lease": LEASE_MS, "keep_alive": KEEP_ALIVE}},
+OPEN_TIMEOUT_MS = 300
+# A reliable ("data" class, CongestionControl.BLOCK) message that a router
+# cannot queue towards another router for this long closes that transport
+# (Zenoh's default: 5 s). The router forwards a client's messages in order on
+# one task, so while one of them waits for room on the link to a dead peer,
+# everything that client sends waits too, the messages to this host's own
+# services included: with the default, the tripod's pointing -> gimbal
+# setpoints stopped for ~4.4 s in a partition (the gimbal's dead-man held).
+BLOCK_WAIT_BEFORE_CLOSE_US = 100_000
+LINK_TIMING = {"transport": {"link": {"tx": {"lease": LEASE_MS, "keep_alive": KEEP_ALIVE,
+                                             "queue": {"congestion_control": {"block": {
+                                                 "wait_before_close": BLOCK_WAIT_BEFORE_CLOSE_US}}}}},
                              "unicast": {"open_timeout": OPEN_TIMEOUT_MS,
                                          "accept_timeout": OPEN_TIMEOUT_MS}}}
 # A router's attempt to reach another router is abandoned after this long and
 # made again (a TCP connect whose SYN was lost would otherwise wait for the
 # kernel's SYN retransmission, 1 s then 3 s then 7 s after the first).
-ROUTER_CONNECT_TIMEOUT_MS = 500
+# 0.3 s: a TCP and Zenoh handshake is four round trips, so a field link up to
+# ~70 ms round trip still connects at the first attempt.
+ROUTER_CONNECT_TIMEOUT_MS = 300
 
 
 ENDPOINT_RULE = (
@@ -304,18 +316,28 @@ ZENOH_RUNTIME_DEFAULT = ("(rx: (handover: app), acc: (handover: app), net: (hand
 
 #
 # Not for a router: it carries the links between hosts, and closing a link
-# that died in a partition (its lease expired with data unacknowledged) holds
-# the single worker for seconds: keep-alives to the host's own clients stop,
-# their leases expire too, and the reconnection waits (measured in the
-# network-namespace tests: track samples across the link again 1.6-2.2 s after
-# it returned on one thread, 0.3-0.4 s on Zenoh's default pools).
+# that died in a partition can block the thread that closes it (Zenoh sets
+# SO_LINGER, 10 s, on its TCP sockets: the close of a socket with data still
+# unacknowledged waits for the peer, i.e. for the first retransmission that
+# gets through after the link returns, seconds later with TCP's backoff).
+# With one worker that stalled everything (keep-alives to the host's own
+# clients, and the reconnection); on Zenoh's default pools (one accept
+# thread) the far router's log showed its accept task silent for 1.5 s after
+# the link returned, the connections made meanwhile never read (2 of 3
+# three-host runs: first fresh command 1.97-1.98 s after). A router gets two workers per
+# pool (ROUTER_ZENOH_RUNTIME): a close blocked on one leaves the other to
+# accept and route. An operator who sets ZENOH_RUNTIME keeps theirs.
+ROUTER_ZENOH_RUNTIME = ("(acc: (worker_threads: 2), net: (worker_threads: 2), "
+                        "rx: (worker_threads: 2), tx: (worker_threads: 2))")
 
 
 def _configure_runtime(mode: str) -> None:
     if mode == "router":
-        if os.environ.get("ZENOH_RUNTIME") == ZENOH_RUNTIME_DEFAULT:
-            del os.environ["ZENOH_RUNTIME"]    # ours, inherited from a parent (tracker up)
+        if os.environ.get("ZENOH_RUNTIME") in (None, "", ZENOH_RUNTIME_DEFAULT):
+            os.environ["ZENOH_RUNTIME"] = ROUTER_ZENOH_RUNTIME   # ours (or inherited from tracker up)
         return
+    if os.environ.get("ZENOH_RUNTIME") == ROUTER_ZENOH_RUNTIME:
+        del os.environ["ZENOH_RUNTIME"]     # a router's, inherited: the services' own below
     if not os.environ.get("ZENOH_RUNTIME"):   # unset, or empty (Zenoh panics on "")
         os.environ["ZENOH_RUNTIME"] = ZENOH_RUNTIME_DEFAULT
 

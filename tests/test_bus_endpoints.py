@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 
 import pytest
 
@@ -119,7 +120,8 @@ def test_the_shipped_router_configs_carry_the_bus_link_timing():
 
     import zenoh
 
-    from common.bus import KEEP_ALIVE, LEASE_MS, OPEN_TIMEOUT_MS, RETRY, ROUTER_CONNECT_TIMEOUT_MS
+    from common.bus import (BLOCK_WAIT_BEFORE_CLOSE_US, KEEP_ALIVE, LEASE_MS, OPEN_TIMEOUT_MS, RETRY,
+                            ROUTER_CONNECT_TIMEOUT_MS)
     files = sorted((Path(__file__).resolve().parents[1] / "deploy" / "zenoh").glob("*.json5"))
     assert files
     generated = router_config(["tcp/127.0.0.1:7447"], ["tcp/10.0.0.1:7447"]).zenoh_config_obj()
@@ -130,7 +132,32 @@ def test_the_shipped_router_configs_carry_the_bus_link_timing():
         assert get("mode") == "router", where
         assert get("transport/link/tx/lease") == LEASE_MS, where
         assert get("transport/link/tx/keep_alive") == KEEP_ALIVE, where
+        assert get("transport/link/tx/queue/congestion_control/block/wait_before_close") == \
+            BLOCK_WAIT_BEFORE_CLOSE_US, where
         assert get("transport/unicast/open_timeout") == OPEN_TIMEOUT_MS, where
         assert get("transport/unicast/accept_timeout") == OPEN_TIMEOUT_MS, where
         assert get("connect/timeout_ms") == ROUTER_CONNECT_TIMEOUT_MS, where
         assert get("connect/retry") == RETRY and get("listen/retry") == RETRY, where
+
+
+def test_routers_get_two_workers_per_zenoh_pool_and_services_their_own(monkeypatch):
+    """A router's link close can block a thread for seconds (SO_LINGER on a dead
+    link): routers run two workers per pool; the services keep their one-thread
+    layout, also when they inherit a router's setting (tracker up); an operator's
+    own ZENOH_RUNTIME is kept."""
+    from common import bus as B
+    # GIVEN nothing set WHEN a router opens THEN it gets the router layout
+    monkeypatch.delenv("ZENOH_RUNTIME", raising=False)
+    B._configure_runtime("router")
+    assert os.environ["ZENOH_RUNTIME"] == B.ROUTER_ZENOH_RUNTIME
+    # WHEN a service started from that environment opens THEN it gets the services' layout
+    B._configure_runtime("client")
+    assert os.environ["ZENOH_RUNTIME"] == B.ZENOH_RUNTIME_DEFAULT
+    # AND a router started from a service's environment gets the router layout again
+    B._configure_runtime("router")
+    assert os.environ["ZENOH_RUNTIME"] == B.ROUTER_ZENOH_RUNTIME
+    # GIVEN an operator's own setting THEN neither changes it
+    monkeypatch.setenv("ZENOH_RUNTIME", "(app: (worker_threads: 3))")
+    B._configure_runtime("router")
+    B._configure_runtime("client")
+    assert os.environ["ZENOH_RUNTIME"] == "(app: (worker_threads: 3))"

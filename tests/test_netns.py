@@ -538,6 +538,8 @@ def test_three_hosts_track_the_target_and_survive_a_tripod_partition(lab):
     on_laptop.subscribe(T.SIM_GIMBAL, lambda m, k: sim_g.append(m))
     on_tripod.subscribe(T.GIMBAL_COMMAND, lambda m, k: cmds.append(m))
     on_tripod.subscribe(T.POINTING_SETPOINT, lambda m, k: setp.append(m))
+    sim_g_local: list = []                    # the boresight seen on the tripod itself (not cut off)
+    on_tripod.subscribe(T.SIM_GIMBAL, lambda m, k: sim_g_local.append(m))
 
     def fresh_cmds(after_ns: float = 0) -> list:
         return [c for c in list(cmds) if c.state == "following" and c.track_seq >= 0
@@ -583,6 +585,32 @@ def test_three_hosts_track_the_target_and_survive_a_tripod_partition(lab):
     print(f"link up -> first gimbal command from a fresh track sample on the tripod: "
           f"{(min(c.t_pub_ns for c in fresh_cmds(t_up_ns)) - t_up_ns) / 1e9:.2f} s (5 s partition)")
     assert wait_until(lambda: len(fresh_cmds(t_up_ns)) >= 50, 30, poll_s=0.5), lab.dump()
+
+    # 4. the camera back on target: the boresight within max(2 deg, 1.2 x the settled median
+    # error before the partition) and staying so for 0.25 s (the tracking benchmark's rule)
+    limit_deg = max(2.0, 1.2 * errs[len(errs) // 2])
+
+    def back_on_target_s() -> float | None:
+        g = sorted((x for x in list(sim_g_local) if x.t_sample_ns >= t_up_ns), key=lambda x: x.t_sample_ns)
+        e = _pointing_errors_deg(list(truth), g)
+        ts = [x.t_sample_ns for x in g]
+        if len(e) != len(ts):   # a sample without truth near it: pair them again
+            pairs = [(x.t_sample_ns, _pointing_errors_deg(list(truth), [x])) for x in g]
+            ts = [t for t, v in pairs if v]
+            e = [v[0] for t, v in pairs if v]
+        start = None
+        for t, v in zip(ts, e):
+            if v <= limit_deg:
+                start = t if start is None else start
+                if t - start >= 0.25e9:
+                    return (start - t_up_ns) / 1e9
+            else:
+                start = None
+        return None
+    assert wait_until(lambda: back_on_target_s() is not None, 30, poll_s=0.5), \
+        (limit_deg, sorted(_pointing_errors_deg(list(truth), list(sim_g_local)[-200:]))[-5:])
+    print(f"link up -> camera back on target (within {limit_deg:.1f} deg for 0.25 s): "
+          f"{back_on_target_s():.2f} s (5 s partition)")
     for h in (mast, tripod, laptop):
         for p in h.procs:
             assert p.alive(), f"{p.name} died:\n{p.output()[-2000:]}"
