@@ -526,6 +526,9 @@ class LockedZoomParams:
         "the envelope also takes each offset extrapolated this far along its rate (the error's growth while the lens moves)", live=True)
     rate_tau_s: float = param(0.3, 0.01, 10.0, "s",
         "time constant of the offsets' rate estimate", live=True)
+    widen: bool = param(True, 0, 1, "",
+        "while locked the measured error also widens the zoom beyond the range table (a ceiling: "
+        "at the tele end the gimbal's own hold error alone leaves a tight frame)", "bool", live=True)
 
 
 class LockedZoom:
@@ -620,7 +623,22 @@ class LockedZoom:
         return 2.0 * math.atan(max(half_w, half_h * p.aspect))
 
     def floor_pos(self, t_s: float, slant_range_m: float) -> float | None:
+        """While locked: zoom in at least this far (the measured error's FOV)."""
         if not self.locked(t_s) or not math.isfinite(slant_range_m):
             return None
         hfov = max(self.locked_hfov_rad(slant_range_m), self.fov_table.tele_hfov_rad)
         return self.fov_table.position_for_fov(hfov)
+
+    def ceiling_pos(self, t_s: float, slant_range_m: float, table_pos: float) -> float | None:
+        """While locked and `widen`, when the measured error's position is wider
+        than the range table's `table_pos` (far away, where the table is at or near
+        the tele end): zoom in at most that far; None otherwise (above the table it
+        is a floor only, through the scheduler's smoothing). The scheduler applies a
+        ceiling at once, so a growing error widens the frame before the aircraft
+        leaves it."""
+        if not self.params.widen:
+            return None
+        pos = self.floor_pos(t_s, slant_range_m)
+        if pos is None or not pos < table_pos:
+            return None
+        return pos

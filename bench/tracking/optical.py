@@ -11,7 +11,8 @@
       ─▶ the detection reports the ENCODER angles interpolated at its stamped capture time
          (stamp = true capture + video-latency jitter) and arrives 50-150 ms later
       ─▶ FusedTracker.update_bearing (via bearing_from_shafts, as the estimator service)
-      ─▶ LockedZoom (the zoom service's floor while locked) ─▶ ZoomScheduler ─▶ ZoomCamera
+      ─▶ LockedZoom (the zoom service's floor, and ceiling, while locked) ─▶ ZoomScheduler
+         ─▶ ZoomCamera
 
 The cores are the services' own (common/); this module only schedules them
 and plays the camera and the detector. The detector's error model is
@@ -195,6 +196,10 @@ class OpticalScene:
     # "model": the detector's error model; "real": the renderer (common/models/camera_render.py)
     # draws each frame at real_width_px x real_height_px, JPEG round trip, and the optical
     # service's own cores (common/optical: detector + lock) decide
+    # the benchmark's oracle floor for an occlusion: at this time (the cloud's start)
+    # the bias filter's estimate is replaced by the exact GPS-track error (track minus
+    # truth), then predicted as the filter predicts it; None: off
+    oracle_bias_at_s: float | None = None
     detector: str = "model"
     real_width_px: int = 320
     real_height_px: int = 180
@@ -280,6 +285,7 @@ def run_chain_optical(sc, cfg, stream, fit: str, truth_pos: np.ndarray, scene: O
     prev_cmd = (el0_rad, az0_rad)
     prev_bore = None
     frame_no = 0
+    oracle_pending = scene.oracle_bias_at_s is not None
     for k in range(n):
         t = k * dt
         # the plant: state at t before this tick's command (the previous one is applied)
@@ -416,6 +422,12 @@ def run_chain_optical(sc, cfg, stream, fit: str, truth_pos: np.ndarray, scene: O
             else:
                 counters["bearings_rejected"] += 1
             locked_zoom.on_detection(t_arr, True, tracking, det[0], det[1])
+        if (oracle_pending and t >= scene.oracle_bias_at_s and kf.has_state
+                and kf.bias_active):
+            x = kf.track.state_at(t).pos_enu_m
+            kf.set_bias_estimate(t, (x[0] - truth_pos[k][0], x[1] - truth_pos[k][1],
+                                     x[2] - truth_pos[k][2]))
+            oracle_pending = False
         if k % C.ESTIMATOR_EVERY == 0 and kf.has_state:
             kf.predict_to(t)
             seq += 1
@@ -433,7 +445,9 @@ def run_chain_optical(sc, cfg, stream, fit: str, truth_pos: np.ndarray, scene: O
         prev_cmd = out.cur
         if k % C.ZOOM_EVERY == 0:
             floor = locked_zoom.floor_pos(t, last_range)
-            dz = out.zoom.update(t, last_range, floor)
+            # far away (table at or near the tele end) the measured error may widen it
+            ceiling = locked_zoom.ceiling_pos(t, last_range, out.zoom.table.zoom_for_range(last_range))
+            dz = out.zoom.update(t, last_range, floor, ceiling)
             if dz.send:
                 out.cam.command(t + C.VISCA_DELAY_S, dz.target_pos)
             ds = shadow.update(t, last_range)
@@ -499,6 +513,36 @@ class _RealDetector:
         return (fo.offset_x_rad, fo.offset_y_rad, fo.sigma_x_rad, "target" if on else "distractor",
                 fo.el_shaft_rad, fo.az_shaft_rad, fo.sigma_x_rad, fo.sigma_y_rad,
                 fo.lock_state == "tracking")
+
+
+def run_perfect_estimate(sc, cfg, fit: str, truth_pos: np.ndarray, truth_vel: np.ndarray,
+                         el0_rad: float = 0.0, az0_rad: float = 0.0):
+    """The in-frame floor: the same pointing law, safety gate and gimbal plant fed
+    the TRUE state (position and velocity, at the estimator's 100 Hz) instead of an
+    estimate. Returns the true shaft angles (el, az) per tick: what any estimate,
+    however good, leaves to the gimbal (its lag and hold error)."""
+    n = C.n_ticks(sc)
+    dt = 1.0 / C.TICK_HZ
+    mount = MountModel()
+    limits = TravelLimits()
+    gate = SafetyGate(cfg.safety, limits)
+    out = C._Downstream(n, gate, el0_rad, az0_rad, False)
+    law = PointingLaw(cfg.pointing, mount, limits)
+    law.set_measured_position(el0_rad, az0_rad)
+    seq = 0
+    for k in range(n):
+        t = k * dt
+        if k % C.ESTIMATOR_EVERY == 0:
+            seq += 1
+            sp = law.on_track(TrackSample(seq, t, tuple(truth_pos[k]), tuple(truth_vel[k]),
+                                          "tracking", 0.0, 0.1), t)
+        else:
+            sp = law.tick(t)
+        if sp is not None:
+            gate.on_setpoint(t, sp)
+        out.end_tick(k, t, float(np.linalg.norm(truth_pos[k])))
+    ch = C.ChainResult(np.arange(n) * dt, out.cmd_el, out.cmd_az, out.zpos, {})
+    return C.run_plant(sc, fit, ch, el0_rad, az0_rad)
 
 
 def apparent_fraction(truth_pos: np.ndarray, hfov: np.ndarray, span_m: float = 2.0) -> np.ndarray:

@@ -37,6 +37,12 @@ def jitter_configs():
     return out
 
 
+# the 20 s cloud's floor: the bias estimate replaced at the cloud's start (t = 30 s) by the
+# exact GPS-track error, then predicted as the filter predicts it (bench/tracking/optical.py)
+ORACLE_SCENARIOS = ("cloud_20s",)
+ORACLE = optical(name="optical[oracle bias]", label="oracle: the exact GPS-track error at the cloud's start",
+                 oracle_bias_at_s=30.0)
+
 REAL = optical(name="optical[real detector]", label="real detector on rendered 320x180 frames, 12.5 fps",
                detector="real", frame_rate_hz=12.5)
 REAL_MODEL = "optical[12.5fps]"
@@ -48,8 +54,13 @@ def run(args) -> int:
     specs = tuple(s for s in U.OPTICAL_SUITE if names is None or s.name in names)
     l1l5 = tuple(s for s in U.SUITE_L1L5 if s.name in {x.name for x in specs})
     t0 = time.monotonic()
-    res = U.run([ours(), optical()], specs, args.seeds, fits, jobs=args.jobs, label="optical",
-                fresh=args.fresh)
+    plain = tuple(s for s in specs if s.name not in ORACLE_SCENARIOS)
+    clouds = tuple(s for s in specs if s.name in ORACLE_SCENARIOS)
+    res = U.run([ours(), optical()], plain, args.seeds, fits, jobs=args.jobs, label="optical",
+                fresh=args.fresh) if plain else []
+    if clouds:
+        res += U.run([ours(), optical(), ORACLE], clouds, args.seeds, fits, jobs=args.jobs,
+                     label="optical, 20 s cloud with its oracle", fresh=args.fresh)
     agg = U.aggregate(res)
     ref = U.aggregate(U.run([ours()], l1l5, args.seeds, fits, jobs=args.jobs, label="l1l5 reference",
                             gps_floor=False, fresh=args.fresh)) if l1l5 else {}
@@ -73,9 +84,10 @@ def run(args) -> int:
     p("## RMS pointing error vs truth, degrees (pooled over seeds), and in frame")
     p()
     p("| scenario | fit | GPS-only ° | l1l5 ref ° | **optical** ° | target ° | optical / GPS-only | "
-      "in frame, GPS-only table %: l1l5 / optical (worst seed) | in frame at commanded zoom % | "
-      "apparent size vs GPS-only rule | locked % | distractor bearings fused (merged blobs) |")
-    p("|" + "---|" * 12)
+      "in frame, GPS-only table %: l1l5 / optical (worst seed) | in frame at commanded zoom % "
+      "(worst seed) | floor: perfect estimate, same zoom % (worst seed) | "
+      "apparent size vs GPS-only rule (tele-end bound) | locked % | distractor bearings fused (merged blobs) |")
+    p("|" + "---|" * 13)
     targets = []
     for spec in specs:
         for fit in fits:
@@ -93,18 +105,25 @@ def run(args) -> int:
                                 f"{100 * o['in_fov_gps_table']:.2f} % >= {100 * need:.2f} %"))
                 targets.append((o["in_fov"] >= 0.99,
                                 f"{spec.name}/{fit}: in frame at the commanded zoom "
-                                f"{100 * o['in_fov']:.2f} % >= 99 %"))
+                                f"{100 * o['in_fov']:.2f} % >= 99 %" + (
+                                    f" (floor, a perfect estimate at the same zoom: "
+                                    f"{100 * o['in_fov_perfect']:.2f} %)" if "in_fov_perfect" in o else "")))
             if spec.name in RATIO_SCENARIOS and o:
                 targets.append((o["apparent_ratio"] >= 2.0,
                                 f"{spec.name}/{fit}: apparent size {o['apparent_ratio']:.2f}x the "
-                                f"GPS-only rule's >= 2x"))
+                                f"GPS-only rule's >= 2x" + (
+                                    f" (the tele end throughout: {o['apparent_ratio_tele']:.2f}x)"
+                                    if "apparent_ratio_tele" in o else "")))
             if not o:
                 continue
             p(f"| {spec.name} | {fit} | {_f(g.get('rms_deg'))} | {_f(r.get('rms_deg'))} | "
               f"**{_f(o['rms_deg'])}** | {_f(tgt)} | {_f(o['rms_deg'] / g['rms_deg']) if g else '—'} | "
               f"{_f(100 * r['in_fov'], 1) if r else '—'} / {_f(100 * o['in_fov_gps_table'], 1)} "
               f"({_f(100 * o['in_fov_gps_table_min'], 1)}) | {_f(100 * o['in_fov'], 1)} "
-              f"({_f(100 * o['in_fov_min'], 1)}) | {_f(o['apparent_ratio'])}x | "
+              f"({_f(100 * o['in_fov_min'], 1)}) | "
+              f"{_f(100 * o['in_fov_perfect'], 1) if 'in_fov_perfect' in o else '—'} "
+              f"({_f(100 * o['in_fov_perfect_min'], 1) if 'in_fov_perfect_min' in o else '—'}) | "
+              f"{_f(o['apparent_ratio'])}x ({_f(o.get('apparent_ratio_tele'))}x) | "
               f"{_f(100 * o['locked_frac'], 1)} | {o.get('n_distractor_fused', 0)} of "
               f"{o.get('n_distractor', 0)}" +
               (f" merged, <= {o['distractor_max_err_px']} px off" if o.get("distractor_max_err_px") else "") +
@@ -115,19 +134,23 @@ def run(args) -> int:
         p("## Occlusions (clouds)")
         p()
         p("| scenario | fit | largest setpoint step in 0.2 s °: optical (GPS-only) | error in the "
-          "occlusion, RMS °: optical / GPS-only | optical below GPS-only for, s: min / mean over seeds |")
-        p("|---|---|---|---|---|")
+          "occlusion, RMS °: optical / GPS-only | optical below GPS-only for, s: min / mean over seeds | "
+          "floor: the exact bias at the cloud's start, below GPS-only for, s: min / mean |")
+        p("|---|---|---|---|---|---|")
         for spec in occl:
             a0, dur = spec.scene.clouds[0]
             for fit in fits:
                 o = agg.get((spec.name, "optical", fit), {})
                 g = agg.get((spec.name, "ours", fit), {})
+                q = agg.get((spec.name, ORACLE.name, fit), {})
                 if not o:
                     continue
                 p(f"| {spec.name} | {fit} | {_f(o.get('occl_step_max_deg'))} "
                   f"({_f(g.get('occl_step_max_deg'))}) | {_f(o.get('occl_rms_deg'))} / "
                   f"{_f(o.get('occl_gps_rms_deg'))} | {_f(o.get('occl_below_gps_s_min'), 0)} / "
-                  f"{_f(o.get('occl_below_gps_s_mean'), 1)} of {dur:.0f} |")
+                  f"{_f(o.get('occl_below_gps_s_mean'), 1)} of {dur:.0f} | " +
+                  (f"{_f(q.get('occl_below_gps_s_min'), 0)} / {_f(q.get('occl_below_gps_s_mean'), 1)}"
+                   if q else "—") + " |")
                 if dur <= 6:
                     targets.append((o.get("occl_step_max_deg", 99) <= 1.0,
                                     f"{spec.name}/{fit}: no setpoint step above 1° within 0.2 s "
@@ -135,7 +158,9 @@ def run(args) -> int:
                 else:
                     targets.append((o.get("occl_below_gps_s_min", 0) >= 10,
                                     f"{spec.name}/{fit}: error below GPS-only for >= 10 s of the "
-                                    f"occlusion (every seed; worst {o.get('occl_below_gps_s_min', 0):.0f} s)"))
+                                    f"occlusion (every seed; worst {o.get('occl_below_gps_s_min', 0):.0f} s" +
+                                    (f"; floor, the exact bias at the cloud's start: worst "
+                                     f"{q.get('occl_below_gps_s_min', 0):.0f} s" if q else "") + ")"))
         p()
     for spec in specs:
         for fit in fits:

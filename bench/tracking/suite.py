@@ -125,7 +125,7 @@ def run_group(task) -> list[dict]:
     n = C.n_ticks(sc)
     t = np.arange(n) / C.TICK_HZ
     dt = 1.0 / C.TICK_HZ
-    pos, _vel = C.truth_at(sc, t)
+    pos, vel = C.truth_at(sc, t)
     bias = C.gps_bias_at(sc, t)
     out = []
     m = t >= S.WARMUP_S
@@ -145,6 +145,7 @@ def run_group(task) -> list[dict]:
     configs = [c for c in configs if c is not None]
     streams = _streams(sc, configs)
     errs = {}
+    perfect = {}     # fit -> the in-frame floor's true shafts (perfect estimate, real plant)
     for cfg in configs:
         t0 = time.perf_counter()
         stream = streams.get(C.stream_key(sc, cfg)) if cfg.kind in ("tracker", "optical") else None
@@ -170,7 +171,9 @@ def run_group(task) -> list[dict]:
             if not with_series:
                 r.pop("series")
             if cfg.kind == "optical":
-                r.update(_optical_figures(t, pos, el, az, ch, em, scene))
+                if fit not in perfect:
+                    perfect[fit] = O.run_perfect_estimate(sc, cfg, fit, pos, vel)
+                r.update(_optical_figures(t, pos, el, az, ch, em, scene, perfect[fit]))
             else:
                 gf = O.apparent_fraction(pos[m], hfov[m])
                 r["apparent_mean"] = float(np.mean(gf))
@@ -215,9 +218,12 @@ def _scene(spec, sc, pos, cfg) -> "O.OpticalScene":
     return scene
 
 
-def _optical_figures(t, pos, el, az, ch, em, scene) -> dict:
+def _optical_figures(t, pos, el, az, ch, em, scene, perfect=None) -> dict:
     """In frame at today's GPS-only zoom table, the apparent size at the commanded
-    zoom vs that table, time locked, the detector model used."""
+    zoom vs that table, time locked, the detector model used. perfect: the in-frame
+    floor's true shafts (O.run_perfect_estimate: the same law and plant on the true
+    state), scored at the same commanded zoom and at the table; and the lens's own
+    bound on the size ratio (the tele end throughout vs the table)."""
     m = t >= S.WARMUP_S
     hf = C.hfov_rad(ch.zoom_pos)[m]
     hg = C.hfov_rad(ch.zoom_pos_gps)[m]
@@ -227,7 +233,13 @@ def _optical_figures(t, pos, el, az, ch, em, scene) -> dict:
     b_az, b_el = S._az_el(bore)
     a_cmd = O.apparent_fraction(d, hf)
     a_gps = O.apparent_fraction(d, hg)
-    return {"in_fov_gps_table": float(np.mean(S.in_fov(b_az, b_el, u, hg))),
+    a_tele = O.apparent_fraction(d, np.full(len(d), float(C.hfov_rad(np.array([0x4000]))[0])))
+    extra = {"apparent_ratio_tele": float(np.mean(a_tele) / np.mean(a_gps))}
+    if perfect is not None:
+        p_az, p_el = S._az_el(S.shafts_to_dirs(perfect[0][m], perfect[1][m]))
+        extra["in_fov_perfect"] = float(np.mean(S.in_fov(p_az, p_el, u, hf)))
+        extra["in_fov_gps_table_perfect"] = float(np.mean(S.in_fov(p_az, p_el, u, hg)))
+    return {"in_fov_gps_table": float(np.mean(S.in_fov(b_az, b_el, u, hg))), **extra,
             "apparent_mean": float(np.mean(a_cmd)), "apparent_gps_mean": float(np.mean(a_gps)),
             "apparent_ratio": float(np.mean(a_cmd) / np.mean(a_gps)),
             "locked_frac": float(np.mean(ch.locked[m])), "error_model": em.name,
@@ -376,9 +388,12 @@ def aggregate(results: list[dict]) -> dict:
             a["in_fov_min"] = float(np.min([r["in_fov"] for r in rs]))
         # the optical configuration's own figures
         for k in ("in_fov_gps_table", "apparent_ratio", "apparent_mean", "apparent_gps_mean",
-                  "locked_frac", "occl_rms_deg", "occl_gps_rms_deg"):
+                  "locked_frac", "occl_rms_deg", "occl_gps_rms_deg", "in_fov_perfect",
+                  "in_fov_gps_table_perfect", "apparent_ratio_tele"):
             if all(k in r for r in rs):
                 a[k] = float(np.mean([r[k] for r in rs]))
+        if all("in_fov_perfect" in r for r in rs):
+            a["in_fov_perfect_min"] = float(np.min([r["in_fov_perfect"] for r in rs]))
         if all("in_fov_gps_table" in r for r in rs):
             a["in_fov_gps_table_min"] = float(np.min([r["in_fov_gps_table"] for r in rs]))
         if all("occl_step_max_deg" in r for r in rs):

@@ -382,6 +382,22 @@ class FusedTracker:
                              self._drain_own() + self.track.drain_events())
 
     # -- internals ----------------------------------------------------------------
+    def set_bias_estimate(self, t_s: float, bias_enu_m, var_m2: float = 1e-4) -> None:
+        """Replace the bias estimate (anchored at t_s) with a given one of variance
+        var_m2 per axis, e.g. the benchmark's oracle floor (the exact GPS track error
+        at a cloud's start); the services never call it. Only while active (after a
+        bearing was fused); later bearings are fused on top of it."""
+        if not self._active:
+            return
+        b = tuple(float(x) for x in bias_enu_m)
+        if not all(math.isfinite(x) for x in b) or not (math.isfinite(t_s) and var_m2 >= 0.0):
+            raise ValueError(f"set_bias_estimate({t_s!r}, {bias_enu_m!r}, {var_m2!r}): "
+                             "need a finite time, a finite 3-vector and var_m2 >= 0")
+        self._b = b
+        self._P = [var_m2, 0.0, 0.0, 0.0, var_m2, 0.0, 0.0, 0.0, var_m2]
+        self._tb = float(t_s)
+        self._hist.clear()
+
     def _drain_own(self) -> list:
         ev, self._events = self._events, []
         return ev

@@ -408,6 +408,11 @@ def run(cfg: ZoomConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceContext
                     # the setpoint's sigma_rad) caps the zoom so the frame still covers it
                     ceiling = (uncertainty_ceiling_pos(cfg.fov, sp.sigma_rad, cur_range, cfg.target_span_m)
                                if sp is not None and math.isfinite(cur_range) else None)
+                    # locked, far away: the measured error may also widen beyond the table
+                    wide = (locked_zoom.ceiling_pos(t, cur_range, sched.table.zoom_for_range(cur_range))
+                            if floor is not None else None)
+                    if wide is not None and (ceiling is None or wide < ceiling):
+                        ceiling = wide
                     d = sched.update(t, cur_range, floor, ceiling)
                     decision_mode = d.mode
                     if d.send:
