@@ -311,3 +311,27 @@ def test_bearing_from_shafts_composes_rotations_through_the_mount():
 def test_fusion_params_are_validated():
     with pytest.raises(ValueError, match="bias_tau_h_s"):
         FusionParams(bias_tau_h_s=0.0)
+
+
+def test_a_given_bias_estimate_replaces_the_filters_and_is_predicted_like_it():
+    # GIVEN a tracker locked on a hovering target, and one that never saw a bearing
+    ft = _converged_hover()
+    gps_only = FusedTracker(EstimatorParams())
+    # WHEN the benchmark's oracle sets the bias estimate at t = 10 s
+    ft.set_bias_estimate(10.0, (1.5, -0.5, 0.25))
+    # THEN the fused track is the GPS track minus that bias, decaying with tau as the
+    # filter's own estimate would through a loss
+    st = ft.state_at(10.0)
+    assert st.bias_enu_m == pytest.approx((1.5, -0.5, 0.25))
+    assert np.allclose(np.array(ft.track.state_at(10.0).pos_enu_m) - np.array(st.pos_enu_m),
+                       (1.5, -0.5, 0.25))
+    st20 = ft.predict_to(20.0)
+    fp = ft.fusion
+    assert st20.bias_enu_m[0] == pytest.approx(1.5 * math.exp(-10.0 / fp.bias_tau_h_s))
+    assert st20.bias_enu_m[2] == pytest.approx(0.25 * math.exp(-10.0 / fp.bias_tau_v_s))
+    # a bad value is refused with the value named, not a traceback later
+    with pytest.raises(ValueError, match="finite"):
+        ft.set_bias_estimate(20.0, (math.nan, 0.0, 0.0))
+    # and without a fused bearing nothing changes (the GPS-only path stays bit-identical)
+    gps_only.set_bias_estimate(0.0, (1.0, 1.0, 1.0))
+    assert not gps_only.bias_active

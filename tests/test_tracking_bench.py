@@ -258,3 +258,34 @@ def test_optical_error_model_reads_the_optical_services_file(tmp_path):
     assert em.p_false == pytest.approx(0.0005)
     # a missing file: the provisional model, said so by its name
     assert O.load_error_model(tmp_path / "none.json").name == "provisional"
+
+
+def test_optical_floors_a_perfect_estimate_and_the_exact_bias_at_a_clouds_start():
+    from bench.tracking import optical as O
+    from bench.tracking.configs import optical
+    # GIVEN the circle with a cloud from 15 to 25 s
+    sc = _short(duration_s=26.0)
+    n = C.n_ticks(sc)
+    t = np.arange(n) / C.TICK_HZ
+    pos, vel = C.truth_at(sc, t)
+    cloud = ((15.0, 10.0),)
+    # WHEN the in-frame floor runs the same law and plant on the true state
+    el_p, az_p = O.run_perfect_estimate(sc, optical(), "fast", pos, vel)
+    r_p = S.score(t, pos, el_p, az_p, el_p, az_p, np.full(n, 0.2), dt=1.0 / C.TICK_HZ)
+    r_gps, _, _ = _run(sc, ours())
+    # THEN its error is the gimbal's own (~0.65 deg hold error), far below GPS-only
+    assert 0.4 < r_p["rms_deg"] < 0.9 < r_gps["rms_deg"]
+    # WHEN the oracle sets the bias estimate to the exact GPS-track error at the cloud's start
+    _, ch_o = _run_optical(sc, optical(), scene=O.OpticalScene(clouds=cloud, oracle_bias_at_s=15.0))
+    _, ch_r = _run_optical(sc, optical(), scene=O.OpticalScene(clouds=cloud))
+    # THEN the command matches the real run's up to the cloud and differs after it,
+    # and in the cloud's first seconds the boresight stays at the gimbal's floor,
+    # far below the GPS-only error
+    k0 = int(15.0 * C.TICK_HZ)
+    assert np.array_equal(ch_o.cmd_az_rad[:k0], ch_r.cmd_az_rad[:k0])
+    assert not np.array_equal(ch_o.cmd_az_rad[k0 + 10:], ch_r.cmd_az_rad[k0 + 10:])
+    u = pos / np.linalg.norm(pos, axis=-1, keepdims=True)
+    w = slice(k0, k0 + 400)
+    b = S.shafts_to_dirs(ch_o.el_true[w], ch_o.az_true[w])
+    e = np.degrees(np.arccos(np.clip(np.sum(b * u[w], -1), -1, 1)))
+    assert math.sqrt(np.mean(e * e)) < min(1.0, 0.7 * r_gps["rms_deg"])

@@ -388,3 +388,33 @@ def test_locked_zoom_params_are_validated():
     from common.zoom import LockedZoomParams
     with pytest.raises(ValueError, match="k_sigma"):
         LockedZoomParams(k_sigma=0.0)
+
+
+def test_locked_zoom_widens_beyond_the_table_far_away_and_only_there():
+    from common.zoom import DEFAULT_20X_FOV_TABLE, LockedZoom, LockedZoomParams, ZoomScheduler
+    # GIVEN a lock whose measured pointing error (0.6 deg RMS per axis, the gimbal's
+    # hold error) is larger than the tele end's half height (0.93 deg) allows
+    lz, t = _locked(0.6, n=200)
+    s = ZoomScheduler()
+    far, near = 600.0, 60.0
+    table_far, table_near = s.table.zoom_for_range(far), s.table.zoom_for_range(near)
+    assert table_far == pytest.approx(DEFAULT_20X_FOV_TABLE.max_zoom_pos)   # the table: tele
+    # WHEN asked for a ceiling far away, where the table sits at the tele end
+    ceil = lz.ceiling_pos(t, far, table_far)
+    # THEN it is the measured error's position, wider than the table, and the
+    # scheduler's zoom goes there at once, not through its smoothing
+    assert ceil is not None and ceil == pytest.approx(lz.floor_pos(t, far))
+    assert ceil < table_far - 1000
+    s.reset(table_far, 0.0)
+    d = s.update(0.0, far, lz.floor_pos(t, far), ceil)
+    assert d.target_pos == round(ceil)
+    # near, where the measured error's position is tighter than the table, there is
+    # no ceiling (the floor alone, smoothed as before)
+    assert lz.floor_pos(t, near) > table_near
+    assert lz.ceiling_pos(t, near, table_near) is None
+    # and none when widening is off or the camera is not locked
+    off = LockedZoom(LockedZoomParams(widen=False))
+    for i in range(50):
+        off.on_detection(i * 0.04, True, True, math.radians(0.6), math.radians(0.6))
+    assert off.floor_pos(2.0, far) is not None and off.ceiling_pos(2.0, far, table_far) is None
+    assert lz.ceiling_pos(t + 10.0, far, table_far) is None
