@@ -529,6 +529,9 @@ class LockedZoomParams:
     widen: bool = param(True, 0, 1, "",
         "while locked the measured error also widens the zoom beyond the range table (a ceiling: "
         "at the tele end the gimbal's own hold error alone leaves a tight frame)", "bool", live=True)
+    widen_table_hfov_rad: float = param(math.radians(6.0), 0.0, 3.0, "rad",
+        "widen only where the range table's FOV is at most this (far away: a narrow frame the hold "
+        "error fills; nearer, a wide measured error is a lock's acquisition transient)", live=True)
 
 
 class LockedZoom:
@@ -630,13 +633,16 @@ class LockedZoom:
         return self.fov_table.position_for_fov(hfov)
 
     def ceiling_pos(self, t_s: float, slant_range_m: float, table_pos: float) -> float | None:
-        """While locked and `widen`, when the measured error's position is wider
-        than the range table's `table_pos` (far away, where the table is at or near
-        the tele end): zoom in at most that far; None otherwise (above the table it
-        is a floor only, through the scheduler's smoothing). The scheduler applies a
-        ceiling at once, so a growing error widens the frame before the aircraft
-        leaves it."""
-        if not self.params.widen:
+        """While locked and `widen`, far away (the range table's `table_pos` at most
+        `widen_table_hfov_rad` wide: at or near the tele end), when the measured
+        error's position is wider than the table's: zoom in at most that far; None
+        otherwise (above the table it is a floor only, through the scheduler's
+        smoothing; nearer, the table's frame is several hold errors wide and a wide
+        measured error is the lock's acquisition slew, which the floor's decay
+        already spans). The scheduler applies a ceiling at once, so a growing error
+        widens the frame before the aircraft leaves it."""
+        if not self.params.widen or not (
+                self.fov_table.fov_for_position(table_pos) <= self.params.widen_table_hfov_rad):
             return None
         pos = self.floor_pos(t_s, slant_range_m)
         if pos is None or not pos < table_pos:

@@ -412,6 +412,14 @@ def test_locked_zoom_widens_beyond_the_table_far_away_and_only_there():
     # no ceiling (the floor alone, smoothed as before)
     assert lz.floor_pos(t, near) > table_near
     assert lz.ceiling_pos(t, near, table_near) is None
+    # nor where the table's frame is wide (the range table > widen_table_hfov_rad):
+    # a large measured error there (a lock's acquisition slew) stays a floor only
+    big, tb = _locked(3.0, n=200)
+    mid = 108.0
+    table_mid = s.table.zoom_for_range(mid)
+    assert DEFAULT_20X_FOV_TABLE.fov_for_position(table_mid) > big.params.widen_table_hfov_rad
+    assert big.floor_pos(tb, mid) < table_mid
+    assert big.ceiling_pos(tb, mid, table_mid) is None
     # and none when widening is off or the camera is not locked
     off = LockedZoom(LockedZoomParams(widen=False))
     for i in range(50):

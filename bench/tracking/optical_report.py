@@ -211,6 +211,23 @@ def run(args) -> int:
                             f"circle/{fit}: real detector: no frame found off the target "
                             f"({b.get('n_real_off_target', 0)})"))
         p()
+    p("## Summary for the README (fast fit)")
+    p()
+    p("| scenario | GPS-only ° | dual-frequency reference ° | **with the camera** ° | in frame at the "
+      "GPS-only table %: GPS-only / camera | in frame at the commanded zoom %: camera / floor (perfect "
+      "estimate) | apparent size with the locked zoom |")
+    p("|---|---|---|---|---|---|---|")
+    for spec in specs:
+        g = agg.get((spec.name, "ours", "fast"), {})
+        o = agg.get((spec.name, "optical", "fast"), {})
+        r = ref.get((spec.name, "ours", "fast"), {})
+        if not o:
+            continue
+        p(f"| {spec.name} | {_f(g.get('rms_deg'))} | {_f(r.get('rms_deg'))} | **{_f(o['rms_deg'])}** | "
+          f"{_f(100 * g['in_fov'], 1) if g else '—'} / {_f(100 * o['in_fov_gps_table'], 1)} | "
+          f"{_f(100 * o['in_fov'], 1)} / {_f(100 * o.get('in_fov_perfect', float('nan')), 1)} | "
+          f"{_f(o['apparent_ratio'])}x |")
+    p()
     p("## Targets (issue 16)")
     p()
     for ok, text in targets:
