@@ -16,7 +16,11 @@ Figures (the issue's targets in brackets):
   recall         found within max(2 px, size/2) of the truth centroid, over
                  frames with the target visible (<= half hidden), >= 4 px (>= 99 %)
   false          found farther than max(3 px, size) from the target, per frame (<= 0.1 %)
-  on distractor  found nearer to a distractor than to the target (0 frames)
+  on distractor  found nearer to a distractor than to the target and more than
+                 COINCIDENT_PX from it (0 frames); `coinc.`: found nearer to a
+                 distractor but within COINCIDENT_PX of the target (a bird or an
+                 aircraft centred on the target: the detection is the target's
+                 to within its own error), counted apart, never hidden
   err RMS        centroid error of the correct detections, px (<= 0.5)
   NEES RMS       error / the centroid sigma per axis, RMS (0.8..1.2), on seeds
                  other than the calibration's when the model is written
@@ -57,6 +61,7 @@ from common.optical.error_model import DEFAULT_PATH, ErrorModel
 from common.optical.lock import FrameIn, OpticalTracker
 from common.optical.prior import predict_track
 
+COINCIDENT_PX = 1.0     # a detection this close to the target is on it (2x the centroid RMS target)
 KINDS = ("sizes", "clouds", "sun", "birds", "second", "blur")
 SIZE_EDGES = [3, 4, 6, 10, 16, 25, 40, 64, 100, 160, 260]
 SNR_EDGES = [0, 15, 30, 60, 120, 1e9]
@@ -200,8 +205,8 @@ def decode_floor(seq: Sequence, flag=cv2.IMREAD_COLOR) -> list:
 
 
 def score(seq: Sequence, outs: list) -> dict:
-    s = dict(vis=0, hit=0, false=0, distractor=0, frames=len(outs), err=[], nx=[], occl_frames=0,
-             occl_locked=0)
+    s = dict(vis=0, hit=0, false=0, distractor=0, coincident=0, frames=len(outs), err=[], nx=[],
+             occl_frames=0, occl_locked=0)
     for tr, o in zip(seq.truth, outs):
         vis = _visible(tr) and tr.size_px >= 4
         f_px = CameraModel(seq.width, seq.height).focal_px(tr.fov_h_rad)
@@ -219,7 +224,7 @@ def score(seq: Sequence, outs: list) -> dict:
                    for i in range(len(dd) // 2)), default=math.inf)
         tol_hit = max(2.0, 0.5 * max(tr.size_px, 1.0))
         if d_d < d_t:
-            s["distractor"] += 1
+            s["distractor" if d_t > COINCIDENT_PX else "coincident"] += 1
         if d_t > max(3.0, tr.size_px):
             s["false"] += 1
             continue
@@ -452,11 +457,11 @@ def main(args) -> int:
     all_rows, recall_rows, val_nx = [], [], []
     used_model = ErrorModel.load()
     lat_p50: dict = {}
-    tot = dict(frames=0, false=0, distractor=0)
+    tot = dict(frames=0, false=0, distractor=0, coincident=0)
     for (w, h) in sizes:
         n = args.frames if w <= 640 else max(40, args.frames // 2)
         print(f"\n== {w}x{h}, {n} frames per sequence, seeds {seeds} ==")
-        print(f"{'sequence':<8} {'seed':>4} {'recall':>7} {'false':>7} {'distr':>5} {'err RMS':>8} {'NEES':>6} "
+        print(f"{'sequence':<8} {'seed':>4} {'recall':>7} {'false':>7} {'distr':>5} {'coinc':>5} {'err RMS':>8} {'NEES':>6} "
               f"{'occl.lock':>9} {'ours ms':>8} {'proc ms':>8} {'floor ms':>8} {'ratio':>6}"
               + "".join(f" {t + ' ok/err/ms':>18}" for t in trackers))
         proc_all, all_all, floor_all, floor_gray_all = [], [], [], []
@@ -480,6 +485,7 @@ def main(args) -> int:
                 tot["frames"] += s["frames"]
                 tot["false"] += s["false"]
                 tot["distractor"] += s["distractor"]
+                tot["coincident"] += s["coincident"]
                 for tr, o in zip(seq.truth, outs):
                     if _visible(tr) and tr.size_px >= 3:
                         hit = bool(o.found and math.hypot(o.centroid_x_px - tr.centroid_u_px,
@@ -504,7 +510,8 @@ def main(args) -> int:
                 cvs = [run_cv_tracker(t, seq, args.cv_frames) for t in trackers]
                 mo, mp, mf = (1e3 * statistics.median(x) for x in (ours, proc, floor))
                 print(f"{kind:<8} {seed:>4} {s['hit'] / max(s['vis'], 1):>7.2%} "
-                      f"{s['false'] / max(s['frames'], 1):>7.2%} {s['distractor']:>5} {_rms(s['err']):>8.3f} "
+                      f"{s['false'] / max(s['frames'], 1):>7.2%} {s['distractor']:>5} {s['coincident']:>5} "
+                      f"{_rms(s['err']):>8.3f} "
                       f"{_rms(s['nx']):>6.2f} "
                       f"{(s['occl_locked'] / s['occl_frames']) if s['occl_frames'] else math.nan:>9.0%} "
                       f"{mo:>8.2f} {mp:>8.2f} {mf:>8.2f} {mo / mf:>6.2f}"
@@ -519,11 +526,12 @@ def main(args) -> int:
               f"p95 {1e3 * sorted(proc_all)[int(0.95 * len(proc_all))]:.2f} ms; "
               f"CPU at 25 fps {mo * 25 / 10:.1f} % of one core")
     print(f"\ntotal: {tot['frames']} frames, false detections {tot['false']} "
-          f"({tot['false'] / max(tot['frames'], 1):.3%}), frames on a distractor {tot['distractor']}")
+          f"({tot['false'] / max(tot['frames'], 1):.3%}), frames on a distractor {tot['distractor']} "
+          f"(and {tot['coincident']} nearer a distractor's centre but within {COINCIDENT_PX:g} px of the target's)")
     if args.write_model:
         calib_rows = [r[1:] for r in all_rows if r[0] in calib]
         model = fit_model(calib_rows, recall_rows, round(tot["false"] / max(tot["frames"], 1), 5),
-                          tot["distractor"], args, latency_s=lat_p50.get((640, 360), 0.0) / 1e3)
+                          tot["distractor"] + tot["coincident"], args, latency_s=lat_p50.get((640, 360), 0.0) / 1e3)
         # one scale on the whole table so the calibration seeds' normalised
         # error RMS is 1: the thin bins' RMS (8..30 samples) alone under-
         # or over-states sigma, and the table's floor clips the smallest

@@ -11,7 +11,8 @@ import pytest
 
 from common import messages as M
 from common.camera import CameraModel, offset_of_direction
-from common.optical.detect import Detector, DetectorParams, frame_problem
+from common.optical.detect import (Detector, DetectorParams, appearance_of, frame_problem, match_appearance,
+                                   match_appearance_robust, unexplained_px)
 from common.optical.error_model import ErrorModel
 from common.optical.lock import FrameIn, LockParams, OpticalTracker
 from common.optical.prior import ShaftHistory, predict_track
@@ -196,6 +197,81 @@ def test_a_bird_merged_into_the_targets_blob_is_split_off_at_the_target_never_th
     assert len(splits) >= 1 and counts.get("split", 0) == len(splits), (splits, counts)
     none, counts_off = run(split_max_mismatch=0.0)
     assert none == [] and "split" not in counts_off
+
+
+def _look_and_frame(seed=13, span=16.0):
+    """A rendered target, its detector result and its look (appearance)."""
+    sc = _Scene(seed=seed, span_px=span)
+    fr, tr = sc.frame(0)
+    det = Detector(MASK)
+    res = det.detect(fr.gray)
+    b = min(res.blobs, key=lambda b: math.hypot(b.x_px - tr.centroid_u_px, b.y_px - tr.centroid_v_px))
+    return fr.gray, det, res, b, appearance_of(res, b, sc.cam.focal_px(sc.hfov)), tr
+
+
+def test_the_targets_look_explains_its_own_blob_but_not_a_bird_touching_it():
+    """GIVEN the target's look (its residual patch) WHEN it is placed near the
+    same target's blob THEN every dark pixel is explained (0); WHEN a dark
+    bar (a bird's wing) touches the target THEN its pixels are not (well
+    over attach_min_px), and they are outside the target's box."""
+    g, det, res, b, app, tr = _look_and_frame()
+    assert unexplained_px(res, app, 1, b.x_px, b.y_px, 3.0, 0.0) == 0
+    g2 = g.copy()
+    x1, yc = b.bbox[2], int(round(b.y_px))
+    g2[yc - 1:yc + 1, x1 - 4:x1 + 12] = 40            # a wing from the target's right edge outwards
+    res2 = Detector(MASK).detect(g2)
+    b2 = min(res2.blobs, key=lambda o: math.hypot(o.x_px - b.x_px, o.y_px - b.y_px))
+    assert b2.bbox[2] > b.bbox[2] + 8                  # one merged blob
+    n = unexplained_px(res2, app, 1, b2.x_px, b2.y_px, 3.0, 0.0, b2.bbox)
+    assert n >= LockParams().attach_min_px, n
+
+
+def test_the_robust_match_finds_the_target_under_a_bird_crossing_its_outline():
+    """GIVEN the target's look WHEN a dark bar crosses its outline (a bird
+    merged into its blob, covering part of it) THEN the robust match (the
+    pixels darker than the look left out, a darker frame counted at most
+    thr) finds the target within 0.35 px of its true centroid and reports
+    the foreign pixels, matching well enough to split; the plain SSD match's
+    mismatch is too large to split at all."""
+    g, det, res, b, app, tr = _look_and_frame()
+    g2 = g.copy()
+    xc, y0 = int(round(b.x_px)), b.bbox[1]
+    g2[y0 - 6:b.bbox[3] + 6, xc + 3:xc + 5] = 40       # a bird's body across the target, beside its centre
+    res2 = Detector(MASK).detect(g2)
+    m = match_appearance_robust(res2, app, 1, b.x_px + 0.3, b.y_px - 0.3, 2.0)
+    lp = LockParams()
+    assert m is not None and m[4] > 0 and m[2] <= lp.split_max_mismatch and m[3] <= lp.split_max_excluded, m
+    assert math.hypot(m[0] - b.x_px, m[1] - b.y_px) < 0.35, m
+    # the plain SSD match cannot tell the bar from the target: refused
+    plain = match_appearance(res2, app, 1, b.x_px + 0.3, b.y_px - 0.3, 2.0)
+    assert plain is None or plain[2] > lp.split_max_mismatch, plain
+
+
+def test_an_aircraft_crossing_the_targets_outline_never_pulls_the_detection():
+    """GIVEN a locked target WHEN a second (fainter, farther) aircraft crosses
+    right over it THEN every detection stays within 0.8 px of the target's
+    centroid and nearer to it than to the other aircraft (the pull test
+    and the split, not the merged blob's centroid; while their centres are
+    within a pixel either is as near) and most of the crossing frames still
+    give a detection."""
+    sc = _Scene(seed=14, fps=25.0, span_px=18.0, second_aircraft_list=[[0.6, 2.4, -1.0, 0.35, 0.8, -0.3, 700.0, 2.0]])
+    trk = sc.tracker()
+    near = found_near = 0
+    for k in range(int(3.2 * sc.fps)):
+        fr, tr = sc.frame(k)
+        out = trk.process(fr)
+        d = tr.distractors_uv_px
+        close = any(math.hypot(d[2 * i] - tr.centroid_u_px, d[2 * i + 1] - tr.centroid_v_px) < tr.size_px
+                    for i in range(len(d) // 2))
+        near += close
+        if out.found:
+            e = _err(out, tr)
+            assert e < 0.8, (k, e, out.reason, d)
+            assert all(math.hypot(out.centroid_x_px - d[2 * i], out.centroid_y_px - d[2 * i + 1]) > e
+                       for i in range(len(d) // 2)
+                       if math.hypot(d[2 * i] - tr.centroid_u_px, d[2 * i + 1] - tr.centroid_v_px) > 1.0), (k, e, d)
+            found_near += close
+    assert near >= 8 and found_near >= 0.8 * near, (near, found_near)
 
 
 def test_hidden_by_a_cloud_gives_no_detection_and_is_reacquired_within_half_a_second():

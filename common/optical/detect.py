@@ -39,6 +39,7 @@ well below a full-frame search.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 
@@ -317,6 +318,20 @@ class Appearance:
     size_px: float
     support_px: int
     snr: float
+    dilated: np.ndarray | None = None   # the patch grey-dilated by a pixel (what it can darken, +-1 px)
+
+    def own(self) -> np.ndarray:
+        if self.dilated is None:
+            self.dilated = cv2.dilate(self.patch, np.ones((3, 3), np.uint8))
+        return self.dilated
+
+
+@functools.lru_cache(maxsize=64)
+def _shifts(rr: int, radius_px: float) -> tuple:
+    """Whole-pixel shifts within radius_px, nearest first."""
+    return tuple(sorted(((dx, dy) for dy in range(-rr, rr + 1) for dx in range(-rr, rr + 1)
+                         if dx * dx + dy * dy <= radius_px * radius_px + 1e-9),
+                        key=lambda d: d[0] ** 2 + d[1] ** 2))
 
 
 def appearance_of(res: FrameResult, blob: Blob, f_px: float, pad_px: int = 3) -> Appearance | None:
@@ -405,3 +420,174 @@ def match_appearance(res: FrameResult, app: Appearance, polarity: int, u_px: flo
     win = area[my:my + ph, mx:mx + pw]
     intrusion = float(((win * (1.0 - app.mask)) ** 2).sum()) / energy
     return (x0 + sx0 + mx + fx + app.cx_px, y0 + sy0 + my + fy + app.cy_px, best / energy, intrusion)
+
+
+def match_appearance_robust(res: FrameResult, app: Appearance, polarity: int, u_px: float, v_px: float,
+                            radius_px: float, extent_px: float = 0.0, foreign_sigma: float = 4.0) -> tuple | None:
+    """The target's last appearance matched like `match_appearance`, but
+    with the pixels of something else touching it left out: a bird or a
+    second aircraft merged into the target's blob darkens the sky part of
+    the target's patch (and may cover part of the silhouette). Those
+    "foreign" pixels are found once, in frame coordinates, at the predicted
+    placement: residual above `foreign_sigma` noise sigmas (and a fifth of
+    the target's peak) outside the target's silhouette mask there, grown by
+    a pixel. At each shift the SSD is taken over the mask minus the foreign
+    pixels, divided by the template's energy over the same pixels.
+    -> (u_px, v_px, mismatch, excluded, foreign) with excluded = the share
+    of the silhouette's energy left out at the best shift and foreign = the
+    foreign pixels in the searched window farther than extent_px (each
+    axis) from the prediction (the target's own extent: a target coming out
+    of a cloud darkens pixels its last, partly hidden, look did not have),
+    or None (no true interior minimum within radius_px)."""
+    r = res.residual.get(polarity)
+    if r is None:
+        return None
+    img, med = r
+    ph, pw = app.patch.shape
+    x0, y0 = res.roi[0], res.roi[1]
+    tlx, tly = u_px - x0 - app.cx_px, v_px - y0 - app.cy_px
+    ix, iy = int(round(tlx)), int(round(tly))
+    rr = int(math.ceil(radius_px + 0.5))    # the radius around the sub-pixel placement
+    sx0, sy0 = ix - rr - 1, iy - rr - 1     # and the minimum's neighbours
+    sx1, sy1 = ix + rr + 1 + pw, iy + rr + 1 + ph
+    if sx0 < 0 or sy0 < 0 or sx1 > img.shape[1] or sy1 > img.shape[0]:
+        return None
+    area = np.maximum(img[sy0:sy1, sx0:sx1].astype(np.float32) - med, 0.0)
+    sigma = res.noise_dn if res.noise_dn > 0 else 1.0
+    thr = max(foreign_sigma * sigma, 0.2 * float(app.patch.max()))
+    # what the target can darken at the predicted placement (its patch
+    # grey-dilated by a pixel: the prediction's sub-pixel error): a pixel
+    # darker than that by thr is something else's
+    own = np.zeros(area.shape, np.float32)
+    oy, ox = iy - sy0, ix - sx0
+    own[oy:oy + ph, ox:ox + pw] = app.own()
+    foreign = (area - own > thr).astype(np.uint8)
+    if not foreign.any():
+        # nothing darker than the target's look anywhere near: the plain
+        # (OpenCV) match finds the same minimum, at a fraction of the cost
+        m = match_appearance(res, app, polarity, u_px, v_px, radius_px)
+        return None if m is None else (m[0], m[1], m[2], 0.0, 0)
+    fy, fx = np.nonzero(foreign)
+    n_foreign = int(np.count_nonzero((np.abs(fx + sx0 + x0 - u_px) > extent_px)
+                                     | (np.abs(fy + sy0 + y0 - v_px) > extent_px)))
+    valid_f = 1.0 - cv2.dilate(foreign, np.ones((3, 3), np.uint8)).astype(np.float32)
+    win = np.lib.stride_tricks.sliding_window_view(area, (ph, pw))
+    val = np.lib.stride_tricks.sliding_window_view(valid_f, (ph, pw))
+    t = app.patch
+    m = app.mask
+    w = val * m
+    # one-sided: where the frame is lighter than the target's look the
+    # target is not there (full weight); darker, something may be on it
+    # (at most thr counts)
+    d = win - t
+    ssd = np.einsum("ijkl,ijkl->ij", w, np.minimum(np.maximum(d, 0.0), thr) ** 2 + np.minimum(d, 0.0) ** 2)
+    en = np.einsum("ijkl,kl->ij", w, t * t)
+    e_all = float((t * t * m).sum())
+    if e_all <= 0:
+        return None
+    cost = np.where(en > 0.25 * e_all, ssd / np.maximum(en, 1e-6), np.float32(3.4e38))
+    yy, xx = np.mgrid[0:cost.shape[0], 0:cost.shape[1]]
+    far = (xx + sx0 - tlx) ** 2 + (yy + sy0 - tly) ** 2 > radius_px * radius_px
+    c = np.where(far, np.float32(3.4e38), cost)
+    my, mx = np.unravel_index(int(np.argmin(c)), c.shape)
+    best = float(c[my, mx])
+    if far[my, mx] or best >= 3e38 or not (0 < mx < c.shape[1] - 1 and 0 < my < c.shape[0] - 1):
+        return None
+    nb = (float(cost[my, mx - 1]), float(cost[my, mx + 1]), float(cost[my - 1, mx]), float(cost[my + 1, mx]))
+    if min(nb) < best or max(nb) >= 3e38:
+        return None
+    fx = _parabola(nb[0], best, nb[1])
+    fy = _parabola(nb[2], best, nb[3])
+    if not (math.isfinite(fx) and math.isfinite(fy)):
+        return None
+    excluded = 1.0 - float(en[my, mx]) / e_all
+    return (x0 + sx0 + mx + fx + app.cx_px, y0 + sy0 + my + fy + app.cy_px, best, excluded, n_foreign)
+
+
+def unexplained_px(res: FrameResult, app: Appearance, polarity: int, u_px: float, v_px: float,
+                   radius_px: float, extent_px: float, bbox: tuple | None = None,
+                   foreign_sigma: float = 4.0) -> int:
+    """How many pixels of a blob (inside its bbox, full-frame (x0, y0, x1,
+    y1) end exclusive; None: the whole window) no placement of the target's
+    look explains: the look (grey-dilated by a pixel) is placed at every whole-
+    pixel shift within radius_px of (u_px, v_px), and the residual's pixels
+    darker than it by `foreign_sigma` noise sigmas (and a fifth of its peak)
+    farther than extent_px (each axis) from the placed centroid are counted;
+    -> the smallest count (0: the blob is the target as it was, or the
+    target coming out of a cloud; a bird or an aircraft touching it leaves
+    its own pixels at every placement), -1 if the window is off the frame."""
+    r = res.residual.get(polarity)
+    if r is None:
+        return -1
+    img, med = r
+    ph, pw = app.patch.shape
+    x0, y0 = res.roi[0], res.roi[1]
+    tlx, tly = u_px - x0 - app.cx_px, v_px - y0 - app.cy_px
+    ix, iy = int(round(tlx)), int(round(tly))
+    rr = int(math.ceil(radius_px))
+    e = int(math.ceil(extent_px))
+    # the window: every placement's patch and extent box
+    cx, cy = int(round(app.cx_px)), int(round(app.cy_px))
+    sx0 = min(ix - rr, ix + cx - e - rr) - 2
+    sy0 = min(iy - rr, iy + cy - e - rr) - 2
+    sx1 = max(ix + rr + pw, ix + cx + e + rr + 1) + 2
+    sy1 = max(iy + rr + ph, iy + cy + e + rr + 1) + 2
+    sx0, sy0 = max(sx0, 0), max(sy0, 0)
+    sx1, sy1 = min(sx1, img.shape[1]), min(sy1, img.shape[0])
+    if sx1 - sx0 < pw + 2 * rr or sy1 - sy0 < ph + 2 * rr:
+        return -1
+    area = np.maximum(img[sy0:sy1, sx0:sx1].astype(np.float32) - med, 0.0)
+    sigma = res.noise_dn if res.noise_dn > 0 else 1.0
+    thr = max(foreign_sigma * sigma, 0.2 * float(app.patch.max()))
+    dark = area > thr
+    if bbox is not None:
+        inside = np.zeros_like(dark)
+        bx0, by0 = max(bbox[0] - x0 - sx0, 0), max(bbox[1] - y0 - sy0, 0)
+        bx1, by1 = bbox[2] - x0 - sx0, bbox[3] - y0 - sy0
+        if bx1 > bx0 and by1 > by0:
+            inside[by0:by1, bx0:bx1] = True
+        dark &= inside
+    if not dark.any():
+        return 0
+    own = app.own()
+    H, W = area.shape
+    n_dark = int(np.count_nonzero(dark))
+    if extent_px <= 0:
+        # every placement at once: the dark pixels minus those inside the
+        # placed look's reach (where it darkens by more than thr itself, or
+        # the pixel is darker than the look by no more than thr: the same
+        # pixels but for a bird darker than the target over its silhouette,
+        # which the look explains either way), one correlation in OpenCV
+        reach = (own > thr).astype(np.float32)
+        expl = cv2.matchTemplate(dark.astype(np.float32), reach, cv2.TM_CCORR)
+        oy0, ox0 = iy - sy0, ix - sx0
+        yy, xx = np.mgrid[0:expl.shape[0], 0:expl.shape[1]]
+        ok = (xx - ox0) ** 2 + (yy - oy0) ** 2 <= radius_px * radius_px + 1e-9
+        if not ok.any():
+            return -1
+        return int(n_dark - round(float(expl[ok].max())))
+    best = None
+    shifts = _shifts(rr, round(float(radius_px), 1))
+    yy = xx = None
+    for dx, dy in shifts:
+        px, py = ix + dx - sx0, iy + dy - sy0
+        if px < 0 or py < 0 or px + pw > W or py + ph > H:
+            continue
+        if extent_px <= 0:
+            # the dark pixels minus those the placed look explains
+            n = n_dark - int(np.count_nonzero(dark[py:py + ph, px:px + pw]
+                                              & (area[py:py + ph, px:px + pw] - own <= thr)))
+        else:
+            if yy is None:
+                yy, xx = np.mgrid[0:H, 0:W]
+            f = dark.copy()
+            sub = area[py:py + ph, px:px + pw] - own
+            f[py:py + ph, px:px + pw] &= sub > thr
+            ccx, ccy = px + app.cx_px, py + app.cy_px
+            f &= (np.abs(xx - ccx) > extent_px) | (np.abs(yy - ccy) > extent_px)
+            n = int(np.count_nonzero(f))
+        if best is None or n < best:
+            best = n
+            if n == 0:
+                return 0
+    return -1 if best is None else best

@@ -53,7 +53,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from common.camera import CameraModel, direction_from_offset, offset_of_direction
-from common.optical.detect import Blob, Detector, DetectorParams, appearance_of, frame_problem, match_appearance
+from common.optical.detect import (Blob, Detector, DetectorParams, appearance_of, frame_problem,
+                                   match_appearance, match_appearance_robust, unexplained_px)
 from common.optical.error_model import ErrorModel
 from common.params import declared, param
 from common.pointing.mount import MountModel, wrap_pi
@@ -79,7 +80,7 @@ class LockParams:
         "GPS bias allowance of the track prior before the lock", live=True)
     max_rate_rad_s: float = param(0.3, 0.0, 3.0, "rad/s",
         "largest target angular rate a new candidate may have (no track)", live=True)
-    min_sharpness: float = param(0.5, 0.0, 2.0, "",
+    min_sharpness: float = param(0.4, 0.0, 2.0, "",
         "blobs softer than this are cloud gaps, not aircraft", live=True)
     min_acquire_snr: float = param(10.0, 3.0, 100.0, "sigma",
         "contrast a candidate needs to start a lock (tracking may go lower)", live=True)
@@ -137,8 +138,26 @@ class LockParams:
         "the split searches at least this far from the prediction (3 predicted sigmas, at most a quarter of the target)", live=True)
     pull_max_px: float = param(1.0, 0.1, 20.0, "px",
         "a blob's centroid farther than this from the target's matched appearance is pulled by something merged into it", live=True)
+    attach_margin_px: int = param(6, 0, 100, "px",
+        "darkening the target's look cannot explain counts this far around the blob's box", "int", live=True)
+    attach_search: float = param(0.3, 0.0, 1.0, "",
+        "the look is placed within this fraction of its size (at least 2 px) of the blob's centroid to explain it", live=True)
+    robust_min_px: float = param(12.0, 0.0, 1000.0, "px",
+        "from this look size up the attach test and the robust pull test run (a few-pixel look: the plain SSD pull test)", live=True)
+    pull_near_px: float = param(0.25, 0.1, 20.0, "px",
+        "pull_max_px while something darker than the target's look is beside it on its path", live=True)
     split_sigma_factor: float = param(1.5, 1.0, 10.0, "",
         "sigma of a split detection vs a clean one", live=True)
+    split_max_s: float = param(0.25, 0.0, 5.0, "s",
+        "splits are tried up to this long after the last clean detection or position-carrying split", live=True)
+    split_refresh_mismatch: float = param(0.5, 0.0, 1.0, "",
+        "a split matching this well (and leaving out at most split_refresh_excluded) carries the lock's position on", live=True)
+    split_refresh_excluded: float = param(0.2, 0.0, 1.0, "",
+        "share of the target's look a position-carrying split may leave out", live=True)
+    split_max_excluded: float = param(0.5, 0.0, 1.0, "",
+        "a split may leave out at most this share of the target's look (covered by what merged with it)", live=True)
+    attach_min_px: int = param(8, 1, 1000, "px",
+        "pixels darker than the target's look beside it that make a blob 'merged' (something touches the target)", "int", live=True)
 
 
 @dataclass(slots=True)
@@ -265,6 +284,8 @@ class OpticalTracker:
         self._app_range_m = NAN      # the track range it was seen at (NaN: no track)
         self._frame = None           # (detector result, f_px, out, split radius) while deciding
         self._pull = False           # this frame's blob was pulled off the target's appearance
+        self._t_now_ns = 0
+        self._t_merge_ns = 0         # when a blob was last found merged (or split)
         self._sole = False           # this frame's only candidate is alone in the prior's gate (sole_*)
         self._prior_prev = None      # (t_ns, az_el) of the previous frame's track prior
         self._pred_sigma = NAN       # this frame's predictor miss RMS per axis (rad)
@@ -293,6 +314,7 @@ class OpticalTracker:
         prior = fr.prior if have_shafts else None
         hfov = fr.hfov_rad
         self._age_state(fr.t_ns)
+        self._t_now_ns = fr.t_ns
         problem = frame_problem(fr.gray, cam.width_px, cam.height_px, self.detector.params.saturation_dn)
         if not problem and not (math.isfinite(hfov) and 0.0 < hfov < math.pi):
             problem = "no_fov"
@@ -395,7 +417,7 @@ class OpticalTracker:
         # ---- per-candidate tests -------------------------------------------
         cands = []   # (dist_rad or nan, blob, az_el, ox, oy)
         rej = out.rejected
-        n_near = 0   # blobs inside the gate, whatever their tests said
+        n_near = 0   # objects inside the gate, whatever their tests said
         for b in blobs:
             ox, oy = cam.offset_of_pixel(b.x_px, b.y_px, hfov)
             ox, oy = float(ox), float(oy)
@@ -428,7 +450,9 @@ class OpticalTracker:
                 dist = math.hypot(tx, ty)
                 if not why and dist > gate:
                     why = "gated"
-            n_near += not dist > gate
+            # (background the tests recognised, a cloud edge or gap, glare,
+            # the horizon, is not a second object there)
+            n_near += not dist > gate and why not in ("cloud_edge", "soft", "glare", "horizon")
             if why:
                 rej[why] = rej.get(why, 0) + 1
                 continue
@@ -449,6 +473,8 @@ class OpticalTracker:
                 reason = ("no_candidate" if not blobs else
                           max(rej, key=rej.get) if rej else "no_candidate")
             split = None
+            if reason in ("merged", "size_jump") and self._locked:
+                self._t_merge_ns = t
             if reason in ("size_jump", "merged", "gated", "size") and roi != "outside":
                 split = self._split(res, blobs, out, f_px, hfov, az_s, el_s, mount, pred, gate)
             if split is None:
@@ -492,14 +518,46 @@ class OpticalTracker:
         sp = self._pred_sigma * f_px if math.isfinite(self._pred_sigma) else g_px / p.gate_sigma
         return max(p.split_radius_px, min(3.0 * sp, 0.25 * self._app.size_px))
 
+    def _extent_px(self, f_px: float) -> float:
+        """How far (px, each axis) from the target's centroid darkening its
+        look does not explain still belongs to the target: none when the look
+        is the whole target, half the locked size plus a pixel when the look
+        was taken partly hidden (smaller than the locked area: coming out of
+        a cloud, the target darkens pixels its last look did not have)."""
+        area = (self._area_sr * f_px + PSF_SQRT_AREA_PX) ** 2
+        if not (math.isfinite(area) and self._app.support_px < 0.85 * area):
+            return 0.0
+        s = self._size_rad * f_px + PSF_PX
+        return 0.5 * (s if math.isfinite(s) else self._app.size_px) + 1.0
+
     def _app_usable(self, f_px: float) -> bool:
-        """The appearance at the scale it was seen at (this zoom, this track
-        range, +-5 %), shortly after a clean detection (state tracking)."""
+        """The appearance at the scale it was seen at, within split_max_s of
+        a clean detection."""
+        return bool(self._app_scale_ok(f_px)
+                    and (self._t_now_ns - self._t_last_ns) * 1e-9 <= self.params.split_max_s)
+
+    def _app_scale_ok(self, f_px: float) -> bool:
+        """Locked, with an appearance at the scale it was seen at (this zoom,
+        this track range, +-5 %)."""
         app = self._app
-        return bool(self._locked and self.state == "tracking" and app is not None
+        return bool(self._locked and app is not None
                     and abs(f_px / app.f_px - 1.0) <= 0.05
                     and (not math.isfinite(self._app_range_m)
                          or abs(self._range_m / self._app_range_m - 1.0) <= 0.05))
+
+    def _company(self, b, blobs) -> bool:
+        """Cheap first look: is the blob larger than the target's look, or is
+        another blob within attach_margin_px of it? (Else the robust tests
+        below have nothing to find and are skipped.)"""
+        if self._t_merge_ns and (self._t_now_ns - self._t_merge_ns) * 1e-9 <= 1.0:
+            return True     # a merge seen in the last second: keep looking closely
+        app, mg = self._app, self.params.attach_margin_px
+        ph, pw = app.patch.shape[0] - 6, app.patch.shape[1] - 6     # the look's box (appearance_of pads 3 px)
+        x0, y0, x1, y1 = b.bbox
+        if b.support_px > 1.15 * app.support_px + 4 or x1 - x0 > pw + 3 or y1 - y0 > ph + 3:
+            return True
+        return any(o is not b and o.polarity == self._pol and o.bbox[0] - mg <= x1 and x0 - mg <= o.bbox[2]
+                   and o.bbox[1] - mg <= y1 and y0 - mg <= o.bbox[3] for o in blobs)
 
     def _pulled(self, b) -> bool:
         """A blob that passed every test but whose centroid is more than
@@ -508,14 +566,46 @@ class OpticalTracker:
         its edge slowly enough not to jump its size. Also a blob larger than
         that appearance where the appearance does not match at all."""
         fr = self._frame
-        if fr is None or not self._app_usable(fr[1]) or not math.isfinite(fr[2].pred_x_px):
+        if fr is None:
             return False
-        m = match_appearance(fr[0], self._app, self._pol, fr[2].pred_x_px, fr[2].pred_y_px, fr[3])
+        robust = self._app_scale_ok(fr[1]) and self._app.size_px >= self.params.robust_min_px \
+            and self._company(b, fr[0].blobs)
+        if robust:
+            # something darker than the target's own look touches it (a bird
+            # closing in, an aircraft crossing): no placement of the look
+            # near the blob explains all of it
+            n = unexplained_px(fr[0], self._app, self._pol, b.x_px, b.y_px,
+                               max(2.0, self.params.attach_search * self._app.size_px), self._extent_px(fr[1]),
+                               (b.bbox[0] - self.params.attach_margin_px, b.bbox[1] - self.params.attach_margin_px,
+                                b.bbox[2] + self.params.attach_margin_px, b.bbox[3] + self.params.attach_margin_px))
+            if n >= self.params.attach_min_px:
+                self._pull = True
+                return True
+        if not self._app_usable(fr[1]) or not math.isfinite(fr[2].pred_x_px):
+            return False
+        if not robust and math.hypot(b.x_px - fr[2].pred_x_px, b.y_px - fr[2].pred_y_px) > fr[3] + self.params.pull_max_px:
+            # the blob (alone, no larger than the look) is farther from the
+            # prediction than the look is searched for: the prediction is off
+            # (after an occlusion), and where the look matches near it says
+            # nothing about the blob
+            return False
+        if robust:
+            m = match_appearance_robust(fr[0], self._app, self._pol, fr[2].pred_x_px, fr[2].pred_y_px, fr[3],
+                                        self._extent_px(fr[1]))
+        else:
+            m = match_appearance(fr[0], self._app, self._pol, fr[2].pred_x_px, fr[2].pred_y_px, fr[3])
+            m = None if m is None else (m[0], m[1], m[2], 0.0, 0)
         if m is None or not m[2] <= self.params.split_max_mismatch:
             # the target's look is not on its path, and the blob there is
             # larger than that look: not the target as it was
-            return b.support_px > self.params.merge_area_ratio * self._app.support_px
-        if math.hypot(m[0] - b.x_px, m[1] - b.y_px) > self.params.pull_max_px:
+            return b.support_px > self.params.merge_area_ratio * self._app.support_px + 4.0
+        # something darker than the target's look beside it on its path (a
+        # faint aircraft crossing its outline): a smaller pull is enough
+        # (the look whole: one taken partly hidden differs from the target
+        # coming out of the cloud by more than that)
+        lim = self.params.pull_max_px if m[4] == 0 or self._extent_px(fr[1]) > 0 else \
+            min(self.params.pull_max_px, self.params.pull_near_px)
+        if math.hypot(m[0] - b.x_px, m[1] - b.y_px) > lim:
             self._pull = True
             return True
         return False
@@ -546,8 +636,9 @@ class OpticalTracker:
         # prediction (it does not update the lock), so it cannot walk onto the bird
         # (3 predicted sigmas, at least split_radius_px, at most a quarter of
         # the target: a match a bird pulled away from the path is refused)
-        m = match_appearance(res, app, self._pol, u, v, self._split_radius_px(f_px, g_px))
-        if m is None or not m[2] <= p.split_max_mismatch:
+        m = match_appearance_robust(res, app, self._pol, u, v, self._split_radius_px(f_px, g_px),
+                                    self._extent_px(f_px))
+        if m is None or not m[2] <= p.split_max_mismatch or not m[3] <= p.split_max_excluded:
             return None
         x, y = m[0], m[1]
         ox, oy = self.camera.offset_of_pixel(x, y, hfov)
@@ -566,6 +657,13 @@ class OpticalTracker:
                  bbox=(int(x - h[0]), int(y - h[1]), int(x + h[0]) + 1, int(y + h[1]) + 1))
         cand = (dist, b, ae, ox, oy)
         out.reason = "split"
+        if m[2] <= p.split_refresh_mismatch and m[3] <= p.split_refresh_excluded and self._extent_px(f_px) == 0:
+            # a close match of nearly all of the target's look: its position
+            # (not its rate, size, offset or look) carries the path on
+            # through a long merge (a bird or an aircraft crossing slowly)
+            self._last = ae
+            self._t_last_ns = self._t_now_ns
+            self.state = "tracking"
         return cand
 
     # -- decisions -----------------------------------------------------------------
