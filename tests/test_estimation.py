@@ -536,13 +536,83 @@ def test_acceleration_prediction_off_is_the_constant_velocity_core():
 
 def test_acceleration_prediction_is_capped_by_the_horizon():
     fixes = _turn_fixes(0.0, 20.0)
-    f = TrackFilter(EstimatorParams(accel_tau_s=0.7, accel_horizon_s=1.0))
+    f = TrackFilter(EstimatorParams(accel_tau_s=0.7, accel_horizon_s=1.0, turn_horizon_s=0.0))
     for fx in fixes:
         f.update_fix(fx, fx.t_sample_s)
     t_last = fixes[-1].t_sample_s
     v1 = f.state_at(t_last + 1.0).vel_enu_mps
     v3 = f.state_at(t_last + 3.0).vel_enu_mps
     assert v3 == pytest.approx(v1, abs=1e-12)  # no acceleration applied past the horizon
+
+
+def _angle_from(p_site, p):
+    """Angle (deg) between two directions seen from the site origin."""
+    a = math.sqrt(sum(x * x for x in p_site))
+    b = math.sqrt(sum(x * x for x in p))
+    return math.degrees(math.acos(min(1.0, sum(x * y for x, y in zip(p_site, p)) / (a * b))))
+
+
+def test_a_long_prediction_keeps_turning_on_a_loiter_circle():
+    # GIVEN a 20 m/s, 100 m loiter circle around the site fused for 20 s
+    fixes = _turn_fixes(0.0, 20.0)
+    t_last = fixes[-1].t_sample_s
+    turning = TrackFilter(EstimatorParams(accel_tau_s=0.7, turn_horizon_s=10.0))
+    straight = TrackFilter(EstimatorParams(accel_tau_s=0.7))      # the default: straight on
+    for fx in fixes:
+        turning.update_fix(fx, fx.t_sample_s)
+        straight.update_fix(fx, fx.t_sample_s)
+    # (seen from the site, straight on: 4.3 deg off after 5 s, 33.5 deg after 10 s; turning:
+    # 4.0 and 4.5 deg, the speed reached at accel_horizon_s ~13 % high: the low-passed
+    # acceleration lags the turn)
+    for gap_s, max_deg, straight_min_deg in ((5.0, 4.3, 4.3), (10.0, 6.0, 30.0)):
+        # WHEN the radio is silent and the track is predicted gap_s past the last fix
+        truth_p, truth_v = _turn(t_last + gap_s)
+        s = turning.state_at(t_last + gap_s)
+        s_straight = straight.state_at(t_last + gap_s)
+        # THEN the prediction stays near the circle, where the straight-on prediction leaves it
+        err = _angle_from(truth_p, s.pos_enu_m)
+        assert err < max_deg, (gap_s, err)
+        assert _angle_from(truth_p, s_straight.pos_enu_m) > straight_min_deg
+        # AND it is still turning (its heading follows the circle's within 15 deg)
+        h_true = math.atan2(truth_v[0], truth_v[1])
+        h_pred = math.atan2(s.vel_enu_mps[0], s.vel_enu_mps[1])
+        assert abs(math.remainder(h_pred - h_true, 2 * math.pi)) < math.radians(15.0), gap_s
+
+
+def test_the_turn_ends_at_the_turn_horizon_and_leaves_short_predictions_alone():
+    fixes = _turn_fixes(0.0, 20.0)
+    t_last = fixes[-1].t_sample_s
+    on = TrackFilter(EstimatorParams(accel_tau_s=0.7, accel_horizon_s=2.0, turn_horizon_s=6.0))
+    off = TrackFilter(EstimatorParams(accel_tau_s=0.7, accel_horizon_s=2.0, turn_horizon_s=0.0))
+    for fx in fixes:
+        on.update_fix(fx, fx.t_sample_s)
+        off.update_fix(fx, fx.t_sample_s)
+    # GIVEN predictions within the acceleration horizon THEN turning changes nothing (bit for bit)
+    for dt in (0.01, 0.5, 2.0):
+        assert on.state_at(t_last + dt).pos_enu_m == off.state_at(t_last + dt).pos_enu_m
+        assert on.state_at(t_last + dt).vel_enu_mps == off.state_at(t_last + dt).vel_enu_mps
+    # AND past the turn horizon the prediction goes on straight, at the speed it turned with
+    v6 = on.state_at(t_last + 6.0).vel_enu_mps
+    v9 = on.state_at(t_last + 9.0)
+    assert v9.vel_enu_mps == pytest.approx(v6, abs=1e-12)
+    p6 = on.state_at(t_last + 6.0).pos_enu_m
+    assert v9.pos_enu_m == pytest.approx(tuple(p + v * 3.0 for p, v in zip(p6, v6)), abs=1e-9)
+
+
+def test_a_fix_after_a_long_gap_is_gated_against_the_turning_prediction():
+    # GIVEN a loiter circle fused for 20 s and a 7 s outage (longer than lost_after_s)
+    fixes = _turn_fixes(0.0, 20.0)
+    t_last = fixes[-1].t_sample_s
+    f = TrackFilter(EstimatorParams(accel_tau_s=0.7, turn_horizon_s=10.0))
+    for fx in fixes:
+        f.update_fix(fx, fx.t_sample_s)
+    t = t_last + 7.0
+    p, v = _turn(t)
+    # WHEN the next fix arrives on the circle
+    res = f.update_fix(FixInput(t, p, v, hdop=1.0, fix_id="back", gps_time_known=True), t)
+    # THEN it is fused as a continuation of the track (not a restart): tracking at once
+    assert res.accepted and not res.reinitialised
+    assert f.status_at(t) == "tracking"
 
 
 def test_acceleration_prediction_out_of_order_equals_in_order():
@@ -566,10 +636,11 @@ def test_acceleration_prediction_out_of_order_equals_in_order():
 
 def test_reinitialisation_forgets_the_acceleration():
     fixes = _turn_fixes(0.0, 10.0)
-    f = TrackFilter(EstimatorParams(accel_tau_s=0.7, lost_after_s=2.0, coast_after_s=0.5))
+    f = TrackFilter(EstimatorParams(accel_tau_s=0.7, lost_after_s=2.0, coast_after_s=0.5,
+                                    outage_memory_s=0.0))
     for fx in fixes:
         f.update_fix(fx, fx.t_sample_s)
-    # a fix long after: the track restarts there, at rest in acceleration
+    # a fix long after (no outage memory): the track restarts there, at rest in acceleration
     t = fixes[-1].t_sample_s + 10.0
     p, v = _turn(t)
     res = f.update_fix(FixInput(t, p, v, hdop=1.0, fix_id="x", gps_time_known=True), t)

@@ -289,3 +289,29 @@ def test_optical_floors_a_perfect_estimate_and_the_exact_bias_at_a_clouds_start(
     b = S.shafts_to_dirs(ch_o.el_true[w], ch_o.az_true[w])
     e = np.degrees(np.arccos(np.clip(np.sum(b * u[w], -1), -1, 1)))
     assert math.sqrt(np.mean(e * e)) < min(1.0, 0.7 * r_gps["rms_deg"])
+
+
+def test_the_plants_reacquisition_floor_knows_slew_limits_and_plant_fits():
+    """bench/tracking/floor.py: the earliest a plant fit can be settled on target
+    with any command the gate passes, from a held command (the run's own)."""
+    import math
+
+    import numpy as np
+
+    from bench.tracking.floor import axis_floor_ticks
+    dt, n, k0 = 0.005, 900, 100
+    held = np.zeros(n)                               # the run held its command (and the plant) at 0
+    thr = np.full(n, math.radians(2.0))
+
+    def floor_s(fit, gap_rad, slew):
+        k = axis_floor_ticks(fit, "el", dt, 1, held, held, np.full(n, gap_rad), thr, k0, slew)
+        return None if k is None else k * dt
+    # GIVEN the target where the plant already is THEN the floor is 0
+    assert floor_s("fast", 0.0, 2.0) == 0.0
+    # GIVEN a 5.7 deg gap THEN it takes time, at least the command's ramp at the slew limit
+    fast, slow = floor_s("fast", 0.1, 2.0), floor_s("slow", 0.1, 2.0)
+    assert fast is not None and slow is not None
+    assert fast >= (0.1 - math.radians(2.0)) / 2.0
+    # AND the slow fit needs longer than the fast one, a lower slew limit longer still
+    assert slow > fast
+    assert floor_s("fast", 0.1, 0.5) > fast

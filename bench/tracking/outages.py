@@ -21,7 +21,12 @@ Figures per outage (degrees, seconds), boresight vs the true line of sight:
   camera's frame, at the zoom the zoom scheduler chose (the GPS-only zoom
   rule of the suite: bench/tracking/composer.py zoom_params), beside the same
   fraction without the outage;
-- ``max_out_deg``: the largest error during the outage.
+- ``max_out_deg``: the largest error during the outage;
+- ``floor_s`` (ours, where back_s > FLOOR_FROM_S): the plant's own floor for
+  back_s (bench/tracking/floor.py): the earliest that plant fit could be
+  settled on target for 1 s with any command stream the safety gate passes
+  from the first frame on, knowing the target and the plant exactly. Above
+  TARGET_BACK_S the target is blocked by the plant; below it, by the law.
 
 Configurations: ours (the defaults of common/) and, to show what each part of
 the outage handling brings, ours with it switched off (CONFIGS). Not cached:
@@ -59,6 +64,10 @@ TARGET_EXCESS_DEG = 0.2
 TARGET_IN_FOV_5S = 0.95
 
 
+# the plant's floor (bench/tracking/floor.py) is computed where the law missed the target
+FLOOR_FROM_S = TARGET_BACK_S
+
+
 @dataclass(frozen=True)
 class OutageFigures:
     back_s: float
@@ -66,6 +75,7 @@ class OutageFigures:
     in_fov_out: float
     in_fov_out_base: float
     max_out_deg: float
+    floor_s: float = math.nan    # the plant's floor for back_s (NaN: not computed)
 
 
 def silence(stream: C.FixStream, t0_s: float, length_s: float) -> tuple:
@@ -104,7 +114,7 @@ def figures(t, err, err_base, fov, fov_base, t0, length, t_first) -> OutageFigur
                          float(np.max(err[o])))
 
 
-def _errors(sc, t, pos, ch, fit):
+def _errors(sc, t, pos, ch, fit, plant: list | None = None):
     el, az = C.run_plant(sc, fit, ch)
     bore = S.shafts_to_dirs(el, az)
     u = pos / np.linalg.norm(pos, axis=-1, keepdims=True)
@@ -112,7 +122,23 @@ def _errors(sc, t, pos, ch, fit):
     err = angle_between_rad(bore, u) * S.DEG
     b_az, b_el = S._az_el(bore)
     fov = S.in_fov(b_az, b_el, u, C.hfov_rad(ch.zoom_pos))
+    if plant is not None:
+        plant[:] = [el, az]
     return err, fov
+
+
+def floor_for(sc, cfg, t, pos, ch, fit, plant, err_base, t_first, back_s) -> float:
+    """The plant's floor for back_s (bench/tracking/floor.py) on this run: the
+    earliest the fit could be settled on target with any command the gate
+    passes from the first frame on. The default mount (shafts = base angles)."""
+    from bench.tracking.floor import back_floor_s
+    u = pos / np.linalg.norm(pos, axis=-1, keepdims=True)
+    t_az, t_el = S._az_el(u)
+    thr = np.radians(np.maximum(BACK_DEG, BACK_RATIO * err_base))
+    el, az = plant
+    return back_floor_s(fit, 1.0 / C.TICK_HZ, C.PLANT_DELAY_TICKS, ch.cmd_el_rad, ch.cmd_az_rad,
+                        el, az, t_el, t_az, thr, t_first, cfg.safety.slew_el_rad_s,
+                        cfg.safety.slew_az_rad_s, upper_s=back_s)
 
 
 def run_seed(task) -> list:
@@ -131,18 +157,35 @@ def run_seed(task) -> list:
         st, t_first = silence(stream, OUTAGE_START_S, length)
         ch = C.run_chain(sc, cfg, st, truth_pos=pos)
         for f in fits:
-            err, fov = _errors(sc, t, pos, ch, f)
+            plant: list = []
+            err, fov = _errors(sc, t, pos, ch, f, plant)
             eb, fb = base_err[f]
             fig = figures(t, err, eb, fov, fb, OUTAGE_START_S, length, t_first)
+            if cfg.name != "ours[outage handling off]" and fig.back_s > FLOOR_FROM_S:
+                fig = replace(fig, floor_s=floor_for(sc, cfg, t, pos, ch, f, plant, eb, t_first,
+                                                     fig.back_s))
             out.append({"scenario": name, "seed": seed, "config": cfg.name, "fit": f,
                         "length_s": length, **vars(fig)})
     return out
 
 
+TURN_HORIZON_TRIED_S = 6.0
+
+
+def ours_turning():
+    """Ours with the prediction turning past accel_horizon_s (EstimatorParams.turn_horizon_s,
+    off by default: docs/tracking-benchmark.md section 4b)."""
+    cfg = ours()
+    return replace(cfg, name=f"ours[turning prediction {TURN_HORIZON_TRIED_S:g} s]",
+                   label=f"ours, turning prediction {TURN_HORIZON_TRIED_S:g} s",
+                   estimator=replace(cfg.estimator, turn_horizon_s=TURN_HORIZON_TRIED_S))
+
+
 def configs() -> list:
-    """Ours, and ours with the outage handling switched off (the behaviour before issue 27)."""
+    """Ours, ours with the outage handling switched off (the behaviour before issue 27),
+    and ours with the turning prediction."""
     from bench.tracking.configs import ours_outage_off
-    return [ours(), ours_outage_off()]
+    return [ours(), ours_outage_off(), ours_turning()]
 
 
 def run(args) -> int:
@@ -171,9 +214,12 @@ def run(args) -> int:
              "back: s from the first frame after the outage to within max(2 deg, 1.2 x the "
              "no-outage error) for 0.25 s; excess: RMS over the 10 s after that minus the "
              "no-outage run's; in frame: during the outage (no-outage run in brackets); "
-             "max: largest error during the outage. Mean over seeds [worst seed].", "",
-             "| config | scenario | fit | outage s | back s | excess RMS ° | in frame % | max ° |",
-             "|---|---|---|---|---|---|---|---|"]
+             "max: largest error during the outage. Mean over seeds [worst seed]. floor: the "
+             f"plant's own floor for back (bench/tracking/floor.py), where back > {FLOOR_FROM_S} s: "
+             "the worst seed's back / floor, and its floor.", "",
+             "| config | scenario | fit | outage s | back s | excess RMS ° | in frame % | max ° | "
+             "back / floor |",
+             "|---|---|---|---|---|---|---|---|---|"]
     checks = []
     for cfg in cfgs:
         for name in names:
@@ -187,13 +233,21 @@ def run(args) -> int:
                     fb = np.array([r["in_fov_out_base"] for r in rs])
                     mx = np.array([r["max_out_deg"] for r in rs])
                     bw = float(np.max(b)) if np.all(np.isfinite(b)) else math.nan
+                    worst = rs[int(np.argmax(np.where(np.isfinite(b), b, np.inf)))] if rs else None
+                    fl = worst["floor_s"] if worst is not None else math.nan
+                    ftxt = (f"{bw / fl:.1f} x ({fl:.2f} s)" if math.isfinite(fl) and fl > 0
+                            else (f"floor {fl:.2f} s" if math.isfinite(fl) else ""))
                     lines.append(
                         f"| {cfg.name} | {name} | {f} | {length:.0f} | {np.mean(b):.2f} [{bw:.2f}] | "
                         f"{np.mean(e):+.3f} [{np.max(e):+.3f}] | {100 * np.mean(fo):.1f} "
-                        f"[{100 * np.min(fo):.1f}] ({100 * np.mean(fb):.1f}) | {np.mean(mx):.1f} |")
+                        f"[{100 * np.min(fo):.1f}] ({100 * np.mean(fb):.1f}) | {np.mean(mx):.1f} | {ftxt} |")
                     if cfg.name == "ours":
+                        why = ""
+                        if not bw <= TARGET_BACK_S and math.isfinite(fl):
+                            why = (f"; the plant's floor {fl:.2f} s: "
+                                   + ("blocked by the plant" if fl > TARGET_BACK_S else "the plant allows it"))
                         checks.append((bw <= TARGET_BACK_S, f"{name}/{f}/{length:.0f} s: back "
-                                       f"{bw:.2f} s (worst seed) <= {TARGET_BACK_S} s"))
+                                       f"{bw:.2f} s (worst seed) <= {TARGET_BACK_S} s{why}"))
                         checks.append((float(np.max(e)) <= TARGET_EXCESS_DEG,
                                        f"{name}/{f}/{length:.0f} s: excess RMS {np.max(e):+.3f} deg "
                                        f"(worst seed) <= {TARGET_EXCESS_DEG}"))

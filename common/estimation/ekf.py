@@ -142,7 +142,9 @@ class EstimatorParams:
     accel_tau_s: float = param(0.7, 0.0, 10.0, "s",
         "time constant of the horizontal acceleration estimate from the fused velocities (0 = constant-velocity prediction)", live=True)  # tracking benchmark: manoeuvre-aware prediction through link gaps
     accel_horizon_s: float = param(2.0, 0.0, 10.0, "s",
-        "a prediction applies the estimated acceleration for at most this long, then goes on at constant velocity", live=True)
+        "a prediction applies the estimated acceleration for at most this long, then turns (turn_horizon_s) or goes on at constant velocity", live=True)
+    turn_horizon_s: float = param(0.0, 0.0, 60.0, "s",
+        "past accel_horizon_s a prediction keeps turning at the estimated turn rate (the acceleration across the velocity) until this long after the last fix, then goes on straight; <= accel_horizon_s (the default, 0): straight at once", live=True)  # outages (issue 27): off by default, docs/tracking-benchmark.md 4b
     outage_memory_s: float = param(30.0, 0.0, 600.0, "s",
         "a fix up to this long after the previous accepted one (and more than lost_after_s) is gated against the prediction and fused, keeping velocity and acceleration, instead of restarting the track; 0 = always restart", live=True)  # outages (issue 27): memory across gaps longer than lost_after_s
 
@@ -386,6 +388,7 @@ class TrackFilter:
         self._hdop_thr = p.hdop_threshold
         self._atau = p.accel_tau_s
         self._ahor = p.accel_horizon_s
+        self._thor = p.turn_horizon_s
         self._memory_s = p.outage_memory_s if p.outage_memory_s > p.lost_after_s else 0.0
 
     # -- public API --------------------------------------------------------
@@ -464,6 +467,11 @@ class TrackFilter:
         if self._atau > 0.0 and dt > 0.0:
             # manoeuvre-aware mean: the estimated acceleration over at most the horizon
             h = dt if dt < self._ahor else self._ahor
+            if dt > h and self._thor > h:
+                pe, ve, pn, vn = self._turn_mean(pe, ve, pn, vn, dt, h)
+                return TrackState(t_s, (pe, pn, pu + vu * dt), (ve, vn, vu),
+                                  (p0, p1, p2, p3, p4, p5, p6, p7, p8), status,
+                                  self._last_id, self._t)
             ae, an = self._acc
             kp = h * (dt - 0.5 * h)
             return TrackState(t_s, (pe + ve * dt + ae * kp, pn + vn * dt + an * kp, pu + vu * dt),
@@ -473,6 +481,41 @@ class TrackFilter:
         return TrackState(t_s, (pe + ve * dt, pn + vn * dt, pu + vu * dt), (ve, vn, vu),
                           (p0, p1, p2, p3, p4, p5, p6, p7, p8), status,
                           self._last_id, self._t)
+
+    def _turn_mean(self, pe, ve, pn, vn, dt, h) -> tuple:
+        """The horizontal mean dt after the anchor (dt > h = accel_horizon_s):
+        the estimated acceleration for h, then a turn at the anchor's turn rate
+        w = (v x a) / |v|^2 (the acceleration's component across the velocity),
+        at the speed reached at h, until turn_horizon_s, then straight on: position
+        and velocity continuous in dt. A steady circle is predicted near the
+        circle, where a straight line leaves it (a 20 m/s, 120 m loiter around
+        the site: 33 deg off after 10 s straight on). Keeping the last fix's
+        speed instead (the low-passed acceleration of a turn lags it and has a
+        component along the velocity, so the speed at h is a few % high) was
+        better at 5-10 s but made a fix just past h (a 2.1 s gap) fuse a
+        velocity error that no longer matched the position error, the track
+        then 2-3 m off for seconds. Returns (pe, ve, pn, vn)."""
+        ae, an = self._acc
+        v2 = ve * ve + vn * vn
+        w = (ve * an - vn * ae) / v2 if v2 > 1.0 else 0.0   # below 1 m/s: no heading to turn
+        pe += ve * h + 0.5 * ae * h * h
+        pn += vn * h + 0.5 * an * h * h
+        ve += ae * h
+        vn += an * h
+        te = dt if dt < self._thor else self._thor
+        tt = te - h
+        wt = w * tt
+        if wt * wt > 1e-12:
+            c, sn = math.cos(wt), math.sin(wt)
+            ks, kc = sn / w, (1.0 - c) / w
+            pe += ks * ve - kc * vn
+            pn += ks * vn + kc * ve
+            ve, vn = c * ve - sn * vn, sn * ve + c * vn
+        else:
+            pe += ve * tt
+            pn += vn * tt
+        rest = dt - te
+        return pe + ve * rest, ve, pn + vn * rest, vn
 
     def predict_to(self, t_s: float) -> TrackState | None:
         """Advance the station clock to t_s and return the predicted track.
@@ -748,13 +791,19 @@ class TrackFilter:
         au = a + (b + bd) * dt + qv * c1
         bu = bd + qv * c2
         du = d + qv * dt
-        pe += ve * dt
-        pn += vn * dt
-        pu += vu * dt
         atau = self._atau
-        if atau > 0.0:
+        h = dt if dt < self._ahor else self._ahor
+        if atau > 0.0 and dt > h and self._thor > h:
+            # a long gap: the prediction turns past the acceleration horizon (state_at)
+            ve0, vn0 = ve, vn
+            pe, ve, pn, vn = self._turn_mean(pe, ve, pn, vn, dt, h)
+            pu += vu * dt
+        else:
+            pe += ve * dt
+            pn += vn * dt
+            pu += vu * dt
+        if atau > 0.0 and not (dt > h and self._thor > h):
             # manoeuvre-aware prediction of the mean (the covariance stays the CV one)
-            h = dt if dt < self._ahor else self._ahor
             a_e, a_n = self._acc
             kp = h * (dt - 0.5 * h)
             pe += a_e * kp
