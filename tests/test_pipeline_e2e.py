@@ -15,13 +15,16 @@ chain itself reported following a tracked target: a process starved past
 the gimbal's dead-man (0.25 s) makes the gate hold and soft-start, and a
 fix gap makes the estimator coast; those are the product's own reported
 degradations (the holds themselves are asserted below), so the stretch moves past
-them, within a generous limit (a chain that keeps holding fails). A failure
+them, and past a stall of the gimbal simulator itself (consecutive sim/gimbal
+samples stamped > SIM_STALL_S apart: its plant runs the whole stall on the
+last command it read, the commands sent meanwhile arriving at once), within a generous limit (a chain that keeps holding fails). A failure
 says which stream stopped: each stream's longest gap in its stamps and in
 arrivals here, the seqs missed, the arrival lag, the track events and the
 services' last statuses."""
 
 from __future__ import annotations
 
+import itertools
 import math
 import threading
 import time
@@ -52,6 +55,7 @@ SCORE_S = 10        # the scored stretch
 # soft-starts; the estimator coasts), the next stretch starts this much later
 RESETTLE_S = 2
 FOLLOWED_WINDOW_TIMEOUT_S = 120
+SIM_STALL_S = 0.2   # sim/gimbal is published at 100 Hz: a longer silence is the simulator stalled
 
 
 def _config(tmp_path, scenario, radio, gimbal):
@@ -116,11 +120,17 @@ def pipeline(procs, bus, tmp_path):
 def _not_following(rec) -> list[tuple[int, str]]:
     """(t_sample_ns, what) of everything the chain itself reports as not following a
     tracked target: a gimbal gate state other than following (a dead-man hold, a soft
-    start: gimbal/event and the commands' state), a track not tracking."""
+    start: gimbal/event and the commands' state), a track not tracking; and the
+    gimbal simulator's own stalls."""
     out = [(m.t_sample_ns, f"gimbal {m.text}") for _, m in rec.get("gev")
            if m.kind == "state" and not m.text.startswith("following")]
     out += [(m.t_sample_ns, f"gimbal command {m.state}") for _, m in rec.get("cmd") if m.state != "following"]
     out += [(m.t_sample_ns, f"track {m.status}") for _, m in rec.get("track") if m.status != "tracking"]
+    # the gimbal simulator's own stall (its plant runs it on the last command it read):
+    # consecutive sim/gimbal samples (no seq lost on the bus) stamped far apart
+    simg = sorted((m.seq, m.t_sample_ns) for _, m in rec.get("simg"))
+    out += [(t1, f"sim-gimbal stalled {(t1 - t0) / S_NS:.2f} s") for (q0, t0), (q1, t1) in itertools.pairwise(simg)
+            if q1 == q0 + 1 and t1 - t0 > SIM_STALL_S * S_NS]
     return sorted(out)
 
 
