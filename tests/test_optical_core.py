@@ -274,6 +274,40 @@ def test_an_aircraft_crossing_the_targets_outline_never_pulls_the_detection():
     assert near >= 8 and found_near >= 0.8 * near, (near, found_near)
 
 
+class _Receding(_Scene):
+    """The target flying away fast: its range grows a fixed factor a frame
+    (the benchmark's 1280x720 size sweep: about 8 % a frame)."""
+
+    def __init__(self, span0_px, growth, **kw):
+        super().__init__(**kw)
+        self.r0, self.growth = self.range_m * 14.0 / span0_px, growth
+
+    def frame(self, k, **kw):
+        self.range_m = self.r0 * self.growth ** k
+        return super().frame(k, **kw)
+
+
+def test_a_target_shrinking_fast_with_range_keeps_the_lock():
+    # 130 -> 5 px across in 40 frames at 1280x720: the blob's border (blur,
+    # JPEG, the threshold) does not shrink with the range the locked area is
+    # scaled by; the shrinking target must not be taken for a merged one
+    sc = _Receding(180.0, 1.088, seed=3, w=1280, h=720, hfov_deg=10.0, fps=25.0)
+    trk = sc.tracker()
+    found, reasons = 0, []
+    n = 40
+    for k in range(n):
+        fr, tr = sc.frame(k)
+        out = trk.process(fr)
+        assert tr.hidden_fraction == 0.0 and tr.size_px >= 5, (k, tr.size_px)
+        if out.found:
+            found += 1
+            assert _err(out, tr) < 1.0, (k, out, tr)
+        else:
+            reasons.append((k, out.reason, round(tr.size_px)))
+    assert found >= n - 2, reasons     # the first frame may only start the lock
+    assert trk.counts.get("lock_lost", 0) == 0 and trk.state == "tracking", reasons
+
+
 def test_hidden_by_a_cloud_gives_no_detection_and_is_reacquired_within_half_a_second():
     sc = _Scene(seed=4)
     t_c = 2.5

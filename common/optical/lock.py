@@ -273,6 +273,7 @@ class OpticalTracker:
         self._size_rad = NAN
         self._area_sr = NAN          # (sqrt(area) - PSF_SQRT_AREA_PX) / f, rad
         self._range_m = NAN          # the track range the offset and sizes above are for
+        self._last_support = None    # (support px, track range m or NaN, f_px) of the last accepted blob
         self._pol = 0
         self._sigma = NAN            # last measurement's 1-sigma (rad)
         self._innov2 = {}            # predictor -> mean square error per axis while locked (rad^2)
@@ -710,7 +711,7 @@ class OpticalTracker:
                     return None, "ambiguous"
             b = best[1]
             size = self._size_rad * f_px + PSF_PX
-            area = (self._area_sr * f_px + PSF_SQRT_AREA_PX) ** 2
+            area = self._area_ref_px(f_px)
             if math.isfinite(size) and not (
                     size / p.size_jump_max - 2.5 <= b.size_px <= size * p.size_jump_max + 3.0):
                 return None, "size_jump"
@@ -803,6 +804,7 @@ class OpticalTracker:
         self._tent = []
         self._size_rad = max(tent.size - PSF_PX, 0.5) / f_px
         self._area_sr = max(math.sqrt(c[1].support_px) - PSF_SQRT_AREA_PX, 0.5) / f_px
+        self._last_support = None
         self._pol = tent.pol
         self.state = "tracking"
         if self._last is None or prior is not None:
@@ -814,6 +816,23 @@ class OpticalTracker:
         self._t_last_ns = t
         self._count("lock_acquired")
         return c, ""
+
+    def _area_ref_px(self, f_px: float) -> float:
+        """The support (px) a blob of the locked target should have now: the
+        locked area scaled with range and zoom, or, if larger, the last
+        accepted blob's support scaled by the same factor k (k^1 while it
+        shrinks, k^2 while it grows). The blob's border (blur, JPEG, the
+        threshold) does not scale with range: a target shrinking fast (a few
+        % a frame) keeps more support than the scaled area says, and must not
+        be taken for one that merged with something."""
+        area = (self._area_sr * f_px + PSF_SQRT_AREA_PX) ** 2
+        ls = self._last_support
+        if ls is None or not math.isfinite(area):
+            return area
+        k = f_px / ls[2]
+        if math.isfinite(ls[1]) and math.isfinite(self._range_m) and self._range_m > 0:
+            k *= ls[1] / self._range_m
+        return max(area, ls[0] * (k if k < 1.0 else k * k))
 
     def _rescale(self, range_m: float) -> None:
         """The offset from the track and the apparent size scale with 1/range
@@ -867,6 +886,7 @@ class OpticalTracker:
             ka = 0.3 if a_sr > self._area_sr else 0.05
             self._size_rad += ks * (s_rad - self._size_rad)
             self._area_sr += ka * (a_sr - self._area_sr)
+        self._last_support = (b.support_px, self._range_m, f_px)
         self._t_last_ns = t
         self.state = "tracking"
         return True
