@@ -87,6 +87,10 @@ def start_sim(args, name: str, stop: threading.Event) -> tuple[int, SimBus] | No
     return fd, sb
 
 
+WRITE_LATE_S = 0.1    # a radio chunk written this long after it was due counts as late
+STALL_LOG_S = 0.5     # a lag this long is logged (at most once per 10 s)
+
+
 def run_radio_stream(sim, write: Callable[[bytes], None], *, stop: threading.Event,
                      duration_s: float, pub_truth, truth_rate_hz: float, status,
                      generated_key: str, generated: Callable[[], int],
@@ -96,13 +100,18 @@ def run_radio_stream(sim, write: Callable[[bytes], None], *, stop: threading.Eve
     every chunk that is due (a write that fails — nobody reading a full pty,
     UDP refused — is dropped and counted: the radio talks to the air),
     publish sim/truth at its rate, sleep until the next event, report the
-    counters (`generated_key`, bytes_dropped_no_reader, link_*). `sim` has
-    advance(t), due(t) -> [(t, bytes)], next_event_s(), truth(t) and
-    link.stats. Returns the bytes dropped."""
+    counters (`generated_key`, bytes_dropped_no_reader, link_*, and how late
+    this process wrote: writes_late, chunks written more than WRITE_LATE_S
+    after they were due, and write_late_max_ms: a simulator starved of CPU
+    stops the radio, which the receiving side must not be blamed for; a lag
+    over STALL_LOG_S is also logged). `sim` has advance(t), due(t) ->
+    [(t, bytes)], next_event_s(), truth(t) and link.stats. Returns the bytes
+    dropped."""
     t0_mono = time.monotonic()
     truth_dt = 1.0 / truth_rate_hz
     t_truth = 0.0
     dropped = 0
+    late, late_max_s, t_logged = 0, 0.0, -math.inf
     pending: list[tuple[float, bytes]] = []
     while not stop.is_set():
         t = time.monotonic() - t0_mono
@@ -111,7 +120,15 @@ def run_radio_stream(sim, write: Callable[[bytes], None], *, stop: threading.Eve
         sim.advance(t)
         pending += sim.due(t)
         while pending and pending[0][0] <= t + 0.0005:
-            _, b = pending.pop(0)
+            t_due, b = pending.pop(0)
+            lag = time.monotonic() - t0_mono - t_due
+            if lag > WRITE_LATE_S:
+                late += 1
+                if lag > STALL_LOG_S and t - t_logged > 10.0:
+                    log.warning("radio stream %.2f s behind real time: this process was not scheduled "
+                                "(the machine is overloaded?)", lag)
+                    t_logged = t
+            late_max_s = max(late_max_s, lag)
             try:
                 write(b)
             except OSError as e:
@@ -128,7 +145,8 @@ def run_radio_stream(sim, write: Callable[[bytes], None], *, stop: threading.Eve
         if wait > 0:
             stop.wait(min(wait, 0.05))
         st = sim.link.stats
-        status.counters.update({generated_key: generated(), "bytes_dropped_no_reader": dropped},
+        status.counters.update({generated_key: generated(), "bytes_dropped_no_reader": dropped,
+                                "writes_late": late, "write_late_max_ms": round(late_max_s * 1e3)},
                                **{f"link_{k}": int(v) for k, v in vars(st).items()
                                   if isinstance(v, (int, np.integer))})
     return dropped
