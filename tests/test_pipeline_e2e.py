@@ -11,16 +11,20 @@ The pointing error is scored on the samples' own stamps (sim/gimbal's
 against sim/truth's), never on when this process received them: on a loaded
 machine it receives them up to ~0.8 s late, and at the circle's 0.2 rad/s
 that alone reads as several degrees. It is scored over 10 s in which the
-chain itself reported following a tracked target: a process starved past
-the gimbal's dead-man (0.25 s) makes the gate hold and soft-start, and a
-fix gap makes the estimator coast; those are the product's own reported
-degradations (the holds themselves are asserted below), so the stretch moves past
-them, and past a stall of the gimbal simulator itself (consecutive sim/gimbal
-samples stamped > SIM_STALL_S apart: its plant runs the whole stall on the
-last command it read, the commands sent meanwhile arriving at once), within a generous limit (a chain that keeps holding fails). A failure
-says which stream stopped: each stream's longest gap in its stamps and in
-arrivals here, the seqs missed, the arrival lag, the track events and the
-services' last statuses."""
+chain itself reported following a tracked target. A process starved past
+the gimbal's dead-man (0.25 s) makes the gate hold and soft-start; a fix
+gap makes the estimator coast; a stretch moved later may meet an azimuth
+unwind (the circle turns once in ~31 s and the travel limit takes the
+azimuth a turn back now and then). Those are the product's own reported
+states (the holds themselves are asserted below), so the stretch moves past
+them, and past a stall of the gimbal simulator itself (consecutive
+sim/gimbal samples stamped more than SIM_STALL_S apart: its plant runs the
+stall on the last command it read), within a generous limit: a chain that
+keeps holding fails. A failure says which stream stopped: each stream's
+longest gap in its stamps and in arrivals here, the seqs missed, the arrival
+lag, the track events and the services' last statuses (the radio
+simulators' writes_late / write_late_max_ms say whether the beacon itself
+fell behind)."""
 
 from __future__ import annotations
 
@@ -120,12 +124,15 @@ def pipeline(procs, bus, tmp_path):
 def _not_following(rec) -> list[tuple[int, str]]:
     """(t_sample_ns, what) of everything the chain itself reports as not following a
     tracked target: a gimbal gate state other than following (a dead-man hold, a soft
-    start: gimbal/event and the commands' state), a track not tracking; and the
-    gimbal simulator's own stalls."""
+    start: gimbal/event and the commands' state), a track not tracking, an azimuth
+    unwind; and the gimbal simulator's own stalls."""
     out = [(m.t_sample_ns, f"gimbal {m.text}") for _, m in rec.get("gev")
            if m.kind == "state" and not m.text.startswith("following")]
     out += [(m.t_sample_ns, f"gimbal command {m.state}") for _, m in rec.get("cmd") if m.state != "following"]
     out += [(m.t_sample_ns, f"track {m.status}") for _, m in rec.get("track") if m.status != "tracking"]
+    # an unwind (the travel limit takes the azimuth a turn back: the circle turns
+    # 0.2 rad/s, one turn every ~31 s) is pointing's own reported non-following
+    out += [(m.t_sample_ns, "pointing unwinding") for _, m in rec.get("sp") if m.unwinding]
     # the gimbal simulator's own stall (its plant runs it on the last command it read):
     # consecutive sim/gimbal samples (no seq lost on the bus) stamped far apart
     simg = sorted((m.seq, m.t_sample_ns) for _, m in rec.get("simg"))
@@ -152,7 +159,7 @@ def _followed_window(rec, t_from: int, procs) -> tuple[int, list[str]]:
         skipped.append(f"{bad[0][1]} at +{(bad[0][0] - t_from) / S_NS:.1f} s")
         t_from = max(t for t, _ in bad) + RESETTLE_S * S_NS
         assert time.monotonic() < deadline, \
-            f"no {SCORE_S} s stretch without a hold or a coast: {skipped}\n{_diagnose(rec, t_from, t_to)}"
+            f"no {SCORE_S} s stretch the chain followed: {skipped}\n{_diagnose(rec, t_from, t_to)}"
 
 
 def _diagnose(rec, t_from: int, t_to: int) -> str:
@@ -211,7 +218,7 @@ def test_gimbal_follows_circle_and_holds_when_upstream_dies(pipeline, procs):
     why = (f"RMS {rms:.2f} deg, p95 {np.percentile(errs, 95):.2f} deg; max per scored second: "
            + " ".join(f"{max([e for (t, _), e in zip(simg, errs) if k <= (t - t_from) / S_NS < k + 1] or [-1]):.1f}"
                       for k in range(SCORE_S))
-           + f"\nwindows skipped (the chain reported a hold or a coast): {skipped}\n"
+           + f"\nwindows skipped (the chain reported a hold, a coast or an unwind, or the gimbal sim stalled): {skipped}\n"
            + _diagnose(rec, t_from, t_to))
     # Bound: GPS error (~1.1 deg at 100 m) + filter lag on a 0.2 rad/s orbit + gimbal hold
     # noise; the original's configuration is ~1.3 deg RMS here. 5 deg is the bound a
