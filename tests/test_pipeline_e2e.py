@@ -58,7 +58,8 @@ SCORE_S = 10        # the scored stretch
 # work a process can be starved past the gimbal's dead-man: the gate holds, then
 # soft-starts; the estimator coasts), the next stretch starts this much later
 RESETTLE_S = 2
-FOLLOWED_WINDOW_TIMEOUT_S = 120
+FOLLOWED_WINDOW_TIMEOUT_S = 240
+STREAM_TIMEOUT_S = 60   # a stream silent this long (by its stamps) has stopped
 SIM_STALL_S = 0.2   # sim/gimbal is published at 100 Hz: a longer silence is the simulator stalled
 
 
@@ -151,7 +152,7 @@ def _followed_window(rec, t_from: int, procs) -> tuple[int, list[str]]:
     while True:
         t_to = t_from + SCORE_S * S_NS
         for name in ("simg", "truth", "cmd", "track"):
-            assert rec.wait_sampled(name, t_to + round(TRANSPORT_S * S_NS), max(deadline - time.monotonic(), 1.0)), \
+            assert rec.wait_sampled(name, t_to + round(TRANSPORT_S * S_NS), STREAM_TIMEOUT_S), \
                 f"no {name} past the scored stretch\n{_diagnose(rec, t_from, t_to)}\n{procs.dump()}"
         bad = [(t, what) for t, what in _not_following(rec) if t_from - RESETTLE_S * S_NS < t <= t_to]
         if not bad:
@@ -159,7 +160,8 @@ def _followed_window(rec, t_from: int, procs) -> tuple[int, list[str]]:
         skipped.append(f"{bad[0][1]} at +{(bad[0][0] - t_from) / S_NS:.1f} s")
         t_from = max(t for t, _ in bad) + RESETTLE_S * S_NS
         assert time.monotonic() < deadline, \
-            f"no {SCORE_S} s stretch the chain followed: {skipped}\n{_diagnose(rec, t_from, t_to)}"
+            f"no {SCORE_S} s stretch the chain followed in {FOLLOWED_WINDOW_TIMEOUT_S} s (each hold is " \
+            f"the gimbal's dead-man: a process starved of CPU for > {DEAD_MAN_S} s): {skipped}\n{_diagnose(rec, t_from, t_to)}"
 
 
 def _diagnose(rec, t_from: int, t_to: int) -> str:
@@ -246,7 +248,9 @@ def test_gimbal_follows_circle_and_holds_when_upstream_dies(pipeline, procs):
     assert all(m.track_seq == -1 for m in held)  # a held setpoint names no track sample
     assert any(m.mode == "hold-stale" for m in held)
     last_track_rx = max(m.t_sample_ns for _, m in rec.get("track"))
-    late_cmds = [m for t, m in rec.get("cmd") if t > t_held]
+    # by the commands' own stamps (the gimbal service's clock, this host's): one
+    # stamped before t_held may arrive here after it
+    late_cmds = [m for _, m in rec.get("cmd") if m.t_sample_ns > t_held]
     assert late_cmds, "the gimbal keeps commanding the held position"
     # no command derived from a track sample older than the staleness limit + dead-man
     assert all(m.track_seq == -1 for m in late_cmds)
@@ -255,9 +259,11 @@ def test_gimbal_follows_circle_and_holds_when_upstream_dies(pipeline, procs):
     t_kill2 = time.time_ns()
     handles["pointing"].kill9()
     assert wait_until(lambda: any(m.kind == "state" and m.text.startswith("holding")
-                                  for t, m in rec.get("gev") if t > t_kill2), 10)
+                                  for _, m in rec.get("gev") if m.t_sample_ns > t_kill2), 10)
     t_holding = t_kill2 + round((DEAD_MAN_S + 0.05) * S_NS)      # the dead-man and one tick
-    assert rec.wait_past("cmd", t_holding + 300_000_000)
-    after = [m for t, m in rec.get("cmd") if t > t_holding]
-    assert after and all(m.state == "holding" and m.setpoint_seq == -1 for m in after)
+    assert rec.wait_sampled("cmd", t_holding + 300_000_000)
+    after = [m for _, m in rec.get("cmd") if m.t_sample_ns > t_holding]
+    assert after and all(m.state == "holding" and m.setpoint_seq == -1 for m in after), \
+        [(round((m.t_sample_ns - t_kill2) / S_NS, 3), m.state, m.setpoint_seq, m.reason)
+         for m in after if m.state != "holding" or m.setpoint_seq != -1][:5]
     assert last_track_rx > 0
