@@ -315,3 +315,30 @@ def test_the_plants_reacquisition_floor_knows_slew_limits_and_plant_fits():
     # AND the slow fit needs longer than the fast one, a lower slew limit longer still
     assert slow > fast
     assert floor_s("fast", 0.1, 0.5) > fast
+
+
+def test_estimate_from_switches_pointing_to_the_other_runs_estimate_at_the_given_time():
+    # GIVEN a 20 s circle, its beacon stream and the same stream with the radio silent 10-13 s
+    from bench.tracking import outages as OUT
+    sc = _short()
+    cfg = ours()
+    n = C.n_ticks(sc)
+    pos, _ = C.truth_at(sc, np.arange(n) / C.TICK_HZ)
+    stream = C.beacon_stream(sc, sc.frames.version)
+    silent, t_first = OUT.silence(stream, 10.0, 3.0)
+    # WHEN pointing switches to an estimator on the same stream: nothing changes, bit for bit
+    plain = C.run_chain(sc, cfg, stream, truth_pos=pos)
+    same = C.run_chain(sc, cfg, stream, truth_pos=pos, estimate_from=(12.0, stream))
+    assert np.array_equal(plain.cmd_el_rad, same.cmd_el_rad)
+    assert np.array_equal(plain.cmd_az_rad, same.cmd_az_rad)
+    # WHEN the silenced run's pointing is fed the unbroken estimate from the first frame after
+    out = C.run_chain(sc, cfg, silent, truth_pos=pos)
+    mixed = C.run_chain(sc, cfg, silent, truth_pos=pos, estimate_from=(t_first, stream))
+    k = int(np.searchsorted(plain.t_s, t_first))
+    # THEN it is the silenced run until then, and after it no longer is
+    assert np.array_equal(mixed.cmd_el_rad[:k], out.cmd_el_rad[:k])
+    assert np.array_equal(mixed.cmd_az_rad[:k], out.cmd_az_rad[:k])
+    assert not np.array_equal(mixed.cmd_az_rad[k:], out.cmd_az_rad[k:])
+    # and, its law having caught up, it points where the unbroken run does 5 s later
+    k5 = int(np.searchsorted(plain.t_s, t_first + 5.0))
+    assert np.max(np.abs(mixed.cmd_az_rad[k5:] - plain.cmd_az_rad[k5:])) < np.radians(0.5)

@@ -241,12 +241,20 @@ def n_ticks(sc) -> int:
 
 
 def run_chain(sc, cfg: TrackerConfig, stream: FixStream | None, truth_pos=None,
-              el0_rad: float = 0.0, az0_rad: float = 0.0) -> ChainResult:
+              el0_rad: float = 0.0, az0_rad: float = 0.0,
+              estimate_from: tuple | None = None) -> ChainResult:
     """The estimator, pointing, gimbal-gate and zoom loops over the scenario.
 
     For a "gimbal_floor" configuration there is no estimator: the setpoint is
     the true target direction (truth_pos per tick, ENU m) and the zoom uses the
-    true slant range."""
+    true slant range.
+
+    estimate_from = (t_switch_s, other_stream): a diagnostic (the outage
+    benchmark's "law + plant" figure): a second estimator runs on
+    other_stream alongside, and from t_switch_s on pointing is fed from it
+    instead (stream's later fixes are dropped): e.g. after an outage, the
+    estimate of the run without it, to separate what the estimate costs from
+    what the pointing law and the plant cost."""
     n = n_ticks(sc)
     dt = 1.0 / TICK_HZ
     t_ticks = np.arange(n) * dt
@@ -274,6 +282,11 @@ def run_chain(sc, cfg: TrackerConfig, stream: FixStream | None, truth_pos=None,
     site = sc.site_obj if cfg.geometry == "wgs84" else FlatEarthSite(sc.site_obj)
     conv = FixConverter(site, cfg.v1_latency_s)
     kf = TrackFilter(cfg.estimator)
+    if estimate_from is not None:
+        t_switch, other = estimate_from
+        kf_other = TrackFilter(cfg.estimator)
+        conv_other = FixConverter(site, cfg.v1_latency_s)
+        t_rx_o, fixes_o, fo = other.t_rx_s, other.fixes, 0
     law = PointingLaw(cfg.pointing, mount, limits)
     law.set_measured_position(el0_rad, az0_rad)
     t_rx = stream.t_rx_s
@@ -284,6 +297,18 @@ def run_chain(sc, cfg: TrackerConfig, stream: FixStream | None, truth_pos=None,
     from_state = TrackSample.from_track_state
     for k in range(n):
         t = k * dt
+        if estimate_from is not None and kf is not kf_other:
+            # the other estimator, fused on each of its fixes; from t_switch on it is the
+            # one the loop below feeds and pointing follows (this stream's fixes dropped)
+            if t >= t_switch:
+                kf, conv, t_rx, fixes, fi, nf = kf_other, conv_other, t_rx_o, fixes_o, fo, len(fixes_o)
+            while kf is not kf_other and fo < len(fixes_o) and t_rx_o[fo] <= t:
+                tf, m = t_rx_o[fo], fixes_o[fo]
+                fo += 1
+                if m.fix_valid:
+                    st_o = kf_other.state_at(tf) if kf_other.has_state else None
+                    fx = conv_other.convert(m, st_o.pos_enu_m[2] if st_o is not None else None)
+                    kf_other.update_fix(replace(fx, t_sample_s=fx.t_sample_s - T0_S), tf)
         # fixes that arrived since the last tick: the estimator wakes on each
         while fi < nf and t_rx[fi] <= t:
             tf = t_rx[fi]

@@ -27,6 +27,11 @@ Figures per outage (degrees, seconds), boresight vs the true line of sight:
   settled on target for 1 s with any command stream the safety gate passes
   from the first frame on, knowing the target and the plant exactly. Above
   TARGET_BACK_S the target is blocked by the plant; below it, by the law.
+- ``back_law_s`` (same cases): back_s of the same outage with pointing fed,
+  from the first frame on, the estimate of the run without the outage
+  (bench/tracking/composer.py run_chain estimate_from): what the pointing law
+  and the plant take on their own; back_s minus it is what the estimate after
+  the outage costs.
 
 Configurations: ours (the defaults of common/) and, to show what each part of
 the outage handling brings, ours with it switched off (CONFIGS). Not cached:
@@ -76,6 +81,7 @@ class OutageFigures:
     in_fov_out_base: float
     max_out_deg: float
     floor_s: float = math.nan    # the plant's floor for back_s (NaN: not computed)
+    back_law_s: float = math.nan  # back_s with the no-outage run's estimate from the first frame
 
 
 def silence(stream: C.FixStream, t0_s: float, length_s: float) -> tuple:
@@ -156,6 +162,7 @@ def run_seed(task) -> list:
     for length in OUTAGE_LENGTHS_S:
         st, t_first = silence(stream, OUTAGE_START_S, length)
         ch = C.run_chain(sc, cfg, st, truth_pos=pos)
+        ch_law = None
         for f in fits:
             plant: list = []
             err, fov = _errors(sc, t, pos, ch, f, plant)
@@ -164,6 +171,12 @@ def run_seed(task) -> list:
             if cfg.name != "ours[outage handling off]" and fig.back_s > FLOOR_FROM_S:
                 fig = replace(fig, floor_s=floor_for(sc, cfg, t, pos, ch, f, plant, eb, t_first,
                                                      fig.back_s))
+                if ch_law is None:
+                    # the same outage, pointing fed the no-outage run's estimate from the
+                    # first frame on: what the law and the plant alone cost
+                    ch_law = C.run_chain(sc, cfg, st, truth_pos=pos, estimate_from=(t_first, stream))
+                err_law, _ = _errors(sc, t, pos, ch_law, f)
+                fig = replace(fig, back_law_s=back_time(t, err_law, eb, t_first))
             out.append({"scenario": name, "seed": seed, "config": cfg.name, "fit": f,
                         "length_s": length, **vars(fig)})
     return out
@@ -217,9 +230,12 @@ def run(args) -> int:
              "max: largest error during the outage. Mean over seeds [worst seed]. floor: the "
              f"plant's own floor for back (bench/tracking/floor.py), where back > {FLOOR_FROM_S} s: "
              "the worst seed's back / floor, and its floor.", "",
+             "law + plant: the worst seed's back with pointing fed the no-outage run's estimate "
+             "from the first frame on (what the law and the plant alone take), and back minus "
+             "that (what the estimate after the outage costs).", "",
              "| config | scenario | fit | outage s | back s | excess RMS ° | in frame % | max ° | "
-             "back / floor |",
-             "|---|---|---|---|---|---|---|---|---|"]
+             "back / floor | law + plant s |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     checks = []
     for cfg in cfgs:
         for name in names:
@@ -237,15 +253,23 @@ def run(args) -> int:
                     fl = worst["floor_s"] if worst is not None else math.nan
                     ftxt = (f"{bw / fl:.1f} x ({fl:.2f} s)" if math.isfinite(fl) and fl > 0
                             else (f"floor {fl:.2f} s" if math.isfinite(fl) else ""))
+                    bl = worst["back_law_s"] if worst is not None else math.nan
+                    ltxt = f"{bl:.2f}" if math.isfinite(bl) else ""
+                    if ltxt and math.isfinite(bw):
+                        ltxt += f" (estimate {bw - bl:+.2f})"
                     lines.append(
                         f"| {cfg.name} | {name} | {f} | {length:.0f} | {np.mean(b):.2f} [{bw:.2f}] | "
                         f"{np.mean(e):+.3f} [{np.max(e):+.3f}] | {100 * np.mean(fo):.1f} "
-                        f"[{100 * np.min(fo):.1f}] ({100 * np.mean(fb):.1f}) | {np.mean(mx):.1f} | {ftxt} |")
+                        f"[{100 * np.min(fo):.1f}] ({100 * np.mean(fb):.1f}) | {np.mean(mx):.1f} | {ftxt} | {ltxt} |")
                     if cfg.name == "ours":
                         why = ""
                         if not bw <= TARGET_BACK_S and math.isfinite(fl):
                             why = (f"; the plant's floor {fl:.2f} s: "
                                    + ("blocked by the plant" if fl > TARGET_BACK_S else "the plant allows it"))
+                        if not bw <= TARGET_BACK_S and math.isfinite(bl):
+                            why += (f"; with the no-outage estimate {bl:.2f} s: "
+                                    + ("the law and the plant miss it" if bl > TARGET_BACK_S
+                                       else "the estimate after the outage is what misses it"))
                         checks.append((bw <= TARGET_BACK_S, f"{name}/{f}/{length:.0f} s: back "
                                        f"{bw:.2f} s (worst seed) <= {TARGET_BACK_S} s{why}"))
                         checks.append((float(np.max(e)) <= TARGET_EXCESS_DEG,
