@@ -331,6 +331,32 @@ def test_hidden_by_a_cloud_gives_no_detection_and_is_reacquired_within_half_a_se
     assert t_back - t_out <= 0.5, (t_out, t_back)
 
 
+@pytest.mark.parametrize("seed", [4, 5])
+def test_a_target_coming_out_of_a_cloud_is_retaken_at_its_clean_size(seed):
+    # 1280x720, a cloud grazing the path: the target is retaken while still
+    # partly hidden (a small blob) and its blob grows back to the size it
+    # had before the cloud; that must not be refused (merged, size_jump)
+    # against the partly hidden size or look it was retaken with
+    sc = _Scene(seed=seed, w=1280, h=720, span_px=36.0, fps=25.0)
+    az, el = sc.target_dir(2.0)
+    sc = _Scene(seed=seed, w=1280, h=720, span_px=36.0, fps=25.0,
+                clouds=[[math.degrees(az), math.degrees(el) + 0.25, 0.6, 1.0]], wind_deg_s=0.0)
+    trk = sc.tracker()
+    hidden_seen, missed, out_frames = False, [], 0
+    for k in range(int(4.5 * sc.fps)):
+        fr, tr = sc.frame(k)
+        out = trk.process(fr)
+        if tr.hidden_fraction >= 0.6:
+            hidden_seen = True
+        if hidden_seen and tr.hidden_fraction <= 0.3:
+            # coming out and out of the cloud: found, at the target
+            out_frames += 1
+            if not (out.found and _err(out, tr) <= 1.0):
+                missed.append((k, out.reason, round(tr.hidden_fraction, 2)))
+    assert hidden_seen and out_frames >= 40, out_frames
+    assert len(missed) <= 2, missed
+
+
 def test_one_compact_blob_alone_at_the_track_prior_takes_the_lock_on_its_first_frame():
     """GIVEN a track prior and, in its gate, only the aircraft (compact, of
     the size its wingspan has at the track's range) WHEN the first frame

@@ -132,6 +132,8 @@ class LockParams:
         "capture-time uncertainty (times the gimbal rate into sigma)", live=True)
     split_max_mismatch: float = param(0.85, 0.0, 1.0, "",
         "a merged blob is split at the target's last appearance only if it matches this well (SSD / its energy)", live=True)
+    split_max_hidden: float = param(0.5, 0.0, 1.0, "",
+        "a split is reported only if the look matches this well (SSD / its energy): worse is the target mostly hidden", live=True)
     merge_area_ratio: float = param(1.2, 1.05, 5.0, "",
         "while locked, a blob this much larger (support, plus 4 px) than the locked area has merged with something", live=True)
     split_radius_px: float = param(1.0, 0.5, 50.0, "px",
@@ -156,6 +158,10 @@ class LockParams:
         "share of the target's look a position-carrying split may leave out", live=True)
     split_max_excluded: float = param(0.5, 0.0, 1.0, "",
         "a split may leave out at most this share of the target's look (covered by what merged with it)", live=True)
+    clean_support_ratio: float = param(0.85, 0.0, 1.0, "",
+        "a blob with less support than this x the locked area is partly hidden: it does not refresh the target's look", live=True)
+    clean_max_bg_ratio: float = param(0.5, 0.0, 100.0, "",
+        "a blob whose background spread is above this x its contrast (a cloud's edge beside it) does not refresh the target's look", live=True)
     attach_min_px: int = param(8, 1, 1000, "px",
         "pixels darker than the target's look beside it that make a blob 'merged' (something touches the target)", "int", live=True)
 
@@ -486,7 +492,13 @@ class OpticalTracker:
             choice = split
             if out.reason == "split":
                 self._count("split")
-        elif self._locked and self.state == "tracking" and roi != "outside":
+        elif self._locked and self.state == "tracking" and roi != "outside" \
+                and not choice[1].support_px < p.clean_support_ratio * self._area_ref_px(f_px) \
+                and not choice[1].bg_range_dn > p.clean_max_bg_ratio * choice[1].peak_dn:
+            # the look is refreshed on clean frames only: a blob smaller than
+            # the locked area, or on a spread background (a cloud's edge
+            # beside it), is partly hidden (going into or coming out of a
+            # cloud), and the target coming out must match its whole look
             b0 = choice[1]
             app = appearance_of(res, b0, f_px)
             if app is not None:
@@ -639,7 +651,10 @@ class OpticalTracker:
         # the target: a match a bird pulled away from the path is refused)
         m = match_appearance_robust(res, app, self._pol, u, v, self._split_radius_px(f_px, g_px),
                                     self._extent_px(f_px))
-        if m is None or not m[2] <= p.split_max_mismatch or not m[3] <= p.split_max_excluded:
+        if m is None or not m[2] <= min(p.split_max_mismatch, p.split_max_hidden) or not m[3] <= p.split_max_excluded:
+            # (a worse match: the target more than about half hidden, the
+            # mismatch about the hidden share; the look's centroid is not
+            # that of what is visible)
             return None
         x, y = m[0], m[1]
         ox, oy = self.camera.offset_of_pixel(x, y, hfov)
@@ -802,8 +817,15 @@ class OpticalTracker:
         # the lock: the path from the first to this detection gives the rate
         self._locked = True
         self._tent = []
-        self._size_rad = max(tent.size - PSF_PX, 0.5) / f_px
-        self._area_sr = max(math.sqrt(c[1].support_px) - PSF_SQRT_AREA_PX, 0.5) / f_px
+        s_rad = max(tent.size - PSF_PX, 0.5) / f_px
+        a_sr = max(math.sqrt(c[1].support_px) - PSF_SQRT_AREA_PX, 0.5) / f_px
+        if self._last is not None and math.isfinite(self._size_rad) and math.isfinite(self._area_sr):
+            # retaken in the remembered gate: a target coming out of a cloud
+            # is retaken partly hidden, and must not be refused as it grows
+            # to its size (merged, size_jump): the remembered clean size
+            # (range- and zoom-scaled) stays the reference if it is larger
+            s_rad, a_sr = max(s_rad, self._size_rad), max(a_sr, self._area_sr)
+        self._size_rad, self._area_sr = s_rad, a_sr
         self._last_support = None
         self._pol = tent.pol
         self.state = "tracking"
