@@ -276,22 +276,50 @@ def test_a_beacon_ingest_and_a_mavlink_ingest_run_at_once(procs, bus, tmp_path, 
                 "--set", f'port="udpin:127.0.0.1:{port}"')
     procs.start("run", "estimator", "-c", str(cfg))
     assert bus.wait_for_alive(["ingest", "ingest-mavlink", "estimator"], 30), procs.dump()
-    time.sleep(0.5)
     w = MavlinkWriter(3, 1)
     itow0 = int((time.time() + 18 - 315964800) * 1000) % 604_800_000
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
-        for i in range(60):
-            os.write(master, encode_v2(beacon_id=1, frame_id=i, timestamp_ms=100 * i, itow_ms=itow0 + 100 * i,
-                                       lat_deg=46.5, lon_deg=7.5 + 1e-5 * i, alt_hae_m=800.0, alt_msl_m=750.0))
-            sock.sendto(w.msg("global_position_int", 1000 + 100 * i, round(46.501 * 1e7), round(7.5 * 1e7),
-                              760_000, 60_000, 0, 0, 0, 0), ("127.0.0.1", port))
-            time.sleep(0.05)
     keys = lambda: {k.rsplit("/radio/", 1)[1] for _, _, k in rec.get("fix")}  # noqa: E731
-    assert wait_until(lambda: keys() == {"fix", "fix/mavlink"} and len(rec.get("fix")) >= 110, 15), \
-        (keys(), len(rec.get("fix")), procs.dump())
+
+    def send(sock, i):
+        os.write(master, encode_v2(beacon_id=1, frame_id=i, timestamp_ms=100 * i, itow_ms=itow0 + 100 * i,
+                                   lat_deg=46.5, lon_deg=7.5 + 1e-5 * i, alt_hae_m=800.0, alt_msl_m=750.0))
+        sock.sendto(w.msg("global_position_int", 1000 + 100 * i, round(46.501 * 1e7), round(7.5 * 1e7),
+                          760_000, 60_000, 0, 0, 0, 0), ("127.0.0.1", port))
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        # the same stream, until a fix of each source has come back: both ingests'
+        # publishers have reached this subscriber (no sleep-and-hope)
+        i = 0
+        while keys() != {"fix", "fix/mavlink"}:
+            assert i < 600, (keys(), procs.dump())
+            send(sock, i)
+            i += 1
+            time.sleep(0.05)
+        n_probe = len(rec.get("fix"))
+        for j in range(60):
+            send(sock, i + j)
+            time.sleep(0.05)
+    assert wait_until(lambda: len(rec.get("fix")) >= n_probe + 110, 15), \
+        (keys(), len(rec.get("fix")) - n_probe, procs.dump())
     srcs = {(m.source, m.target_id) for _, m, _ in rec.get("fix")}
     assert srcs == {("mrs", "1"), ("mavlink", "3")}
-    assert bus.counters.seq_gaps == 0 and bus.counters.publisher_restarts == 0
+    # each source on its own key with its own sequence: the gaps the bus counts are
+    # exactly the messages missing on each key (radio/fix is latest-wins and may
+    # drop under load, so real gaps may be > 0), never a false gap from two
+    # publishers' sequences mixed on one topic
+    missing, restarts = 0, 0
+    for name in ("fix", "link", "status"):
+        last: dict[str, int] = {}
+        for _, m, k in rec.get(name):
+            if k in last:
+                missing += max(0, m.seq - last[k] - 1)
+                restarts += m.seq <= last[k] and m.seq <= 1
+            last[k] = m.seq
+    by_key: dict[str, list[int]] = {}
+    for _, m, k in rec.get("fix"):
+        by_key.setdefault(k, []).append(m.seq)
+    assert all(b > a for seqs in by_key.values() for a, b in zip(seqs, seqs[1:])), by_key
+    assert bus.counters.seq_gaps == missing and bus.counters.publisher_restarts == restarts == 0
     assert wait_until(lambda: {m.source for _, m, _ in rec.get("link")} == {"mrs", "mavlink"}, 10)
 
     def est():
