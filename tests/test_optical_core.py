@@ -494,33 +494,3 @@ def test_while_zooming_the_sigma_grows_with_the_offset():
     assert oa.found and ob.found and ob.zooming and not oa.zooming
     assert ob.sigma_x_rad > oa.sigma_x_rad
     assert ob.sigma_x_rad == pytest.approx(math.hypot(oa.sigma_x_rad, 0.05 * abs(ob.offset_x_rad)), rel=0.05)
-
-
-def test_a_target_refused_for_its_size_is_split_off_whatever_else_the_frame_rejected():
-    """GIVEN a locked target WHEN a large dark feature joins its blob (refused:
-    `size`) and specks cut by the detection window's edge are refused more
-    often (`edge`) THEN the target is still split off at its look."""
-    sc = _Scene(seed=6, w=1280, h=720, span_px=36.0, fps=25.0)
-    trk = sc.tracker()
-    for k in range(12):
-        fr, tr = sc.frame(k)
-        out = trk.process(fr)
-    assert out.found and trk.state == "tracking"
-    fr, tr = sc.frame(12)
-    g = fr.gray.copy()
-    u, v = tr.centroid_u_px, tr.centroid_v_px
-    sky = float(np.median(g[int(v) - 40:int(v) + 40, int(u) - 80:int(u) - 40]))
-    # a dark feature twice the target's size, touching its right side
-    cv2.circle(g, (int(u + 0.5 * tr.size_px + 22), int(v)), 24, max(sky - 60.0, 0.0), -1)
-    cv2.GaussianBlur(g, (3, 3), 0, dst=g)
-    # specks straddling the detection window's edges (gate + 2 x the size + 8 px around the prediction)
-    half = out.gate_px + 2.0 * (trk._size_rad * sc.cam.focal_px(sc.hfov) + 3.0) + 8.0
-    px, py = out.pred_x_px, out.pred_y_px
-    for x, y in [(px + sx * half, py + d) for sx in (-1, 1) for d in (-30, 0, 30)] + \
-            [(px + d, py + sy * half) for sy in (-1, 1) for d in (-30, 0, 30)]:
-        cv2.rectangle(g, (int(x) - 6, int(y) - 6), (int(x) + 6, int(y) + 6), max(sky - 60.0, 0.0), -1)
-    fr.gray = g
-    out = trk.process(fr)
-    assert out.rejected.get("edge", 0) > out.rejected.get("size", 0) >= 1, out.rejected
-    assert out.found and out.reason == "split", (out.reason, out.rejected)
-    assert _err(out, tr) < 1.0

@@ -482,11 +482,7 @@ class OpticalTracker:
             split = None
             if reason in ("merged", "size_jump") and self._locked:
                 self._t_merge_ns = t
-            # (also when the frame's most common rejection was another one:
-            # the target's blob refused for its size beside two JPEG specks
-            # at the window's edge)
-            if roi != "outside" and (reason in ("size_jump", "merged", "gated", "size")
-                                     or "size" in rej or "gated" in rej):
+            if reason in ("size_jump", "merged", "gated", "size") and roi != "outside":
                 split = self._split(res, blobs, out, f_px, hfov, az_s, el_s, mount, pred, gate)
             if split is None:
                 out.reason = reason
