@@ -135,7 +135,8 @@ ORIGINAL_ESTIMATOR_VALUES = dict(
     range_max_m=20_000.0, init_fixes=3, init_vel_var_m2_s2=100.0, coast_after_s=0.5,
     lost_after_s=5.0, history_s=2.0, max_future_s=0.2, repeat_tol_s=0.0005,
     accel_tau_s=0.0, accel_horizon_s=2.0,   # constant velocity: no manoeuvre-aware mean
-    outage_memory_s=0.0)                     # a fix after lost_after_s restarts the track
+    outage_memory_s=0.0,                     # a fix after lost_after_s restarts the track
+    turn_horizon_s=0.0)                      # and its prediction goes straight on
 ORIGINAL_ESTIMATOR = EstimatorParams(**ORIGINAL_ESTIMATOR_VALUES)
 
 ORIGINAL_WN_RAD_S = 6.0
