@@ -16,6 +16,7 @@ import numpy as np
 from common import messages as M
 from common.models.truth import truth_state
 from common.models.gps_error import GpsErrorModel
+from common.models.radio_link import earliest_event_s
 
 IDENT_PERIOD_S = 5.0
 STATUS_PERIOD_S = 2.5
@@ -148,10 +149,7 @@ class AdsbSim:
         return out
 
     def next_event_s(self) -> float:
-        t = self._next[0][0] if self._next else math.inf
-        if self.heap:
-            t = min(t, self.heap[0][0])
-        return float(t)
+        return earliest_event_s(self._next[0][0] if self._next else math.inf, self.heap)
 
     def truth(self, t_s: float) -> M.TruthState:
         a = self.aircraft[0]

@@ -15,7 +15,7 @@ from common import gpstime
 from common import messages as M
 from common.models.truth import truth_state
 from common.codec.beacon import encode_v1, encode_v2
-from common.models.radio_link import SerialPacer
+from common.models.radio_link import SerialPacer, earliest_event_s
 
 BOOT_MS = 12_345  # the beacon's millis() when the scenario starts
 
@@ -112,10 +112,7 @@ class BeaconSim:
         return out
 
     def next_event_s(self) -> float:
-        nxt = self.frames_t[self.k] if self.k < len(self.frames_t) else math.inf
-        if self.heap:
-            nxt = min(nxt, self.heap[0][0])
-        return float(nxt)
+        return earliest_event_s(self.frames_t[self.k] if self.k < len(self.frames_t) else math.inf, self.heap)
 
     def truth(self, t_s: float) -> M.TruthState:
         st = self.traj.state(t_s)

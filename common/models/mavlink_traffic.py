@@ -16,7 +16,7 @@ import numpy as np
 from common import messages as M
 from common.models.truth import truth_state
 from common.models.gps_error import GpsErrorModel
-from common.models.radio_link import SerialPacer
+from common.models.radio_link import SerialPacer, earliest_event_s
 
 BOOT_S = (73.2, 412.9)         # each autopilot's time since boot when the scenario starts
 GPS_RAW_RATE_HZ = 2.0
@@ -160,10 +160,7 @@ class MavlinkSim:
         return out
 
     def next_event_s(self) -> float:
-        t = self._next[0][0] if self._next else math.inf
-        if self.heap:
-            t = min(t, self.heap[0][0])
-        return float(t)
+        return earliest_event_s(self._next[0][0] if self._next else math.inf, self.heap)
 
     def truth(self, t_s: float) -> M.TruthState:
         v = self.vehicles[0]

@@ -68,6 +68,14 @@ class SerialPacer:
         return start, self.busy_until_s
 
 
+def earliest_event_s(next_send_s: float, arrivals: list) -> float:
+    """When a simulated source next has something to do: its next scheduled
+    transmission (inf when there is none) or the earliest delivery waiting
+    in its arrival heap (a heapq of tuples whose first item is the arrival
+    time, s), whichever comes first."""
+    return float(min(next_send_s, arrivals[0][0]) if arrivals else next_send_s)
+
+
 def _prob(name, v):
     if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 <= v <= 1.0:
         raise ValueError(f"{name}={v!r}: allowed 0..1")
