@@ -557,14 +557,14 @@ def test_a_long_prediction_keeps_turning_on_a_loiter_circle():
     fixes = _turn_fixes(0.0, 20.0)
     t_last = fixes[-1].t_sample_s
     turning = TrackFilter(EstimatorParams(accel_tau_s=0.7, turn_horizon_s=10.0))
-    straight = TrackFilter(EstimatorParams(accel_tau_s=0.7))      # the default: straight on
+    straight = TrackFilter(EstimatorParams(accel_tau_s=0.7, turn_horizon_s=0.0))
     for fx in fixes:
         turning.update_fix(fx, fx.t_sample_s)
         straight.update_fix(fx, fx.t_sample_s)
-    # (seen from the site, straight on: 4.3 deg off after 5 s, 33.5 deg after 10 s; turning:
-    # 4.0 and 4.5 deg, the speed reached at accel_horizon_s ~13 % high: the low-passed
-    # acceleration lags the turn)
-    for gap_s, max_deg, straight_min_deg in ((5.0, 4.3, 4.3), (10.0, 6.0, 30.0)):
+    # (seen from the site, straight on: 4.3 deg off after 5 s, 33.5 deg after 10 s; turning
+    # from the anchor at its own speed: 0.6 and 2.7 deg. The acceleration mean carried on
+    # past accel_horizon_s, as this prediction did before, was 4.0 and 4.5 deg)
+    for gap_s, max_deg, straight_min_deg in ((5.0, 1.5, 4.3), (10.0, 4.0, 30.0)):
         # WHEN the radio is silent and the track is predicted gap_s past the last fix
         truth_p, truth_v = _turn(t_last + gap_s)
         s = turning.state_at(t_last + gap_s)
@@ -615,6 +615,132 @@ def test_a_fix_after_a_long_gap_is_gated_against_the_turning_prediction():
     assert f.status_at(t) == "tracking"
 
 
+def _figure8_fixes(t0, t1, seed=6):
+    """The suite's figure-eight (common/models/trajectory.py Figure8: 1:2 Lissajous, its turn
+    rate falling from 0.29 rad/s at 20 s to 0.09 at 25 s and reversing at 29 s), 10 Hz fixes."""
+    from common.models.trajectory import Figure8
+    tr = Figure8()
+    rng = random.Random(seed)
+    out = []
+    for i in range(int(round((t1 - t0) / GPS_DT_S))):
+        t = t0 + i * GPS_DT_S
+        p, v, _ = tr._pva(np.array([t]))
+        out.append(noisy_fix(t, p[0], v[0], rng, i, sig_h=0.3, sig_v=0.3, sig_vel=0.05))
+    return out, tr
+
+
+def test_a_changing_turn_is_predicted_straight_on_a_steady_one_turns():
+    # GIVEN a figure-eight fused until 25 s (the turn unwinding: rate 0.09 rad/s, its 3 s
+    # average ~0.18) and a loiter circle fused for 20 s (one turn rate)
+    f8, _tr = _figure8_fixes(5.0, 25.0)
+    circ = _turn_fixes(0.0, 20.0)
+    p = EstimatorParams(accel_tau_s=0.7, turn_horizon_s=10.0)            # turn_steady_rel 0.2
+    straight = EstimatorParams(accel_tau_s=0.7, turn_horizon_s=0.0)
+    anyturn = EstimatorParams(accel_tau_s=0.7, turn_horizon_s=10.0, turn_steady_rel=1e9,
+                              turn_q_scale=1.0)
+    out = {}
+    for name, fixes in (("f8", f8), ("circle", circ)):
+        for tag, par in (("steady", p), ("straight", straight), ("any", anyturn)):
+            f = TrackFilter(par)
+            for fx in fixes:
+                f.update_fix(fx, fx.t_sample_s)
+            out[name, tag] = f, fixes[-1].t_sample_s
+    # WHEN each is predicted 5 s past its last fix
+    def at(key, dt):
+        f, t = out[key]
+        return f.state_at(t + dt)
+    # THEN the figure-eight's prediction is the straight-on one (its turn is not steady) ...
+    for dt in (1.0, 3.0, 5.0, 8.0):
+        assert at(("f8", "steady"), dt).pos_enu_m == pytest.approx(
+            at(("f8", "straight"), dt).pos_enu_m, abs=1e-9)
+        assert at(("f8", "steady"), dt).var_axes == pytest.approx(
+            at(("f8", "straight"), dt).var_axes, rel=1e-12)
+    # ... where turning at its turn rate regardless would turn (tens of metres apart at 5 s)
+    d = [a - b for a, b in zip(at(("f8", "any"), 5.0).pos_enu_m, at(("f8", "straight"), 5.0).pos_enu_m)]
+    assert math.hypot(d[0], d[1]) > 5.0
+    # AND the circle's turns: near the circle, the straight-on prediction far off it
+    t_c = out["circle", "steady"][1] + 5.0
+    truth, _ = _turn(t_c)
+    assert _angle_from(truth, at(("circle", "steady"), 5.0).pos_enu_m) < 1.5
+    assert _angle_from(truth, at(("circle", "straight"), 5.0).pos_enu_m) > 4.0
+
+
+def test_the_turning_prediction_is_continuous_at_the_acceleration_horizon():
+    # GIVEN a loiter circle fused for 20 s, the prediction turning past accel_horizon_s 2 s
+    fixes = _turn_fixes(0.0, 20.0)
+    t_last = fixes[-1].t_sample_s
+    f = TrackFilter(EstimatorParams(accel_tau_s=0.7, accel_horizon_s=2.0, turn_horizon_s=10.0))
+    for fx in fixes:
+        f.update_fix(fx, fx.t_sample_s)
+    # WHEN predicted just before and just after the horizon (and after the blend into the turn)
+    a, b = f.state_at(t_last + 2.0 - 1e-6), f.state_at(t_last + 2.0 + 1e-6)
+    # THEN position, velocity and covariance do not jump (a fix just past the horizon, a
+    # 2.1 s gap, sees the mean it saw before)
+    assert b.pos_enu_m == pytest.approx(a.pos_enu_m, abs=1e-4)
+    assert b.vel_enu_mps == pytest.approx(a.vel_enu_mps, abs=1e-4)
+    assert b.var_axes == pytest.approx(a.var_axes, abs=1e-4)
+    # AND by 2 horizons the mean is the turn from the anchor: its speed the anchor's
+    v0 = f.state_at(t_last).vel_enu_mps
+    v4 = f.state_at(t_last + 4.0).vel_enu_mps
+    assert math.hypot(v4[0], v4[1]) == pytest.approx(math.hypot(v0[0], v0[1]), rel=1e-9)
+
+
+def test_a_steady_turn_grows_the_covariance_with_scaled_process_noise():
+    # GIVEN a loiter circle fused for 20 s; turn_q_scale 0.1 (the default) and 1.0
+    fixes = _turn_fixes(0.0, 20.0)
+    t_last = fixes[-1].t_sample_s
+    low = TrackFilter(EstimatorParams(accel_tau_s=0.7, turn_horizon_s=10.0, turn_q_scale=0.1))
+    full = TrackFilter(EstimatorParams(accel_tau_s=0.7, turn_horizon_s=10.0, turn_q_scale=1.0))
+    for fx in fixes:
+        low.update_fix(fx, fx.t_sample_s)
+        full.update_fix(fx, fx.t_sample_s)
+    # WHEN predicted within the horizon THEN the covariance is the same
+    assert low.state_at(t_last + 1.5).var_axes == full.state_at(t_last + 1.5).var_axes
+    # AND past it, while the prediction turns, it grows less (the same mean) ...
+    for dt in (3.0, 5.0, 10.0):
+        lo, fu = low.state_at(t_last + dt), full.state_at(t_last + dt)
+        assert lo.pos_enu_m == fu.pos_enu_m
+        for i in (0, 2, 3, 5, 6, 8):
+            assert lo.var_axes[i] < fu.var_axes[i]
+    # ... at q * turn_q_scale from the horizon to the turn horizon: the variance added between
+    # 5 and 8 s (velocity variance, constant rate) is a tenth of the full process noise's
+    qh = EstimatorParams().q_accel_h_m2_s3
+    dv_lo = low.state_at(t_last + 8.0).var_axes[2] - low.state_at(t_last + 5.0).var_axes[2]
+    assert dv_lo == pytest.approx(0.1 * qh * 3.0, rel=1e-9)
+    # AND past the turn horizon (straight on again) the full process noise returns
+    dv_after = low.state_at(t_last + 14.0).var_axes[2] - low.state_at(t_last + 11.0).var_axes[2]
+    assert dv_after == pytest.approx(qh * 3.0, rel=1e-9)
+
+
+def test_after_a_gap_on_a_steady_circle_a_fix_pulls_the_track_less():
+    # GIVEN a loiter circle fused for 20 s, turn_q_scale 0.1 (the default) and 1.0
+    fixes = _turn_fixes(0.0, 20.0)
+    t_last = fixes[-1].t_sample_s
+    runs = {q: TrackFilter(EstimatorParams(accel_tau_s=0.7, turn_horizon_s=10.0, turn_q_scale=q))
+            for q in (0.1, 1.0)}
+    for f in runs.values():
+        for fx in fixes:
+            f.update_fix(fx, fx.t_sample_s)
+    # WHEN after a 5 s silence a fix arrives 2 m east of the (same) prediction (a GPS error
+    # the track had averaged out before the gap; h_acc 3 m as the suite's fixes), its
+    # velocity agreeing with the prediction
+    t = t_last + 5.0
+    moved = {}
+    for q, f in runs.items():
+        pred = f.state_at(t)
+        fx = FixInput(t, (pred.pos_enu_m[0] + 2.0, pred.pos_enu_m[1], pred.pos_enu_m[2]),
+                      pred.vel_enu_mps, hdop=1.0, h_acc_m=3.0, v_acc_m=6.0, s_acc_mps=0.12,
+                      fix_id="back",
+                      gps_time_known=True)
+        res = f.update_fix(fx, t)
+        assert res.accepted and not res.reinitialised           # a continuation (reacquired)
+        moved[q] = f.state_at(t).pos_enu_m[0] - pred.pos_enu_m[0]
+    # THEN the position moves towards it half as far with the turn's process noise scaled
+    # (0.52 m against 1.10 m: the velocity the fix confirms says more about the position
+    # when less unmodelled acceleration stands between them)
+    assert 0.0 < moved[0.1] < 0.6 * moved[1.0], moved
+
+
 def test_acceleration_prediction_out_of_order_equals_in_order():
     # GIVEN the same fixes in order and with one arriving 0.35 s late
     fixes = _turn_fixes(0.0, 8.0, seed=9)
@@ -628,10 +754,14 @@ def test_acceleration_prediction_out_of_order_equals_in_order():
     order.insert(k + 3, held)
     for fx in order:
         late.update_fix(fx, fx.t_sample_s + 0.4)
-    # THEN the re-filtered result is the in-order one (the acceleration is in the snapshots)
-    t = fixes[-1].t_sample_s + 0.5
-    assert late.state_at(t).pos_enu_m == pytest.approx(ref.state_at(t).pos_enu_m, abs=1e-9)
-    assert late.state_at(t).vel_enu_mps == pytest.approx(ref.state_at(t).vel_enu_mps, abs=1e-9)
+    # THEN the re-filtered result is the in-order one (the acceleration is in the snapshots,
+    # and the turn rate's average: a 5 s prediction turns the same)
+    for dt in (0.5, 5.0):
+        t = fixes[-1].t_sample_s + dt
+        assert late.state_at(t).pos_enu_m == pytest.approx(ref.state_at(t).pos_enu_m, abs=1e-9)
+        assert late.state_at(t).vel_enu_mps == pytest.approx(ref.state_at(t).vel_enu_mps, abs=1e-9)
+        assert late.state_at(t).var_axes == pytest.approx(ref.state_at(t).var_axes, abs=1e-9)
+    assert late._turn_rate() != 0.0      # (it is a steady turn)
 
 
 def test_reinitialisation_forgets_the_acceleration():

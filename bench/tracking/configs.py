@@ -98,9 +98,10 @@ def ours(**pointing_overrides) -> TrackerConfig:
 def ours_outage_off() -> TrackerConfig:
     """Ours with the outage handling of issue 27 switched off: no re-seed on
     reacquisition, no following a lost track's prediction, the estimator
-    restarting from the first fix after lost_after_s (the behaviour before)."""
+    restarting from the first fix after lost_after_s, its prediction going straight
+    on past the acceleration horizon (the behaviour before)."""
     return replace(ours(), name="ours[outage handling off]", label="ours, outage handling off",
-                   estimator=replace(EstimatorParams(), outage_memory_s=0.0),
+                   estimator=replace(EstimatorParams(), outage_memory_s=0.0, turn_horizon_s=0.0),
                    pointing=replace(PointingParams(), reacquire_reseed=False, follow_lost_s=0.0))
 
 
@@ -136,7 +137,8 @@ ORIGINAL_ESTIMATOR_VALUES = dict(
     lost_after_s=5.0, history_s=2.0, max_future_s=0.2, repeat_tol_s=0.0005,
     accel_tau_s=0.0, accel_horizon_s=2.0,   # constant velocity: no manoeuvre-aware mean
     outage_memory_s=0.0,                     # a fix after lost_after_s restarts the track
-    turn_horizon_s=0.0)                      # and its prediction goes straight on
+    turn_horizon_s=0.0,                      # and its prediction goes straight on
+    turn_steady_tau_s=3.0, turn_steady_rel=0.2, turn_q_scale=1.0)   # (no turn: these do nothing)
 ORIGINAL_ESTIMATOR = EstimatorParams(**ORIGINAL_ESTIMATOR_VALUES)
 
 ORIGINAL_WN_RAD_S = 6.0

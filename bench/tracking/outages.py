@@ -182,23 +182,20 @@ def run_seed(task) -> list:
     return out
 
 
-TURN_HORIZON_TRIED_S = 6.0
-
-
-def ours_turning():
-    """Ours with the prediction turning past accel_horizon_s (EstimatorParams.turn_horizon_s,
-    off by default: docs/tracking-benchmark.md section 4b)."""
+def ours_straight():
+    """Ours with the prediction going straight on past accel_horizon_s
+    (EstimatorParams.turn_horizon_s = 0: the default before the steady-turn
+    prediction, docs/tracking-benchmark.md section 4b)."""
     cfg = ours()
-    return replace(cfg, name=f"ours[turning prediction {TURN_HORIZON_TRIED_S:g} s]",
-                   label=f"ours, turning prediction {TURN_HORIZON_TRIED_S:g} s",
-                   estimator=replace(cfg.estimator, turn_horizon_s=TURN_HORIZON_TRIED_S))
+    return replace(cfg, name="ours[straight prediction]", label="ours, straight on past the horizon",
+                   estimator=replace(cfg.estimator, turn_horizon_s=0.0))
 
 
 def configs() -> list:
     """Ours, ours with the outage handling switched off (the behaviour before issue 27),
-    and ours with the turning prediction."""
+    and ours with the prediction going straight on (no steady-turn prediction)."""
     from bench.tracking.configs import ours_outage_off
-    return [ours(), ours_outage_off(), ours_turning()]
+    return [ours(), ours_outage_off(), ours_straight()]
 
 
 def run(args) -> int:

@@ -143,8 +143,14 @@ class EstimatorParams:
         "time constant of the horizontal acceleration estimate from the fused velocities (0 = constant-velocity prediction)", live=True)  # tracking benchmark: manoeuvre-aware prediction through link gaps
     accel_horizon_s: float = param(2.0, 0.0, 10.0, "s",
         "a prediction applies the estimated acceleration for at most this long, then turns (turn_horizon_s) or goes on at constant velocity", live=True)
-    turn_horizon_s: float = param(0.0, 0.0, 60.0, "s",
-        "past accel_horizon_s a prediction keeps turning at the estimated turn rate (the acceleration across the velocity) until this long after the last fix, then goes on straight; <= accel_horizon_s (the default, 0): straight at once", live=True)  # outages (issue 27): off by default, docs/tracking-benchmark.md 4b
+    turn_horizon_s: float = param(10.0, 0.0, 60.0, "s",
+        "past accel_horizon_s a prediction of a steady turn (turn_steady_rel) turns at the estimated turn rate (the acceleration across the velocity) until this long after the last fix, then goes on straight; <= accel_horizon_s: straight at once", live=True)  # outages (issue 27): docs/tracking-benchmark.md 4b
+    turn_steady_tau_s: float = param(3.0, 0.1, 60.0, "s",
+        "time constant of the slow average of the turn rate that the steadiness test compares the turn rate with", live=True)
+    turn_steady_rel: float = param(0.2, 0.0, 1e9, "",
+        "the prediction turns (turn_horizon_s) only while the turn rate is within this fraction of its slow average (turn_steady_tau_s): a steady turn (a loiter circle), not one that is changing (a figure-8's reversal); 1e9: any turn", live=True)
+    turn_q_scale: float = param(0.1, 0.0, 1.0, "",
+        "while a prediction turns (accel_horizon_s to turn_horizon_s after the last fix, a steady turn) its covariance grows with the process noise times this: the turn explains the acceleration the constant-velocity noise stands for, so the fixes after a gap do not pull the track off what it had learnt", live=True)
     outage_memory_s: float = param(30.0, 0.0, 600.0, "s",
         "a fix up to this long after the previous accepted one (and more than lost_after_s) is gated against the prediction and fused, keeping velocity and acceleration, instead of restarting the track; 0 = always restart", live=True)  # outages (issue 27): memory across gaps longer than lost_after_s
 
@@ -354,6 +360,7 @@ class TrackFilter:
         self._P = (0.0,) * 9   # (pp, pv, vv) per axis e, n, u
         self._ref_v = None     # measured velocity of the newest accepted fix, or None
         self._acc = (0.0, 0.0)  # horizontal acceleration estimate (e, n), m/s^2 (accel_tau_s > 0)
+        self._wbar = NAN       # slow average of the turn rate, rad/s (turn_steady_tau_s)
         self._n_acc = 0        # accepted fixes since (re)initialisation
         self._last_id = None
         # history of processed fixes: [t_sample, fix, snapshot_before, accepted]
@@ -389,6 +396,9 @@ class TrackFilter:
         self._atau = p.accel_tau_s
         self._ahor = p.accel_horizon_s
         self._thor = p.turn_horizon_s
+        self._wtau = p.turn_steady_tau_s
+        self._wrel = p.turn_steady_rel
+        self._tq = p.turn_q_scale
         self._memory_s = p.outage_memory_s if p.outage_memory_s > p.lost_after_s else 0.0
 
     # -- public API --------------------------------------------------------
@@ -469,6 +479,8 @@ class TrackFilter:
             h = dt if dt < self._ahor else self._ahor
             if dt > h and self._thor > h:
                 pe, ve, pn, vn = self._turn_mean(pe, ve, pn, vn, dt, h)
+                if self._tq != 1.0 and self._turn_rate() != 0.0:
+                    p0, p1, p2, p3, p4, p5, p6, p7, p8 = self._turn_cov(dt, h)
                 return TrackState(t_s, (pe, pn, pu + vu * dt), (ve, vn, vu),
                                   (p0, p1, p2, p3, p4, p5, p6, p7, p8), status,
                                   self._last_id, self._t)
@@ -482,40 +494,79 @@ class TrackFilter:
                           (p0, p1, p2, p3, p4, p5, p6, p7, p8), status,
                           self._last_id, self._t)
 
-    def _turn_mean(self, pe, ve, pn, vn, dt, h) -> tuple:
-        """The horizontal mean dt after the anchor (dt > h = accel_horizon_s):
-        the estimated acceleration for h, then a turn at the anchor's turn rate
-        w = (v x a) / |v|^2 (the acceleration's component across the velocity),
-        at the speed reached at h, until turn_horizon_s, then straight on: position
-        and velocity continuous in dt. A steady circle is predicted near the
-        circle, where a straight line leaves it (a 20 m/s, 120 m loiter around
-        the site: 33 deg off after 10 s straight on). Keeping the last fix's
-        speed instead (the low-passed acceleration of a turn lags it and has a
-        component along the velocity, so the speed at h is a few % high) was
-        better at 5-10 s but made a fix just past h (a 2.1 s gap) fuse a
-        velocity error that no longer matched the position error, the track
-        then 2-3 m off for seconds. Returns (pe, ve, pn, vn)."""
+    def _turn_rate(self) -> float:
+        """The anchor's turn rate w = (v x a) / |v|^2 (rad/s) if the turn is steady
+        (within turn_steady_rel of its slow average), else 0."""
+        x = self._x
+        ve, vn = x[1], x[3]
         ae, an = self._acc
         v2 = ve * ve + vn * vn
         w = (ve * an - vn * ae) / v2 if v2 > 1.0 else 0.0   # below 1 m/s: no heading to turn
-        pe += ve * h + 0.5 * ae * h * h
-        pn += vn * h + 0.5 * an * h * h
-        ve += ae * h
-        vn += an * h
+        d = w - self._wbar
+        if not (d if d >= 0.0 else -d) <= self._wrel * (w if w >= 0.0 else -w):
+            return 0.0      # not a steady turn (or no average yet): straight on
+        return w
+
+    def _turn_cov(self, dt, h) -> tuple:
+        """The covariance dt > h after the anchor while the prediction turns: per
+        axis, process noise q for h, q * turn_q_scale until turn_horizon_s, q
+        after (Q composes: three CV steps). Returns the (pp, pv, vv) 9-tuple (e, n, u)."""
         te = dt if dt < self._thor else self._thor
-        tt = te - h
-        wt = w * tt
-        if wt * wt > 1e-12:
-            c, sn = math.cos(wt), math.sin(wt)
-            ks, kc = sn / w, (1.0 - c) / w
-            pe += ks * ve - kc * vn
-            pn += ks * vn + kc * ve
-            ve, vn = c * ve - sn * vn, sn * ve + c * vn
-        else:
-            pe += ve * tt
-            pn += vn * tt
+        out = []
+        P = self._P
+        for i, q in ((0, self._qh), (3, self._qh), (6, self._qv)):
+            a, b, d = P[i], P[i + 1], P[i + 2]
+            for tau, qq in ((h, q), (te - h, q * self._tq), (dt - te, q)):
+                if tau > 0.0:
+                    t2 = tau * tau
+                    a = a + 2.0 * b * tau + d * t2 + qq * t2 * tau / 3.0
+                    b = b + d * tau + qq * t2 * 0.5
+                    d = d + qq * tau
+            out += (a, b, d)
+        return tuple(out)
+
+    def _turn_mean(self, pe, ve, pn, vn, dt, h) -> tuple:
+        """The horizontal mean dt after the anchor (dt > h = accel_horizon_s).
+
+        Without a steady turn: the estimated acceleration for h, then straight
+        on (the same mean as without turn_horizon_s). With one (the turn rate
+        w = (v x a) / |v|^2, the acceleration's component across the velocity,
+        within turn_steady_rel of its slow average): a coordinated turn from
+        the anchor, its velocity rotating at w at its own speed until
+        turn_horizon_s, then straight on; blended from the straight-on mean at
+        h into the turn over the next h (weight (dt - h) / h), so position and
+        velocity are continuous in dt and a fix just past h (a 2.1 s gap) sees
+        nearly the mean it saw before. A steady circle is predicted near the
+        circle, where a straight line leaves it (a 20 m/s, 100 m loiter
+        around the site: 33 deg off after 10 s straight on). Continuing the
+        acceleration mean at h into the turn instead (its speed at h 5-10 %
+        high: a rotating acceleration extrapolated in a straight line, and the
+        low-passed acceleration lags the turn) was 11 m off the circle after
+        5 s and 24 m after 10 s, the turn from the anchor 2.7 m and 5 m (the
+        anchor's own GPS error ~2.3 m). Returns (pe, ve, pn, vn)."""
+        ae, an = self._acc
+        w = self._turn_rate()
+        # the acceleration for h, then straight on
+        r = dt - h
+        veh = ve + ae * h
+        vnh = vn + an * h
+        po_e = pe + ve * h + 0.5 * ae * h * h + veh * r
+        po_n = pn + vn * h + 0.5 * an * h * h + vnh * r
+        if w == 0.0:
+            return po_e, veh, po_n, vnh
+        # the coordinated turn from the anchor, until turn_horizon_s
+        te = dt if dt < self._thor else self._thor
+        wt = w * te
+        c, sn = math.cos(wt), math.sin(wt)
+        ks, kc = sn / w, (1.0 - c) / w
+        vc_e = c * ve - sn * vn
+        vc_n = sn * ve + c * vn
         rest = dt - te
-        return pe + ve * rest, ve, pn + vn * rest, vn
+        pc_e = pe + ks * ve - kc * vn + vc_e * rest
+        pc_n = pn + ks * vn + kc * ve + vc_n * rest
+        b = r / h if h > 0.0 and r < h else 1.0
+        return (po_e + b * (pc_e - po_e), veh + b * (vc_e - veh),
+                po_n + b * (pc_n - po_n), vnh + b * (vc_n - vnh))
 
     def predict_to(self, t_s: float) -> TrackState | None:
         """Advance the station clock to t_s and return the predicted track.
@@ -657,11 +708,11 @@ class TrackFilter:
 
     def _snapshot(self):
         return (self._has, self._t, self._x, self._P, self._ref_v, self._n_acc, self._last_id,
-                self._acc)
+                self._acc, self._wbar)
 
     def _restore(self, s) -> None:
         (self._has, self._t, self._x, self._P, self._ref_v, self._n_acc, self._last_id,
-         self._acc) = s
+         self._acc, self._wbar) = s
 
     def _insert_and_refilter(self, fix, t_now_s):
         hist = self._hist
@@ -693,7 +744,7 @@ class TrackFilter:
 
         Returns (accepted, gate, value, limit, d2, r_pos, snapshot_before, reinit)."""
         snap = (self._has, self._t, self._x, self._P, self._ref_v, self._n_acc, self._last_id,
-                self._acc)
+                self._acc, self._wbar)
         t = fix.t_sample_s
         ze, zn, zu = fix.pos_enu_m
         vel = fix.vel_enu_mps
@@ -798,6 +849,8 @@ class TrackFilter:
             ve0, vn0 = ve, vn
             pe, ve, pn, vn = self._turn_mean(pe, ve, pn, vn, dt, h)
             pu += vu * dt
+            if self._tq != 1.0 and self._turn_rate() != 0.0:
+                ae, be, de, an, bn, dn, au, bu, du = self._turn_cov(dt, h)
         else:
             pe += ve * dt
             pn += vn * dt
@@ -900,6 +953,11 @@ class TrackFilter:
                     sc = amax / math.sqrt(m2)
                     a_e, a_n = a_e * sc, a_n * sc
                 self._acc = (a_e, a_n)
+                # the turn rate's slow average (the turning prediction's steadiness test)
+                v2 = x1 * x1 + x3 * x3
+                w = (x1 * a_n - x3 * a_e) / v2 if v2 > 1.0 else 0.0
+                wb = self._wbar
+                self._wbar = w if wb != wb else wb + dt / (self._wtau + dt) * (w - wb)
         self._t = t
         self._n_acc += 1
         self._last_id = fix.fix_id
@@ -915,6 +973,7 @@ class TrackFilter:
 
     def _init_from(self, fix, rh, rv, rvh, rvv) -> None:
         self._acc = (0.0, 0.0)
+        self._wbar = NAN
         ze, zn, zu = fix.pos_enu_m
         vel = fix.vel_enu_mps
         if vel is None:
