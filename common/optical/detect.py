@@ -45,6 +45,7 @@ from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
+import scipy.fft
 
 from common.params import declared, param
 
@@ -319,11 +320,29 @@ class Appearance:
     support_px: int
     snr: float
     dilated: np.ndarray | None = None   # the patch grey-dilated by a pixel (what it can darken, +-1 px)
+    spectra: dict | None = None         # (fft rows, fft cols) -> the robust match's template spectra
 
     def own(self) -> np.ndarray:
         if self.dilated is None:
             self.dilated = cv2.dilate(self.patch, np.ones((3, 3), np.uint8))
         return self.dilated
+
+    def template_spectra(self, n_rows: int, n_cols: int) -> np.ndarray:
+        """The spectra (real FFT at n_rows x n_cols, conjugated) of mask,
+        mask * patch and mask * patch^2: the templates of the robust match's
+        three correlations (cached per FFT size)."""
+        if self.spectra is None:
+            self.spectra = {}
+        key = (n_rows, n_cols)
+        sp = self.spectra.get(key)
+        if sp is None:
+            m = self.mask.astype(np.float64)
+            t = self.patch.astype(np.float64)
+            sp = np.conj(scipy.fft.rfft2(np.stack((m, m * t, m * t * t)), s=key))
+            if len(self.spectra) >= 8:
+                self.spectra.clear()
+            self.spectra[key] = sp
+        return sp
 
 
 @functools.lru_cache(maxsize=64)
@@ -470,28 +489,20 @@ def match_appearance_robust(res: FrameResult, app: Appearance, polarity: int, u_
     fy, fx = np.nonzero(foreign)
     n_foreign = int(np.count_nonzero((np.abs(fx + sx0 + x0 - u_px) > extent_px)
                                      | (np.abs(fy + sy0 + y0 - v_px) > extent_px)))
-    valid_f = 1.0 - cv2.dilate(foreign, np.ones((3, 3), np.uint8)).astype(np.float32)
-    win = np.lib.stride_tricks.sliding_window_view(area, (ph, pw))
-    val = np.lib.stride_tricks.sliding_window_view(valid_f, (ph, pw))
     t = app.patch
-    m = app.mask
-    w = val * m
-    # one-sided: where the frame is lighter than the target's look the
-    # target is not there (full weight); darker, something may be on it
-    # (at most thr counts)
-    d = win - t
-    ssd = np.einsum("ijkl,ijkl->ij", w, np.minimum(np.maximum(d, 0.0), thr) ** 2 + np.minimum(d, 0.0) ** 2)
-    en = np.einsum("ijkl,kl->ij", w, t * t)
-    e_all = float((t * t * m).sum())
+    e_all = float((t * t * app.mask).sum())
     if e_all <= 0:
         return None
-    cost = np.where(en > 0.25 * e_all, ssd / np.maximum(en, 1e-6), np.float32(3.4e38))
-    yy, xx = np.mgrid[0:cost.shape[0], 0:cost.shape[1]]
+    valid = 1.0 - cv2.dilate(foreign, np.ones((3, 3), np.uint8)).astype(np.float64)
+    cost, en = _robust_cost(area, valid, app, float(np.float32(thr)))
+    cost = np.where(en > 0.25 * e_all, cost, 3.4e38)
+    ch, cw = cost.shape
+    yy, xx = np.mgrid[0:ch, 0:cw]
     far = (xx + sx0 - tlx) ** 2 + (yy + sy0 - tly) ** 2 > radius_px * radius_px
-    c = np.where(far, np.float32(3.4e38), cost)
+    c = np.where(far, 3.4e38, cost)
     my, mx = np.unravel_index(int(np.argmin(c)), c.shape)
     best = float(c[my, mx])
-    if far[my, mx] or best >= 3e38 or not (0 < mx < c.shape[1] - 1 and 0 < my < c.shape[0] - 1):
+    if far[my, mx] or best >= 3e38 or not (0 < mx < cw - 1 and 0 < my < ch - 1):
         return None
     nb = (float(cost[my, mx - 1]), float(cost[my, mx + 1]), float(cost[my - 1, mx]), float(cost[my + 1, mx]))
     if min(nb) < best or max(nb) >= 3e38:
@@ -502,6 +513,64 @@ def match_appearance_robust(res: FrameResult, app: Appearance, polarity: int, u_
         return None
     excluded = 1.0 - float(en[my, mx]) / e_all
     return (x0 + sx0 + mx + fx + app.cx_px, y0 + sy0 + my + fy + app.cy_px, best, excluded, n_foreign)
+
+
+_PAIRS_PER_CHUNK = 1 << 18
+
+
+def _robust_cost(area: np.ndarray, valid: np.ndarray, app: Appearance, thr_dn: float) -> tuple:
+    """The robust match's cost at every whole-pixel placement of the look in
+    `area` (the residual above its median; `valid` 0 on the foreign pixels
+    and a pixel around them, else 1): with w = valid (frame) x mask (look)
+    and d = area - patch,
+
+        ssd = sum w * (min(max(d, 0), thr)^2 + min(d, 0)^2),  en = sum w * patch^2
+
+    -> (ssd / en, en), arrays of (area rows - patch rows + 1, area cols -
+    patch cols + 1); ssd / en is NaN or inf where en is 0.
+
+    Computed exactly without visiting every pixel of the look at every
+    placement: ssd = sum w * d^2 - sum over d > thr of w * (d^2 - thr^2). The
+    first is three correlations of frame-side images (valid * area^2,
+    valid * area, valid) with look-side templates (mask, mask * patch,
+    mask * patch^2), by FFT in float64; the second only has terms where the
+    frame is darker than the look by more than thr, so at a frame pixel
+    above thr (few: the foreign ones are not valid) and a look pixel lighter
+    than the darkest such pixel minus thr: those pairs are listed and summed
+    per placement."""
+    ph, pw = app.patch.shape
+    h, w = area.shape
+    ch, cw = h - ph + 1, w - pw + 1
+    a = area.astype(np.float64)
+    va = valid * a
+    n_rows, n_cols = scipy.fft.next_fast_len(h, True), scipy.fft.next_fast_len(w, True)
+    spec = scipy.fft.rfft2(np.stack((va * a, va, valid)), s=(n_rows, n_cols))
+    # circular correlation at a size >= the area's: the placements inside
+    # the area (the ones kept) do not wrap
+    cc = scipy.fft.irfft2(spec * app.template_spectra(n_rows, n_cols), s=(n_rows, n_cols))[:, :ch, :cw]
+    en = cc[2]
+    ssd = cc[0] - 2.0 * cc[1] + en
+    qy, qx = np.nonzero((valid > 0) & (area > thr_dn))
+    if qy.size:
+        aq = a[qy, qx]
+        t, m = app.patch, app.mask
+        py, px = np.nonzero((m > 0) & (t < float(aq.max()) - thr_dn))
+        if py.size:
+            tp = t[py, px].astype(np.float64)
+            mp = m[py, px].astype(np.float64)
+            corr = np.zeros(ch * cw)
+            step = max(1, _PAIRS_PER_CHUNK // py.size)
+            for k in range(0, qy.size, step):
+                dy = qy[k:k + step, None] - py[None, :]
+                dx = qx[k:k + step, None] - px[None, :]
+                d = aq[k:k + step, None] - tp[None, :]
+                ok = (d > thr_dn) & (dy >= 0) & (dy < ch) & (dx >= 0) & (dx < cw)
+                if ok.any():
+                    corr += np.bincount((dy * cw + dx)[ok], weights=((d * d - thr_dn * thr_dn) * mp)[ok],
+                                        minlength=ch * cw)
+            ssd = ssd - corr.reshape(ch, cw)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return ssd / en, en
 
 
 def unexplained_px(res: FrameResult, app: Appearance, polarity: int, u_px: float, v_px: float,
