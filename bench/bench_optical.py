@@ -7,7 +7,8 @@ Sequences (common/models/camera_render.py, rendered and JPEG-encoded before
 anything is timed, seeded): `sizes` (the target sweeps 3..200 px across),
 `clouds` (drifting clouds hide it, partly and fully), `sun` (the sun and its
 glare beside it), `birds` (birds crossing near it), `second` (a second
-aircraft crossing), `blur` (fast motion: motion blur). The gimbal follows
+aircraft crossing), `blur` (fast motion: motion blur), `large` (a tight
+zoom: the target 80 px across, birds crossing it). The gimbal follows
 the target with a wandering pointing error, the track prior carries a GPS
 like bias, and the tracker gets the true shafts and FOV (the pixel metrics
 do not depend on them).
@@ -62,7 +63,7 @@ from common.optical.lock import FrameIn, OpticalTracker
 from common.optical.prior import predict_track
 
 COINCIDENT_PX = 1.0     # a detection this close to the target is on it (2x the centroid RMS target)
-KINDS = ("sizes", "clouds", "sun", "birds", "second", "blur")
+KINDS = ("sizes", "clouds", "sun", "birds", "second", "blur", "large")
 SIZE_EDGES = [3, 4, 6, 10, 16, 25, 40, 64, 100, 160, 260]
 SNR_EDGES = [0, 15, 30, 60, 120, 1e9]
 BLUR_EDGES = [0, 1, 3, 6, 12, 1e9]
@@ -93,11 +94,11 @@ def _dir(az, el):
 def make_sequence(kind: str, seed: int, n: int, width: int, height: int, fps: float = 25.0) -> Sequence:
     rng = np.random.default_rng([seed, KINDS.index(kind)])
     az0, el0 = math.radians(rng.uniform(0, 360)), math.radians(rng.uniform(12, 35))
-    hfov = math.radians({"sizes": 10.0, "blur": 25.0}.get(kind, 15.0))
+    hfov = math.radians({"sizes": 10.0, "blur": 25.0, "large": 10.0}.get(kind, 15.0))
     cam = CameraModel(width, height)
     f_px = cam.focal_px(hfov)
     w_az = rng.choice([-1, 1]) * math.radians({"blur": 12.0}.get(kind, 1.5))
-    size_px = 18.0 * width / 640
+    size_px = (80.0 if kind == "large" else 18.0) * width / 640
     kw = dict(width_px=width, height_px=height, fps=fps, cloud_count=3, noise_sigma=2.0,
               jpeg_quality=85, latency_s=0.0, latency_jitter_s=0.0, exposure_s=0.01, wind_deg_s=0.05)
     kw["cloud_count"] = 2 if kind == "sizes" else 0
@@ -126,6 +127,15 @@ def make_sequence(kind: str, seed: int, n: int, width: int, height: int, fps: fl
                                          rng.uniform(500, 900), 2.0]])
     elif kind == "blur":
         kw.update(exposure_s=0.03)
+    elif kind == "large":
+        # tracker sim's locked zoom: the target large (80 px across at
+        # 640x360), birds crossing it (merged blobs: the robust match's
+        # regime, the target's own displaced pixels foreign at the prediction)
+        birds = []
+        for i in range(3):
+            birds.append([dur * (0.15 + 0.28 * i), 2.5, rng.uniform(-1.6, -1.2), rng.uniform(-0.3, 0.3),
+                          rng.uniform(0.8, 1.2), rng.uniform(-0.1, 0.1), rng.uniform(30, 60), 0.35])
+        kw.update(bird_list=birds)
     cfg = OpticalConfig(**kw)
     ren = CameraRenderer(cfg, seed=seed)
     seq = Sequence(kind, seed, width, height, fps)

@@ -559,15 +559,30 @@ def _robust_cost(area: np.ndarray, valid: np.ndarray, app: Appearance, thr_dn: f
             tp = t[py, px].astype(np.float64)
             mp = m[py, px].astype(np.float64)
             corr = np.zeros(ch * cw)
-            step = max(1, _PAIRS_PER_CHUNK // py.size)
-            for k in range(0, qy.size, step):
-                dy = qy[k:k + step, None] - py[None, :]
-                dx = qx[k:k + step, None] - px[None, :]
-                d = aq[k:k + step, None] - tp[None, :]
-                ok = (d > thr_dn) & (dy >= 0) & (dy < ch) & (dx >= 0) & (dx < cw)
-                if ok.any():
-                    corr += np.bincount((dy * cw + dx)[ok], weights=((d * d - thr_dn * thr_dn) * mp)[ok],
-                                        minlength=ch * cw)
+            thr2 = thr_dn * thr_dn
+            if qy.size <= ch * cw:
+                # few dark frame pixels: every (frame pixel, look pixel) pair
+                step = max(1, _PAIRS_PER_CHUNK // py.size)
+                for k in range(0, qy.size, step):
+                    dy = qy[k:k + step, None] - py[None, :]
+                    dx = qx[k:k + step, None] - px[None, :]
+                    d = aq[k:k + step, None] - tp[None, :]
+                    ok = (d > thr_dn) & (dy >= 0) & (dy < ch) & (dx >= 0) & (dx < cw)
+                    if ok.any():
+                        corr += np.bincount((dy * cw + dx)[ok], weights=((d * d - thr2) * mp)[ok],
+                                            minlength=ch * cw)
+            else:
+                # few placements (a small radius) for many dark pixels: the
+                # look pixels' frame values at each placement
+                a_valid = np.where(valid > 0, a, -np.inf).ravel()
+                sy, sx = np.divmod(np.arange(ch * cw), cw)
+                at_shift = sy * w + sx
+                at_look = py * w + px
+                step = max(1, _PAIRS_PER_CHUNK // py.size)
+                for k in range(0, ch * cw, step):
+                    d = a_valid.take(at_shift[k:k + step, None] + at_look[None, :]) - tp[None, :]
+                    d = np.maximum(d, thr_dn)       # d <= thr adds nothing
+                    corr[k:k + step] = ((d * d - thr2) @ mp)
             ssd = ssd - corr.reshape(ch, cw)
     with np.errstate(divide="ignore", invalid="ignore"):
         return ssd / en, en
