@@ -57,7 +57,8 @@ from bench.machine import machine_line
 from common import messages as M
 from common.camera import CameraModel
 from common.models.camera_render import FRAME_COUNTER_RECT, CameraRenderer, OpticalConfig, encode_jpeg
-from common.optical.detect import DetectorParams
+from common.optical.detect import (Detector, DetectorParams, _parabola, appearance_of, match_appearance,
+                                   match_appearance_robust)
 from common.optical.error_model import DEFAULT_PATH, ErrorModel
 from common.optical.lock import FrameIn, OpticalTracker
 from common.optical.prior import predict_track
@@ -430,6 +431,129 @@ def service_cpu(window_s: float = 20.0, fps: float = 25.0, width: int = 640, hei
             p.stop()
 
 
+def full_search_robust_match(res, app, polarity, u_px, v_px, radius_px, extent_px=0.0, foreign_sigma=4.0):
+    """`detect.match_appearance_robust` as first written (commit dba4885):
+    sliding windows of the whole look at every shift, one einsum over them
+    (a cost that grows with the look's area times the search area). The
+    reference `--match` and tests/test_optical_robust_match.py compare the
+    detector's own against: the same answers."""
+    r = res.residual.get(polarity)
+    if r is None:
+        return None
+    img, med = r
+    ph, pw = app.patch.shape
+    x0, y0 = res.roi[0], res.roi[1]
+    tlx, tly = u_px - x0 - app.cx_px, v_px - y0 - app.cy_px
+    ix, iy = int(round(tlx)), int(round(tly))
+    rr = int(math.ceil(radius_px + 0.5))
+    sx0, sy0 = ix - rr - 1, iy - rr - 1
+    sx1, sy1 = ix + rr + 1 + pw, iy + rr + 1 + ph
+    if sx0 < 0 or sy0 < 0 or sx1 > img.shape[1] or sy1 > img.shape[0]:
+        return None
+    area = np.maximum(img[sy0:sy1, sx0:sx1].astype(np.float32) - med, 0.0)
+    sigma = res.noise_dn if res.noise_dn > 0 else 1.0
+    thr = max(foreign_sigma * sigma, 0.2 * float(app.patch.max()))
+    own = np.zeros(area.shape, np.float32)
+    oy, ox = iy - sy0, ix - sx0
+    own[oy:oy + ph, ox:ox + pw] = app.own()
+    foreign = (area - own > thr).astype(np.uint8)
+    if not foreign.any():
+        m = match_appearance(res, app, polarity, u_px, v_px, radius_px)
+        return None if m is None else (m[0], m[1], m[2], 0.0, 0)
+    fy, fx = np.nonzero(foreign)
+    n_foreign = int(np.count_nonzero((np.abs(fx + sx0 + x0 - u_px) > extent_px)
+                                     | (np.abs(fy + sy0 + y0 - v_px) > extent_px)))
+    valid_f = 1.0 - cv2.dilate(foreign, np.ones((3, 3), np.uint8)).astype(np.float32)
+    win = np.lib.stride_tricks.sliding_window_view(area, (ph, pw))
+    val = np.lib.stride_tricks.sliding_window_view(valid_f, (ph, pw))
+    t = app.patch
+    m = app.mask
+    w = val * m
+    d = win - t
+    ssd = np.einsum("ijkl,ijkl->ij", w, np.minimum(np.maximum(d, 0.0), thr) ** 2 + np.minimum(d, 0.0) ** 2)
+    en = np.einsum("ijkl,kl->ij", w, t * t)
+    e_all = float((t * t * m).sum())
+    if e_all <= 0:
+        return None
+    cost = np.where(en > 0.25 * e_all, ssd / np.maximum(en, 1e-6), np.float32(3.4e38))
+    yy, xx = np.mgrid[0:cost.shape[0], 0:cost.shape[1]]
+    far = (xx + sx0 - tlx) ** 2 + (yy + sy0 - tly) ** 2 > radius_px * radius_px
+    c = np.where(far, np.float32(3.4e38), cost)
+    my, mx = np.unravel_index(int(np.argmin(c)), c.shape)
+    best = float(c[my, mx])
+    if far[my, mx] or best >= 3e38 or not (0 < mx < c.shape[1] - 1 and 0 < my < c.shape[0] - 1):
+        return None
+    nb = (float(cost[my, mx - 1]), float(cost[my, mx + 1]), float(cost[my - 1, mx]), float(cost[my + 1, mx]))
+    if min(nb) < best or max(nb) >= 3e38:
+        return None
+    fx = _parabola(nb[0], best, nb[1])
+    fy = _parabola(nb[2], best, nb[3])
+    if not (math.isfinite(fx) and math.isfinite(fy)):
+        return None
+    excluded = 1.0 - float(en[my, mx]) / e_all
+    return (x0 + sx0 + mx + fx + app.cx_px, y0 + sy0 + my + fy + app.cy_px, best, excluded, n_foreign)
+
+
+
+def match_cost(seeds: list, frames: int = 40, width: int = 640, height: int = 360) -> int:
+    """The robust appearance match alone, in tracker sim's regime: the
+    `large` sequence's target (80 px across at 640x360 scale), its look from
+    the first frame, matched in later frames from predictions off the truth
+    by up to the lock's search radius there (a quarter of the target: its
+    own displaced pixels are foreign at the prediction, the full path), beside
+    the straightforward full search; the same answers counted, the cost per
+    call (CPU time) and the frames' bare decode floor."""
+    det_p = DetectorParams(mask_rects=counter_mask())
+    t_new, t_ref, floor, same, n_calls, n_robust = [], [], [], 0, 0, 0
+    for seed in seeds:
+        seq = make_sequence("large", seed, frames, width, height)
+        rng = np.random.default_rng([seed, 99])
+        det = Detector(det_p)
+        app = None
+        for k, (jpg, tr) in enumerate(zip(seq.jpegs, seq.truth)):
+            t0 = time.process_time()
+            g = cv2.imdecode(np.frombuffer(jpg, np.uint8), cv2.IMREAD_COLOR)
+            floor.append(time.process_time() - t0)
+            g = cv2.imdecode(np.frombuffer(jpg, np.uint8), cv2.IMREAD_GRAYSCALE)
+            if not _visible(tr):
+                continue
+            res = det.detect(g, size_hint_px=tr.size_px)
+            if app is None:
+                if res.blobs:
+                    b = min(res.blobs, key=lambda b: math.hypot(b.x_px - tr.centroid_u_px, b.y_px - tr.centroid_v_px))
+                    app = appearance_of(res, b, CameraModel(width, height).focal_px(tr.fov_h_rad))
+                continue
+            radius = 0.25 * app.size_px
+            for _ in range(3):
+                u = tr.centroid_u_px + rng.uniform(-radius, radius)
+                v = tr.centroid_v_px + rng.uniform(-0.4 * radius, 0.4 * radius)
+                t0 = time.process_time()
+                a = match_appearance_robust(res, app, 1, u, v, radius)
+                t1 = time.process_time()
+                r = full_search_robust_match(res, app, 1, u, v, radius)
+                t2 = time.process_time()
+                t_new.append(t1 - t0)
+                t_ref.append(t2 - t1)
+                n_calls += 1
+                n_robust += r is not None and (r[3] > 0 or r[4] > 0)
+                same += (a is None and r is None) or (a is not None and r is not None and abs(a[0] - r[0]) <= 1e-3
+                                                       and abs(a[1] - r[1]) <= 1e-3 and abs(a[2] - r[2]) <= 1e-5
+                                                       and abs(a[3] - r[3]) <= 1e-5 and a[4] == r[4])
+    if not n_calls:
+        print("robust match: no calls (the target was never seen)")
+        return 1
+    fl = statistics.median(floor)
+    print(f"\nrobust appearance match, `large` sequence seeds {seeds} ({frames} frames), look "
+          f"{app.patch.shape[1]}x{app.patch.shape[0]} px, radius {0.25 * app.size_px:.1f} px, load average "
+          f"{os.getloadavg()[0]:.1f}: {n_calls} calls ({n_robust} with foreign pixels left out), the same answer "
+          f"as the full search in {same}")
+    print(f"  per call p50 ours {1e3 * statistics.median(t_new):.2f} ms, full search "
+          f"{1e3 * statistics.median(t_ref):.2f} ms ({statistics.median(t_ref) / max(statistics.median(t_new), 1e-9):.1f}x); "
+          f"mean ours {1e3 * statistics.mean(t_new):.2f} ms, full search {1e3 * statistics.mean(t_ref):.2f} ms; "
+          f"the frame's bare decode floor {1e3 * fl:.2f} ms (ours {statistics.median(t_new) / fl:.2f}x it)")
+    return 0 if same == n_calls else 1
+
+
 CLK_TCK = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
 
 
@@ -444,6 +568,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--service", action="store_true",
                    help="only: the whole service as a process at 640x360, 25 fps (CPU, rates, latency)")
     p.add_argument("--window", type=float, default=20.0, help="--service measuring window, s")
+    p.add_argument("--match", action="store_true",
+                   help="only: the robust appearance match's cost per call at tight zoom (the `large` "
+                        "sequence, the lock's search radius there) beside the full search, same answers counted")
     p.add_argument("--model-out", default=str(DEFAULT_PATH), help="where --write-model writes")
 
 
@@ -451,6 +578,9 @@ def main(args) -> int:
     if args.service:
         print(machine_line())
         return service_cpu(args.window)
+    if args.match:
+        print(machine_line())
+        return match_cost([int(x) for x in str(args.seeds).split(",") if x.strip()], min(args.frames, 60))
     seeds = [int(s) for s in str(args.seeds).split(",") if s.strip()]
     sizes = [tuple(int(v) for v in s.split("x")) for s in str(args.sizes).split(",") if s.strip()]
     kinds = [k for k in str(args.kinds).split(",") if k]

@@ -10,75 +10,14 @@ from __future__ import annotations
 
 import math
 
-import cv2
 import numpy as np
 import pytest
 
 from common.optical import detect
 from common.optical import lock as lock_mod
-from common.optical.detect import (Detector, _parabola, appearance_of, match_appearance,
-                                   match_appearance_robust)
+from bench.bench_optical import full_search_robust_match
+from common.optical.detect import Detector, appearance_of, match_appearance_robust
 from tests.test_optical_core import MASK, _Scene
-
-
-def _reference_robust_match(res, app, polarity, u_px, v_px, radius_px, extent_px=0.0, foreign_sigma=4.0):
-    """The robust match as first written (commit dba4885): sliding windows
-    of the whole look at every shift, one einsum over them."""
-    r = res.residual.get(polarity)
-    if r is None:
-        return None
-    img, med = r
-    ph, pw = app.patch.shape
-    x0, y0 = res.roi[0], res.roi[1]
-    tlx, tly = u_px - x0 - app.cx_px, v_px - y0 - app.cy_px
-    ix, iy = int(round(tlx)), int(round(tly))
-    rr = int(math.ceil(radius_px + 0.5))
-    sx0, sy0 = ix - rr - 1, iy - rr - 1
-    sx1, sy1 = ix + rr + 1 + pw, iy + rr + 1 + ph
-    if sx0 < 0 or sy0 < 0 or sx1 > img.shape[1] or sy1 > img.shape[0]:
-        return None
-    area = np.maximum(img[sy0:sy1, sx0:sx1].astype(np.float32) - med, 0.0)
-    sigma = res.noise_dn if res.noise_dn > 0 else 1.0
-    thr = max(foreign_sigma * sigma, 0.2 * float(app.patch.max()))
-    own = np.zeros(area.shape, np.float32)
-    oy, ox = iy - sy0, ix - sx0
-    own[oy:oy + ph, ox:ox + pw] = app.own()
-    foreign = (area - own > thr).astype(np.uint8)
-    if not foreign.any():
-        m = match_appearance(res, app, polarity, u_px, v_px, radius_px)
-        return None if m is None else (m[0], m[1], m[2], 0.0, 0)
-    fy, fx = np.nonzero(foreign)
-    n_foreign = int(np.count_nonzero((np.abs(fx + sx0 + x0 - u_px) > extent_px)
-                                     | (np.abs(fy + sy0 + y0 - v_px) > extent_px)))
-    valid_f = 1.0 - cv2.dilate(foreign, np.ones((3, 3), np.uint8)).astype(np.float32)
-    win = np.lib.stride_tricks.sliding_window_view(area, (ph, pw))
-    val = np.lib.stride_tricks.sliding_window_view(valid_f, (ph, pw))
-    t = app.patch
-    m = app.mask
-    w = val * m
-    d = win - t
-    ssd = np.einsum("ijkl,ijkl->ij", w, np.minimum(np.maximum(d, 0.0), thr) ** 2 + np.minimum(d, 0.0) ** 2)
-    en = np.einsum("ijkl,kl->ij", w, t * t)
-    e_all = float((t * t * m).sum())
-    if e_all <= 0:
-        return None
-    cost = np.where(en > 0.25 * e_all, ssd / np.maximum(en, 1e-6), np.float32(3.4e38))
-    yy, xx = np.mgrid[0:cost.shape[0], 0:cost.shape[1]]
-    far = (xx + sx0 - tlx) ** 2 + (yy + sy0 - tly) ** 2 > radius_px * radius_px
-    c = np.where(far, np.float32(3.4e38), cost)
-    my, mx = np.unravel_index(int(np.argmin(c)), c.shape)
-    best = float(c[my, mx])
-    if far[my, mx] or best >= 3e38 or not (0 < mx < c.shape[1] - 1 and 0 < my < c.shape[0] - 1):
-        return None
-    nb = (float(cost[my, mx - 1]), float(cost[my, mx + 1]), float(cost[my - 1, mx]), float(cost[my + 1, mx]))
-    if min(nb) < best or max(nb) >= 3e38:
-        return None
-    fx = _parabola(nb[0], best, nb[1])
-    fy = _parabola(nb[2], best, nb[3])
-    if not (math.isfinite(fx) and math.isfinite(fy)):
-        return None
-    excluded = 1.0 - float(en[my, mx]) / e_all
-    return (x0 + sx0 + mx + fx + app.cx_px, y0 + sy0 + my + fy + app.cy_px, best, excluded, n_foreign)
 
 
 def _compare(calls) -> dict:
@@ -87,7 +26,7 @@ def _compare(calls) -> dict:
     -> counts of the kinds of answers seen."""
     seen = {"none": 0, "plain": 0, "robust": 0}
     for args, kw in calls:
-        ref = _reference_robust_match(*args, **kw)
+        ref = full_search_robust_match(*args, **kw)
         new = match_appearance_robust(*args, **kw)
         assert (ref is None) == (new is None), (ref, new, args[3:], kw)
         if ref is None:

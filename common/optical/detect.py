@@ -547,14 +547,21 @@ def _robust_cost(area: np.ndarray, valid: np.ndarray, app: Appearance, thr_dn: f
     spec = scipy.fft.rfft2(np.stack((va * a, va, valid)), s=(n_rows, n_cols))
     # circular correlation at a size >= the area's: the placements inside
     # the area (the ones kept) do not wrap
-    cc = scipy.fft.irfft2(spec * app.template_spectra(n_rows, n_cols), s=(n_rows, n_cols))[:, :ch, :cw]
-    en = cc[2]
-    ssd = cc[0] - 2.0 * cc[1] + en
+    ts = app.template_spectra(n_rows, n_cols)
+    e_spec = spec[2] * ts[2]
+    cc = scipy.fft.irfft2(np.stack((spec[0] * ts[0] - 2.0 * spec[1] * ts[1] + e_spec, e_spec)),
+                          s=(n_rows, n_cols))[:, :ch, :cw]
+    ssd, en = cc[0], cc[1]
     qy, qx = np.nonzero((valid > 0) & (area > thr_dn))
     if qy.size:
         aq = a[qy, qx]
         t, m = app.patch, app.mask
-        py, px = np.nonzero((m > 0) & (t < float(aq.max()) - thr_dn))
+        # a look pixel can only be in a pair if some placement puts a frame
+        # pixel darker than it by thr on it: the valid frame's maximum over
+        # the placements (a box dilation) against it
+        reach = cv2.dilate((valid * area).astype(np.float32), np.ones((ch, cw), np.uint8), anchor=(0, 0),
+                           borderType=cv2.BORDER_CONSTANT, borderValue=0)[:ph, :pw]
+        py, px = np.nonzero((m > 0) & (t < reach - thr_dn))
         if py.size:
             tp = t[py, px].astype(np.float64)
             mp = m[py, px].astype(np.float64)
