@@ -18,6 +18,7 @@ never pass or fail on timing. Each also runs as `python -m bench.<module>`.
     optical    the optical detector and lock on rendered sequences, OpenCV trackers beside it
     fuzz       the byte parsers under mutated input: crashes, hangs, wrong acceptances
     video      camera video: render/encode/decode cost, capture path vs decode floor, sim stream
+    hotpath    the chain's per-sample work in each service, in-process (CPU us per hop)
 """
 
 from __future__ import annotations
@@ -42,6 +43,7 @@ BENCHES = {
     "optical": "bench.bench_optical",
     "fuzz": "bench.fuzz.cli",
     "video": "bench.bench_video",
+    "hotpath": "bench.bench_hotpath",
 }
 
 

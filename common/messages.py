@@ -149,6 +149,8 @@ class Message:
     t_pub_ns: I = 0
 
     def to_dict(self) -> dict[str, Any]:
+        """Every field by name, in declaration order, then `_v`. (Each message
+        class gets a compiled version of this: `_compile_codec`.)"""
         d = {name: getattr(self, name) for name, _ in self._SPEC}
         d["_v"] = self.SCHEMA_VERSION
         return d
@@ -158,6 +160,22 @@ class Message:
 
     @classmethod
     def from_dict(cls, d: Any):
+        """The validated message of an unpacked payload. The common case (every
+        field present, of its exact wire type, in range) goes through the
+        class's compiled checks (`_compile_codec`); anything else, and every
+        error, through the generic path below, which says what is wrong."""
+        if type(d) is dict and type(d.get("_v")) is int and d["_v"] == cls.SCHEMA_VERSION:
+            msg = cls._fast_from_dict(d)
+            if msg is not None:
+                return msg
+        return cls._generic_from_dict(d)
+
+    @classmethod
+    def _fast_from_dict(cls, d: dict):   # replaced per class by _compile_codec
+        return None
+
+    @classmethod
+    def _generic_from_dict(cls, d: Any):
         if not isinstance(d, dict):
             raise DecodeError(f"{cls.__name__}: payload is not a map")
         v = d.get("_v")
@@ -323,8 +341,75 @@ def message(cls):
             raise TypeError(f"{cls.__name__}.{name}: an added field needs a scalar default "
                             f"or a default_factory")
     cls._ADDED = {name: defaults[name] for name in cls.ADDED_FIELDS}
+    _compile_codec(cls)
     MESSAGE_TYPES[cls.__name__] = cls
     return cls
+
+
+# Per field kind, the compiled check of the common case: the value `x` as
+# msgpack unpacks what `encode` wrote, accepted exactly when `_check` would
+# accept it and turned into what `_check` returns; anything else (an int
+# where a float is expected, a tuple, a bad value) makes the compiled
+# decoder return None, and the generic path then decides (and names the
+# error). Kinds without an entry are checked by `_check` itself.
+_FAST_CHECK = {
+    "F": ("if type(x) is not float or not _isfinite(x): return None",),
+    "FN": ("if type(x) is not float or x == _INF or x == _NINF: return None",),
+    "V3": ("if type(x) is not list or len(x) != 3: return None",
+           "a, b, c = x",
+           "if type(a) is not float or type(b) is not float or type(c) is not float: return None",
+           "if not (_isfinite(a) and _isfinite(b) and _isfinite(c)): return None",
+           "x = (a, b, c)"),
+    "V3N": ("if type(x) is not list or len(x) != 3: return None",
+            "a, b, c = x",
+            "if type(a) is not float or type(b) is not float or type(c) is not float: return None",
+            "if a == _INF or a == _NINF or b == _INF or b == _NINF or c == _INF or c == _NINF: "
+            "return None",
+            "x = (a, b, c)"),
+    "FL": ("if type(x) is not list: return None",
+           "for a in x:",
+           "    if type(a) is not float or a == _INF or a == _NINF: return None"),
+    "I": ("if type(x) is not int: return None",),
+    "B": ("if type(x) is not bool: return None",),
+    "S": ("if type(x) is not str: return None",),
+    "BY": ("if type(x) is not bytes: return None",),
+}
+
+
+def _compile_codec(cls) -> None:
+    """Give a message class its own `to_dict` (one dict display of its
+    fields) and `_fast_from_dict` (straight-line checks of its fields, then
+    the instance filled in without the keyword call): the same bytes out and
+    the same messages in as the generic loops over `_SPEC`, at a fraction of
+    their cost per message (tests/test_messages_config.py compares them)."""
+    names = [name for name, _ in cls._SPEC]
+    for name in names:
+        if not name.isidentifier():
+            raise TypeError(f"{cls.__name__}.{name}: not an identifier")
+    body = ", ".join(f"{n!r}: self.{n}" for n in names)
+    src = [f"def to_dict(self):",
+           f"    return {{{body}, '_v': {cls.SCHEMA_VERSION!r}}}",
+           "",
+           "def _fast_from_dict(d):",
+           "    try:"]
+    for i, (name, kind) in enumerate(cls._SPEC):
+        src.append(f"        x = d[{name!r}]")
+        lines = _FAST_CHECK.get(kind)
+        if lines is None:
+            src.append(f"        x = _check({kind!r}, {name!r}, x)")
+        else:
+            src.extend("        " + ln for ln in lines)
+        src.append(f"        v{i} = x")
+    src += ["    except KeyError:",
+            "        return None",
+            "    o = _new(_cls)"]
+    src += [f"    o.{name} = v{i}" for i, name in enumerate(names)]
+    src.append("    return o")
+    ns = {"_isfinite": math.isfinite, "_INF": math.inf, "_NINF": -math.inf, "_check": _check,
+          "_new": object.__new__, "_cls": cls}
+    exec(compile("\n".join(src), f"<message codec {cls.__name__}>", "exec"), ns)
+    cls.to_dict = ns["to_dict"]
+    cls._fast_from_dict = staticmethod(ns["_fast_from_dict"])
 
 
 def now_ns() -> int:

@@ -264,3 +264,85 @@ def test_peek_seq_never_raises_on_random_bytes():
                 raise
             except (TypeError, ValueError):
                 pass              # an unhashable key, invalid UTF-8: decode() refuses those
+
+
+def _generic_encode(m) -> bytes:
+    d = {name: getattr(m, name) for name, _ in type(m)._SPEC}
+    d["_v"] = type(m).SCHEMA_VERSION
+    return msgpack.packb(d, use_bin_type=True)
+
+
+def _outcome(cls, d):
+    """(fields of the message, or the error's text) of from_dict via `path`."""
+    try:
+        m = cls.from_dict(d)
+    except Exception as e:  # noqa: BLE001 - the error is what is compared
+        return ("error", type(e).__name__, str(e))
+    return ("ok", type(m).__name__, repr([(f, getattr(m, f)) for f, _ in cls._SPEC]))
+
+
+def _generic_outcome(cls, d):
+    try:
+        m = cls._generic_from_dict(d)
+    except Exception as e:  # noqa: BLE001
+        return ("error", type(e).__name__, str(e))
+    return ("ok", type(m).__name__, repr([(f, getattr(m, f)) for f, _ in cls._SPEC]))
+
+
+def test_compiled_encode_writes_the_generic_bytes_for_every_message_type():
+    for cls in M.MESSAGE_TYPES.values():
+        m = cls(seq=70000, t_sample_ns=2**62, t_pub_ns=-5)
+        assert m.encode() == _generic_encode(m), cls.__name__
+        assert list(m.to_dict())[:3] == ["seq", "t_sample_ns", "t_pub_ns"]
+        assert list(m.to_dict())[-1] == "_v"
+
+
+_ODD_VALUES = [0, 1, -1, 2**63 - 1, -2**63, 1.5, -0.0, math.nan, math.inf, -math.inf, True, False, None, "x", "",
+               b"\x00", [], [1.0, 2.0, 3.0], [1, 2, 3], [1.0, math.nan, 3.0], [1.0, math.inf, 0.0],
+               [1.0, 2.0], (1.0, 2.0, 3.0), [True, 1.0, 2.0], {"a": 1}, {"a": "b"}, {"a": [1]}, ["a"],
+               [b"z"], [1.0] * 36]
+
+
+@settings(max_examples=400, deadline=None)
+@given(st.sampled_from(sorted(M.MESSAGE_TYPES)), st.data())
+def test_compiled_decode_accepts_and_refuses_exactly_as_the_generic_checks(name, data):
+    """Every field replaced (or removed) with odd values, the schema version
+    too: the compiled decoder gives the same message, or the same error."""
+    cls = M.MESSAGE_TYPES[name]
+    d = cls(seq=3, t_sample_ns=4, t_pub_ns=5).to_dict()
+    d = msgpack.unpackb(msgpack.packb(d, use_bin_type=True), raw=False)   # as off the wire
+    names = [f for f, _ in cls._SPEC] + ["_v"]
+    for f in data.draw(st.lists(st.sampled_from(names), max_size=3)):
+        if data.draw(st.booleans()):
+            d.pop(f, None)
+        else:
+            d[f] = data.draw(st.sampled_from(_ODD_VALUES))
+    assert _outcome(cls, d) == _generic_outcome(cls, d)
+    payload = msgpack.packb(d, use_bin_type=True)
+    try:
+        via_wire = ("ok", repr([(f, getattr(cls.decode(payload), f)) for f, _ in cls._SPEC]))
+    except M.DecodeError as e:
+        via_wire = ("error", str(e))
+    try:
+        generic = ("ok", repr([(f, getattr(cls._generic_from_dict(msgpack.unpackb(payload, raw=False)), f))
+                               for f, _ in cls._SPEC]))
+    except M.DecodeError as e:
+        generic = ("error", str(e))
+    assert via_wire == generic
+
+
+def test_compiled_decode_of_the_chain_messages_as_the_services_fill_them():
+    now = 1_800_000_000_000_000_000
+    hdr = dict(seq=123456, t_sample_ns=now, t_pub_ns=now)
+    msgs = [M.BeaconFix(**hdr, beacon_id=1, frame_id=40000, frame_version=2, time_source="gps",
+                        t_rx_ns=now, t_gps_ns=now, lat_deg=47.001, lon_deg=8.001, alt_msl_m=552.1,
+                        alt_hae_m=math.nan, vel_enu_mps=(0.1, 20.0, -0.3), fix_valid=True),
+            M.TrackState(**hdr, status="tracking", pos_enu_m=(40.1, 500.2, 100.3),
+                         cov_m=[0.1, math.nan] * 18, gps_bias_enu_m=(0.5, -0.25, 0.0)),
+            M.GimbalSetpoint(**hdr, el_shaft_rad=0.2, az_shaft_rad=-7.0, mode="track", notes="a,b"),
+            M.GimbalCommand(**hdr, line="E0.200000\nA0.080000\n", state="following"),
+            M.SampleBatch(topic="track/state", samples=[b"a", b"bc"], overflow=2)]
+    for m in msgs:
+        d = msgpack.unpackb(m.encode(), raw=False)
+        assert _outcome(type(m), d) == _generic_outcome(type(m), d)
+        assert type(m)._fast_from_dict(d) is not None, type(m).__name__   # the compiled path took it
