@@ -29,6 +29,44 @@ class RadioOutput:
     attitudes: list[BeaconAttitude]
 
 
+class BeaconOutput:
+    """RadioIngestCore.feed's output: the fixes built at once, the raw frames
+    and attitudes (RadioOutput's other two lists) built when first read, so
+    the ingest service puts a fix before it spends anything on the others."""
+
+    __slots__ = ("fixes", "_t_rx_ns", "_frames", "_att_frames", "_raw", "_attitudes")
+
+    def __init__(self, t_rx_ns: int, frames: list, att_frames: list, fixes: list):
+        self.fixes = fixes
+        self._t_rx_ns = t_rx_ns
+        self._frames = frames            # every intact frame: one RawFrame each
+        self._att_frames = att_frames    # the frames that give an attitude
+        self._raw = None
+        self._attitudes = None
+
+    @property
+    def raw(self) -> list[RawFrame]:
+        if self._raw is None:
+            t = self._t_rx_ns
+            self._raw = [RawFrame(t_sample_ns=t, frame=f.raw, frame_version=f.version)
+                         for f in self._frames]
+        return self._raw
+
+    @property
+    def attitudes(self) -> list[BeaconAttitude]:
+        if self._attitudes is None:
+            t = self._t_rx_ns
+            self._attitudes = [BeaconAttitude(
+                t_sample_ns=t, beacon_id=f.beacon_id, frame_id=f.frame_id,
+                quat_wxyz=list(f.quat_wxyz), source="mrs",
+                target_id=str(f.beacon_id) if f.beacon_id != NO_BEACON_ID else "")
+                for f in self._att_frames]
+        return self._attitudes
+
+
+_NO_OUTPUT_FRAMES: list = []
+
+
 def frame_to_fix(f: BeaconFrame, t_rx_ns: int, t_ref_unix_ns: int,
                  leap_s: int = gpstime.LEAP_SECONDS_DEFAULT) -> BeaconFix:
     """Convert a decoded fresh frame to a BeaconFix message."""
@@ -72,18 +110,19 @@ class RadioIngestCore:
         self._w_fixes = 0
         self._w_lost0 = 0
 
-    def feed(self, t_rx_ns: int, chunk: bytes, t_ref_unix_ns: int | None = None) -> RadioOutput:
+    def feed(self, t_rx_ns: int, chunk: bytes, t_ref_unix_ns: int | None = None) -> BeaconOutput:
         """Decode `chunk` received at `t_rx_ns`. `t_ref_unix_ns` is the clock
-        that resolves the GPS week (default: t_rx_ns; on replay, log time)."""
+        that resolves the GPS week (default: t_rx_ns; on replay, log time).
+        The output's raw frames and attitudes are built when first read."""
         frames = self.decoder.feed(chunk)
-        out = RadioOutput([], [], [])
         if not frames:
-            return out
+            return BeaconOutput(t_rx_ns, _NO_OUTPUT_FRAMES, _NO_OUTPUT_FRAMES, [])
         ref = t_rx_ns if t_ref_unix_ns is None else t_ref_unix_ns
         self.t_last_frame_ns = t_rx_ns
         want = self.beacon_id
+        att: list = []
+        fixes: list[BeaconFix] = []
         for f in frames:
-            out.raw.append(RawFrame(t_sample_ns=t_rx_ns, frame=f.raw, frame_version=f.version))
             self._w_frames += 1
             if want != NO_BEACON_ID and f.beacon_id != NO_BEACON_ID and f.beacon_id != want:
                 self.frames_other_beacon += 1
@@ -91,15 +130,12 @@ class RadioIngestCore:
             if f.duplicate:
                 self.duplicates_dropped += 1
                 continue
-            out.attitudes.append(BeaconAttitude(
-                t_sample_ns=t_rx_ns, beacon_id=f.beacon_id, frame_id=f.frame_id,
-                quat_wxyz=list(f.quat_wxyz), source="mrs",
-                target_id=str(f.beacon_id) if f.beacon_id != NO_BEACON_ID else ""))
+            att.append(f)
             if f.gps_fresh:
-                out.fixes.append(frame_to_fix(f, t_rx_ns, ref, self.leap_s))
+                fixes.append(frame_to_fix(f, t_rx_ns, ref, self.leap_s))
                 self.fixes_out += 1
                 self._w_fixes += 1
-        return out
+        return BeaconOutput(t_rx_ns, frames, att, fixes)
 
     def link_stats(self, t_now_ns: int, port: str = "", port_open: bool = True) -> LinkStats:
         """Statistics since the previous call (rates) and since start (counters)."""

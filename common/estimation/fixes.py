@@ -50,6 +50,12 @@ class FixConverter:
         self._g2e = getattr(site, "geodetic_to_enu_tuple", None) or site.geodetic_to_enu
         self._ned = getattr(site, "ned_to_enu_vector_at_tuple", None) or site.ned_to_enu_vector_at
 
+    @staticmethod
+    def needs_predicted_up(m: M.BeaconFix) -> bool:
+        """Whether `convert` uses `predicted_up_m` for this fix (it carries no
+        height, HAE or MSL): the caller predicts the track only then."""
+        return math.isnan(m.alt_hae_m) and math.isnan(m.alt_msl_m)
+
     def convert(self, m: M.BeaconFix, predicted_up_m: float | None) -> FixInput:
         site = self._site
         v_acc = m.v_acc_m

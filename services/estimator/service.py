@@ -198,7 +198,8 @@ def run(cfg: EstimatorConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceCo
                     detail=f"fix type {m.fix_type} not a valid 3D fix"))
                 return
             t_now = t_now_ns * 1e-9
-            st_pred = kf.state_at(t_now) if kf.has_state else None
+            # the predicted height only for a fix without one (state_at changes nothing)
+            st_pred = kf.state_at(t_now) if kf.has_state and conv.needs_predicted_up(m) else None
             fix = conv.convert(m, st_pred.pos_enu_m[2] if st_pred else None)
             res = kf.update_fix(fix, t_now)
             if res.accepted:
