@@ -57,7 +57,7 @@ from common.estimation.fusion import FusedTracker
 from common.estimation.target import TargetSelector
 from common.freshness import FreshnessMonitor
 from common.geodesy import Site
-from common.pointing.law import PointingLaw, TrackSample
+from common.pointing.law import PointingLaw, new_track_sample
 from common.pointing.manual import ManualOverride
 from common.pointing.mount import MountModel
 from common.pointing.safety_gate import SafetyGate
@@ -187,31 +187,36 @@ def run_once(n: int, rate_hz: float, pace: bool, bus: Bus) -> dict:
     def on_fix(m: M.BeaconFix, _key: str) -> None:        # services/estimator/service.py on_fix
         t_mono = cur["t_mono"]
         with elock:
-            efresh.seen(T.RADIO_FIX, t_mono, source=m.source)
-            if not target.matches(m.source, m.target_id, m.target_name, m.beacon_id):
-                return
-            t_now_ns = cur["t_rx"] + 200_000
-            if not m.fix_valid:
-                return
-            t_now = t_now_ns * 1e-9
-            st_pred = kf.state_at(t_now) if kf.has_state and conv.needs_predicted_up(m) else None
-            fix = conv.convert(m, st_pred.pos_enu_m[2] if st_pred else None)
-            res = kf.update_fix(fix, t_now)
-            if res.accepted:
-                st = kf.state_at(t_now)
-                if st is not None:
-                    msg = state_msg(st, t_now_ns, True)
-                    tm.mark("estimator", "to put")
-                    pub_state.put(msg)
-                    tm.mark("estimator", "encode+put")
-                    cur["out"] = msg
-                pub_event.put(M.TrackEvent(
-                    t_sample_ns=int(fix.t_sample_s * 1e9), kind="fix_accepted",
-                    value=res.d2, threshold=kf.params.mahalanobis_d2_max, status=kf.status,
-                    fix_seq=m.seq, fix_frame_id=m.frame_id, pos_enu_m=fix.pos_enu_m,
-                    detail=res.timing))
-            for ev in res.events:
-                pub_event.put(_event_msg(ev, t_now_ns, fix.pos_enu_m))
+            try:
+                fuse_fix(m)
+            finally:
+                efresh.seen(T.RADIO_FIX, t_mono, source=m.source)
+
+    def fuse_fix(m: M.BeaconFix) -> None:
+        if not target.matches(m.source, m.target_id, m.target_name, m.beacon_id):
+            return
+        t_now_ns = cur["t_rx"] + 200_000
+        if not m.fix_valid:
+            return
+        t_now = t_now_ns * 1e-9
+        st_pred = kf.state_at(t_now) if kf.has_state and conv.needs_predicted_up(m) else None
+        fix = conv.convert(m, st_pred.pos_enu_m[2] if st_pred else None)
+        res = kf.update_fix(fix, t_now)
+        if res.accepted:
+            st = kf.state_at(t_now)
+            if st is not None:
+                msg = state_msg(st, t_now_ns, True)
+                tm.mark("estimator", "to put")
+                pub_state.put(msg)
+                tm.mark("estimator", "encode+put")
+                cur["out"] = msg
+            pub_event.put(M.TrackEvent(
+                t_sample_ns=int(fix.t_sample_s * 1e9), kind="fix_accepted",
+                value=res.d2, threshold=kf.params.mahalanobis_d2_max, status=kf.status,
+                fix_seq=m.seq, fix_frame_id=m.frame_id, pos_enu_m=fix.pos_enu_m,
+                detail=res.timing))
+        for ev in res.events:
+            pub_event.put(_event_msg(ev, t_now_ns, fix.pos_enu_m))
 
     def on_track(ts: M.TrackState, _key: str) -> None:    # services/pointing/service.py on_track, emit
         with plock:
@@ -222,8 +227,8 @@ def run_once(n: int, rate_hz: float, pace: bool, bus: Bus) -> dict:
             provenance[ts.seq] = (ts.t_sample_ns, ts.fix_t_rx_ns)
             while len(provenance) > 64:
                 provenance.popitem(last=False)
-            sample = TrackSample(ts.seq, t_sample, ts.pos_enu_m, ts.vel_enu_mps,
-                                 ts.status, ts.fix_age_s, pos_sigma_m(ts.cov_m))
+            sample = new_track_sample(ts.seq, t_sample, ts.pos_enu_m, ts.vel_enu_mps,
+                                      ts.status, ts.fix_age_s, pos_sigma_m(ts.cov_m))
             scan.on_track(sample)
             sp = law.on_track(sample, t_now, pfresh.sample_verdict(T.TRACK_STATE, t_now))
             if sp is not None:
@@ -243,7 +248,6 @@ def run_once(n: int, rate_hz: float, pace: bool, bus: Bus) -> dict:
     def on_setpoint(sp: M.GimbalSetpoint, _key: str) -> None:   # services/gimbal/service.py step
         with glock:
             t = cur["t_mono"] + 0.0006
-            gfresh.seen(T.POINTING_SETPOINT, t)
             ok, why = gate.on_setpoint(t, sp)
             cmd = gate.tick(t)
             if cmd is not None and backend.ready:
@@ -261,6 +265,7 @@ def run_once(n: int, rate_hz: float, pace: bool, bus: Bus) -> dict:
                 pub_cmd.put(gc)
                 tm.mark("gimbal", "encode+put")
                 cur["out"] = gc
+            gfresh.seen(T.POINTING_SETPOINT, t)
             gate.drain_events()
 
     subs = [TypedSubscriber(bus, topic, unused, cb, direct=True)

@@ -437,6 +437,7 @@ class TypedPublisher:
                       "bulk": zenoh.Priority.DATA_LOW}[qos],
         )
         self.seq = 0
+        self._msg_type = topic.msg
         self._lock = threading.Lock()
         self._batch: BatchQueue | None = bus._batch_queue(self) if topic.batched else None
         if topic.latest_on_request:
@@ -456,14 +457,14 @@ class TypedPublisher:
             log.debug("%s: latest-value reply failed: %s", self.key, e)
 
     def put(self, msg: Message) -> Message:
-        if not isinstance(msg, self.topic.msg):
+        if type(msg) is not self._msg_type and not isinstance(msg, self._msg_type):
             raise TypeError(f"{self.key}: expected {self.topic.msg.__name__}, got {type(msg).__name__}")
         with self._lock:
-            self.seq += 1
-            msg.seq = self.seq
-            msg.t_pub_ns = time.time_ns()
+            seq = self.seq = self.seq + 1
+            msg.seq = seq
+            t = msg.t_pub_ns = time.time_ns()
             if msg.t_sample_ns == 0:
-                msg.t_sample_ns = msg.t_pub_ns
+                msg.t_sample_ns = t
             payload = msg.encode()
             self._pub.put(payload)
             self._latest_payload = payload
@@ -643,9 +644,8 @@ class TypedSubscriber:
             key, zenoh.handlers.Callback(self._on_sample, indirect=not direct))
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
-        if self._direct:
+        if self._direct and not getattr(_thread_flags, "kept", False):
             _keep_thread_state()
-        bus = self._bus
         payload = sample.payload.to_bytes()
         key = str(sample.key_expr)
         try:
@@ -655,27 +655,33 @@ class TypedSubscriber:
             else:
                 msg = self.topic.msg.decode(payload)
         except Exception as e:  # never let a bad sample reach the service loop
-            bus.counters.count_undecodable(key, e)
+            self._bus.counters.count_undecodable(key, e)
             return
-        bus.counters.msgs_in += 1
+        # the callback first (a control-chain service publishes from it), then
+        # the counters, the sequence check and the queue (they change nothing
+        # the callback sees: it gets the message and its key)
+        cb = self._cb
+        if cb is not None:
+            try:
+                cb((msg, payload) if self._raw else msg, key)
+            except Exception:
+                log.exception("subscriber callback for %s failed", key)
+        counters = self._bus.counters
+        counters.msgs_in += 1
         self.received += 1
+        seq = msg.seq
         last = self._last_seq.get(key)
         if last is not None:
-            if msg.seq > last + 1:
-                bus.counters.seq_gaps += msg.seq - last - 1
-            elif msg.seq <= last and msg.seq <= 1:
-                bus.counters.publisher_restarts += 1
-        self._last_seq[key] = msg.seq
+            if seq > last + 1:
+                counters.seq_gaps += seq - last - 1
+            elif seq <= last and seq <= 1:
+                counters.publisher_restarts += 1
+        self._last_seq[key] = seq
         self.latest = msg
         if self.queue is not None:
             if len(self.queue) == self.queue.maxlen:
                 self.dropped += 1
             self.queue.append((msg, payload) if self._raw else msg)
-        if self._cb is not None:
-            try:
-                self._cb((msg, payload) if self._raw else msg, key)
-            except Exception:
-                log.exception("subscriber callback for %s failed", key)
         if self._wake is not None:
             self._wake.set()
 

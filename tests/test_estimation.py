@@ -777,3 +777,14 @@ def test_reinitialisation_forgets_the_acceleration():
     assert res.reinitialised
     s = f.state_at(t + 1.0)
     assert s.vel_enu_mps == pytest.approx(v, abs=1e-9)
+
+
+def test_track_state_cov_is_the_per_axis_blocks_in_the_6x6_layout():
+    from common.estimation.ekf import TrackState as _TS
+    p9 = tuple(0.5 + k for k in range(9))        # (pp, pv, vv) of e, n, u
+    c = _TS(0.0, (0.0,) * 3, (0.0,) * 3, p9, "tracking", None, 0.0).cov
+    want = [[0.0] * 6 for _ in range(6)]
+    for i in range(3):
+        pp, pv, vv = p9[3 * i:3 * i + 3]
+        want[i][i], want[i][i + 3], want[i + 3][i], want[i + 3][i + 3] = pp, pv, pv, vv
+    assert c == [x for row in want for x in row]

@@ -146,6 +146,23 @@ def format_command(axis: str, angle_rad: float) -> bytes:
     return f"{axis}{text}\n".encode("ascii")
 
 
+_PAIR_FORMAT = f"E%.{COMMAND_DECIMALS}f\nA%.{COMMAND_DECIMALS}f\n".encode("ascii")
+_NEGATIVE_ZERO = ("-%.*f\n" % (COMMAND_DECIMALS, 0.0)).encode("ascii")
+
+
+def format_command_pair(el_rad: float, az_rad: float) -> bytes:
+    """format_command("E", el_rad) + format_command("A", az_rad), the same
+    bytes and the same errors, formatted in one step for the common case
+    (two finite floats within the range: the gimbal service's every command)."""
+    if type(el_rad) is float and type(az_rad) is float and \
+            -MAX_ABS_ANGLE_RAD <= el_rad <= MAX_ABS_ANGLE_RAD and \
+            -MAX_ABS_ANGLE_RAD <= az_rad <= MAX_ABS_ANGLE_RAD:      # finite: NaN fails these
+        text = _PAIR_FORMAT % (el_rad, az_rad)
+        if _NEGATIVE_ZERO not in text:
+            return text
+    return format_command("E", el_rad) + format_command("A", az_rad)
+
+
 def parse_command_line(line: bytes) -> tuple[LineResult, Command | None]:
     """Classify one line (the bytes before '\\n'; a final '\\r' is stripped)."""
     if line.endswith(b"\r"):

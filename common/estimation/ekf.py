@@ -273,15 +273,14 @@ class TrackState:
     @property
     def cov(self) -> list:
         """6x6 row-major covariance over [e, n, u, ve, vn, vu]."""
-        p = self._p
-        c = [0.0] * 36
-        for i in range(3):
-            a, b, d = p[3 * i], p[3 * i + 1], p[3 * i + 2]
-            c[i * 6 + i] = a
-            c[i * 6 + i + 3] = b
-            c[(i + 3) * 6 + i] = b
-            c[(i + 3) * 6 + i + 3] = d
-        return c
+        ae, be, de, an, bn, dn, au, bu, du = self._p     # per axis (pp, pv, vv)
+        z = 0.0
+        return [ae, z, z, be, z, z,
+                z, an, z, z, bn, z,
+                z, z, au, z, z, bu,
+                be, z, z, de, z, z,
+                z, bn, z, z, dn, z,
+                z, z, bu, z, z, du]
 
     @property
     def cov_pos_m2(self) -> list:

@@ -180,43 +180,49 @@ def run(cfg: EstimatorConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceCo
 
     def on_fix(m: M.BeaconFix, _key: str) -> None:
         """A fix is fused the moment it arrives (on the bus's thread, under the
-        lock) and the new state published at once, before its events."""
+        lock) and the new state published at once, before its events and the
+        arrival's bookkeeping."""
         with lock:
-            n["in"] += 1
-            fresh.seen(T.RADIO_FIX, clock.now(), source=m.source)
-            if not target.matches(m.source, m.target_id, m.target_name, m.beacon_id):
-                n["other_beacon" if m.source == target.source == "mrs" else "other_target"] += 1
-                return
-            if target.just_locked:
-                log.info("following %s (the first %s target heard)", target.label, target.source)
-            t_now_ns = clock.time_ns()
-            if not m.fix_valid:
-                n["invalid"] += 1
-                pub_event.put(M.TrackEvent(
-                    t_sample_ns=m.t_sample_ns, kind="fix_rejected", gate="invalid",
-                    value=float(m.fix_type), fix_seq=m.seq, fix_frame_id=m.frame_id,
-                    detail=f"fix type {m.fix_type} not a valid 3D fix"))
-                return
-            t_now = t_now_ns * 1e-9
-            # the predicted height only for a fix without one (state_at changes nothing)
-            st_pred = kf.state_at(t_now) if kf.has_state and conv.needs_predicted_up(m) else None
-            fix = conv.convert(m, st_pred.pos_enu_m[2] if st_pred else None)
-            res = kf.update_fix(fix, t_now)
-            if res.accepted:
-                n["accepted"] += 1
-                st = kf.state_at(t_now)
-                if st is not None:
-                    pub_state.put(state_msg(st, t_now_ns, True))
-                    loop.note_output()
-                pub_event.put(M.TrackEvent(
-                    t_sample_ns=int(fix.t_sample_s * 1e9), kind="fix_accepted",
-                    value=res.d2, threshold=kf.params.mahalanobis_d2_max, status=kf.status,
-                    fix_seq=m.seq, fix_frame_id=m.frame_id, pos_enu_m=fix.pos_enu_m,
-                    detail=res.timing))
-            else:
-                n["rejected"] += 1
-            for ev in res.events:
-                pub_event.put(_event_msg(ev, t_now_ns, fix.pos_enu_m))
+            try:
+                fuse_fix(m)
+            finally:
+                n["in"] += 1
+                fresh.seen(T.RADIO_FIX, clock.now(), source=m.source)
+
+    def fuse_fix(m: M.BeaconFix) -> None:
+        if not target.matches(m.source, m.target_id, m.target_name, m.beacon_id):
+            n["other_beacon" if m.source == target.source == "mrs" else "other_target"] += 1
+            return
+        if target.just_locked:
+            log.info("following %s (the first %s target heard)", target.label, target.source)
+        t_now_ns = clock.time_ns()
+        if not m.fix_valid:
+            n["invalid"] += 1
+            pub_event.put(M.TrackEvent(
+                t_sample_ns=m.t_sample_ns, kind="fix_rejected", gate="invalid",
+                value=float(m.fix_type), fix_seq=m.seq, fix_frame_id=m.frame_id,
+                detail=f"fix type {m.fix_type} not a valid 3D fix"))
+            return
+        t_now = t_now_ns * 1e-9
+        # the predicted height only for a fix without one (state_at changes nothing)
+        st_pred = kf.state_at(t_now) if kf.has_state and conv.needs_predicted_up(m) else None
+        fix = conv.convert(m, st_pred.pos_enu_m[2] if st_pred else None)
+        res = kf.update_fix(fix, t_now)
+        if res.accepted:
+            st = kf.state_at(t_now)
+            if st is not None:
+                pub_state.put(state_msg(st, t_now_ns, True))
+                loop.note_output()
+            n["accepted"] += 1
+            pub_event.put(M.TrackEvent(
+                t_sample_ns=int(fix.t_sample_s * 1e9), kind="fix_accepted",
+                value=res.d2, threshold=kf.params.mahalanobis_d2_max, status=kf.status,
+                fix_seq=m.seq, fix_frame_id=m.frame_id, pos_enu_m=fix.pos_enu_m,
+                detail=res.timing))
+        else:
+            n["rejected"] += 1
+        for ev in res.events:
+            pub_event.put(_event_msg(ev, t_now_ns, fix.pos_enu_m))
 
     nb = {"in": 0, "not_found": 0, "fused": 0, "rejected": 0}
 

@@ -33,7 +33,7 @@ import statistics
 from dataclasses import dataclass, replace
 
 from common.codec.gimbal_link import (
-    Feedback, FeedbackParser, ParserNote, TextLine, format_command)
+    Feedback, FeedbackParser, ParserNote, TextLine, format_command_pair)
 from common.pointing.mount import TravelLimits
 
 FIRMWARES = ("ours", "original")
@@ -112,7 +112,7 @@ class GimbalBackend:
     def command_line(self, el_rad: float, az_rad: float, meas=None) -> bytes:
         """The line(s) for cable angles (el_rad, az_rad); meas: the latest
         measured cable angles (el, az) or None."""
-        return format_command("E", el_rad) + format_command("A", az_rad)
+        return format_command_pair(el_rad, az_rad)
 
     # -- the byte stream ----------------------------------------------------
     def feed(self, data: bytes) -> list:
@@ -210,7 +210,7 @@ class OriginalBackend(GimbalBackend):
             if abs(az_fw - m_az) > lim:
                 az_fw, limited = m_az + math.copysign(lim, az_fw - m_az), True
             self.commands_limited += limited
-        return format_command("E", el_fw) + format_command("A", az_fw)
+        return format_command_pair(el_fw, az_fw)
 
     def _on_frame(self, fb: Feedback) -> list:
         out = super()._on_frame(fb)

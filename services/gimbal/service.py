@@ -204,12 +204,6 @@ def run(cfg: GimbalConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceConte
         if not link.write(line):
             counts["write_failures"] += 1
             return
-        counts["commands_written"] += 1
-        if on_setpoint:
-            loop.note_output(fill_in_after_s)   # the next fill-in only if no setpoint comes by then
-        else:
-            counts["fill_in_commands"] += 1
-            loop.note_output()
         src = cmd.source
         pub_cmd.put(M.GimbalCommand(
             el_shaft_rad=cmd.el_rad, az_shaft_rad=cmd.az_rad, line=line.decode(),
@@ -218,6 +212,13 @@ def run(cfg: GimbalConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceConte
             setpoint_t_pub_ns=src.t_pub_ns if src is not None else 0,
             track_seq=src.track_seq if src is not None else -1,
             fix_t_rx_ns=src.fix_t_rx_ns if src is not None else 0))
+        # the bookkeeping after the publish (under the lock: the loop's next tick waits for it)
+        counts["commands_written"] += 1
+        if on_setpoint:
+            loop.note_output(fill_in_after_s)   # the next fill-in only if no setpoint comes by then
+        else:
+            counts["fill_in_commands"] += 1
+            loop.note_output()
 
     def step(sp=None) -> None:
         """Offer a setpoint (if any) to the gate, tick it, write what it allows.
@@ -226,8 +227,6 @@ def run(cfg: GimbalConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceConte
         with lock:
             t = clock.now()
             if sp is not None:
-                counts["setpoints_in"] += 1
-                fresh.seen(T.POINTING_SETPOINT, t)
                 ok, why = gate.on_setpoint(t, sp)
                 if not ok:
                     counts["setpoints_refused"] += 1
@@ -235,6 +234,9 @@ def run(cfg: GimbalConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceConte
             cmd = gate.tick(t)
             if cmd is not None:
                 write_command(cmd, sp is not None)
+            if sp is not None:          # the arrival's bookkeeping after the command
+                counts["setpoints_in"] += 1
+                fresh.seen(T.POINTING_SETPOINT, t)
             events = gate.drain_events()
         for ev in events:
             if ev.kind == "state":

@@ -71,7 +71,7 @@ from common.bus import Bus
 from common.freshness import FreshnessMonitor
 from common.params import declared, param
 from common.pointing.law import (PointingLaw, PointingParams, Setpoint,
-                                 TrackSample)
+                                 new_track_sample)
 from common.pointing.manual import ManualOverride
 from common.pointing.unwind import UNWIND_NOTE, UnwindWatch
 from common.pointing.scan import LostLinkScan, ScanParams
@@ -218,8 +218,8 @@ def run(cfg: PointingConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceCon
             provenance[ts.seq] = (ts.t_sample_ns, ts.fix_t_rx_ns)
             while len(provenance) > 64:
                 provenance.popitem(last=False)
-            sample = TrackSample(ts.seq, t_sample, ts.pos_enu_m, ts.vel_enu_mps,
-                                 ts.status, ts.fix_age_s, pos_sigma_m(ts.cov_m))
+            sample = new_track_sample(ts.seq, t_sample, ts.pos_enu_m, ts.vel_enu_mps,
+                                      ts.status, ts.fix_age_s, pos_sigma_m(ts.cov_m))
             scan.on_track(sample)
             sp = law.on_track(sample, t_now, fresh.sample_verdict(T.TRACK_STATE, t_now))
             if sp is not None:
