@@ -290,6 +290,7 @@ def run_once(n: int, rate_hz: float, pace: bool, bus: Bus) -> dict:
                 pub_raw.put(m)
             for m in out.attitudes:
                 pub_att.put(m)
+            src.published(t_rx, out)
             tm.mark("ingest", "after")
             if not out.fixes:
                 continue

@@ -405,11 +405,27 @@ def _compile_codec(cls) -> None:
             "    o = _new(_cls)"]
     src += [f"    o.{name} = v{i}" for i, name in enumerate(names)]
     src.append("    return o")
+    # Message.decode with Message.from_dict's first step inline (one call less
+    # on every message a subscriber receives)
+    src += ["",
+            "def decode(payload):",
+            "    try:",
+            "        d = _unpackb(payload, raw=False, strict_map_key=True)",
+            "    except Exception as e:  # msgpack raises several types",
+            f"        raise _DecodeError(f'{cls.__name__}: not msgpack ({{type(e).__name__}})') from None",
+            "    if type(d) is dict:",
+            "        v = d.get('_v')",
+            f"        if type(v) is int and v == {cls.SCHEMA_VERSION!r}:",
+            "            o = _fast_from_dict(d)",
+            "            if o is not None:",
+            "                return o",
+            "    return _cls._generic_from_dict(d)"]
     ns = {"_isfinite": math.isfinite, "_INF": math.inf, "_NINF": -math.inf, "_check": _check,
-          "_new": object.__new__, "_cls": cls}
+          "_new": object.__new__, "_cls": cls, "_unpackb": msgpack.unpackb, "_DecodeError": DecodeError}
     exec(compile("\n".join(src), f"<message codec {cls.__name__}>", "exec"), ns)
     cls.to_dict = ns["to_dict"]
     cls._fast_from_dict = staticmethod(ns["_fast_from_dict"])
+    cls.decode = staticmethod(ns["decode"])
 
 
 def now_ns() -> int:

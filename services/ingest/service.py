@@ -130,11 +130,13 @@ class _MrsSource:
         self._last: dict[str, tuple] = {}     # target id -> (fix, t_rx_ns, fixes in window)
 
     def feed(self, t_rx_ns: int, data: bytes):
-        out = self.core.feed(t_rx_ns, data)
+        return self.core.feed(t_rx_ns, data)
+
+    def published(self, t_rx_ns: int, out) -> None:
+        """After the output has been put: the targets' bookkeeping."""
         for f in out.fixes:
             prev = self._last.get(f.target_id)
             self._last[f.target_id] = (f, t_rx_ns, (prev[2] if prev else 0) + 1)
-        return out
 
     def link_stats(self, t_ns: int, port: str, is_open: bool):
         return self.core.link_stats(t_ns, port, is_open)
@@ -177,6 +179,9 @@ class _MavlinkSource:
     def feed(self, t_rx_ns: int, data: bytes):
         return self.core.feed(t_rx_ns, data)
 
+    def published(self, t_rx_ns: int, out) -> None:
+        pass
+
     def link_stats(self, t_ns: int, port: str, is_open: bool):
         return self.core.link_stats(t_ns, port, is_open)
 
@@ -215,6 +220,9 @@ class _AdsbSource:
 
     def feed(self, t_rx_ns: int, data: bytes):
         return self.core.feed(t_rx_ns, data)
+
+    def published(self, t_rx_ns: int, out) -> None:
+        pass
 
     def link_stats(self, t_ns: int, port: str, is_open: bool):
         return self.core.link_stats(t_ns, port, is_open)
@@ -268,6 +276,7 @@ def run(cfg: IngestConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceConte
                     pub_raw.put(m)
                 for m in out.attitudes:
                     pub_att.put(m)
+                src.published(t_rx, out)
             now = clock.now()
             if now >= next_stats:
                 next_stats = now + period
