@@ -104,7 +104,9 @@ armed = true
     sim = AdsbSim(sc, 0)            # the others' positions, from the same models
     t0_sim = tt[0] - 0.0
     errs, near_other = [], []
-    simg = [(t, m) for t, m, _ in rec.get("simg") if t >= t_start]
+    # scored on the samples' own stamps: this process's receive time lags
+    # under load and would pair the boresight with a later truth
+    simg = [(m.t_sample_ns, m) for _, m, _ in rec.get("simg") if m.t_sample_ns >= t_start]
     assert len(simg) > 200
     for t, m in simg[::5]:
         k = int(np.clip(np.searchsorted(tt, t), 0, len(tt) - 1))

@@ -167,7 +167,9 @@ def test_gimbal_follows_vehicle_1_never_vehicle_2_then_switches_live(mavlink_pip
     tt = np.array([t for t, _ in truth], dtype=float)
     pos = np.array([p for _, p in truth])
     err1, err2 = [], []
-    simg = [(t, m) for t, m, _ in rec.get("simg") if t >= t_start]
+    # scored on the samples' own stamps: this process's receive time lags
+    # under load and would pair the boresight with a later truth
+    simg = [(m.t_sample_ns, m) for _, m, _ in rec.get("simg") if m.t_sample_ns >= t_start]
     assert len(simg) > 200
     for t, m in simg:
         k = int(np.clip(np.searchsorted(tt, t), 0, len(tt) - 1))

@@ -23,10 +23,10 @@ class _Counters:
 
 class _Truth:
     def __init__(self):
-        self.n = 0
+        self.t_sample_ns: list[int] = []
 
-    def put(self, _msg) -> None:
-        self.n += 1
+    def put(self, msg) -> None:
+        self.t_sample_ns.append(msg.t_sample_ns)
 
 
 def _run(stall_after_writes: int | None, duration_s: float = 1.5):
@@ -56,5 +56,10 @@ def test_a_stalled_stream_counts_and_logs_its_late_writes(caplog):
     # nothing lost: every frame the model generated and the link delivered was written
     # (the link model may lose or duplicate a few; 10 Hz for 1.5 s is ~15)
     assert len(written) >= c["link_delivered"] - 1 >= 10
-    # sim/truth kept its rate over the run (the backlog published after the stall)
-    assert truth.n >= 140
+    # sim/truth kept its rate over the run: every 10 ms sample, the ones due during
+    # the stall published after it, up to the last frame written (how far past that
+    # the loop got before its 1.5 s were up depends on the machine's load)
+    steps_ms = {round((b - a) / 1e6, 3) for a, b in zip(truth.t_sample_ns, truth.t_sample_ns[1:])}
+    assert steps_ms == {10.0}
+    span_s = (truth.t_sample_ns[-1] - truth.t_sample_ns[0]) / 1e9
+    assert span_s >= written[-1][0] - written[0][0] > STALL_S

@@ -145,8 +145,9 @@ def main(args) -> int:
         sbs.close()
         return 0
     pub_truth = sb.bus.publisher(T.SIM_TRUTH)
-    t0 = time.monotonic()
     sim = AdsbSim(scenario, time.time_ns())
+    # simulated time 0 is now, on both clocks (building the model takes a while under load)
+    sim.t0_unix_ns, t0 = time.time_ns(), time.monotonic()
     log.info("scenario %s: %d aircraft, positions at %g Hz, %.0f s", scenario.name, len(sim.aircraft),
              sim.rate_hz, duration)
     truth_dt = 1.0 / scenario.truth_rate_hz

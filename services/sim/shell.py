@@ -106,7 +106,12 @@ def run_radio_stream(sim, write: Callable[[bytes], None], *, stop: threading.Eve
     stops the radio, which the receiving side must not be blamed for; a lag
     over STALL_LOG_S is also logged). `sim` has advance(t), due(t) ->
     [(t, bytes)], next_event_s(), truth(t) and link.stats. Returns the bytes
-    dropped."""
+    dropped. Simulated time 0 is the instant this loop starts, on both
+    clocks: `sim.t0_unix_ns` (the stamps of its frames and of sim/truth) is
+    set here, since a model built under load may have been given its epoch
+    long before (0.5 s was seen), and its truth would then be stamped that
+    much behind the wall clock the gimbal simulator and the services keep."""
+    sim.t0_unix_ns = time.time_ns()
     t0_mono = time.monotonic()
     truth_dt = 1.0 / truth_rate_hz
     t_truth = 0.0
