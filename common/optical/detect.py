@@ -320,29 +320,46 @@ class Appearance:
     support_px: int
     snr: float
     dilated: np.ndarray | None = None   # the patch grey-dilated by a pixel (what it can darken, +-1 px)
-    spectra: dict | None = None         # (fft rows, fft cols) -> the robust match's template spectra
+    spectra: dict | None = None         # the robust match's template spectra (per FFT size) and grey levels
 
     def own(self) -> np.ndarray:
         if self.dilated is None:
             self.dilated = cv2.dilate(self.patch, np.ones((3, 3), np.uint8))
         return self.dilated
 
+    def _cached(self, key, make):
+        if self.spectra is None or len(self.spectra) >= 32:
+            self.spectra = {}
+        v = self.spectra.get(key)
+        if v is None:
+            v = self.spectra[key] = make()
+        return v
+
     def template_spectra(self, n_rows: int, n_cols: int) -> np.ndarray:
         """The spectra (real FFT at n_rows x n_cols, conjugated) of mask,
         mask * patch and mask * patch^2: the templates of the robust match's
         three correlations (cached per FFT size)."""
-        if self.spectra is None:
-            self.spectra = {}
-        key = (n_rows, n_cols)
-        sp = self.spectra.get(key)
-        if sp is None:
+        def make():
             m = self.mask.astype(np.float64)
             t = self.patch.astype(np.float64)
-            sp = np.conj(scipy.fft.rfft2(np.stack((m, m * t, m * t * t)), s=key))
-            if len(self.spectra) >= 8:
-                self.spectra.clear()
-            self.spectra[key] = sp
-        return sp
+            return np.conj(scipy.fft.rfft2(np.stack((m, m * t, m * t * t)), s=(n_rows, n_cols)))
+        return self._cached((n_rows, n_cols), make)
+
+    def grey_levels(self) -> tuple:
+        """The look's most common grey levels on its mask (its sky rim: 0,
+        1, 2 ...): ((level, pixels), ...), at most 6, each at least 4 % of the mask."""
+        def make():
+            m = self.mask > 0
+            vals, counts = np.unique(self.patch[m], return_counts=True)
+            n_min = max(24, 0.04 * float(np.count_nonzero(m)))
+            top = sorted(((float(v), int(c)) for v, c in zip(vals, counts) if c >= n_min), key=lambda vc: -vc[1])
+            return tuple(top[:6])
+        return self._cached("levels", make)
+
+    def level_spectrum(self, n_rows: int, n_cols: int, level: float) -> np.ndarray:
+        """The spectrum (as template_spectra) of mask * (patch == level)."""
+        return self._cached((n_rows, n_cols, level), lambda: np.conj(scipy.fft.rfft2(
+            self.mask.astype(np.float64) * (self.patch == level), s=(n_rows, n_cols))))
 
 
 @functools.lru_cache(maxsize=64)
@@ -516,6 +533,7 @@ def match_appearance_robust(res: FrameResult, app: Appearance, polarity: int, u_
 
 
 _PAIRS_PER_CHUNK = 1 << 18
+_PAIRS_PER_FFT = 1 << 12      # pairs about as costly as one more correlation by FFT
 
 
 def _robust_cost(area: np.ndarray, valid: np.ndarray, app: Appearance, thr_dn: float) -> tuple:
@@ -535,38 +553,57 @@ def _robust_cost(area: np.ndarray, valid: np.ndarray, app: Appearance, thr_dn: f
     valid * area, valid) with look-side templates (mask, mask * patch,
     mask * patch^2), by FFT in float64; the second only has terms where the
     frame is darker than the look by more than thr, so at a frame pixel
-    above thr (few: the foreign ones are not valid) and a look pixel lighter
-    than the darkest such pixel minus thr: those pairs are listed and summed
-    per placement."""
+    above thr (few: the foreign ones are not valid) and a look pixel that
+    some placement puts under a frame pixel darker than it by thr: for the
+    look's most common grey levels (its sky rim) one more correlation each,
+    for the other look pixels the pairs are listed and summed per placement."""
     ph, pw = app.patch.shape
     h, w = area.shape
     ch, cw = h - ph + 1, w - pw + 1
     a = area.astype(np.float64)
     va = valid * a
     n_rows, n_cols = scipy.fft.next_fast_len(h, True), scipy.fft.next_fast_len(w, True)
-    spec = scipy.fft.rfft2(np.stack((va * a, va, valid)), s=(n_rows, n_cols))
+    ts = app.template_spectra(n_rows, n_cols)
+    thr2 = thr_dn * thr_dn
+    dark = (valid > 0) & (area > thr_dn)
+    qy, qx = np.nonzero(dark)
+    levels = app.grey_levels() if qy.size * app.mask.size >= _PAIRS_PER_FFT else ()
+    images = [va * a, va, valid]
+    # the clamp's correction for the look's pixels at a common grey level L
+    # (the sky rim around the silhouette: many pixels, every dark frame
+    # pixel darker than them by thr) is one more correlation each: of
+    # valid * (d^2 - thr^2) where d = area - L > thr with mask * (patch == L)
+    # (worth it where it saves more pairs than an FFT costs)
+    a_max = float(a[qy, qx].max()) if qy.size else 0.0
+    used = [j for j, (lv, n_lv) in enumerate(levels) if a_max - lv > thr_dn and qy.size * n_lv >= _PAIRS_PER_FFT]
+    for j in used:
+        d = a - levels[j][0]
+        images.append(np.where(dark & (d > thr_dn), d * d - thr2, 0.0))
+    spec = scipy.fft.rfft2(np.stack(images), s=(n_rows, n_cols))
     # circular correlation at a size >= the area's: the placements inside
     # the area (the ones kept) do not wrap
-    ts = app.template_spectra(n_rows, n_cols)
     e_spec = spec[2] * ts[2]
-    cc = scipy.fft.irfft2(np.stack((spec[0] * ts[0] - 2.0 * spec[1] * ts[1] + e_spec, e_spec)),
-                          s=(n_rows, n_cols))[:, :ch, :cw]
+    s_spec = spec[0] * ts[0] - 2.0 * spec[1] * ts[1] + e_spec
+    for i, j in enumerate(used):
+        s_spec -= spec[3 + i] * app.level_spectrum(n_rows, n_cols, levels[j][0])
+    cc = scipy.fft.irfft2(np.stack((s_spec, e_spec)), s=(n_rows, n_cols))[:, :ch, :cw]
     ssd, en = cc[0], cc[1]
-    qy, qx = np.nonzero((valid > 0) & (area > thr_dn))
     if qy.size:
         aq = a[qy, qx]
         t, m = app.patch, app.mask
         # a look pixel can only be in a pair if some placement puts a frame
         # pixel darker than it by thr on it: the valid frame's maximum over
-        # the placements (a box dilation) against it
+        # the placements (a box dilation) against it; the levels are done
         reach = cv2.dilate((valid * area).astype(np.float32), np.ones((ch, cw), np.uint8), anchor=(0, 0),
                            borderType=cv2.BORDER_CONSTANT, borderValue=0)[:ph, :pw]
-        py, px = np.nonzero((m > 0) & (t < reach - thr_dn))
+        cand = (m > 0) & (t < reach - thr_dn)
+        for j in used:
+            cand &= t != levels[j][0]
+        py, px = np.nonzero(cand)
         if py.size:
             tp = t[py, px].astype(np.float64)
             mp = m[py, px].astype(np.float64)
             corr = np.zeros(ch * cw)
-            thr2 = thr_dn * thr_dn
             if qy.size <= ch * cw:
                 # few dark frame pixels: every (frame pixel, look pixel) pair
                 step = max(1, _PAIRS_PER_CHUNK // py.size)
