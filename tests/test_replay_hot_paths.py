@@ -486,3 +486,21 @@ def test_ekf_state_at_status_equals_status_at():
                               (rng.gauss(0, 1), rng.gauss(0, 1), 0.0), fix_id=i, gps_time_known=True), t)
         for dt in (-0.05, 0.0, 0.01, 0.4, 0.6, 4.9, 5.1, 30.0):
             assert f.state_at(t + dt).status == f.status_at(t + dt)
+
+
+def test_the_fix_input_and_gate_command_builders_make_the_frozen_dataclasses():
+    from common.estimation.ekf import new_fix_input
+    from common.pointing.safety_gate import Command, _CommandBuilder
+    vals = (1.25, (1.0, 2.0, 3.0), (0.1, 0.2, 0.3), 0.9, 1.5, 2.5, 0.3, (4, 5, 6, 7), True)
+    fx = new_fix_input(*vals)
+    assert type(fx) is FixInput and fx == FixInput(*vals) and repr(fx) == repr(FixInput(*vals))
+    assert tuple(getattr(fx, f.name) for f in dataclasses.fields(FixInput)) == vals
+    short = new_fix_input(1.0, (0.0, 0.0, 0.0))
+    assert repr(short) == repr(FixInput(1.0, (0.0, 0.0, 0.0)))          # the defaults (NaN) alike
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        fx.hdop = 1.0
+    cvals = (2.0, 0.1, -0.2, "following", False, True, object())
+    c = _CommandBuilder(*cvals)
+    assert type(c) is Command and c == Command(*cvals) and hash(c) == hash(Command(*cvals))
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        c.el_rad = 0.0

@@ -188,6 +188,31 @@ class FixInput:
     gps_time_known: bool = False
 
 
+class _FixInputBuilder:
+    """A FixInput built with plain slot stores (a frozen dataclass's __init__
+    sets each field through object.__setattr__), then made the frozen class:
+    the result *is* a FixInput (type, equality, repr, immutability), as
+    common/pointing/law.py builds its records. Positional, in field order."""
+
+    __slots__ = FixInput.__slots__
+
+    def __init__(self, t_sample_s, pos_enu_m, vel_enu_mps=None, hdop=NAN, h_acc_m=NAN,
+                 v_acc_m=NAN, s_acc_mps=NAN, fix_id=None, gps_time_known=False):
+        self.t_sample_s = t_sample_s
+        self.pos_enu_m = pos_enu_m
+        self.vel_enu_mps = vel_enu_mps
+        self.hdop = hdop
+        self.h_acc_m = h_acc_m
+        self.v_acc_m = v_acc_m
+        self.s_acc_mps = s_acc_mps
+        self.fix_id = fix_id
+        self.gps_time_known = gps_time_known
+        self.__class__ = FixInput
+
+
+new_fix_input = _FixInputBuilder   # new_fix_input(t_sample_s, pos_enu_m, vel_enu_mps, ...)
+
+
 @dataclass(frozen=True, slots=True)
 class TrackEvent:
     """A status transition or a refused/re-ordered fix.

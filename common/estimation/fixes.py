@@ -23,7 +23,7 @@ from __future__ import annotations
 import math
 
 from common import messages as M
-from common.estimation.ekf import FixInput
+from common.estimation.ekf import FixInput, new_fix_input
 from common.geodesy import Site
 
 SATURATED_V_ACC_M = 1000.0
@@ -80,9 +80,7 @@ class FixConverter:
         gps = src == "gps" or src == "boot"     # exact source stamps: a repeat has the same time
         ve, vn, vu = m.vel_enu_mps
         v = self._ned(lat, lon, vn, ve, -vu)
-        return FixInput(
-            t_sample_s=t_s, pos_enu_m=(float(e), float(n), float(u)),
-            vel_enu_mps=(float(v[0]), float(v[1]), float(v[2])),
-            hdop=m.hdop, h_acc_m=m.h_acc_m, v_acc_m=v_acc, s_acc_mps=m.s_acc_mps,
-            fix_id=(m.seq, m.frame_id, m.t_rx_ns, m.t_sample_ns),
-            gps_time_known=gps)
+        return new_fix_input(       # a FixInput (positional: the fields in order)
+            t_s, (float(e), float(n), float(u)), (float(v[0]), float(v[1]), float(v[2])),
+            m.hdop, m.h_acc_m, v_acc, m.s_acc_mps, (m.seq, m.frame_id, m.t_rx_ns, m.t_sample_ns),
+            gps)

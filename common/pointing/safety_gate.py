@@ -72,6 +72,24 @@ class Command:
     source: Any
 
 
+class _CommandBuilder:
+    """A Command built with plain slot stores, then made the frozen class (it
+    *is* a Command), as common/pointing/law.py builds its records: the gate
+    makes one on every tick. Positional, in field order."""
+
+    __slots__ = Command.__slots__
+
+    def __init__(self, t_s, el_rad, az_rad, state, hold, limited, source):
+        self.t_s = t_s
+        self.el_rad = el_rad
+        self.az_rad = az_rad
+        self.state = state
+        self.hold = hold
+        self.limited = limited
+        self.source = source
+        self.__class__ = Command
+
+
 @dataclass(frozen=True, slots=True)
 class GateEvent:
     """A state change or refusal. kind: "state" | "refused"."""
@@ -185,7 +203,7 @@ class SafetyGate:
             else:
                 self._reason = f"dead-man: no setpoint for {sp_age:.2f} s"
             el, az = self._cmd
-            return Command(t_s, el, az, "holding", True, False, None)
+            return _CommandBuilder(t_s, el, az, "holding", True, False, None)
         # a fresh setpoint: start (soft) if not already following
         if st in ("waiting", "holding", "disarmed"):
             start = self._start_position(t_s)
@@ -228,7 +246,7 @@ class SafetyGate:
         el = lim.clamp_el(cel + de)
         az = lim.clamp_az(caz + da)
         self._cmd = (el, az)
-        return Command(t_s, el, az, st, False, limited, self._sp)
+        return _CommandBuilder(t_s, el, az, st, False, limited, self._sp)
 
     # -- internals -------------------------------------------------------------
     def _start_position(self, t_s: float):
