@@ -142,6 +142,54 @@ def test_in_fov_geometry():
     assert not S.in_fov(az, el, -az_el_to_unit_enu(az, el), hfov)[0]  # behind the camera
 
 
+def test_narrowest_hfov_is_the_in_fov_boundary():
+    from common.geodesy import az_el_to_unit_enu
+    rng = np.random.default_rng(3)
+    az = rng.uniform(-3, 3, 200)
+    el = rng.uniform(0.0, 1.2, 200)
+    d = az_el_to_unit_enu(az + rng.normal(0, 0.03, 200), el + rng.normal(0, 0.03, 200))
+    h = S.narrowest_hfov(az, el, d)
+    # GIVEN each tick's narrowest FOV: a hair wider holds the target, a hair narrower does not
+    assert S.in_fov(az, el, d, h * (1 + 1e-9)).all()
+    assert not S.in_fov(az, el, d, h * (1 - 1e-6)).any()
+    # behind the camera no FOV holds it
+    assert np.isinf(S.narrowest_hfov(az[:1], el[:1], -az_el_to_unit_enu(az[:1], el[:1])))[0]
+
+
+def test_hindsight_zoom_bound_gives_up_the_ticks_that_gain_the_most():
+    tele, wide = math.radians(3.3), math.radians(60.0)
+    n = 1000
+    r = np.full(n, 200.0)
+    size = lambda h: 2.0 / (2.0 * r[0] * math.tan(h / 2.0))
+    # GIVEN errors that fit the tele end on 97 % of the ticks and need 6 deg on 3 %
+    h = np.full(n, math.radians(2.0))
+    h[:30] = math.radians(6.0)
+    b = S.hindsight_zoom_bound(h, r, tele, wide, in_frame=0.99)
+    # THEN 1 % (10 ticks) is given up at the tele end, the other 20 framed at 6 deg,
+    # the rest at the tele end (the largest size that frames them)
+    assert b["feasible"] and b["budget"] == 10
+    assert b["in_frame"] == pytest.approx(0.99)
+    assert b["apparent_mean"] == pytest.approx((980 * size(tele) + 20 * size(math.radians(6.0))) / n)
+    # a tick of 30 deg gains more than one of 6 deg: it is given up first
+    h2 = h.copy()
+    h2[0] = math.radians(30.0)
+    b2 = S.hindsight_zoom_bound(h2, r, tele, wide, in_frame=0.99)
+    assert b2["apparent_mean"] == pytest.approx(b["apparent_mean"])
+    # all in frame asked: nothing given up, every tick at its own size
+    b3 = S.hindsight_zoom_bound(h, r, tele, wide, in_frame=1.0)
+    assert b3["apparent_mean"] == pytest.approx((970 * size(tele) + 30 * size(math.radians(6.0))) / n)
+    # no causal or any other schedule at >= 99 % beats it: e.g. a constant 6 deg frame
+    assert b["apparent_mean"] > size(math.radians(6.0))
+    # ticks no FOV holds (behind the camera, wider than the wide end) use the budget up first
+    h4 = h.copy()
+    h4[-11:] = np.inf
+    assert not S.hindsight_zoom_bound(h4, r, tele, wide, in_frame=0.99)["feasible"]
+    h4[-11] = math.radians(2.0)
+    b4 = S.hindsight_zoom_bound(h4, r, tele, wide, in_frame=0.99)
+    assert b4["feasible"] and b4["unframeable"] == 10
+    assert b4["apparent_mean"] == pytest.approx((970 * size(tele) + 30 * size(math.radians(6.0))) / n)
+
+
 def test_best_lag_finds_a_known_delay():
     dt = 1.0 / 200
     t = np.arange(4000) * dt
@@ -227,6 +275,25 @@ def test_optical_configuration_removes_the_gps_bias_and_is_deterministic():
     assert r_opt == r_opt2 and np.array_equal(ch.cmd_az_rad, ch2.cmd_az_rad)
     # the plant ran in the loop: the true angles are the plant's, not the command
     assert not np.array_equal(ch.el_true, ch.cmd_el_rad)
+
+
+def test_optical_figures_bound_the_locked_zoom_by_hindsight():
+    from bench.tracking import optical as O
+    from bench.tracking.configs import optical
+    # GIVEN an optical run on the circle
+    sc = _short(duration_s=25.0)
+    n = C.n_ticks(sc)
+    t = np.arange(n) / C.TICK_HZ
+    pos, _ = C.truth_at(sc, t)
+    r, ch = _run_optical(sc, optical())
+    f = U._optical_figures(t, pos, ch.el_true, ch.az_true, ch, O.PROVISIONAL_ERROR_MODEL, O.OpticalScene())
+    # THEN the hindsight bound keeps >= 99 % in frame and is at least what the locked
+    # zoom reached (when it kept >= 99 % in frame with the same boresight), and at
+    # most the tele end throughout
+    assert f["in_fov_hindsight"] >= 0.99
+    if r["in_fov"] >= 0.99:
+        assert f["apparent_ratio_hindsight"] >= f["apparent_ratio"] - 1e-9
+    assert f["apparent_ratio_hindsight"] <= f["apparent_ratio_tele"] + 1e-9
 
 
 def test_optical_cloud_hides_the_target_and_the_lock_comes_back():

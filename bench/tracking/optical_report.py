@@ -86,7 +86,7 @@ def run(args) -> int:
     p("| scenario | fit | GPS-only ° | l1l5 ref ° | **optical** ° | target ° | optical / GPS-only | "
       "in frame, GPS-only table %: l1l5 / optical (worst seed) | in frame at commanded zoom % "
       "(worst seed) | floor: perfect estimate, same zoom % (worst seed) | "
-      "apparent size vs GPS-only rule (tele-end bound) | locked % | distractor bearings fused (merged blobs) |")
+      "apparent size vs GPS-only rule: achieved (hindsight bound) | locked % | distractor bearings fused (merged blobs) |")
     p("|" + "---|" * 13)
     targets = []
     for spec in specs:
@@ -109,11 +109,16 @@ def run(args) -> int:
                                     f" (floor, a perfect estimate at the same zoom: "
                                     f"{100 * o['in_fov_perfect']:.2f} %)" if "in_fov_perfect" in o else "")))
             if spec.name in RATIO_SCENARIOS and o:
+                hb = o.get("apparent_ratio_hindsight")
+                note = ""
+                if hb is not None:
+                    note = (f" (hindsight bound at >= {100 * U.HINDSIGHT_IN_FRAME:.0f} % in frame: "
+                            f"{hb:.2f}x" + (", below 2x: no zoom reaches the target here" if hb < 2.0 else "") +
+                            f"; the tele end throughout: {o['apparent_ratio_tele']:.2f}x at "
+                            f"{100 * o['in_fov_tele']:.1f} % in frame)")
                 targets.append((o["apparent_ratio"] >= 2.0,
                                 f"{spec.name}/{fit}: apparent size {o['apparent_ratio']:.2f}x the "
-                                f"GPS-only rule's >= 2x" + (
-                                    f" (the tele end throughout: {o['apparent_ratio_tele']:.2f}x)"
-                                    if "apparent_ratio_tele" in o else "")))
+                                f"GPS-only rule's >= 2x" + note))
             if not o:
                 continue
             p(f"| {spec.name} | {fit} | {_f(g.get('rms_deg'))} | {_f(r.get('rms_deg'))} | "
@@ -123,11 +128,32 @@ def run(args) -> int:
               f"({_f(100 * o['in_fov_min'], 1)}) | "
               f"{_f(100 * o['in_fov_perfect'], 1) if 'in_fov_perfect' in o else '—'} "
               f"({_f(100 * o['in_fov_perfect_min'], 1) if 'in_fov_perfect_min' in o else '—'}) | "
-              f"{_f(o['apparent_ratio'])}x ({_f(o.get('apparent_ratio_tele'))}x) | "
+              f"{_f(o['apparent_ratio'])}x ({_f(o.get('apparent_ratio_hindsight'))}x) | "
               f"{_f(100 * o['locked_frac'], 1)} | {o.get('n_distractor_fused', 0)} of "
               f"{o.get('n_distractor', 0)}" +
               (f" merged, <= {o['distractor_max_err_px']} px off" if o.get("distractor_max_err_px") else "") +
               f" (+{o.get('n_false_fused', 0)} of {o.get('n_false', 0)} false) |")
+    p()
+    p("## The locked zoom's size against its bounds (every scenario)")
+    p()
+    p(f"Hindsight bound: per run, the largest mean apparent size any zoom schedule could take while "
+      f"keeping the aircraft in frame on >= {100 * U.HINDSIGHT_IN_FRAME:.0f} % of the ticks, given that "
+      "run's own boresight errors (bench/tracking/scoring.py hindsight_zoom_bound: each tick at the "
+      "largest size that keeps it in frame, up to the tele end, the lens moved instantly; the ticks "
+      "given up chosen where the tele end gains most). An upper bound on any zoom, causal or not.")
+    p()
+    p("| scenario | fit | achieved (worst seed) | hindsight bound (worst seed) | achieved / bound | "
+      "the tele end throughout | in frame at the tele end % |")
+    p("|---|---|---|---|---|---|---|")
+    for spec in specs:
+        for fit in fits:
+            o = agg.get((spec.name, "optical", fit), {})
+            if not o or "apparent_ratio_hindsight" not in o:
+                continue
+            p(f"| {spec.name} | {fit} | {_f(o['apparent_ratio'])}x ({_f(o.get('apparent_ratio_min'))}x) | "
+              f"{_f(o['apparent_ratio_hindsight'])}x ({_f(o.get('apparent_ratio_hindsight_min'))}x) | "
+              f"{_f(o['apparent_ratio'] / o['apparent_ratio_hindsight'])} | "
+              f"{_f(o.get('apparent_ratio_tele'))}x | {_f(100 * o.get('in_fov_tele', float('nan')), 1)} |")
     p()
     occl = [s for s in specs if s.scene.clouds]
     if occl:
@@ -215,7 +241,7 @@ def run(args) -> int:
     p()
     p("| scenario | GPS-only ° | dual-frequency reference ° | **with the camera** ° | in frame at the "
       "GPS-only table %: GPS-only / camera | in frame at the commanded zoom %: camera / floor (perfect "
-      "estimate) | apparent size with the locked zoom |")
+      "estimate) | apparent size with the locked zoom (hindsight bound) |")
     p("|---|---|---|---|---|---|---|")
     for spec in specs:
         g = agg.get((spec.name, "ours", "fast"), {})
@@ -226,7 +252,7 @@ def run(args) -> int:
         p(f"| {spec.name} | {_f(g.get('rms_deg'))} | {_f(r.get('rms_deg'))} | **{_f(o['rms_deg'])}** | "
           f"{_f(100 * g['in_fov'], 1) if g else '—'} / {_f(100 * o['in_fov_gps_table'], 1)} | "
           f"{_f(100 * o['in_fov'], 1)} / {_f(100 * o.get('in_fov_perfect', float('nan')), 1)} | "
-          f"{_f(o['apparent_ratio'])}x |")
+          f"{_f(o['apparent_ratio'])}x ({_f(o.get('apparent_ratio_hindsight'))}x) |")
     p()
     p("## Targets (issue 16)")
     p()

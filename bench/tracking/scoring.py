@@ -50,19 +50,81 @@ def _az_el(u):
     return np.arctan2(u[..., 0], u[..., 1]), np.arctan2(u[..., 2], np.hypot(u[..., 0], u[..., 1]))
 
 
-def in_fov(bore_az, bore_el, d_true, hfov) -> np.ndarray:
-    """Target direction d_true (unit, ENU) inside the frame of a camera looking
-    along (bore_az, bore_el) with horizontal FOV hfov (rad), level horizon."""
+def frame_coords(bore_az, bore_el, d_true):
+    """The target direction d_true (unit, ENU) in the axes of a camera looking
+    along (bore_az, bore_el), level horizon: (x right, y up, z forward)."""
     sa, ca = np.sin(bore_az), np.cos(bore_az)
     se, ce = np.sin(bore_el), np.cos(bore_el)
     f = np.stack([ce * sa, ce * ca, se], axis=-1)
     r = np.stack([ca, -sa, np.zeros_like(sa)], axis=-1)
     up = np.stack([-se * sa, -se * ca, ce], axis=-1)
-    x = np.sum(d_true * r, axis=-1)
-    y = np.sum(d_true * up, axis=-1)
-    z = np.sum(d_true * f, axis=-1)
+    return np.sum(d_true * r, axis=-1), np.sum(d_true * up, axis=-1), np.sum(d_true * f, axis=-1)
+
+
+def in_fov(bore_az, bore_el, d_true, hfov) -> np.ndarray:
+    """Target direction d_true (unit, ENU) inside the frame of a camera looking
+    along (bore_az, bore_el) with horizontal FOV hfov (rad), level horizon."""
+    x, y, z = frame_coords(bore_az, bore_el, d_true)
     vfov = 2.0 * np.arctan(np.tan(hfov / 2.0) / ASPECT)
     return (z > 0) & (np.abs(np.arctan2(x, z)) <= hfov / 2.0) & (np.abs(np.arctan2(y, z)) <= vfov / 2.0)
+
+
+def narrowest_hfov(bore_az, bore_el, d_true) -> np.ndarray:
+    """Per tick, the narrowest horizontal FOV whose frame (16:9, centred on the
+    boresight) still holds the target direction, as `in_fov` scores it:
+    max(2 |atan(x / z)|, 2 atan(aspect x tan |atan(y / z)|)); inf when the
+    target is behind the camera (no FOV holds it)."""
+    x, y, z = frame_coords(bore_az, bore_el, d_true)
+    ax = np.abs(np.arctan2(x, z))
+    ay = np.abs(np.arctan2(y, z))
+    with np.errstate(invalid="ignore", over="ignore"):
+        h = np.maximum(2.0 * ax, 2.0 * np.arctan(ASPECT * np.tan(np.minimum(ay, np.pi / 2))))
+    return np.where(z > 0, h, np.inf)
+
+
+def hindsight_zoom_bound(h_need, range_m, hfov_tele: float, hfov_wide: float, *,
+                         in_frame: float = 0.99, span_m: float = 2.0) -> dict:
+    """The largest mean apparent size ANY zoom schedule can give while the target
+    stays in frame on at least `in_frame` of the ticks, for given boresight errors.
+
+    h_need: per tick the narrowest FOV that holds the target (`narrowest_hfov`);
+    range_m: the true range per tick. A zoom that knows every tick's error and
+    moves the lens instantly (no speed limit, no delay) takes, on each tick it
+    keeps in frame, max(h_need, the tele end) -- the largest size that keeps that
+    tick in frame -- and on the ticks it gives up (at most 1 - in_frame of them,
+    the ticks no FOV up to the wide end can hold counted first) the tele end.
+    Which ticks to give up is exact: those where the tele end gains the most size
+    over the framed size. The result is an upper bound on the mean size of any
+    zoom (causal or not, at any lens speed) that keeps `in_frame` with these
+    boresight errors.
+
+    Returns apparent_mean (mean fraction of the frame width the span_m target
+    spans), in_frame (the schedule's own: a tick given up may still be in frame
+    at the tele end), budget (ticks that may be given up), unframeable (ticks no
+    FOV holds), feasible (False when the unframeable ticks alone exceed the
+    budget; apparent_mean and in_frame are then NaN)."""
+    h_need = np.asarray(h_need, dtype=float)
+    r = np.asarray(range_m, dtype=float)
+    n = len(h_need)
+    frameable = h_need <= hfov_wide
+    h = np.clip(h_need, hfov_tele, hfov_wide)
+    size = span_m / (2.0 * r * np.tan(h / 2.0))
+    size_tele = span_m / (2.0 * r * np.tan(hfov_tele / 2.0))
+    budget = int(math.floor((1.0 - in_frame) * n + 1e-9))
+    n_unf = int(np.count_nonzero(~frameable))
+    out = {"n": n, "unframeable": n_unf, "budget": budget}
+    if n == 0 or n_unf > budget:
+        return {**out, "feasible": False, "apparent_mean": math.nan, "in_frame": math.nan}
+    size = np.where(frameable, size, size_tele)
+    inside = frameable.copy()
+    gain = np.where(frameable, size_tele - size, -np.inf)
+    k = budget - n_unf
+    if k > 0:
+        idx = np.argpartition(-gain, k - 1)[:k]
+        size[idx] = size_tele[idx]
+        inside[idx] = h_need[idx] <= hfov_tele
+    return {**out, "feasible": True, "apparent_mean": float(np.mean(size)),
+            "in_frame": float(np.mean(inside))}
 
 
 def best_lag_s(u_cmd: np.ndarray, u_true: np.ndarray, dt: float, lo_s: float = -0.5,

@@ -218,6 +218,9 @@ def _scene(spec, sc, pos, cfg) -> "O.OpticalScene":
     return scene
 
 
+HINDSIGHT_IN_FRAME = 0.99     # issue 16: the locked zoom keeps the aircraft in frame >= 99 %
+
+
 def _optical_figures(t, pos, el, az, ch, em, scene, perfect=None) -> dict:
     """In frame at today's GPS-only zoom table, the apparent size at the commanded
     zoom vs that table, time locked, the detector model used. perfect: the in-frame
@@ -233,8 +236,16 @@ def _optical_figures(t, pos, el, az, ch, em, scene, perfect=None) -> dict:
     b_az, b_el = S._az_el(bore)
     a_cmd = O.apparent_fraction(d, hf)
     a_gps = O.apparent_fraction(d, hg)
-    a_tele = O.apparent_fraction(d, np.full(len(d), float(C.hfov_rad(np.array([0x4000]))[0])))
-    extra = {"apparent_ratio_tele": float(np.mean(a_tele) / np.mean(a_gps))}
+    h_tele = float(C.hfov_rad(np.array([0x4000]))[0])
+    a_tele = O.apparent_fraction(d, np.full(len(d), h_tele))
+    extra = {"apparent_ratio_tele": float(np.mean(a_tele) / np.mean(a_gps)),
+             "in_fov_tele": float(np.mean(S.in_fov(b_az, b_el, u, np.full(len(d), h_tele))))}
+    # the hindsight bound: the largest mean size any zoom could take at >= 99 % in
+    # frame, given this run's boresight errors (scoring.hindsight_zoom_bound)
+    hb = S.hindsight_zoom_bound(S.narrowest_hfov(b_az, b_el, u), np.linalg.norm(d, axis=-1), h_tele,
+                                float(C.hfov_rad(np.array([0]))[0]), in_frame=HINDSIGHT_IN_FRAME)
+    extra["apparent_ratio_hindsight"] = hb["apparent_mean"] / float(np.mean(a_gps))
+    extra["in_fov_hindsight"] = hb["in_frame"]
     if perfect is not None:
         p_az, p_el = S._az_el(S.shafts_to_dirs(perfect[0][m], perfect[1][m]))
         extra["in_fov_perfect"] = float(np.mean(S.in_fov(p_az, p_el, u, hf)))
@@ -389,11 +400,16 @@ def aggregate(results: list[dict]) -> dict:
         # the optical configuration's own figures
         for k in ("in_fov_gps_table", "apparent_ratio", "apparent_mean", "apparent_gps_mean",
                   "locked_frac", "occl_rms_deg", "occl_gps_rms_deg", "in_fov_perfect",
-                  "in_fov_gps_table_perfect", "apparent_ratio_tele"):
+                  "in_fov_gps_table_perfect", "apparent_ratio_tele", "apparent_ratio_hindsight",
+                  "in_fov_hindsight", "in_fov_tele"):
             if all(k in r for r in rs):
                 a[k] = float(np.mean([r[k] for r in rs]))
         if all("in_fov_perfect" in r for r in rs):
             a["in_fov_perfect_min"] = float(np.min([r["in_fov_perfect"] for r in rs]))
+        if all("apparent_ratio" in r for r in rs):
+            a["apparent_ratio_min"] = float(np.min([r["apparent_ratio"] for r in rs]))
+        if all("apparent_ratio_hindsight" in r for r in rs):
+            a["apparent_ratio_hindsight_min"] = float(np.min([r["apparent_ratio_hindsight"] for r in rs]))
         if all("in_fov_gps_table" in r for r in rs):
             a["in_fov_gps_table_min"] = float(np.min([r["in_fov_gps_table"] for r in rs]))
         if all("occl_step_max_deg" in r for r in rs):
