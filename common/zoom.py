@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import bisect
 import math
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Any, Iterable, Mapping
 
@@ -358,6 +359,9 @@ class ZoomSchedulerParams:
         "at most this many zoom commands per second", live=True)
     threshold_pos: float = param(128.0, 0.0, 4096.0, "zoom units",
         "send only when the target moved at least this much (automatic mode)", live=True)
+    widen_interval_s: float = param(0.1, 0.02, 10.0, "s",
+        "a zoom-out to a ceiling (the frame must widen now) may follow the last command after this "
+        "long, not only after 1 / max_rate_hz (widen fast, tighten slowly)", live=True)
     manual_zoom_pos: int = param(-1, -1, ZOOM_POS_DIGITAL_MAX, "zoom units",
         "-1: automatic (by range); else a fixed zoom position", "int", live=True)
 
@@ -449,6 +453,7 @@ class ZoomScheduler:
             if self._t_sent_s is not None and t_s < self._t_sent_s:
                 self._t_sent_s = t_s
         self._t_last_s = t_s
+        widen = False
 
         if p.manual_zoom_pos >= 0:
             desired = float(p.manual_zoom_pos)
@@ -485,8 +490,14 @@ class ZoomScheduler:
             significant = self._last_sent is None or abs(target - self._last_sent) >= p.threshold_pos
             if significant and target == self._last_sent:
                 significant = False
+            # held at a ceiling below what was last sent: the frame must widen now
+            widen = (ceiling_pos is not None and self._last_sent is not None
+                     and target < self._last_sent and x >= ceiling_pos - 0.5)
 
-        rate_ok = self._t_sent_s is None or t_s - self._t_sent_s >= 1.0 / p.max_rate_hz
+        interval = 1.0 / p.max_rate_hz
+        if widen:
+            interval = min(interval, p.widen_interval_s)
+        rate_ok = self._t_sent_s is None or t_s - self._t_sent_s >= interval
         send = rate_ok and significant
         if send:
             self._t_sent_s = t_s
@@ -504,8 +515,8 @@ class LockedZoomParams:
 
     enabled: bool = param(True, 0, 1, "",
         "zoom in beyond the range table while the camera is locked", "bool", live=True)
-    k_sigma: float = param(1.8, 1.0, 10.0, "",
-        "the frame's half height covers k_sigma x the measured RMS pointing error (per axis)", live=True)
+    k_sigma: float = param(1.7, 0.0, 10.0, "",
+        "the frame's half height covers k_sigma x the measured RMS pointing error (per axis; 0: off)", live=True)
     err_tau_s: float = param(3.0, 0.1, 60.0, "s",
         "time constant of the measured pointing error's running mean square", live=True)
     err_floor_rad: float = param(0.002, 0.0, 0.1, "rad",
@@ -518,7 +529,7 @@ class LockedZoomParams:
         "no tracked detection for this long: not locked", live=True)
     min_detections: int = param(10, 1, 1000, "",
         "tracked detections before the floor applies", "int", live=True)
-    peak_margin: float = param(1.2, 0.0, 10.0, "",
+    peak_margin: float = param(1.1, 0.0, 10.0, "",
         "the frame's half height also covers peak_margin x the envelope of the offsets seen (0: RMS only)", live=True)
     peak_decay_s: float = param(4.0, 0.1, 60.0, "s",
         "the offsets' envelope rises at once and decays with this time constant", live=True)
@@ -526,12 +537,21 @@ class LockedZoomParams:
         "the envelope also takes each offset extrapolated this far along its rate (the error's growth while the lens moves)", live=True)
     rate_tau_s: float = param(0.3, 0.01, 10.0, "s",
         "time constant of the offsets' rate estimate", live=True)
+    settle_s: float = param(2.0, 0.0, 30.0, "s",
+        "a lock's first seconds are the acquisition slew onto the aircraft (offsets of tens of degrees): "
+        "this long after a lock begins, the running mean square and the envelope restart from the "
+        "last settle_window_s of offsets (0: never)", live=True)
+    settle_window_s: float = param(0.5, 0.04, 10.0, "s",
+        "the offsets the restart takes (their mean square and their largest)", live=True)
     widen: bool = param(True, 0, 1, "",
         "while locked the measured error also widens the zoom beyond the range table (a ceiling: "
         "at the tele end the gimbal's own hold error alone leaves a tight frame)", "bool", live=True)
     widen_table_hfov_rad: float = param(math.radians(6.0), 0.0, 3.0, "rad",
         "widen only where the range table's FOV is at most this (far away: a narrow frame the hold "
         "error fills; nearer, a wide measured error is a lock's acquisition transient)", live=True)
+    follow: bool = param(True, 0, 1, "",
+        "where the measured error's FOV is tighter than the range table's it is also a ceiling: a "
+        "growing error widens the frame at once, not through the scheduler's smoothing", "bool", live=True)
 
 
 class LockedZoom:
@@ -566,6 +586,8 @@ class LockedZoom:
         self._t_last = -math.inf
         self._t_lock = math.nan
         self._n = 0
+        self._win: deque = deque()      # (t_s, offset_x_rad, offset_y_rad) of the last settle_window_s
+        self._settled = False
 
     def set_params(self, params: LockedZoomParams) -> None:
         self.params = params
@@ -576,6 +598,8 @@ class LockedZoom:
         self._rate = [0.0, 0.0]
         self._t_last = -math.inf
         self._n = 0
+        self._win.clear()
+        self._settled = False
 
     def on_detection(self, t_s: float, found: bool, tracking: bool, offset_x_rad: float,
                      offset_y_rad: float) -> None:
@@ -589,6 +613,8 @@ class LockedZoom:
             self._rate = [0.0, 0.0]
             self._n = 0
             self._t_lock = t_s
+            self._win.clear()
+            self._settled = p.settle_s <= 0.0
         else:
             dt = max(0.0, t_s - self._t_last)
             g = min(1.0, dt / p.err_tau_s)
@@ -600,6 +626,19 @@ class LockedZoom:
                 if dt > 0.0:
                     self._rate[i] += gr * ((o - self._last[i]) / dt - self._rate[i])
                 self._env[i] = max(self._env[i] * decay, abs(o), abs(o + p.lead_s * self._rate[i]))
+        if not self._settled:
+            win = self._win
+            win.append((t_s, offset_x_rad, offset_y_rad))
+            while win and win[0][0] < t_s - p.settle_window_s:
+                win.popleft()
+            if t_s - self._t_lock >= p.settle_s:
+                # the acquisition slew is over: its offsets leave the statistics
+                self._settled = True
+                for i in (0, 1):
+                    os_ = [w[1 + i] for w in win]
+                    self._ms[i] = sum(o * o for o in os_) / len(os_)
+                    self._env[i] = max(abs(o) for o in os_)
+                win.clear()
         self._last = [offset_x_rad, offset_y_rad]
         self._n += 1
         self._t_last = t_s
@@ -641,10 +680,14 @@ class LockedZoom:
         measured error is the lock's acquisition slew, which the floor's decay
         already spans). The scheduler applies a ceiling at once, so a growing error
         widens the frame before the aircraft leaves it."""
-        if not self.params.widen or not (
-                self.fov_table.fov_for_position(table_pos) <= self.params.widen_table_hfov_rad):
+        p = self.params
+        if not p.widen:
             return None
         pos = self.floor_pos(t_s, slant_range_m)
-        if pos is None or not pos < table_pos:
+        if pos is None:
+            return None
+        if p.follow and pos >= table_pos:
+            return pos
+        if not (pos < table_pos and self.fov_table.fov_for_position(table_pos) <= p.widen_table_hfov_rad):
             return None
         return pos

@@ -387,7 +387,9 @@ def test_locked_zoom_backs_off_as_soon_as_the_error_grows():
 def test_locked_zoom_params_are_validated():
     from common.zoom import LockedZoomParams
     with pytest.raises(ValueError, match="k_sigma"):
-        LockedZoomParams(k_sigma=0.0)
+        LockedZoomParams(k_sigma=-0.1)
+    with pytest.raises(ValueError, match="settle_s"):
+        LockedZoomParams(settle_s=-1.0)
 
 
 def test_locked_zoom_widens_beyond_the_table_far_away_and_only_there():
@@ -408,10 +410,13 @@ def test_locked_zoom_widens_beyond_the_table_far_away_and_only_there():
     s.reset(table_far, 0.0)
     d = s.update(0.0, far, lz.floor_pos(t, far), ceil)
     assert d.target_pos == round(ceil)
-    # near, where the measured error's position is tighter than the table, there is
-    # no ceiling (the floor alone, smoothed as before)
+    # near, where the measured error's position is tighter than the table, it is a
+    # ceiling too with `follow` (a growing error widens at once), else a floor alone
     assert lz.floor_pos(t, near) > table_near
+    assert lz.ceiling_pos(t, near, table_near) == pytest.approx(lz.floor_pos(t, near))
+    lz.set_params(LockedZoomParams(follow=False))
     assert lz.ceiling_pos(t, near, table_near) is None
+    lz.set_params(LockedZoomParams())
     # nor where the table's frame is wide (the range table > widen_table_hfov_rad):
     # a large measured error there (a lock's acquisition slew) stays a floor only
     big, tb = _locked(3.0, n=200)
@@ -426,3 +431,95 @@ def test_locked_zoom_widens_beyond_the_table_far_away_and_only_there():
         off.on_detection(i * 0.04, True, True, math.radians(0.6), math.radians(0.6))
     assert off.floor_pos(2.0, far) is not None and off.ceiling_pos(2.0, far, table_far) is None
     assert lz.ceiling_pos(t + 10.0, far, table_far) is None
+
+
+def test_locked_zoom_forgets_the_acquisition_slew_once_the_lock_settles():
+    from common.zoom import LockedZoom, LockedZoomParams
+    # GIVEN a lock that starts 20 deg off (the gimbal still slewing onto the aircraft),
+    # the offsets falling to the gimbal's ~0.5 deg hold error within 1.5 s
+    def offsets(t):
+        return math.radians(20.0) * math.exp(-t / 0.3) + math.radians(0.5) * math.sin(math.pi * t)
+    new, old = LockedZoom(), LockedZoom(LockedZoomParams(settle_s=0.0))
+    for i in range(int(2.6 * 25)):
+        t = i / 25.0
+        for lz in (new, old):
+            lz.on_detection(t, True, True, offsets(t), 0.3 * offsets(t))
+    t_end = (int(2.6 * 25) - 1) / 25.0
+    # WHEN asked 2.6 s into the lock, far away (the range table at the tele end)
+    # THEN the settled lock's statistics are the hold error's (its envelope <= 1 deg,
+    # so the zoom goes in), while without the restart the slew's 20 deg still widen
+    # the frame far beyond the table (the running mean square and the envelope
+    # remember it for many seconds)
+    assert math.degrees(new.envelope_rad()[0]) < 1.0
+    assert math.degrees(new.rms_err_rad()[0]) < 1.0
+    assert math.degrees(old.envelope_rad()[0]) > 5.0
+    assert new.floor_pos(t_end, 400.0) > old.floor_pos(t_end, 400.0) + 4000
+    # and before the lock is settle_s old the slew still counts (the zoom stays wide
+    # while the gimbal is still slewing)
+    early = LockedZoom()
+    for i in range(25):
+        early.on_detection(i / 25.0, True, True, offsets(i / 25.0), 0.0)
+    assert math.degrees(early.envelope_rad()[0]) > 5.0
+
+
+def test_scheduler_widens_to_a_ceiling_fast_and_tightens_at_the_rate_limit():
+    from common.zoom import ZoomScheduler, ZoomSchedulerParams
+    p = ZoomSchedulerParams(max_rate_hz=2.0, widen_interval_s=0.1, threshold_pos=64.0)
+    s = ZoomScheduler(p)
+    s.reset(12000, 0.0)
+    t_sent = next(t for t in np.arange(0.0, 2.0, 0.02) if s.update(float(t), 100.0, 14000.0).send)
+    # GIVEN a command just sent while tightening (the floor above the table)
+    # WHEN 0.12 s later a ceiling below it says the frame must widen
+    d = s.update(t_sent + 0.12, 100.0, 14000.0, 11000.0)
+    # THEN it goes out at once, at the ceiling, not after the 0.5 s rate limit
+    assert d.send and d.target_pos == 11000
+    # while tightening again waits for the rate limit
+    assert not s.update(t_sent + 0.24, 100.0, 14000.0).send
+    later = [t for t in np.arange(t_sent + 0.26, t_sent + 1.2, 0.02)
+             if s.update(float(t), 100.0, 14000.0).send]
+    assert later and later[0] >= t_sent + 0.12 + 0.5 - 1e-9
+    # and repeated widening is still paced at widen_interval_s (no command storm)
+    s2 = ZoomScheduler(p)
+    s2.reset(16000, 0.0)
+    sends = [t for t in np.arange(0.0, 1.0, 0.02)
+             if s2.update(float(t), 100.0, 16000.0, 16000.0 - 2000.0 * t).send]
+    assert len(sends) <= 11 and all(b - a >= 0.1 - 1e-9 for a, b in zip(sends, sends[1:]))
+
+
+def test_locked_zoom_follows_a_growing_error_at_once_near():
+    from common.zoom import DEFAULT_20X_FOV_TABLE, LockedZoom, LockedZoomParams, ZoomScheduler
+    # GIVEN a settled lock at 80 m (the range table about 10 deg wide) with a small
+    # error: the zoom tight, well past the table
+    near = 80.0
+    follow, floor_only = LockedZoom(), LockedZoom(LockedZoomParams(follow=False))
+    sched = {id(follow): ZoomScheduler(), id(floor_only): ZoomScheduler()}
+    t = 0.0
+    pos = {}
+    for k in range(int(6.0 * 50)):
+        t = k * 0.02
+        o = math.radians(0.2) * math.sin(math.pi * t)
+        if k % 2 == 0:
+            for lz in (follow, floor_only):
+                lz.on_detection(t, True, True, o, o)
+        for lz in (follow, floor_only):
+            s = sched[id(lz)]
+            tp = s.table.zoom_for_range(near)
+            pos[id(lz)] = s.update(t, near, lz.floor_pos(t, near), lz.ceiling_pos(t, near, tp)).target_pos
+    table = ZoomScheduler().table.zoom_for_range(near)
+    assert pos[id(follow)] > table + 2000 and pos[id(floor_only)] > table + 2000
+    # WHEN the error jumps to 1.5 deg (the gimbal lagging in a turn)
+    for k in range(1, 16):                       # 0.3 s
+        tk = t + k * 0.02
+        if k % 2 == 0:
+            for lz in (follow, floor_only):
+                lz.on_detection(tk, True, True, math.radians(1.5), math.radians(1.5))
+        for lz in (follow, floor_only):
+            s = sched[id(lz)]
+            pos[id(lz)] = s.update(tk, near, lz.floor_pos(tk, near),
+                                   lz.ceiling_pos(tk, near, s.table.zoom_for_range(near))).target_pos
+    # THEN with follow the zoom is already at the measured error's FOV (a frame that
+    # holds 1.5 deg), without it still gliding through the smoothing filter
+    need = follow.floor_pos(t + 0.3, near)
+    assert DEFAULT_20X_FOV_TABLE.fov_for_position(need) > math.radians(4.5)
+    assert pos[id(follow)] <= need + 1
+    assert pos[id(floor_only)] > need + 1000

@@ -62,10 +62,13 @@ Config ([zoom] table; docs/zoom.md):
     image_width_px = 640, image_height_px = 360   the video's aspect, for fov_v_rad
     wn_rad_s = 2.0, max_rate_hz = 2.0, threshold_pos = 128, manual_zoom_pos = -1
                             scheduler (live parameters; manual_zoom_pos >= 0 fixes the zoom)
+    widen_interval_s = 0.1  a zoom-out to a ceiling (the frame must widen now) may follow the
+                            last command this soon (live; tightening keeps max_rate_hz)
     optical = true          tighten while the camera is locked (optical/detection)
     locked = {...}          LockedZoomParams: k_sigma, err_tau_s, err_floor_rad, span_margin,
                             target_span_m, aspect, lock_timeout_s, min_detections, peak_margin,
-                            peak_decay_s, lead_s, rate_tau_s (live:
+                            peak_decay_s, lead_s, rate_tau_s, settle_s, settle_window_s, widen,
+                            widen_table_hfov_rad, follow (live:
                             locked.<field>; docs/zoom.md)
     rate_hz = 50            loop rate (also woken by every reply)
     publish_rate_hz = 2.0, inquiry_interval_s = 1.0, range_timeout_s = 1.0,
@@ -73,7 +76,7 @@ Config ([zoom] table; docs/zoom.md):
     start_timeout_s = 3.0, reopen_interval_s = 1.0
     reply_timeout_s = 0.5, completion_timeout_s = 10.0, retries = 2,
     not_answering_after = 3, probe_interval_s = 1.0      VISCA client
-Live parameters: wn_rad_s, max_rate_hz, threshold_pos, manual_zoom_pos
+Live parameters: wn_rad_s, max_rate_hz, threshold_pos, widen_interval_s, manual_zoom_pos
 (`tracker param set zoom.manual_zoom_pos 8192`; -1 returns to automatic).
 """
 
@@ -136,6 +139,7 @@ class ZoomConfig:
     wn_rad_s: float = 2.0
     max_rate_hz: float = 2.0
     threshold_pos: float = 128.0
+    widen_interval_s: float = 0.1
     manual_zoom_pos: int = -1
     # zoom while the camera is locked (optical/detection)
     optical: bool = True
@@ -198,7 +202,8 @@ class ZoomConfig:
         return ZoomSchedulerParams(
             anchors=self._anchors.as_pairs(), max_zoom_pos=self._anchors.max_zoom_pos,
             wn_rad_s=self.wn_rad_s, max_rate_hz=self.max_rate_hz,
-            threshold_pos=self.threshold_pos, manual_zoom_pos=self.manual_zoom_pos)
+            threshold_pos=self.threshold_pos, widen_interval_s=self.widen_interval_s,
+            manual_zoom_pos=self.manual_zoom_pos)
 
     def client_params(self) -> V.ViscaClientParams:
         return V.ViscaClientParams(
