@@ -101,10 +101,15 @@ def test_same_answer_on_a_bar_merged_into_the_large_targets_blob(pairs_per_chunk
     assert seen["robust"] >= 5, seen
 
 
-def test_same_answer_on_every_robust_match_the_lock_makes_while_birds_merge():
+@pytest.mark.parametrize("direct_max", [None, 0])
+def test_same_answer_on_every_robust_match_the_lock_makes_while_birds_merge(direct_max, monkeypatch):
     """GIVEN the lock tracking a target that rendered birds cross (their
     blobs merge with its own) WHEN every call the lock makes to the robust
-    match is replayed through the reference THEN each answer is the same."""
+    match is replayed through the reference THEN each answer is the same
+    (also with the correlations used for these small looks, where the
+    direct sum is the cheaper and taken by default)."""
+    if direct_max is not None:
+        monkeypatch.setattr(detect, "_DIRECT_MAX", direct_max)
     birds = [[2.0, 3.0, -0.9, 0.12, 0.6, 0.0, 40.0, 0.35], [2.5, 3.0, 0.9, -0.1, -0.6, 0.05, 30.0, 0.3]]
     sc = _Scene(seed=3, bird_list=birds)
     trk = sc.tracker()

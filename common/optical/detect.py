@@ -511,7 +511,11 @@ def match_appearance_robust(res: FrameResult, app: Appearance, polarity: int, u_
     if e_all <= 0:
         return None
     valid = 1.0 - cv2.dilate(foreign, np.ones((3, 3), np.uint8)).astype(np.float64)
-    cost, en = _robust_cost(area, valid, app, float(np.float32(thr)))
+    ch, cw = area.shape[0] - ph + 1, area.shape[1] - pw + 1
+    if ph * pw * ch * cw <= _DIRECT_MAX:
+        cost, en = _robust_cost_direct(area, valid, app, thr)
+    else:
+        cost, en = _robust_cost(area, valid, app, float(np.float32(thr)))
     cost = np.where(en > 0.25 * e_all, cost, 3.4e38)
     ch, cw = cost.shape
     yy, xx = np.mgrid[0:ch, 0:cw]
@@ -533,6 +537,22 @@ def match_appearance_robust(res: FrameResult, app: Appearance, polarity: int, u_
 
 
 _PAIRS_PER_CHUNK = 1 << 18
+_DIRECT_MAX = 60_000        # look pixels x placements below which the direct sum is the cheaper
+
+
+def _robust_cost_direct(area: np.ndarray, valid: np.ndarray, app: Appearance, thr_dn: float) -> tuple:
+    """`_robust_cost` by its definition: every pixel of the look at every
+    placement (sliding windows, one einsum): for a small look and radius
+    cheaper than the FFTs' fixed cost."""
+    ph, pw = app.patch.shape
+    win = np.lib.stride_tricks.sliding_window_view(area, (ph, pw))
+    val = np.lib.stride_tricks.sliding_window_view(valid.astype(np.float32), (ph, pw))
+    t = app.patch
+    w = val * app.mask
+    d = win - t
+    ssd = np.einsum("ijkl,ijkl->ij", w, np.minimum(np.maximum(d, 0.0), thr_dn) ** 2 + np.minimum(d, 0.0) ** 2)
+    en = np.einsum("ijkl,kl->ij", w, t * t)
+    return ssd / np.maximum(en, 1e-6), en
 _PAIRS_PER_FFT = 1 << 12      # pairs about as costly as one more correlation by FFT
 
 
