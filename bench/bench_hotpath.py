@@ -24,15 +24,18 @@ the message build), "encode+put" the encode and Zenoh put after it (counted
 in the next hop), "after" what follows the hop's publish (other messages,
 bookkeeping), off the chain's path. Figures are per sample: CPU time of
 this thread (time.thread_time_ns) and wall time (perf_counter_ns), the
-median and p90 over the samples. --rate-hz > 0 paces the samples in real
-time as well (the services see a sample every 20 ms at 50 Hz, with cold
-caches: a tight loop flatters them); --rate-hz 0 runs them back to back.
+median and p90 over the samples, the median over the passes. The samples
+are paced in real time at --rate-hz (the services see one every 20 ms at
+50 Hz, with cold caches: a tight loop flatters them); --tight runs them
+back to back. Each stage takes its input as a real Zenoh sample (the bytes
+the previous stage put, re-put untimed on a key of its own) through the bus
+layer's receive path, TypedSubscriber._on_sample, into the mirrored callback.
 
 The services' callbacks are closures in their run(); this mirrors them
 line by line with the same module functions (state_msg, setpoint_msg, the
 cores), so a change to a callback must be mirrored here.
 
-Run: tracker bench hotpath [--samples 1000] [--rate-hz 50] [--repeat 3]
+Run: tracker bench hotpath [--samples 1000] [--rate-hz 50] [--repeat 3] [--tight]
 """
 
 from __future__ import annotations
@@ -41,6 +44,7 @@ import argparse
 import math
 import os
 import statistics
+import sys
 import threading
 import time
 from collections import OrderedDict
@@ -344,14 +348,12 @@ def report(rows_list: list[dict], title: str) -> dict:
                     for qq in (0.5, 0.9)]
             out[(stage, part)] = vals
             print(f"  {stage:<10} {part:<11} {vals[0]:8.1f} {vals[1]:8.1f} {vals[2]:9.1f} {vals[3]:9.1f}")
-    hop = {"ingest": ("to put",), "estimator": ("to put",), "pointing": ("to put",),
-           "gimbal": ("to put",)}
     # a hop of the latency bench: the previous stage's encode+put and this stage's "to put"
     print("  per hop of `tracker bench latency --mode chain` (cpu p50, us; the Zenoh delivery not included):")
     prev = None
     total = 0.0
     for stage in STAGES:
-        v = sum(out.get((stage, p), [0.0])[0] for p in hop[stage])
+        v = out.get((stage, "to put"), [0.0])[0]
         if prev is not None:
             v += out.get((prev, "encode+put"), [0.0])[0]
         total += v
@@ -372,6 +374,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def main(args) -> int:
+    if not args.rate_hz > 0.0 or args.samples < 1 or args.repeat < 1:
+        print(f"--rate-hz {args.rate_hz!r}, --samples {args.samples!r}, --repeat {args.repeat!r}: "
+              "the rate must be > 0 Hz, samples and passes >= 1", file=sys.stderr)
+        return 2
     print(machine_line())
     cfg = BusConfig(site=f"hot{os.getpid()}", host="bench", mode="peer", connect=[], listen=[])
     bus = Bus(open_session(cfg), cfg, "bench")
