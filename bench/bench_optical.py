@@ -1,7 +1,9 @@
 """Optical detector and lock on pre-rendered seeded sequences; OpenCV's trackers beside it.
 
 `tracker bench optical [--seeds 0,1] [--frames 240] [--sizes 640x360,1280x720]
-[--trackers MIL,KCF,CSRT] [--write-model]`
+[--trackers MIL,KCF,CSRT] [--write-model]`; `--service` (the whole service
+as a process); `--match` (the robust appearance match alone at tight zoom,
+beside the full search it replaced: the same answers counted, ms per call).
 
 Sequences (common/models/camera_render.py, rendered and JPEG-encoded before
 anything is timed, seeded): `sizes` (the target sweeps 3..200 px across),
