@@ -7,6 +7,7 @@ import random
 import threading
 import time
 
+from common import messages as M
 from common import topics as T
 from common.bus import wait_until
 from common.codec.beacon import encode_v1, encode_v2
@@ -28,10 +29,11 @@ def _frames(n_v1: int, n_v2: int, beacon_id: int = 7):
 PROBE_BEACON = 99      # another beacon's frames: its own frame-id accounting, filtered out below
 
 
-def feed_probes_until_heard(master, fixes, lock, timeout_s: float = 20.0) -> int:
+def feed_probes_until_heard(master, fixes, lock, timeout_s: float = 30.0) -> int:
     """Write a probe frame (another beacon) until its fix comes back over the
     bus: the pty, the ingest and its fix publisher's route to our subscriber
-    all work. Returns how many probes were written."""
+    all work. Returns how many probes were written: all of them reach the
+    decoder once the ingest has its port open (wait for that first)."""
     sent = [0]
 
     def probe() -> bool:
@@ -53,16 +55,22 @@ def test_ingest_decodes_every_intact_frame_amid_noise(procs, bus, pty_pair):
     fixes, links, statuses = [], [], []
     lock = threading.Lock()
 
-    def on_fix(m, key):
+    def on_fixes(samples, key):
+        # every fix, from radio/fix's reliable batches: the topic itself is
+        # latest-wins (Zenoh DROP), which a loaded machine may thin out
         with lock:
-            fixes.append(m)
+            fixes.extend(M.BeaconFix.decode(s.payload) for s in samples)
 
-    bus.subscribe(T.RADIO_FIX, on_fix)
+    bus.subscribe_batches(T.RADIO_FIX, on_fixes)
     bus.subscribe(T.RADIO_LINK, lambda m, k: links.append(m))
     bus.subscribe(T.SVC_STATUS, lambda m, k: statuses.append(m))
     p = procs.start("run", "ingest", "--set", f"port={slave}")
     assert bus.wait_for_alive(["ingest"], 30), procs.dump()
-    # the ingest's fix publisher must reach our subscriber before we feed
+    # alive is declared before the radio port is opened, and opening a port
+    # flushes its input: bytes written before then never reach the decoder
+    assert wait_until(lambda: any(s.service == "ingest" and s.info.get("port_open") is True
+                                  for s in statuses), 30), procs.dump()
+    # the ingest's fix batches must reach our subscriber before we feed
     n_probes = feed_probes_until_heard(master, fixes, lock)
     with lock:
         del fixes[:]
@@ -102,11 +110,12 @@ def test_ingest_decodes_every_intact_frame_amid_noise(procs, bus, pty_pair):
     # the status counters say what happened (the probes are intact frames too)
     n_ok = len(expected) + n_probes
     assert wait_until(lambda: any(s.service == "ingest" and s.counters.get("crc_errors", 0) >= len(corrupted)
-                                  and s.counters.get("frames_ok", 0) >= n_ok for s in statuses), 10)
+                                  and s.counters.get("frames_ok", 0) >= n_ok for s in statuses), 30), \
+        (n_ok, [s.counters for s in statuses if s.service == "ingest"][-1:])
     st = [s for s in statuses if s.service == "ingest"][-1]
     assert st.counters["frames_ok"] == n_ok
     assert st.counters["bytes_discarded"] > 0
-    assert wait_until(lambda: any(ln.frames_ok == n_ok for ln in links), 10)
+    assert wait_until(lambda: any(ln.frames_ok == n_ok for ln in links), 30), (n_ok, links[-1:])
     assert p.alive()
 
 
