@@ -137,18 +137,29 @@ def test_kill_9_mid_write_leaves_every_complete_record_readable(procs, bus, tmp_
         th.join(5)
     assert p.p.returncode == -9
     files = lf.list_log_files(d)
-    with lf.LogReader(files[0]) as r:
-        seqs = [M.RawFrame.decode(bytes(rec.payload)).seq for rec in r]
-        assert r.stats.corrupt_regions == 0          # at most a torn tail
+
+    def records() -> tuple[list[tuple[int, bytes]], int, int]:
+        """Every complete record (topic id, payload), radio/raw's topic id, and
+        the size of the torn tail after the last complete record."""
+        with lf.LogReader(files[0]) as r:
+            recs = [(rec.topic_id, bytes(rec.payload)) for rec in r]
+            assert r.stats.corrupt_regions == 0          # at most a torn tail
+            rid = next(t.id for t in r.header.topics if t.key == "radio/raw")
+            return recs, rid, r.stats.torn_tail_bytes
+
+    recs, rid, torn = records()
+    # radio/raw's records (the file also holds the logger's own status and params)
+    seqs = [M.RawFrame.decode(x).seq for tid, x in recs if tid == rid]
     assert len(seqs) > 500
-    assert seqs == list(range(seqs[0], seqs[0] + len(seqs)))   # nothing lost in the middle
-    # a power cut mid-record: cut the file inside its last record; the rest still reads
+    assert seqs == list(range(seqs[0], seqs[0] + len(seqs))), (   # nothing lost in the middle
+        [(a, b) for a, b in zip(seqs, seqs[1:]) if b != a + 1][:5], bus.counters.batch_overflow)
+    # a power cut mid-record: cut the file 7 bytes inside its last complete record
+    # (the kill may have left a torn tail after that one); every record before it still reads
     data = open(files[0], "rb").read()
-    open(files[0], "wb").write(data[:-7])
-    with lf.LogReader(files[0]) as r:
-        seqs2 = [M.RawFrame.decode(bytes(rec.payload)).seq for rec in r]
-        assert r.stats.torn_tail_bytes > 0
-    assert seqs2 == seqs[:-1]
+    open(files[0], "wb").write(data[:len(data) - torn - 7])
+    recs2, _, torn2 = records()
+    assert torn2 > 0
+    assert recs2 == recs[:-1]
 
 
 def test_unwritable_directory_is_reported_retried_and_the_logger_keeps_running(procs, bus, tmp_path):
