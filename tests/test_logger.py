@@ -167,7 +167,9 @@ def test_unwritable_directory_is_reported_retried_and_the_logger_keeps_running(p
     blocker = tmp_path / "not-a-dir"
     blocker.write_text("a regular file where the log directory's parent should be")
     d = blocker / "logs"
-    p = _start_logger(procs, bus, d, "retry_interval_s=0.2")
+    # only zoom/state: records_in and records_written then count the test's records alone,
+    # not the logger's own status and params (a second's worth of those met ">= 20" at once)
+    p = _start_logger(procs, bus, d, "retry_interval_s=0.2", "topics=['zoom/state']")
     pub = bus.publisher(T.ZOOM_STATE)
     assert pub.wait_for_subscribers(15)
     for i in range(10):
@@ -181,12 +183,12 @@ def test_unwritable_directory_is_reported_retried_and_the_logger_keeps_running(p
     for i in range(10, 20):
         pub.put(M.ZoomState(zoom_cmd_pos=i))
     assert wait_until(lambda: len(statuses) >= n_status + 2
-                      and statuses[-1].counters["records_in"] >= 20, 10)
+                      and statuses[-1].counters["records_in"] == 20, 30), statuses[-1:]
     assert p.alive()
     # the directory becomes writable: the buffered records are written, the problem clears
     blocker.unlink()
     assert wait_until(lambda: not statuses[-1].problems
-                      and statuses[-1].counters["records_written"] >= 20, 15), statuses[-1:]
+                      and statuses[-1].counters["records_written"] == 20, 30), statuses[-1:]
     assert p.stop() == 0
     files = lf.list_log_files(d)
     with lf.LogReader(files[0]) as r:
