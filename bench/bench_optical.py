@@ -1,8 +1,8 @@
 """Optical detector and lock on pre-rendered seeded sequences; OpenCV's trackers beside it.
 
 `tracker bench optical [--seeds 0,1] [--frames 240] [--sizes 640x360,1280x720]
-[--trackers MIL,KCF,CSRT] [--write-model]`; `--service` (the whole service
-as a process); `--match` (the robust appearance match alone at tight zoom,
+[--kinds sizes,clouds,...] [--trackers MIL,KCF,CSRT] [--write-model] [--dump DIR]`; `--service`
+(the whole service as a process); `--match` (the robust appearance match alone at tight zoom,
 beside the full search it replaced: the same answers counted, ms per call).
 
 Sequences (common/models/camera_render.py, rendered and JPEG-encoded before
@@ -283,6 +283,27 @@ def run_cv_tracker(name: str, seq: Sequence, max_frames: int = 10**9):
                 ok_n += 1
                 errs.append(e)
     return dict(success=ok_n / max(n, 1), n=n, err=errs, ms=1e3 * statistics.median(ts) if ts else math.nan)
+
+
+DUMP_FIELDS = ("frame", "visible", "truth_u_px", "truth_v_px", "truth_size_px", "hidden", "blur_px",
+               "found", "x_px", "y_px", "err_px", "size_px", "snr", "sigma_px", "reason", "lock_state",
+               "pred_x_px", "pred_y_px", "gate_px", "n_candidates", "rejected")
+
+
+def dump_sequence(path: Path, seq: Sequence, outs: list) -> None:
+    """Per frame: the truth and what the tracker said (--dump)."""
+    rows = [",".join(DUMP_FIELDS)]
+    for k, (tr, o) in enumerate(zip(seq.truth, outs)):
+        err = math.hypot(o.centroid_x_px - tr.centroid_u_px, o.centroid_y_px - tr.centroid_v_px) \
+            if o.found and math.isfinite(tr.centroid_u_px) else math.nan
+        rej = " ".join(f"{k_}:{v}" for k_, v in sorted(o.rejected.items()))
+        vals = (k, int(_visible(tr) and tr.size_px >= 4), tr.centroid_u_px, tr.centroid_v_px, tr.size_px,
+                tr.hidden_fraction, tr.motion_blur_px, int(o.found), o.centroid_x_px, o.centroid_y_px, err,
+                o.size_px, o.snr, o.sigma_px, o.reason, o.lock_state, o.pred_x_px, o.pred_y_px, o.gate_px,
+                o.n_candidates, rej)
+        rows.append(",".join(f"{v:.3f}" if isinstance(v, float) else str(v) for v in vals))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("\n".join(rows) + "\n")
 
 
 def _rms(x):
@@ -574,6 +595,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="only: the robust appearance match's cost per call at tight zoom (the `large` "
                         "sequence, the lock's search radius there) beside the full search, same answers counted")
     p.add_argument("--model-out", default=str(DEFAULT_PATH), help="where --write-model writes")
+    p.add_argument("--dump", default="", metavar="DIR",
+                   help="write each sequence's per-frame truth and detection to DIR/<size>-<kind>-<seed>.csv")
 
 
 def main(args) -> int:
@@ -623,6 +646,8 @@ def main(args) -> int:
                 ours = [min(a, b) for a, b in zip(t_all, t_all2)]
                 proc = [min(a, b) for a, b in zip(t_proc, t_proc2)]
                 s = score(seq, outs)
+                if args.dump:
+                    dump_sequence(Path(args.dump) / f"{w}x{h}-{kind}-{seed}.csv", seq, outs)
                 # re-attach the blob contrast for the model: rerun cheaply through the outs
                 tot["frames"] += s["frames"]
                 tot["false"] += s["false"]
