@@ -180,6 +180,32 @@ def test_motion_blur_follows_the_gimbal_rate_and_keeps_the_centroid():
     assert math.hypot(du - still.centroid_u_px, dv - still.centroid_v_px) < 0.6
 
 
+@pytest.mark.parametrize("direction_deg", [0, 30, 60, 150])
+@pytest.mark.parametrize("blur_px", [2.0, 3.0, 6.0])
+def test_motion_blur_is_centred_on_the_truth_centroid_in_every_direction(direction_deg, blur_px):
+    """GIVEN a target rendered without noise, still and with the gimbal
+    moving so the image smears blur_px along direction_deg WHEN the blurred
+    target's coverage centroid is measured in the image THEN it is where the
+    still one is, to within 0.1 px (an exposure centred on the capture time:
+    the blur kernel's line rasterisation sat up to 0.67 px off its centre)."""
+    cam = CameraModel()
+    hfov = math.radians(10.0)
+    cfg = OpticalConfig(noise_sigma=0.0, cloud_count=0, exposure_s=0.02)
+    r = CameraRenderer(cfg, seed=5)
+    pos = np.array([0.0, 150.0, 40.0])
+    el_s, az_s = MountModel().direction_to_shafts(tuple(pos))
+    rate = blur_px / (cam.focal_px(hfov) * cfg.exposure_s)     # rad/s for that smear
+    a = math.radians(direction_deg)
+    img0, still = r.render(1.0, el_s, az_s, pos, LEVEL_EAST, hfov)
+    img, moving = r.render(1.0, el_s, az_s, pos, LEVEL_EAST, hfov,
+                           az_rate_rad_s=rate * math.cos(a) / math.cos(el_s), el_rate_rad_s=rate * math.sin(a))
+    assert abs(moving.motion_blur_px - blur_px) < 0.1 * blur_px
+    half = still.size_px + blur_px
+    u0, v0 = _dark_centroid(img0, (still.centroid_u_px, still.centroid_v_px), half)
+    u1, v1 = _dark_centroid(img, (still.centroid_u_px, still.centroid_v_px), half)
+    assert math.hypot(u1 - u0, v1 - v0) < 0.1, (u1 - u0, v1 - v0)
+
+
 def test_truth_message_and_scenario_optical_section():
     r = CameraRenderer(OpticalConfig(**CLEAR), seed=1)
     _, tr = r.render(0.5, 0.3, 0.0, (0.0, 100.0, 30.0), frame_counter=42)

@@ -627,6 +627,11 @@ class CameraRenderer:
             p0 = (int(round((c0 - blur_vec[0] / 2) * 16)), int(round((c0 - blur_vec[1] / 2) * 16)))
             p1 = (int(round((c0 + blur_vec[0] / 2) * 16)), int(round((c0 + blur_vec[1] / 2) * 16)))
             cv2.line(ker, p0, p1, 1.0, 1, cv2.LINE_AA, 4)
+            # the line's rasterisation is not point-symmetric about the kernel's
+            # centre (its weight sat up to 0.67 px off it for a third of the
+            # directions, shifting the drawn target off its truth centroid):
+            # the blur of an exposure centred on the capture time is
+            ker += ker[::-1, ::-1].copy()
             s = ker.sum()
             if s > 0:
                 cov = cv2.filter2D(cov, -1, ker / s, borderType=cv2.BORDER_CONSTANT)
