@@ -705,7 +705,9 @@ class OpticalDetection(Message):
     and angle fields are NaN and `reason` says why (no_candidate, gated,
     ambiguous, size_jump, merged, blank, saturated, torn, wrong_size,
     zooming_blur, ...). found=True with reason "split": the target was split
-    off a blob it merged with (a bird beside it; docs/optical.md).
+    off a blob it merged with (a bird beside it; docs/optical.md); "thin":
+    found by a second look inside a much larger blob (a gap between two
+    clouds; docs/optical.md). Both carry a larger sigma.
     lock_state: searching | tracking | coasting | lost. track_seq: seq of
     the track/state sample used as the prior (-1: no prior)."""
 

@@ -357,6 +357,88 @@ def test_a_target_coming_out_of_a_cloud_is_retaken_at_its_clean_size(seed):
     assert len(missed) <= 2, missed
 
 
+def _cloud_gap_scene(**optical):
+    """1280x720: the target goes behind a cloud for over a second (the lock
+    is lost), then comes out into the gap between two clouds above and below
+    its path, narrower than the detector's closing: the gap and the target
+    are one blob there, far larger than the target."""
+    sc = _Scene(seed=4, w=1280, h=720, span_px=36.0, fps=25.0)
+    (az_a, el_a), (az_b, el_b) = sc.target_dir(1.2), sc.target_dir(2.4)
+    clouds = [[math.degrees(az_a), math.degrees(el_a), 0.9, 1.6],
+              [math.degrees(az_b), math.degrees(el_b) + 0.55, 0.6, 1.0],
+              [math.degrees(az_b), math.degrees(el_b) - 0.55, 0.6, 1.0]]
+    return _Scene(seed=4, w=1280, h=720, span_px=36.0, fps=25.0, clouds=clouds, wind_deg_s=0.0, **optical)
+
+
+def test_the_detectors_second_look_with_a_thin_closing_separates_the_target_from_a_cloud_gap():
+    """GIVEN a frame with the target in the gap between two clouds WHEN the
+    detector looks with the closing its expected size asks for THEN the gap
+    and the target are one blob far larger than the target; WHEN it looks
+    again with a closing just wider than the target's thickness (kernel_px)
+    THEN the target is a blob of its own, its centroid within 0.3 px of the
+    truth, and the first look's noise refresh is not disturbed."""
+    sc = _cloud_gap_scene()
+    fr, tr = sc.frame(60)
+    assert tr.hidden_fraction < 0.05
+    u, v, exp = tr.centroid_u_px, tr.centroid_v_px, tr.size_px + 3.0
+    det = Detector(MASK)
+    roi = (int(u - 80), int(v - 80), int(u + 80), int(v + 80))
+    first = det.detect(fr.gray, roi=roi, size_hint_px=exp)
+    big = [b for b in first.blobs if b.bbox[0] <= u <= b.bbox[2] and b.bbox[1] <= v <= b.bbox[3]]
+    assert big and big[0].support_px > 5 * tr.area_px and big[0].size_px > 1.6 * exp, first.blobs
+    n, noise = det._n, dict(det._noise)
+    second = det.detect(fr.gray, roi=roi, size_hint_px=exp, kernel_px=0.3 * exp + 8.0)
+    assert det._n == n and det._noise == noise
+    near = [b for b in second.blobs if math.hypot(b.x_px - u, b.y_px - v) < 0.3]
+    assert near and near[0].size_px <= 1.4 * exp, second.blobs
+
+
+def test_a_target_coming_out_of_a_cloud_into_a_gap_between_two_clouds_is_found():
+    """GIVEN the target out of a long cloud occlusion into a gap between two
+    clouds that the background's closing fills (gap + target one large blob)
+    WHEN the tracker runs THEN it is found at the target (within 1 px) in
+    every visible frame from the cloud's exit on but one, by the thin second
+    look, and never anywhere else (before: refused for its size until it
+    left the gap)."""
+    sc = _cloud_gap_scene()
+    trk = sc.tracker()
+    missed, visible = [], 0
+    for k in range(int(3.5 * sc.fps)):
+        fr, tr = sc.frame(k)
+        out = trk.process(fr)
+        if out.found:
+            assert math.isfinite(tr.centroid_u_px) and _err(out, tr) < 3.0, (k, out.reason, tr.hidden_fraction)
+        if k >= 30 and tr.in_frame and tr.hidden_fraction <= 0.5:
+            visible += 1
+            if not (out.found and _err(out, tr) <= 1.0):
+                missed.append((k, out.reason, round(tr.hidden_fraction, 2)))
+    assert visible >= 40 and trk.counts.get("thin", 0) >= 5, (visible, trk.counts)
+    assert len(missed) <= 1, missed
+
+
+def test_a_bird_crossing_the_cloud_gap_never_takes_the_thin_look():
+    """GIVEN the cloud-gap scene and a large bird (40 m, 0.35 m span) crossing
+    the target's path in the gap, once over it and once just above and below
+    WHEN the tracker runs THEN no detection is nearer the bird than the
+    target or off the target: the thin look's blobs must match the target's
+    stored look (a bird's does not)."""
+    for y0_deg in (0.0, 0.15, -0.2):
+        sc = _cloud_gap_scene(bird_list=[[1.9, 1.6, -0.8, y0_deg, 1.0, 0.0, 40.0, 0.35]])
+        trk = sc.tracker()
+        bird_frames = 0
+        for k in range(int(3.5 * sc.fps)):
+            fr, tr = sc.frame(k)
+            out = trk.process(fr)
+            d = tr.distractors_uv_px
+            bird_frames += bool(d)
+            if out.found:
+                e = _err(out, tr)
+                assert e < 3.0, (y0_deg, k, e, out.reason)
+                if d:
+                    assert e <= math.hypot(out.centroid_x_px - d[0], out.centroid_y_px - d[1]), (y0_deg, k, out.reason)
+        assert bird_frames >= 30 and trk.counts.get("thin_look", 0) >= 10, (bird_frames, trk.counts)
+
+
 def test_one_compact_blob_alone_at_the_track_prior_takes_the_lock_on_its_first_frame():
     """GIVEN a track prior and, in its gate, only the aircraft (compact, of
     the size its wingspan has at the track's range) WHEN the first frame

@@ -161,11 +161,16 @@ class Detector:
         self._n = 0
 
     def detect(self, gray: np.ndarray, roi: tuple | None = None,
-               size_hint_px: float = math.nan) -> FrameResult:
+               size_hint_px: float = math.nan, kernel_px: float = math.nan) -> FrameResult:
         """Candidates in a grey uint8 frame (already checked with
         frame_problem). roi: (x0, y0, x1, y1) window to search, None = all.
-        size_hint_px: the expected target size (sets the background scale)."""
+        size_hint_px: the expected target size (sets the background scale).
+        kernel_px: a second look at the same frame with this closing width
+        (px) instead (the lock's thin background, docs/optical.md): the
+        noise is measured in that window and not kept, the refresh cadence
+        is not advanced."""
         p = self.params
+        second = kernel_px > 0
         h, w = gray.shape
         if roi is None:
             x0, y0, x1, y1 = 0, 0, w, h
@@ -177,8 +182,8 @@ class Detector:
         # the closing must not fit inside the silhouette: wider than its
         # thickness (wing chord, fuselage: well under half the span), and
         # for small targets wider than the whole blob
-        kcore = min(1.6 * smax, 0.45 * smax + 24.0)
-        f = 4 if kcore <= 88 else 8
+        kcore = min(1.6 * smax, 0.45 * smax + 24.0) if not second else float(kernel_px)
+        f = (4 if kcore <= 88 else 8) if not second else (2 if kcore <= 44 else 4)
         kfull = kcore + 2 * f
         need = int(min(max(3.0 * kfull, 32), max(w, h)))
         if x1 - x0 < need:
@@ -204,8 +209,9 @@ class Detector:
         k = max(3, _odd(kfull / f))
         kern = cv2.getStructuringElement(cv2.MORPH_RECT, (k, k))
         out = FrameResult(roi=(x0, y0, x1, y1))
-        self._n += 1
-        refresh = self._n % p.noise_every == 1 or p.noise_every == 1
+        if not second:
+            self._n += 1
+        refresh = second or self._n % p.noise_every == 1 or p.noise_every == 1
         pols = ((1,) if p.polarity == "dark" else (-1,) if p.polarity == "bright" else (1, -1))
         blobs = []
         # extend the small image by odd reflection (2 edge - mirror) so a sky
@@ -218,9 +224,12 @@ class Detector:
             bg_small = cv2.morphologyEx(ext, op, kern)[b:-b, b:-b]
             bg = cv2.resize(bg_small, (ww, hh), interpolation=cv2.INTER_LINEAR)
             res = cv2.subtract(bg, win) if pol > 0 else cv2.subtract(win, bg)
-            if refresh or pol not in self._noise:
-                self._noise[pol] = _hist_sigma(res[::2, ::2])
-            med, sigma = self._noise[pol]
+            if second:
+                med, sigma = _hist_sigma(res[::2, ::2])
+            else:
+                if refresh or pol not in self._noise:
+                    self._noise[pol] = _hist_sigma(res[::2, ::2])
+                med, sigma = self._noise[pol]
             out.noise_dn = sigma
             out.background_dn = float(bg_small.mean())
             out.residual[pol] = (res, med)

@@ -164,6 +164,10 @@ class LockParams:
         "a blob whose background spread is above this x its contrast (a cloud's edge beside it) does not refresh the target's look", live=True)
     attach_min_px: int = param(8, 1, 1000, "px",
         "pixels darker than the target's look beside it that make a blob 'merged' (something touches the target)", "int", live=True)
+    thin_kernel_ratio: float = param(0.3, 0.2, 2.0, "",
+        "the thin second look's closing width vs the expected size (+ 8 px): just wider than the target's thickness", live=True)
+    thin_sigma_factor: float = param(2.0, 1.0, 10.0, "",
+        "sigma of a detection by the thin second look vs a clean one (the cloud gap's remains bias its centroid)", live=True)
 
 
 @dataclass(slots=True)
@@ -291,7 +295,9 @@ class OpticalTracker:
         self._app_range_m = NAN      # the track range it was seen at (NaN: no track)
         self._frame = None           # (detector result, f_px, out, split radius) while deciding
         self._pull = False           # this frame's blob was pulled off the target's appearance
+        self._thin = {}              # id(blob) -> its detector result, for the thin second look's blobs
         self._t_now_ns = 0
+        self._f_now = NAN            # this frame's focal length (px)
         self._t_merge_ns = 0         # when a blob was last found merged (or split)
         self._sole = False           # this frame's only candidate is alone in the prior's gate (sole_*)
         self._prior_prev = None      # (t_ns, az_el) of the previous frame's track prior
@@ -333,6 +339,7 @@ class OpticalTracker:
         out.fov_h_rad = hfov
         out.fov_v_rad = cam.vfov_for_hfov(hfov)
         f_px = cam.focal_px(hfov)
+        self._f_now = f_px
         t = fr.t_ns
         dt_last = (t - self._t_last_ns) * 1e-9 if self._t_last_ns else math.inf
 
@@ -425,54 +432,22 @@ class OpticalTracker:
         cands = []   # (dist_rad or nan, blob, az_el, ox, oy)
         rej = out.rejected
         n_near = 0   # objects inside the gate, whatever their tests said
+        big = []     # blobs refused as too large for the remembered target
+        ctx = (az_s, el_s, mount, hfov, have_shafts, pred, gate, exp_size, size_ratio)
         for b in blobs:
-            ox, oy = cam.offset_of_pixel(b.x_px, b.y_px, hfov)
-            ox, oy = float(ox), float(oy)
-            d = direction_from_offset(az_s, el_s, ox, oy, mount)
-            ae = _az_el(d)
-            why = ""
-            if have_shafts and ae[1] < p.min_elevation_rad:
-                why = "horizon"
-            elif b.near_saturation and b.polarity < 0:
-                why = "glare"      # a bright blob by a saturated region: the sun, its glare
-            elif b.at_edge:
-                why = "edge"
-            elif b.elongation > p.max_elongation:
-                why = "shape"
-            # cloud tests: not while tracking (its tight gate excludes cloud
-            # gaps; a target going behind a cloud edge or motion-blurred is
-            # what it must keep)
-            elif b.bg_range_dn > p.max_bg_range_ratio * b.peak_dn and self.state != "tracking":
-                why = "cloud_edge"
-            elif b.sharpness < p.min_sharpness and self.state != "tracking":
-                why = "soft"
-            elif math.isfinite(exp_size) and not (
-                    exp_size / size_ratio - 2.0 <= b.size_px <= exp_size * size_ratio + 3.0):
-                why = "size"
-            elif self._pol and b.polarity != self._pol:
-                why = "polarity"
-            dist = NAN
-            if pred is not None:
-                tx, ty = _tangent(ae, pred)
-                dist = math.hypot(tx, ty)
-                if not why and dist > gate:
-                    why = "gated"
-            # (background the tests recognised, a cloud edge or gap, glare,
-            # the horizon, is not a second object there)
-            n_near += not dist > gate and why not in ("cloud_edge", "soft", "glare", "horizon")
+            why, near, c = self._test_blob(b, ctx)
+            n_near += near
             if why:
                 rej[why] = rej.get(why, 0) + 1
+                if why in ("size", "soft", "cloud_edge", "edge") and b.size_px > exp_size * size_ratio + 3.0:
+                    big.append((b, near))
                 continue
-            cands.append((dist, b, ae, ox, oy))
-
+            cands.append(c)
+        self._thin = {}
         self._pull = False
         self._frame = None if roi == "outside" or self._app is None else \
             (res, f_px, out, self._split_radius_px(f_px, gate * f_px))
-        self._sole = len(cands) == 1 and n_near == 1 and prior is not None and math.isfinite(exp_size)
-        if self._sole:
-            b = cands[0][1]
-            self._sole = bool(b.snr >= p.min_acquire_snr and b.elongation <= p.sole_max_elongation
-                              and exp_size / p.sole_size_ratio - 2.0 <= b.size_px <= exp_size * p.sole_size_ratio + 3.0)
+        self._sole = self._sole_of(cands, n_near, prior, exp_size)
         choice, reason = self._decide(cands, t, prior, f_px, pred, gate, dt_last)
         self._frame = None
         if choice is None:
@@ -482,7 +457,31 @@ class OpticalTracker:
             split = None
             if reason in ("merged", "size_jump") and self._locked:
                 self._t_merge_ns = t
-            if reason in ("size_jump", "merged", "gated", "size") and roi != "outside":
+            if self._locked and reason in ("merged", "size_jump") and cands:
+                # the nearest candidate refused as far larger than the target
+                # (not only pulled: a bird beside it) is looked into too
+                b = min(cands, key=lambda c: c[0])[1]
+                area = self._area_ref_px(f_px)
+                if b.size_px > (self._size_rad * f_px + PSF_PX) * p.size_jump_max + 3.0 \
+                        or b.support_px > p.merge_area_ratio * area + 4.0:
+                    big.append((b, 1))
+            if (not cands or self._locked and reason in ("merged", "size_jump")) and big and roi != "outside" \
+                    and pred is not None and math.isfinite(self._size_rad) and math.isfinite(out.pred_x_px):
+                # no candidate, or only one far too large, where the
+                # remembered target should be: look inside it again (thin)
+                thin = []
+                n_near += self._thin_look(fr.gray, big, out, exp_size, gate * f_px, ctx, thin, rej)
+                if thin:
+                    self._frame = None if self._app is None else \
+                        (res, f_px, out, self._split_radius_px(f_px, gate * f_px))
+                    self._sole = self._sole_of(thin, n_near, prior, exp_size)
+                    split, r2 = self._decide(thin, t, prior, f_px, pred, gate, dt_last, thin=True)
+                    self._frame = None
+                    if split is not None:
+                        out.reason = "thin"
+                    elif r2:
+                        reason = r2
+            if split is None and reason in ("size_jump", "merged", "gated", "size") and roi != "outside":
                 split = self._split(res, blobs, out, f_px, hfov, az_s, el_s, mount, pred, gate)
             if split is None:
                 out.reason = reason
@@ -490,8 +489,8 @@ class OpticalTracker:
                 out.lock_state = self.state
                 return out
             choice = split
-            if out.reason == "split":
-                self._count("split")
+            if out.reason in ("split", "thin"):
+                self._count(out.reason)
         elif self._locked and self.state == "tracking" and roi != "outside" \
                 and not choice[1].support_px < p.clean_support_ratio * self._area_ref_px(f_px) \
                 and not choice[1].bg_range_dn > p.clean_max_bg_ratio * choice[1].peak_dn:
@@ -509,6 +508,8 @@ class OpticalTracker:
         sig_px = self.error_model.sigma_px(b.size_px, b.snr)
         if out.reason == "split":
             sig_px *= p.split_sigma_factor
+        elif out.reason == "thin":
+            sig_px *= p.thin_sigma_factor
         s_x = math.hypot(sig_px / f_px, fr.fov_rel_sigma * abs(ox),
                          fr.az_rate_rad_s * math.cos(fr.el_shaft_rad if have_shafts else 0.0) * p.time_sigma_s)
         s_y = math.hypot(sig_px / f_px, fr.fov_rel_sigma * abs(oy), fr.el_rate_rad_s * p.time_sigma_s)
@@ -525,6 +526,115 @@ class OpticalTracker:
         out.lock_state = self.state
         self._count("found")
         return out
+
+    def _sole_of(self, cands, n_near, prior, exp_size) -> bool:
+        """One compact candidate of the expected size alone in the track
+        prior's gate (sole_* parameters)."""
+        p = self.params
+        if not (len(cands) == 1 and n_near == 1 and prior is not None and math.isfinite(exp_size)):
+            return False
+        b = cands[0][1]
+        return bool(b.snr >= p.min_acquire_snr and b.elongation <= p.sole_max_elongation
+                    and exp_size / p.sole_size_ratio - 2.0 <= b.size_px <= exp_size * p.sole_size_ratio + 3.0)
+
+    def _test_blob(self, b, ctx, thin: bool = False) -> tuple:
+        """The candidate tests (docs/optical.md) on one blob -> (why refused
+        or "", 1 if it is an object inside the gate, (dist, blob, az_el, ox, oy)).
+        thin: found by the thin second look inside a larger blob, where the
+        background's spread is the cloud gap the target sits in: no
+        background-spread test (its test against a cloud's remains is the
+        target's look, _looks_like_target)."""
+        p = self.params
+        az_s, el_s, mount, hfov, have_shafts, pred, gate, exp_size, size_ratio = ctx
+        ox, oy = self.camera.offset_of_pixel(b.x_px, b.y_px, hfov)
+        ox, oy = float(ox), float(oy)
+        d = direction_from_offset(az_s, el_s, ox, oy, mount)
+        ae = _az_el(d)
+        why = ""
+        if have_shafts and ae[1] < p.min_elevation_rad:
+            why = "horizon"
+        elif b.near_saturation and b.polarity < 0:
+            why = "glare"      # a bright blob by a saturated region: the sun, its glare
+        elif b.at_edge:
+            why = "edge"
+        elif b.elongation > p.max_elongation:
+            why = "shape"
+        # cloud tests: not while tracking (its tight gate excludes cloud
+        # gaps; a target going behind a cloud edge or motion-blurred is
+        # what it must keep)
+        elif not thin and b.bg_range_dn > p.max_bg_range_ratio * b.peak_dn and self.state != "tracking":
+            why = "cloud_edge"
+        elif b.sharpness < p.min_sharpness and self.state != "tracking":
+            why = "soft"
+        elif math.isfinite(exp_size) and not (
+                exp_size / size_ratio - 2.0 <= b.size_px <= exp_size * size_ratio + 3.0):
+            why = "size"
+        elif self._pol and b.polarity != self._pol:
+            why = "polarity"
+        dist = NAN
+        if pred is not None:
+            tx, ty = _tangent(ae, pred)
+            dist = math.hypot(tx, ty)
+            if not why and dist > gate:
+                why = "gated"
+        # (background the tests recognised, a cloud edge or gap, glare,
+        # the horizon, is not a second object there)
+        near = int(not dist > gate and why not in ("cloud_edge", "soft", "glare", "horizon"))
+        return why, near, (dist, b, ae, ox, oy)
+
+    def _thin_look(self, gray, big, out, exp_size, g_px, ctx, cands, rej) -> int:
+        """A remembered target inside a blob far larger than it (a gap
+        between two clouds, darker than the closed background, with the
+        target in it): the detector's closing is wider than the gap, so
+        the gap and the target come out as one blob, refused for its size.
+        Look again inside that blob with a closing just wider than the
+        target's thickness (`thin_kernel_ratio` x the expected size + 8 px):
+        the gap is then background and the target a blob of its own. Only
+        blobs the prediction's gate reaches, at most two a frame; the parts
+        found go through the candidate tests (the thin variant) and replace
+        the large blob in the count of objects near the prediction.
+        -> the change in that count."""
+        p = self.params
+        u, v = out.pred_x_px, out.pred_y_px
+        dn = 0
+        for b, near in sorted(big, key=lambda x: math.hypot(x[0].x_px - u, x[0].y_px - v))[:2]:
+            gap = max(3.0, 0.25 * b.size_px)    # the detector's fragment merge reaches this far
+            x0, y0, x1, y1 = b.bbox
+            x0, y0, x1, y1 = x0 - gap, y0 - gap, x1 + gap, y1 + gap
+            r = g_px + 0.5 * exp_size
+            if not (x0 - r <= u <= x1 + r and y0 - r <= v <= y1 + r):
+                continue
+            h = exp_size
+            roi = (int(max(x0 - h, u - r - h)), int(max(y0 - h, v - r - h)),
+                   int(min(x1 + h, u + r + h)) + 1, int(min(y1 + h, v + r + h)) + 1)
+            res2 = self.detector.detect(gray, roi=roi, size_hint_px=exp_size,
+                                        kernel_px=p.thin_kernel_ratio * exp_size + 8.0)
+            self._count("thin_look")
+            parts = 0
+            for b2 in res2.blobs:
+                if not (x0 <= b2.x_px <= x1 and y0 <= b2.y_px <= y1) or b2.support_px >= b.support_px:
+                    continue        # outside the large blob: the first look has it
+                why, near2, c = self._test_blob(b2, ctx, thin=True)
+                parts += near2
+                if not why and not self._looks_like_target(res2, b2):
+                    why = "thin_look"
+                if why:
+                    rej[why] = rej.get(why, 0) + 1
+                    continue
+                self._thin[id(b2)] = res2
+                cands.append(c)
+            dn += parts - near
+        return dn
+
+    def _looks_like_target(self, res, b) -> bool:
+        """A thin look's blob is taken only if the target's stored look (at
+        the scale it was seen at) matches it there: a cloud's remains, a
+        bird do not (mismatch above split_max_hidden)."""
+        app = self._app
+        if app is None or not self._app_scale_ok(self._f_now, locked=False):
+            return False
+        m = match_appearance(res, app, b.polarity, b.x_px, b.y_px, 2.0)
+        return bool(m is not None and m[2] <= self.params.split_max_hidden)
 
     def _split_radius_px(self, f_px: float, g_px: float) -> float:
         p = self.params
@@ -549,11 +659,11 @@ class OpticalTracker:
         return bool(self._app_scale_ok(f_px)
                     and (self._t_now_ns - self._t_last_ns) * 1e-9 <= self.params.split_max_s)
 
-    def _app_scale_ok(self, f_px: float) -> bool:
-        """Locked, with an appearance at the scale it was seen at (this zoom,
-        this track range, +-5 %)."""
+    def _app_scale_ok(self, f_px: float, locked: bool = True) -> bool:
+        """Locked (unless locked=False), with an appearance at the scale it
+        was seen at (this zoom, this track range, +-5 %)."""
         app = self._app
-        return bool(self._locked and app is not None
+        return bool((self._locked or not locked) and app is not None
                     and abs(f_px / app.f_px - 1.0) <= 0.05
                     and (not math.isfinite(self._app_range_m)
                          or abs(self._range_m / self._app_range_m - 1.0) <= 0.05))
@@ -581,6 +691,10 @@ class OpticalTracker:
         fr = self._frame
         if fr is None:
             return False
+        res = self._thin.get(id(b))
+        thin = res is not None
+        if thin:
+            fr = (res,) + fr[1:]
         robust = self._app_scale_ok(fr[1]) and self._app.size_px >= self.params.robust_min_px \
             and self._company(b, fr[0].blobs)
         if robust:
@@ -594,6 +708,11 @@ class OpticalTracker:
             if n >= self.params.attach_min_px:
                 self._pull = True
                 return True
+        if thin:
+            # a thin look's blob: the look matched it where it is
+            # (_looks_like_target); its centroid, biased by the cloud gap's
+            # remains by more than pull_max_px, is not compared again
+            return False
         if not self._app_usable(fr[1]) or not math.isfinite(fr[2].pred_x_px):
             return False
         if not robust and math.hypot(b.x_px - fr[2].pred_x_px, b.y_px - fr[2].pred_y_px) > fr[3] + self.params.pull_max_px:
@@ -713,7 +832,12 @@ class OpticalTracker:
             return _tangent(ae, _az_el(prior.direction_enu))
         return ae
 
-    def _decide(self, cands: list, t: int, prior, f_px: float, pred, gate: float, dt_last: float):
+    def _decide(self, cands: list, t: int, prior, f_px: float, pred, gate: float, dt_last: float,
+                thin: bool = False):
+        """-> (the chosen candidate or None, the reason for none). thin: the
+        candidates of the thin second look: their support counts the cloud
+        gap's remains around them (no area tests), and while locked they
+        update its path and offset but never its size, area or look."""
         p = self.params
         if self._locked:
             if not cands:
@@ -730,9 +854,10 @@ class OpticalTracker:
             if math.isfinite(size) and not (
                     size / p.size_jump_max - 2.5 <= b.size_px <= size * p.size_jump_max + 3.0):
                 return None, "size_jump"
-            if math.isfinite(area) and b.support_px > area * p.area_jump_max + 6.0:
+            if not thin and math.isfinite(area) and b.support_px > area * p.area_jump_max + 6.0:
                 return None, "size_jump"
-            if self._app is not None and math.isfinite(area) and b.support_px > p.merge_area_ratio * area + 4.0:
+            if not thin and self._app is not None and math.isfinite(area) \
+                    and b.support_px > p.merge_area_ratio * area + 4.0:
                 # grown past its recent clean look: something joined it (its
                 # centroid is pulled); the caller splits it or says "merged"
                 return None, "merged"
@@ -744,7 +869,7 @@ class OpticalTracker:
                     e2 = (e[0] * e[0] + e[1] * e[1]) / 2.0     # per axis
                     old = self._innov2.get(name, NAN)
                     self._innov2[name] = e2 if not math.isfinite(old) else 0.9 * old + 0.1 * e2
-            if not self._update_lock(best, t, prior, f_px):
+            if not self._update_lock(best, t, prior, f_px, teach_size=not thin):
                 return None, "offset_runaway"
             return best, ""
         # not locked: tentatives (consistent candidates over frames)
@@ -868,7 +993,7 @@ class OpticalTracker:
             self._area_sr *= k
         self._range_m = range_m
 
-    def _update_lock(self, cand, t: int, prior, f_px: float) -> None:
+    def _update_lock(self, cand, t: int, prior, f_px: float, teach_size: bool = True) -> bool:
         _, b, ae, _, _ = cand
         dt = (t - self._t_last_ns) * 1e-9
         if self._last is not None and 0.0 < dt < 1.0:
@@ -897,6 +1022,10 @@ class OpticalTracker:
                     self._reset_memory()
                     self.state = "searching"
                     return False
+        if not teach_size:      # (a thin look's blob: its support counts a cloud gap's remains)
+            self._t_last_ns = t
+            self.state = "tracking"
+            return True
         # the locked size follows growth at once but shrinking only slowly:
         # a partly hidden target must not teach it a smaller size
         s_rad = max(b.size_px - PSF_PX, 0.5) / f_px

@@ -309,7 +309,8 @@ def run(cfg: OpticalServiceConfig, bus: Bus, *, stop: threading.Event, ctx: Serv
                                        feedback_refused=fb_rej,
                                        **{f"video_{k}": v for k, v in st.items()
                                           if isinstance(v, int) and not isinstance(v, bool)},
-                                       **{f"reason_{k}": v for k, v in reasons.items() if k})
+                                       **{f"reason_{k}": v for k, v in reasons.items() if k},
+                                       **{f"lock_{k}": tracker.counts.get(k, 0) for k in ("split", "thin", "thin_look")})
                 status.info.update(
                     lock_state=prev_state[0], source=cfg.video.source, video_state=st["state"],
                     frame_rate_hz=round(n_frames_window / dt, 2), found_rate_hz=round(n_found_window / dt, 2),
