@@ -439,6 +439,34 @@ def test_a_bird_crossing_the_cloud_gap_never_takes_the_thin_look():
         assert bird_frames >= 30 and trk.counts.get("thin_look", 0) >= 10, (bird_frames, trk.counts)
 
 
+def test_after_a_second_aircraft_crosses_the_clean_target_is_not_refused_as_pulled():
+    """GIVEN the optical benchmark's second-aircraft sequence (640x360, seed
+    0: a second aircraft crosses the target's line of sight) WHEN the
+    tracker runs THEN the target is found within 2 px in at least 98 % of
+    the frames it is visible and no detection is on the other aircraft (a
+    look match that leaves out most of the look, the other aircraft's
+    pixels near, says nothing about a pull: before, 16 clean frames after
+    the crossing were refused as `merged`, 91 %)."""
+    from bench.bench_optical import counter_mask, make_sequence
+    seq = make_sequence("second", 0, 200, 640, 360)
+    trk = OpticalTracker(CameraModel(640, 360), detector=DetectorParams(mask_rects=counter_mask()))
+    vis = hit = 0
+    for k, (jpg, (t_ns, az, el, azr, elr, hfov, ts)) in enumerate(zip(seq.jpegs, seq.inputs)):
+        g = cv2.imdecode(np.frombuffer(jpg, np.uint8), cv2.IMREAD_GRAYSCALE)
+        out = trk.process(FrameIn(t_ns=t_ns, frame_counter=k, gray=g, az_shaft_rad=az, el_shaft_rad=el,
+                                  az_rate_rad_s=azr, el_rate_rad_s=elr, hfov_rad=hfov, prior=predict_track(ts, t_ns)))
+        tr = seq.truth[k]
+        if out.found:
+            e = _err(out, tr)
+            d = tr.distractors_uv_px
+            assert not d or e <= 1.0 or e <= min(math.hypot(out.centroid_x_px - d[2 * i], out.centroid_y_px - d[2 * i + 1])
+                                                 for i in range(len(d) // 2)), (k, e, out.reason)
+        if tr.in_frame and tr.hidden_fraction <= 0.5 and tr.size_px >= 4:
+            vis += 1
+            hit += bool(out.found and _err(out, tr) <= 2.0)
+    assert vis >= 150 and hit >= 0.98 * vis, (hit, vis)
+
+
 def test_one_compact_blob_alone_at_the_track_prior_takes_the_lock_on_its_first_frame():
     """GIVEN a track prior and, in its gate, only the aircraft (compact, of
     the size its wingspan has at the track's range) WHEN the first frame

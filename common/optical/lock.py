@@ -727,8 +727,10 @@ class OpticalTracker:
         else:
             m = match_appearance(fr[0], self._app, self._pol, fr[2].pred_x_px, fr[2].pred_y_px, fr[3])
             m = None if m is None else (m[0], m[1], m[2], 0.0, 0)
-        if m is None or not m[2] <= self.params.split_max_mismatch:
-            # the target's look is not on its path, and the blob there is
+        if m is None or not m[2] <= self.params.split_max_mismatch or not m[3] <= self.params.split_max_excluded:
+            # the target's look is not on its path (or only with more of it
+            # left out than split_max_excluded: where the look sits then says
+            # nothing about the target's centroid), and the blob there is
             # larger than that look: not the target as it was
             return b.support_px > self.params.merge_area_ratio * self._app.support_px + 4.0
         # something darker than the target's look beside it on its path (a
