@@ -14,6 +14,8 @@ GPS_EPOCH_UNIX_S = 315964800          # 1980-01-06T00:00:00Z
 WEEK_S = 604800
 WEEK_NS = WEEK_S * 1_000_000_000
 LEAP_SECONDS_DEFAULT = 18
+_GPS_EPOCH_UNIX_NS = GPS_EPOCH_UNIX_S * 1_000_000_000
+_HALF_WEEK_NS = WEEK_NS // 2
 
 
 def unix_ns_to_gps_ns(t_unix_ns: int, leap_s: int = LEAP_SECONDS_DEFAULT) -> int:
@@ -31,10 +33,25 @@ def gps_week_of(t_unix_ns: int, leap_s: int = LEAP_SECONDS_DEFAULT) -> int:
 
 def itow_to_gps_ns(itow_ms: int, t_ref_unix_ns: int, leap_s: int = LEAP_SECONDS_DEFAULT) -> int:
     """Resolve a time of week against a reference clock: returns ns since the
-    GPS epoch, picking the week (ref week - 1, +0, +1) nearest to the reference."""
-    ref = unix_ns_to_gps_ns(t_ref_unix_ns, leap_s)
+    GPS epoch, picking the week (ref week - 1, +0, +1) nearest to the reference
+    (a tie goes to the earlier week)."""
+    ref = t_ref_unix_ns - _GPS_EPOCH_UNIX_NS + leap_s * 1_000_000_000
     week = ref // WEEK_NS
     tow_ns = itow_ms * 1_000_000
+    if 0 <= tow_ns < WEEK_NS:
+        # the three candidates' offsets from ref are x - WEEK, x, x + WEEK with
+        # x in (-WEEK, WEEK): the nearest in closed form (per sample on the ingest)
+        x = tow_ns - (ref - week * WEEK_NS)
+        if x >= _HALF_WEEK_NS:
+            week -= 1
+        elif x < -_HALF_WEEK_NS:
+            week += 1
+        return week * WEEK_NS + tow_ns
+    return _itow_to_gps_ns_search(tow_ns, ref, week)
+
+
+def _itow_to_gps_ns_search(tow_ns: int, ref: int, week: int) -> int:
+    """itow_to_gps_ns for a time of week outside one week: the nearest of the three."""
     best = None
     for w in (week - 1, week, week + 1):
         t = w * WEEK_NS + tow_ns

@@ -183,6 +183,9 @@ class BeaconFrame:
                 f"fresh={self.gps_fresh} fix={self.fix_type})")
 
 
+_sqrt = math.sqrt
+
+
 def _quat_w(qx: float, qy: float, qz: float) -> float:
     s = 1.0 - qx * qx - qy * qy - qz * qz
     return math.sqrt(s) if s > 0.0 else 0.0
@@ -210,9 +213,10 @@ def _frame_v2(raw: bytes, off: int, total_len: int) -> BeaconFrame:
     qx /= QUAT_SCALE
     qy /= QUAT_SCALE
     qz /= QUAT_SCALE
+    s = 1.0 - qx * qx - qy * qy - qz * qz      # _quat_w, inline (per frame)
     return BeaconFrame(
         2, bid, fid, ts, itow, lat7 * 1e-7, lon7 * 1e-7, msl_mm * 0.001, hae_mm * 0.001, False,
-        (vn * 0.01, ve * 0.01, vd * 0.01), (_quat_w(qx, qy, qz), qx, qy, qz),
+        (vn * 0.01, ve * 0.01, vd * 0.01), (_sqrt(s) if s > 0.0 else 0.0, qx, qy, qz),
         fix_type, bool(flags & V2_FLAG_GNSS_FIX_OK), bool(flags & V2_FLAG_GPS_FRESH),
         hdop10 * 0.1, hacc * 0.001, vacc * 0.001, sacc * 0.001, nsv,
         bytes(raw[off:off + total_len]),
