@@ -35,12 +35,17 @@ The services' callbacks are closures in their run(); this mirrors them
 line by line with the same module functions (state_msg, setpoint_msg, the
 cores), so a change to a callback must be mirrored here.
 
-Run: tracker bench hotpath [--samples 1000] [--rate-hz 50] [--repeat 3] [--tight]
+After the warm-up pass the start-up heap is frozen as the services' runtime
+does (--gc-as-is: not), and the cyclic GC's collections during the timed
+passes are counted and timed.
+
+Run: tracker bench hotpath [--samples 1000] [--rate-hz 50] [--repeat 3] [--tight] [--gc-as-is]
 """
 
 from __future__ import annotations
 
 import argparse
+import gc
 import math
 import os
 import statistics
@@ -67,6 +72,7 @@ from common.pointing.mount import MountModel
 from common.pointing.safety_gate import SafetyGate
 from common.pointing.scan import LostLinkScan
 from common.pointing.unwind import UnwindWatch
+from common.runtime import freeze_startup_heap
 from common.serialport import SerialLink, make_pty_pair
 from services.estimator.service import EstimatorConfig, _event_msg, state_msg
 from services.gimbal.backend import make_backend
@@ -371,6 +377,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="beacon rate (simulated time); paced in real time too unless --tight")
     p.add_argument("--repeat", type=int, default=3, help="passes (medians over them)")
     p.add_argument("--tight", action="store_true", help="no pacing: samples back to back")
+    p.add_argument("--gc-as-is", action="store_true",
+                   help="leave the start-up heap to the cyclic GC (the services freeze it: "
+                        "common/runtime.py freeze_startup_heap)")
 
 
 def main(args) -> int:
@@ -384,9 +393,31 @@ def main(args) -> int:
     try:
         warm = run_once(200, args.rate_hz, False, bus)    # imports, caches, the filter's start
         del warm
-        rows = [run_once(args.samples, args.rate_hz, not args.tight, bus) for _ in range(args.repeat)]
+        if not args.gc_as_is:
+            freeze_startup_heap()                          # as common/runtime.py before a service's run
+        gc_pauses: dict[int, list[int]] = {0: [], 1: [], 2: []}
+        gc_t0 = [0]
+
+        def on_gc(phase: str, info: dict) -> None:
+            if phase == "start":
+                gc_t0[0] = time.perf_counter_ns()
+            else:
+                gc_pauses[info["generation"]].append(time.perf_counter_ns() - gc_t0[0])
+        gc.callbacks.append(on_gc)
+        try:
+            rows = [run_once(args.samples, args.rate_hz, not args.tight, bus) for _ in range(args.repeat)]
+        finally:
+            gc.callbacks.remove(on_gc)
         report(rows, f"per sample, {args.samples} samples x {args.repeat} passes, "
                      f"{'back to back' if args.tight else f'paced at {args.rate_hz:g} Hz'}:")
+        n_samples = args.samples * args.repeat
+        print(f"  cyclic GC during the passes ({'start-up heap as is' if args.gc_as_is else 'start-up heap frozen'}"
+              f", {len(gc.get_objects())} objects tracked at the end), per 1000 samples of the four stages:")
+        for gen, ps in gc_pauses.items():
+            ps = sorted(ps)
+            print(f"    generation {gen}: {1000.0 * len(ps) / n_samples:6.2f} collections, "
+                  f"{sum(ps) / 1e6 * 1000.0 / n_samples:7.2f} ms in all"
+                  + (f" (median {ps[len(ps) // 2] / 1e3:.0f} us, longest {ps[-1] / 1e3:.0f} us)" if ps else ""))
     finally:
         bus.close()
         bus.session.close()

@@ -35,6 +35,7 @@
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import logging
 import math
@@ -567,6 +568,17 @@ def load_service_config(spec: ServiceSpec, args: argparse.Namespace) -> tuple[An
     return cfg, bus_cfg
 
 
+def freeze_startup_heap() -> None:
+    """Move everything alive after start-up (modules, the Zenoh session, the
+    config) out of the cyclic GC's reach (gc.freeze): a full collection then
+    walks only what the service allocated since, instead of tens of thousands
+    of start-up objects, and a collection that lands in a control-chain
+    callback costs that much less (`tracker bench hotpath` counts them and
+    their cost). Cycles made later are still collected."""
+    gc.collect()
+    gc.freeze()
+
+
 def run_service(spec: ServiceSpec, argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog=f"tracker run {spec.name}", description=spec.doc,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -593,6 +605,7 @@ def run_service(spec: ServiceSpec, argv: list[str] | None = None) -> int:
         status.run_publisher(stop)
         log.info("started on host %s, site %s (%s %s)", bus.host, bus.site, bus_cfg.mode,
                  ",".join(bus_cfg.connect or bus_cfg.listen))
+        freeze_startup_heap()
         spec.run(cfg, bus, stop=stop, ctx=ctx)
     except C.ConfigError as e:
         log.error("configuration error: %s", e)
