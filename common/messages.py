@@ -376,6 +376,10 @@ _FAST_CHECK = {
 }
 
 
+class _NotFast(Exception):
+    """A compiled decode's common-case checks failed: the generic path decides."""
+
+
 def _compile_codec(cls) -> None:
     """Give a message class its own `to_dict` (one dict display of its
     fields) and `_fast_from_dict` (straight-line checks of its fields, then
@@ -405,23 +409,38 @@ def _compile_codec(cls) -> None:
             "    o = _new(_cls)"]
     src += [f"    o.{name} = v{i}" for i, name in enumerate(names)]
     src.append("    return o")
-    # Message.decode with Message.from_dict's first step inline (one call less
-    # on every message a subscriber receives)
+    # Message.decode with Message.from_dict's first step and _fast_from_dict's
+    # checks inline: one function per message a subscriber receives (on the
+    # control chain every first touch after a wake-up costs); the generic path
+    # for anything else, as from_dict
     src += ["",
             "def decode(payload):",
             "    try:",
             "        d = _unpackb(payload, raw=False, strict_map_key=True)",
             "    except Exception as e:  # msgpack raises several types",
             f"        raise _DecodeError(f'{cls.__name__}: not msgpack ({{type(e).__name__}})') from None",
-            "    if type(d) is dict:",
-            "        v = d.get('_v')",
-            f"        if type(v) is int and v == {cls.SCHEMA_VERSION!r}:",
-            "            o = _fast_from_dict(d)",
-            "            if o is not None:",
-            "                return o",
-            "    return _cls._generic_from_dict(d)"]
+            "    if type(d) is not dict:",
+            "        return _cls._generic_from_dict(d)",
+            "    v = d.get('_v')",
+            f"    if type(v) is not int or v != {cls.SCHEMA_VERSION!r}:",
+            "        return _cls._generic_from_dict(d)",
+            "    try:"]
+    for i, (name, kind) in enumerate(cls._SPEC):
+        src.append(f"        x = d[{name!r}]")
+        lines = _FAST_CHECK.get(kind)
+        if lines is None:
+            src.append(f"        x = _check({kind!r}, {name!r}, x)")
+        else:
+            src.extend("        " + ln.replace("return None", "raise _NotFast") for ln in lines)
+        src.append(f"        v{i} = x")
+    src += ["    except (KeyError, _NotFast):",
+            "        return _cls._generic_from_dict(d)",
+            "    o = _new(_cls)"]
+    src += [f"    o.{name} = v{i}" for i, name in enumerate(names)]
+    src += ["    return o"]
     ns = {"_isfinite": math.isfinite, "_INF": math.inf, "_NINF": -math.inf, "_check": _check,
-          "_new": object.__new__, "_cls": cls, "_unpackb": msgpack.unpackb, "_DecodeError": DecodeError}
+          "_new": object.__new__, "_cls": cls, "_unpackb": msgpack.unpackb, "_DecodeError": DecodeError,
+          "_NotFast": _NotFast}
     exec(compile("\n".join(src), f"<message codec {cls.__name__}>", "exec"), ns)
     cls.to_dict = ns["to_dict"]
     cls._fast_from_dict = staticmethod(ns["_fast_from_dict"])

@@ -18,7 +18,7 @@ import time
 from dataclasses import dataclass
 
 from common import gpstime
-from common.codec.beacon import NO_BEACON_ID, BeaconFrame, FrameDecoder
+from common.codec.beacon import FIX_VALID_TYPES, NO_BEACON_ID, BeaconFrame, FrameDecoder
 from common.messages import BeaconAttitude, BeaconFix, LinkStats, RawFrame
 
 
@@ -67,27 +67,54 @@ class BeaconOutput:
 _NO_OUTPUT_FRAMES: list = []
 
 
+_new = object.__new__
+_GPS_TO_UNIX_NS = gpstime.GPS_EPOCH_UNIX_S * 1_000_000_000
+
+
 def frame_to_fix(f: BeaconFrame, t_rx_ns: int, t_ref_unix_ns: int,
                  leap_s: int = gpstime.LEAP_SECONDS_DEFAULT) -> BeaconFix:
-    """Convert a decoded fresh frame to a BeaconFix message."""
+    """Convert a decoded fresh frame to a BeaconFix message.
+
+    The fix's slots are filled in place rather than through the dataclass's
+    keyword __init__ (one function less per fix on the ingest's path to its
+    put, where every first touch after a wake-up costs); tests/test_radio_stream.py
+    checks it is the message the keyword constructor builds, every field."""
     vn, ve, vd = f.vel_ned_mps
+    m = _new(BeaconFix)
     if f.version >= 2:
         t_gps_ns = gpstime.itow_to_gps_ns(f.itow_ms, t_ref_unix_ns, leap_s)
-        t_sample_ns = gpstime.gps_ns_to_unix_ns(t_gps_ns, leap_s)
-        source = "gps"
+        m.t_sample_ns = t_gps_ns + _GPS_TO_UNIX_NS - leap_s * 1_000_000_000   # gps_ns_to_unix_ns
+        m.time_source = "gps"
     else:
         t_gps_ns = -1
-        t_sample_ns = t_rx_ns
-        source = "arrival"
-    return BeaconFix(
-        t_sample_ns=t_sample_ns, beacon_id=f.beacon_id, frame_id=f.frame_id,
-        frame_version=f.version, time_source=source, t_rx_ns=t_rx_ns, t_gps_ns=t_gps_ns,
-        timestamp_ms=f.timestamp_ms, lat_deg=f.lat_deg, lon_deg=f.lon_deg,
-        alt_msl_m=f.alt_msl_m, alt_hae_m=f.alt_hae_m, alt_saturated=f.alt_saturated,
-        vel_enu_mps=(ve, vn, -vd), fix_type=f.fix_type, fix_valid=f.fix_valid, hdop=f.hdop,
-        h_acc_m=f.h_acc_m, v_acc_m=f.v_acc_m, s_acc_mps=f.s_acc_mps, num_sv=f.num_sv,
-        source="mrs", target_id=str(f.beacon_id) if f.beacon_id != NO_BEACON_ID else "",
-    )
+        m.t_sample_ns = t_rx_ns
+        m.time_source = "arrival"
+    bid = f.beacon_id
+    m.seq = 0
+    m.t_pub_ns = 0
+    m.beacon_id = bid
+    m.frame_id = f.frame_id
+    m.frame_version = f.version
+    m.t_rx_ns = t_rx_ns
+    m.t_gps_ns = t_gps_ns
+    m.timestamp_ms = f.timestamp_ms
+    m.lat_deg = f.lat_deg
+    m.lon_deg = f.lon_deg
+    m.alt_msl_m = f.alt_msl_m
+    m.alt_hae_m = f.alt_hae_m
+    m.alt_saturated = f.alt_saturated
+    m.vel_enu_mps = (ve, vn, -vd)
+    fix_type = m.fix_type = f.fix_type
+    m.fix_valid = fix_type in FIX_VALID_TYPES and f.gnss_fix_ok     # BeaconFrame.fix_valid, inline
+    m.hdop = f.hdop
+    m.h_acc_m = f.h_acc_m
+    m.v_acc_m = f.v_acc_m
+    m.s_acc_mps = f.s_acc_mps
+    m.num_sv = f.num_sv
+    m.source = "mrs"
+    m.target_id = str(bid) if bid != NO_BEACON_ID else ""
+    m.target_name = ""
+    return m
 
 
 class RadioIngestCore:

@@ -297,3 +297,46 @@ def test_decoded_frames_do_not_depend_on_how_the_stream_is_split(kinds, cuts, da
         return out, d.frames_implausible
 
     assert run(cuts) == run([]) == run([1])
+
+
+def _frame_by_init(raw: bytes) -> "BeaconFrame":
+    """The frame as BeaconFrame's constructor builds it from the wire fields
+    (the decoder fills the slots in place: the two must agree)."""
+    from common.codec.beacon import _V1_BODY, _V2_BODY, BeaconFrame, _quat_w
+    nan = math.nan
+    if raw[1] == 0x55:
+        (fid, ts, lat7, lon7, alt_cm, vn, ve, vd, qx, qy, qz, fix, fresh) = _V1_BODY.unpack_from(raw, 2)
+        sat = alt_cm in (32767, -32768)
+        q = (qx / 32767.0, qy / 32767.0, qz / 32767.0)
+        return BeaconFrame(1, -1, fid, ts, -1, lat7 * 1e-7, lon7 * 1e-7, nan if sat else alt_cm * 0.01,
+                           nan, sat, (vn * 0.01, ve * 0.01, vd * 0.01), (_quat_w(*q), *q), fix >> 4,
+                           True, fresh == 1, (fix & 0x0F) * 0.5, nan, nan, nan, -1, bytes(raw[:34]))
+    (_ln, _ver, bid, fid, ts, itow, lat7, lon7, hae_mm, msl_mm, vn, ve, vd, hacc, vacc, sacc,
+     qx, qy, qz, fix_type, flags, hdop10, nsv) = _V2_BODY.unpack_from(raw, 2)
+    q = (qx / 32767.0, qy / 32767.0, qz / 32767.0)
+    return BeaconFrame(2, bid, fid, ts, itow, lat7 * 1e-7, lon7 * 1e-7, msl_mm * 0.001, hae_mm * 0.001,
+                       False, (vn * 0.01, ve * 0.01, vd * 0.01), (_quat_w(*q), *q), fix_type,
+                       bool(flags & 1), bool(flags & 2), hdop10 * 0.1, hacc * 0.001, vacc * 0.001,
+                       sacc * 0.001, nsv, bytes(raw))
+
+
+@settings(max_examples=150, deadline=None)
+@given(v2=st.booleans(), lat=st.floats(-89.0, 89.0), lon=st.floats(-179.0, 179.0),
+       alt=st.floats(-400.0, 400.0), vel=st.tuples(*[st.floats(-300.0, 300.0)] * 3),
+       quat=st.tuples(*[st.floats(-1.0, 1.0)] * 3), fix_type=st.integers(0, 5),
+       fresh=st.booleans(), ok=st.booleans())
+def test_decoded_frames_fill_every_slot_as_the_constructor_would(v2, lat, lon, alt, vel, quat,
+                                                                 fix_type, fresh, ok):
+    if v2:
+        raw = encode_v2(beacon_id=7, frame_id=3, timestamp_ms=1000, itow_ms=5000, lat_deg=lat,
+                        lon_deg=lon, alt_hae_m=alt + 48.0, alt_msl_m=alt, vel_ned_mps=vel,
+                        quat_xyz=quat, fix_type=fix_type, gnss_fix_ok=ok, gps_fresh=fresh)
+    else:
+        raw = encode_v1(frame_id=3, timestamp_ms=1000, lat_deg=lat, lon_deg=lon, alt_msl_m=alt * 100.0,
+                        vel_ned_mps=vel, quat_xyz=quat, fix_type=fix_type, gps_fresh=fresh)
+    (f,) = FrameDecoder().feed(raw)
+    ref = _frame_by_init(raw)
+    for name in type(f).__slots__:
+        a, b = getattr(f, name), getattr(ref, name)
+        assert a == b or (a != a and b != b), (name, a, b)      # NaN where the reference has NaN
+        assert type(a) is type(b), name

@@ -63,3 +63,42 @@ def test_a_stalled_stream_counts_and_logs_its_late_writes(caplog):
     assert steps_ms == {10.0}
     span_s = (truth.t_sample_ns[-1] - truth.t_sample_ns[0]) / 1e9
     assert span_s >= written[-1][0] - written[0][0] > STALL_S
+
+
+def test_frame_to_fix_is_the_message_the_keyword_constructor_builds():
+    """frame_to_fix fills the BeaconFix's slots in place: every field as the
+    keyword constructor sets it, the same bytes on the wire (v1 and v2, the
+    saturated v1 altitude, a frame without a fix)."""
+    from common import gpstime
+    from common.codec.beacon import FrameDecoder, encode_v1, encode_v2
+    from common.messages import BeaconFix
+    from common.radio import frame_to_fix
+    t_rx = 1_800_000_000_123_456_789
+    frames = [encode_v2(beacon_id=3, frame_id=9, timestamp_ms=77, itow_ms=123_456, lat_deg=47.1,
+                        lon_deg=8.2, alt_hae_m=650.0, alt_msl_m=600.0, vel_ned_mps=(1.5, -2.0, 0.25),
+                        fix_type=3),
+              encode_v2(beacon_id=0, frame_id=1, timestamp_ms=1, itow_ms=604_799_999, lat_deg=-33.0,
+                        lon_deg=-70.0, alt_hae_m=10.0, alt_msl_m=5.0, fix_type=2, gnss_fix_ok=False),
+              encode_v1(frame_id=4, timestamp_ms=5, lat_deg=47.0, lon_deg=8.0, alt_msl_m=1000.0),
+              encode_v1(frame_id=5, timestamp_ms=6, lat_deg=47.0, lon_deg=8.0, alt_msl_m=100.0,
+                        vel_ned_mps=(3.0, 4.0, -1.0), fix_type=4)]
+    for raw in frames:
+        (f,) = FrameDecoder().feed(raw)
+        for leap in (18, 0):
+            m = frame_to_fix(f, t_rx, t_rx - 5_000_000_000, leap)
+            v2 = f.version >= 2
+            t_gps = gpstime.itow_to_gps_ns(f.itow_ms, t_rx - 5_000_000_000, leap) if v2 else -1
+            vn, ve, vd = f.vel_ned_mps
+            ref = BeaconFix(
+                t_sample_ns=gpstime.gps_ns_to_unix_ns(t_gps, leap) if v2 else t_rx,
+                beacon_id=f.beacon_id, frame_id=f.frame_id, frame_version=f.version,
+                time_source="gps" if v2 else "arrival", t_rx_ns=t_rx, t_gps_ns=t_gps,
+                timestamp_ms=f.timestamp_ms, lat_deg=f.lat_deg, lon_deg=f.lon_deg,
+                alt_msl_m=f.alt_msl_m, alt_hae_m=f.alt_hae_m, alt_saturated=f.alt_saturated,
+                vel_enu_mps=(ve, vn, -vd), fix_type=f.fix_type, fix_valid=f.fix_valid, hdop=f.hdop,
+                h_acc_m=f.h_acc_m, v_acc_m=f.v_acc_m, s_acc_mps=f.s_acc_mps, num_sv=f.num_sv,
+                source="mrs", target_id=str(f.beacon_id) if f.beacon_id != -1 else "")
+            assert type(m) is BeaconFix
+            assert m.encode() == ref.encode()           # every field (an unset slot would raise)
+            assert repr(m) == repr(ref)
+            assert type(m.fix_valid) is bool

@@ -191,20 +191,45 @@ def _quat_w(qx: float, qy: float, qz: float) -> float:
     return math.sqrt(s) if s > 0.0 else 0.0
 
 
+_new = object.__new__
+
+# _frame_v1 / _frame_v2 fill a BeaconFrame's slots in place rather than call
+# its __init__: one function less to run per frame (on the ingest's path to
+# its fix, where every first touch after a wake-up costs), the same frame
+# (tests/test_beacon_codec.py compares the two).
+
+
 def _frame_v1(raw: bytes, off: int) -> BeaconFrame:
     (fid, ts, lat7, lon7, alt_cm, vn, ve, vd, qx, qy, qz, fix, fresh) = _V1_BODY.unpack_from(raw, off + 2)
     sat = alt_cm == ALT_SATURATED_HIGH_CM or alt_cm == ALT_SATURATED_LOW_CM
     qx /= QUAT_SCALE
     qy /= QUAT_SCALE
     qz /= QUAT_SCALE
-    fix_type = fix >> 4
-    return BeaconFrame(
-        1, NO_BEACON_ID, fid, ts, -1, lat7 * 1e-7, lon7 * 1e-7,
-        math.nan if sat else alt_cm * 0.01, math.nan, sat,
-        (vn * 0.01, ve * 0.01, vd * 0.01), (_quat_w(qx, qy, qz), qx, qy, qz),
-        fix_type, True, fresh == 1, (fix & 0x0F) * 0.5, math.nan, math.nan, math.nan, -1,
-        bytes(raw[off:off + V1_FRAME_LEN]),
-    )
+    s = 1.0 - qx * qx - qy * qy - qz * qz      # _quat_w, inline
+    f = _new(BeaconFrame)
+    f.version = 1
+    f.beacon_id = NO_BEACON_ID
+    f.frame_id = fid
+    f.timestamp_ms = ts
+    f.itow_ms = -1
+    f.lat_deg = lat7 * 1e-7
+    f.lon_deg = lon7 * 1e-7
+    f.alt_msl_m = math.nan if sat else alt_cm * 0.01
+    f.alt_hae_m = math.nan
+    f.alt_saturated = sat
+    f.vel_ned_mps = (vn * 0.01, ve * 0.01, vd * 0.01)
+    f.quat_wxyz = (_sqrt(s) if s > 0.0 else 0.0, qx, qy, qz)
+    f.fix_type = fix >> 4
+    f.gnss_fix_ok = True
+    f.gps_fresh = fresh == 1
+    f.hdop = (fix & 0x0F) * 0.5
+    f.h_acc_m = math.nan
+    f.v_acc_m = math.nan
+    f.s_acc_mps = math.nan
+    f.num_sv = -1
+    f.raw = bytes(raw[off:off + V1_FRAME_LEN])
+    f.duplicate = False
+    return f
 
 
 def _frame_v2(raw: bytes, off: int, total_len: int) -> BeaconFrame:
@@ -213,14 +238,31 @@ def _frame_v2(raw: bytes, off: int, total_len: int) -> BeaconFrame:
     qx /= QUAT_SCALE
     qy /= QUAT_SCALE
     qz /= QUAT_SCALE
-    s = 1.0 - qx * qx - qy * qy - qz * qz      # _quat_w, inline (per frame)
-    return BeaconFrame(
-        2, bid, fid, ts, itow, lat7 * 1e-7, lon7 * 1e-7, msl_mm * 0.001, hae_mm * 0.001, False,
-        (vn * 0.01, ve * 0.01, vd * 0.01), (_sqrt(s) if s > 0.0 else 0.0, qx, qy, qz),
-        fix_type, bool(flags & V2_FLAG_GNSS_FIX_OK), bool(flags & V2_FLAG_GPS_FRESH),
-        hdop10 * 0.1, hacc * 0.001, vacc * 0.001, sacc * 0.001, nsv,
-        bytes(raw[off:off + total_len]),
-    )
+    s = 1.0 - qx * qx - qy * qy - qz * qz      # _quat_w, inline
+    f = _new(BeaconFrame)
+    f.version = 2
+    f.beacon_id = bid
+    f.frame_id = fid
+    f.timestamp_ms = ts
+    f.itow_ms = itow
+    f.lat_deg = lat7 * 1e-7
+    f.lon_deg = lon7 * 1e-7
+    f.alt_msl_m = msl_mm * 0.001
+    f.alt_hae_m = hae_mm * 0.001
+    f.alt_saturated = False
+    f.vel_ned_mps = (vn * 0.01, ve * 0.01, vd * 0.01)
+    f.quat_wxyz = (_sqrt(s) if s > 0.0 else 0.0, qx, qy, qz)
+    f.fix_type = fix_type
+    f.gnss_fix_ok = bool(flags & V2_FLAG_GNSS_FIX_OK)
+    f.gps_fresh = bool(flags & V2_FLAG_GPS_FRESH)
+    f.hdop = hdop10 * 0.1
+    f.h_acc_m = hacc * 0.001
+    f.v_acc_m = vacc * 0.001
+    f.s_acc_mps = sacc * 0.001
+    f.num_sv = nsv
+    f.raw = bytes(raw[off:off + total_len])
+    f.duplicate = False
+    return f
 
 
 # -- link-quality accounting ---------------------------------------------
