@@ -115,16 +115,34 @@ def _event_msg(ev, t_ns: int, pos=None) -> M.TrackEvent:
         pos_enu_m=pos if pos is not None else (math.nan,) * 3, detail=ev.message[:200])
 
 
+_new = object.__new__
+
+
 def state_msg(st, t_now_ns: int, updated: bool) -> M.TrackState:
+    """The track/state message of a track state. Its slots are filled in place
+    (no keyword __init__: one function less per fix on the chain's path;
+    tests/test_chain_messages.py checks it is the message the keyword
+    constructor builds, every field)."""
     fid = st.last_fix_id if isinstance(st.last_fix_id, tuple) else (-1, -1, 0, 0)
-    return M.TrackState(
-        t_sample_ns=t_now_ns, status=st.status, pos_enu_m=tuple(st.pos_enu_m),
-        vel_enu_mps=tuple(st.vel_enu_mps), cov_m=list(st.cov), updated=updated,
-        fix_seq=fid[0], fix_frame_id=fid[1], fix_t_rx_ns=fid[2], fix_t_sample_ns=fid[3],
-        fix_age_s=st.fix_age_s, optical_status=st.optical_status,
-        optical_since_ns=(int(st.optical_since_s * 1e9) if st.optical_since_s == st.optical_since_s
-                          else 0),
-        gps_bias_enu_m=tuple(st.bias_enu_m))
+    m = _new(M.TrackState)
+    m.seq = 0
+    m.t_sample_ns = t_now_ns
+    m.t_pub_ns = 0
+    m.status = st.status
+    m.pos_enu_m = tuple(st.pos_enu_m)
+    m.vel_enu_mps = tuple(st.vel_enu_mps)
+    m.cov_m = list(st.cov)
+    m.updated = updated
+    m.fix_seq = fid[0]
+    m.fix_frame_id = fid[1]
+    m.fix_t_rx_ns = fid[2]
+    m.fix_t_sample_ns = fid[3]
+    m.fix_age_s = st.fix_age_s
+    m.optical_status = st.optical_status
+    since = st.optical_since_s
+    m.optical_since_ns = int(since * 1e9) if since == since else 0
+    m.gps_bias_enu_m = tuple(st.bias_enu_m)
+    return m
 
 
 def run(cfg: EstimatorConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceContext) -> None:

@@ -96,19 +96,45 @@ class PointingConfig:
 
 
 
+_new = object.__new__
+
+
 def setpoint_msg(sp, t_ns: int, provenance: dict) -> M.GimbalSetpoint:
+    """The pointing/setpoint message of a law setpoint. Its slots are filled in
+    place (no keyword __init__: one function less per track sample on the
+    chain's path; tests/test_chain_messages.py checks it is the message the
+    keyword constructor builds, every field)."""
     holding = sp.holding or sp.mode.startswith("manual") or sp.mode == "scan"
     src = None if holding else provenance.get(sp.track_seq)
-    return M.GimbalSetpoint(
-        t_sample_ns=t_ns, el_shaft_rad=sp.el_shaft_rad, az_shaft_rad=sp.az_shaft_rad,
-        el_rate_rad_s=sp.el_rate_rad_s, az_rate_rad_s=sp.az_rate_rad_s,
-        lead_enu_m=tuple(sp.lead_enu_m) if sp.lead_enu_m else (math.nan,) * 3,
-        slant_range_m=sp.slant_range_m if math.isfinite(sp.slant_range_m) else math.nan,
-        mode=sp.mode, reason=sp.reason, latency_s=sp.lead_time_s if math.isfinite(sp.lead_time_s) else 0.0,
-        track_seq=sp.track_seq if src else -1,
-        track_t_sample_ns=src[0] if src else 0, fix_t_rx_ns=src[1] if src else 0,
-        unwinding=UNWIND_NOTE in sp.notes, notes=",".join(sp.notes),
-        sigma_rad=math.nan if holding else sp.sigma_rad)
+    m = _new(M.GimbalSetpoint)
+    m.seq = 0
+    m.t_sample_ns = t_ns
+    m.t_pub_ns = 0
+    m.el_shaft_rad = sp.el_shaft_rad
+    m.az_shaft_rad = sp.az_shaft_rad
+    m.el_rate_rad_s = sp.el_rate_rad_s
+    m.az_rate_rad_s = sp.az_rate_rad_s
+    lead = sp.lead_enu_m
+    m.lead_enu_m = tuple(lead) if lead else (math.nan,) * 3
+    rng = sp.slant_range_m
+    m.slant_range_m = rng if math.isfinite(rng) else math.nan
+    m.mode = sp.mode
+    m.reason = sp.reason
+    lt = sp.lead_time_s
+    m.latency_s = lt if math.isfinite(lt) else 0.0
+    if src:
+        m.track_seq = sp.track_seq
+        m.track_t_sample_ns = src[0]
+        m.fix_t_rx_ns = src[1]
+    else:
+        m.track_seq = -1
+        m.track_t_sample_ns = 0
+        m.fix_t_rx_ns = 0
+    notes = sp.notes
+    m.unwinding = UNWIND_NOTE in notes
+    m.notes = ",".join(notes)
+    m.sigma_rad = math.nan if holding else sp.sigma_rad
+    return m
 
 
 def pos_sigma_m(cov_m) -> float:

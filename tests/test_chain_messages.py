@@ -1,0 +1,90 @@
+"""The chain's messages built by filling their slots in place (state_msg,
+setpoint_msg) are the messages the keyword constructors build: every field,
+the same bytes on the wire."""
+
+from __future__ import annotations
+
+import math
+
+from bench.bench_hotpath import SITE, frames
+from common import messages as M
+from common.estimation.fixes import FixConverter
+from common.estimation.fusion import FusedTracker
+from common.pointing.law import PointingLaw, new_track_sample
+from common.pointing.mount import MountModel
+from common.radio import RadioIngestCore
+from services.estimator.service import EstimatorConfig, state_msg
+from services.pointing.service import (UNWIND_NOTE, PointingConfig, placeholder_setpoint, pos_sigma_m,
+                                       setpoint_msg)
+
+
+def _state_by_keywords(st, t_now_ns, updated):
+    fid = st.last_fix_id if isinstance(st.last_fix_id, tuple) else (-1, -1, 0, 0)
+    return M.TrackState(
+        t_sample_ns=t_now_ns, status=st.status, pos_enu_m=tuple(st.pos_enu_m),
+        vel_enu_mps=tuple(st.vel_enu_mps), cov_m=list(st.cov), updated=updated,
+        fix_seq=fid[0], fix_frame_id=fid[1], fix_t_rx_ns=fid[2], fix_t_sample_ns=fid[3],
+        fix_age_s=st.fix_age_s, optical_status=st.optical_status,
+        optical_since_ns=(int(st.optical_since_s * 1e9) if st.optical_since_s == st.optical_since_s
+                          else 0),
+        gps_bias_enu_m=tuple(st.bias_enu_m))
+
+
+def _setpoint_by_keywords(sp, t_ns, provenance):
+    holding = sp.holding or sp.mode.startswith("manual") or sp.mode == "scan"
+    src = None if holding else provenance.get(sp.track_seq)
+    return M.GimbalSetpoint(
+        t_sample_ns=t_ns, el_shaft_rad=sp.el_shaft_rad, az_shaft_rad=sp.az_shaft_rad,
+        el_rate_rad_s=sp.el_rate_rad_s, az_rate_rad_s=sp.az_rate_rad_s,
+        lead_enu_m=tuple(sp.lead_enu_m) if sp.lead_enu_m else (math.nan,) * 3,
+        slant_range_m=sp.slant_range_m if math.isfinite(sp.slant_range_m) else math.nan,
+        mode=sp.mode, reason=sp.reason, latency_s=sp.lead_time_s if math.isfinite(sp.lead_time_s) else 0.0,
+        track_seq=sp.track_seq if src else -1,
+        track_t_sample_ns=src[0] if src else 0, fix_t_rx_ns=src[1] if src else 0,
+        unwinding=UNWIND_NOTE in sp.notes, notes=",".join(sp.notes),
+        sigma_rad=math.nan if holding else sp.sigma_rad)
+
+
+def _same(a: M.Message, b: M.Message) -> None:
+    assert type(a) is type(b)
+    assert a.encode() == b.encode()          # every field (an unset slot would raise)
+    assert repr(a) == repr(b)
+    back = type(a).decode(a.encode())
+    assert back.encode() == b.encode()
+
+
+def test_state_and_setpoint_messages_are_the_keyword_built_ones():
+    ecfg = EstimatorConfig(site=SITE)
+    kf = FusedTracker(ecfg.filter, ecfg.fusion)
+    conv = FixConverter(ecfg.site, ecfg.v1_latency_s)
+    core = RadioIngestCore()
+    pcfg = PointingConfig()
+    law = PointingLaw(pcfg.law, MountModel(pcfg.mount), pcfg.travel)
+    law.set_measured_position(0.3, 0.4)
+    provenance: dict = {}
+    n_states = n_setpoints = 0
+    assert kf.state_at(0.0) is None
+    for i, (t_rx, fr) in enumerate(frames(60, 50.0)):
+        for fix_msg in core.feed(t_rx, fr).fixes:
+            fix_msg.seq = i + 1
+            t_now = (t_rx + 200_000) * 1e-9
+            res = kf.update_fix(conv.convert(fix_msg, None), t_now)
+            st = kf.state_at(t_now)
+            if st is None:
+                continue
+            for updated in (res.accepted, not res.accepted):
+                _same(state_msg(st, t_rx + 200_000, updated), _state_by_keywords(st, t_rx + 200_000, updated))
+                n_states += 1
+            ts = state_msg(st, t_rx + 200_000, True)
+            ts.seq = i + 1
+            provenance[ts.seq] = (ts.t_sample_ns, ts.fix_t_rx_ns)
+            sample = new_track_sample(ts.seq, ts.t_sample_ns * 1e-9, ts.pos_enu_m, ts.vel_enu_mps,
+                                      ts.status, ts.fix_age_s, pos_sigma_m(ts.cov_m))
+            sp = law.on_track(sample, t_now + 1e-4, None)
+            if sp is not None:
+                for prov in (provenance, {}):       # with and without the track's provenance
+                    _same(setpoint_msg(sp, t_rx, prov), _setpoint_by_keywords(sp, t_rx, prov))
+                    n_setpoints += 1
+    hold = placeholder_setpoint(1.0, 0.2, -0.5, "no track sample yet")
+    _same(setpoint_msg(hold, 5, provenance), _setpoint_by_keywords(hold, 5, provenance))
+    assert n_states >= 100 and n_setpoints >= 50, (n_states, n_setpoints)
