@@ -76,7 +76,7 @@ from common.runtime import freeze_startup_heap
 from common.serialport import SerialLink, make_pty_pair
 from services.estimator.service import EstimatorConfig, _event_msg, state_msg
 from services.gimbal.backend import make_backend
-from services.gimbal.service import GimbalConfig
+from services.gimbal.service import GimbalConfig, command_msg
 from services.ingest.service import IngestConfig, make_source
 from services.pointing.service import PointingConfig, pos_sigma_m, setpoint_msg
 
@@ -263,18 +263,11 @@ def run_once(n: int, rate_hz: float, pace: bool, bus: Bus) -> dict:
             if cmd is not None and backend.ready:
                 line = backend.command_line(cmd.el_rad, cmd.az_rad)
                 link.write(line)
-                s = cmd.source
-                gc = M.GimbalCommand(
-                    el_shaft_rad=cmd.el_rad, az_shaft_rad=cmd.az_rad, line=line.decode(),
-                    state=cmd.state, reason=gate.reason if cmd.hold else "",
-                    setpoint_seq=s.seq if s is not None else -1,
-                    setpoint_t_pub_ns=s.t_pub_ns if s is not None else 0,
-                    track_seq=s.track_seq if s is not None else -1,
-                    fix_t_rx_ns=s.fix_t_rx_ns if s is not None else 0)
+                gcmd = command_msg(cmd, line, gate.reason)
                 tm.mark("gimbal", "to put")
-                pub_cmd.put(gc)
+                pub_cmd.put(gcmd)
                 tm.mark("gimbal", "encode+put")
-                cur["out"] = gc
+                cur["out"] = gcmd
             gfresh.seen(T.POINTING_SETPOINT, t)
             gate.drain_events()
 

@@ -88,3 +88,36 @@ def test_state_and_setpoint_messages_are_the_keyword_built_ones():
     hold = placeholder_setpoint(1.0, 0.2, -0.5, "no track sample yet")
     _same(setpoint_msg(hold, 5, provenance), _setpoint_by_keywords(hold, 5, provenance))
     assert n_states >= 100 and n_setpoints >= 50, (n_states, n_setpoints)
+
+
+def test_command_message_is_the_keyword_built_one():
+    from dataclasses import replace
+
+    from common.pointing.safety_gate import Command, SafetyGate
+    from services.gimbal.service import GimbalConfig, command_msg
+    gcfg = GimbalConfig(port="/dev/null", armed=True)
+    gate = SafetyGate(replace(gcfg.safety, start_armed=True), gcfg.travel)
+    line = b"E0.300000\nA0.400000\n"
+    cmds = []
+    for i in range(40):
+        t = 10.0 + i * 0.005
+        gate.on_feedback(t, 0.3, 0.4)
+        sp = M.GimbalSetpoint(el_shaft_rad=0.3 + 0.001 * i, az_shaft_rad=0.4, mode="track", track_seq=i,
+                              fix_t_rx_ns=1000 + i, seq=i + 1, t_pub_ns=5000 + i)
+        gate.on_setpoint(t, sp)
+        cmd = gate.tick(t)
+        if cmd is not None:
+            cmds.append(cmd)
+    cmds.append(Command(11.0, 0.31, 0.41, "holding", True, False, None))      # a hold: no source
+    assert len(cmds) >= 30
+    for cmd in cmds:
+        for reason in ("dead man", ""):
+            s = cmd.source
+            ref = M.GimbalCommand(
+                el_shaft_rad=cmd.el_rad, az_shaft_rad=cmd.az_rad, line=line.decode(),
+                state=cmd.state, reason=reason if cmd.hold else "",
+                setpoint_seq=s.seq if s is not None else -1,
+                setpoint_t_pub_ns=s.t_pub_ns if s is not None else 0,
+                track_seq=s.track_seq if s is not None else -1,
+                fix_t_rx_ns=s.fix_t_rx_ns if s is not None else 0)
+            _same(command_msg(cmd, line, reason), ref)

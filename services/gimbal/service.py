@@ -116,6 +116,38 @@ def feedback_msg(fb: Feedback, t_rx_ns: int) -> M.GimbalFeedback:
         fault_el=_fault_name(fb.el_state), fault_az=_fault_name(fb.az_state))
 
 
+_new = object.__new__
+
+
+def command_msg(cmd, line: bytes, reason: str) -> M.GimbalCommand:
+    """The gimbal/command message of a command the gate let through (`cmd`, a
+    SafetyGate Command) once its line is written; `reason`: the gate's, for a
+    hold. Its slots are filled in place (no keyword __init__ per command on
+    the chain; tests/test_chain_messages.py checks it against the keyword-built
+    message)."""
+    m = _new(M.GimbalCommand)
+    m.seq = 0
+    m.t_sample_ns = 0
+    m.t_pub_ns = 0
+    m.el_shaft_rad = cmd.el_rad
+    m.az_shaft_rad = cmd.az_rad
+    m.line = line.decode()
+    m.state = cmd.state
+    m.reason = reason if cmd.hold else ""
+    src = cmd.source
+    if src is not None:
+        m.setpoint_seq = src.seq
+        m.setpoint_t_pub_ns = src.t_pub_ns
+        m.track_seq = src.track_seq
+        m.fix_t_rx_ns = src.fix_t_rx_ns
+    else:
+        m.setpoint_seq = -1
+        m.setpoint_t_pub_ns = 0
+        m.track_seq = -1
+        m.fix_t_rx_ns = 0
+    return m
+
+
 def run(cfg: GimbalConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceContext) -> None:
     clock = ctx.clock     # the service's clock (common/runtime.py): loops, timers, stamps
     status = ctx.status
@@ -204,14 +236,7 @@ def run(cfg: GimbalConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceConte
         if not link.write(line):
             counts["write_failures"] += 1
             return
-        src = cmd.source
-        pub_cmd.put(M.GimbalCommand(
-            el_shaft_rad=cmd.el_rad, az_shaft_rad=cmd.az_rad, line=line.decode(),
-            state=cmd.state, reason=gate.reason if cmd.hold else "",
-            setpoint_seq=src.seq if src is not None else -1,
-            setpoint_t_pub_ns=src.t_pub_ns if src is not None else 0,
-            track_seq=src.track_seq if src is not None else -1,
-            fix_t_rx_ns=src.fix_t_rx_ns if src is not None else 0))
+        pub_cmd.put(command_msg(cmd, line, gate.reason))
         # the bookkeeping after the publish (under the lock: the loop's next tick waits for it)
         counts["commands_written"] += 1
         if on_setpoint:
