@@ -209,7 +209,7 @@ def run_once(n: int, rate_hz: float, pace: bool, bus: Bus) -> dict:
         if not m.fix_valid:
             return
         t_now = t_now_ns * 1e-9
-        st_pred = kf.state_at(t_now) if kf.has_state and conv.needs_predicted_up(m) else None
+        st_pred = kf.state_at(t_now) if conv.needs_predicted_up(m) and kf.has_state else None
         fix = conv.convert(m, st_pred.pos_enu_m[2] if st_pred else None)
         res = kf.update_fix(fix, t_now)
         if res.accepted:

@@ -128,9 +128,8 @@ class _MrsSource:
     def __init__(self, cfg: IngestConfig):
         self.core = RadioIngestCore(beacon_id=cfg.beacon_id, leap_s=cfg.leap_seconds)
         self._last: dict[str, tuple] = {}     # target id -> (fix, t_rx_ns, fixes in window)
-
-    def feed(self, t_rx_ns: int, data: bytes):
-        return self.core.feed(t_rx_ns, data)
+        # feed(t_rx_ns, data) is the core's own (no pass-through call per read)
+        self.feed = self.core.feed
 
     def published(self, t_rx_ns: int, out) -> None:
         """After the output has been put: the targets' bookkeeping."""
