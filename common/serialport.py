@@ -117,11 +117,13 @@ class SerialLink:
             return b""
 
     def write(self, data: bytes) -> bool:
-        if not self.ensure_open():
-            return False
         ser = self._ser
-        if ser is None:
-            return False
+        if ser is None:         # closed: open it if the retry interval has passed
+            if not self.ensure_open():
+                return False
+            ser = self._ser
+            if ser is None:
+                return False
         try:
             fd = getattr(ser, "fd", None)
             if isinstance(fd, int) and fd >= 0:

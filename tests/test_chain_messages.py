@@ -121,3 +121,26 @@ def test_command_message_is_the_keyword_built_one():
                 track_seq=s.track_seq if s is not None else -1,
                 fix_t_rx_ns=s.fix_t_rx_ns if s is not None else 0)
             _same(command_msg(cmd, line, reason), ref)
+
+
+def test_update_result_of_an_in_order_fix_has_every_field():
+    """TrackFilter.update_fix fills its UpdateResult's slots in place: the
+    same result the constructor builds from the same values."""
+    from dataclasses import fields
+
+    from common.estimation.ekf import UpdateResult
+    ecfg = EstimatorConfig(site=SITE)
+    kf = FusedTracker(ecfg.filter, ecfg.fusion)
+    conv = FixConverter(ecfg.site, ecfg.v1_latency_s)
+    core = RadioIngestCore()
+    n = 0
+    for t_rx, fr in frames(20, 50.0):
+        for fix_msg in core.feed(t_rx, fr).fixes:
+            fix = conv.convert(fix_msg, None)
+            res = kf.update_fix(fix, (t_rx + 200_000) * 1e-9)
+            ref = UpdateResult(*[getattr(res, f.name) for f in fields(UpdateResult)])
+            assert res == ref and type(res) is UpdateResult
+            assert res.fix_id == fix.fix_id and res.timing == "in_order" and res.accepted
+            assert res.lateness_s == (t_rx + 200_000) * 1e-9 - fix.t_sample_s
+            n += 1
+    assert n == 20

@@ -259,6 +259,9 @@ class UpdateResult:
     events: list
 
 
+_new = object.__new__
+
+
 class TrackState:
     """The track at time `t_s`: ENU at the site.
 
@@ -684,8 +687,22 @@ class TrackFilter:
                 fix.fix_id, "", value, limit))
         self._advance_clock(t_now_s)
         ev, self._events = self._events, []
-        return UpdateResult(accepted, gate, value, limit, fix.fix_id, timing, t_now_s - t,
-                            d2, r, reinit, refiltered, ev)
+        # the UpdateResult's slots filled in place (its __init__ is one function
+        # more per fix on the chain's path; the same fields in the same order)
+        u = _new(UpdateResult)
+        u.accepted = accepted
+        u.gate = gate
+        u.value = value
+        u.limit = limit
+        u.fix_id = fix.fix_id
+        u.timing = timing
+        u.lateness_s = t_now_s - t
+        u.d2 = d2
+        u.r_pos_m2 = r
+        u.reinitialised = reinit
+        u.refiltered = refiltered
+        u.events = ev
+        return u
 
     # -- internals ----------------------------------------------------------
     def _advance_clock(self, t_now_s: float) -> None:
