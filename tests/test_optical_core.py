@@ -125,6 +125,38 @@ def test_nothing_detected_in_1000_frames_of_empty_sky_with_clouds_and_noise():
     assert tr_.state in ("searching", "lost")
 
 
+def test_a_separate_object_beside_the_target_stays_a_blob_a_fragment_joined_to_it_does_not():
+    """GIVEN a rendered target (40 px) WHEN a small dark object (a bird, a
+    tenth of its support) sits 4 px beyond its box with sky between them
+    THEN it is a blob of its own (before, it was swallowed as a fragment of
+    the target: the lock did not see it coming until it had merged into the
+    target's blob and pulled its centroid); WHEN the same object is joined
+    to the target by a faint bridge (above the support level, below the
+    detection level: a thin tail split off by the threshold) THEN it is part
+    of the target's blob, not a candidate."""
+    g, det, res, b, app, tr = _look_and_frame(span=40.0)
+    sky = int(np.median(g))
+    x1, yc = b.bbox[2], int(round(b.y_px))
+    g2 = g.copy()
+    g2[yc - 3:yc + 4, x1 + 4:x1 + 10] = max(sky - 60, 0)             # the bird: 6 x 7 px, 4 px of sky away
+    res2 = Detector(MASK).detect(g2)
+    near = [o for o in res2.blobs if o.bbox[0] < x1 + 20 and o.bbox[2] > b.bbox[0] - 10
+            and o.bbox[1] < b.bbox[3] + 10 and o.bbox[3] > b.bbox[1] - 10]
+    assert len(near) == 2, [(o.x_px, o.y_px, o.support_px) for o in near]
+    bird = min(near, key=lambda o: o.support_px)
+    assert bird.x_px > x1 + 4 and bird.support_px < 0.25 * b.support_px
+    tgt = max(near, key=lambda o: o.support_px)
+    assert math.hypot(tgt.x_px - b.x_px, tgt.y_px - b.y_px) < 0.1
+    # joined at the support level (k_sigma_low < bridge < k_sigma noise sigmas): one object
+    bridge = int(round(3.5 * res.noise_dn))
+    g3 = g2.copy()
+    g3[yc - 1:yc + 1, x1 - 2:x1 + 5] = np.minimum(g3[yc - 1:yc + 1, x1 - 2:x1 + 5], sky - bridge)
+    res3 = Detector(MASK).detect(g3)
+    near3 = [o for o in res3.blobs if o.bbox[0] < x1 + 20 and o.bbox[2] > b.bbox[0] - 10
+             and o.bbox[1] < b.bbox[3] + 10 and o.bbox[3] > b.bbox[1] - 10]
+    assert len(near3) == 1, [(o.x_px, o.y_px, o.support_px) for o in near3]
+
+
 # ---- lock ---------------------------------------------------------------------------
 def test_lock_acquired_with_sigma_confidence_and_the_boresight_used():
     sc = _Scene(seed=2)
@@ -197,6 +229,39 @@ def test_a_bird_merged_into_the_targets_blob_is_split_off_at_the_target_never_th
     assert len(splits) >= 1 and counts.get("split", 0) == len(splits), (splits, counts)
     none, counts_off = run(split_max_mismatch=0.0)
     assert none == [] and "split" not in counts_off
+
+
+def test_birds_crossing_a_large_target_at_tight_zoom_never_bias_the_lock():
+    """GIVEN the optical benchmark's `large` sequence, seed 1 (640x360, the
+    target ~50 px of silhouette at tight zoom, birds crossing it) WHEN the
+    tracker runs THEN every visible frame has a detection within 2 px and
+    none is more than 1 px off (centroid RMS <= 0.5 px). Before: a bird
+    closing in was swallowed by the detector as a fragment of the target,
+    so the lock took the merged blob (2.7 px off) as clean and its look
+    from it; every later frame was a split 2-2.7 px off (1.53 px RMS); with
+    the bird seen, the merges came earlier and the look, not refreshed
+    through them, no longer explained the turned target's outline: refused
+    as `merged` every frame, which kept the attach test running."""
+    from bench.bench_optical import counter_mask, make_sequence
+    seq = make_sequence("large", 1, 200, 640, 360)
+    trk = OpticalTracker(CameraModel(640, 360), detector=DetectorParams(mask_rects=counter_mask()))
+    vis = hit = 0
+    errs = []
+    for k, (jpg, (t_ns, az, el, azr, elr, hfov, ts)) in enumerate(zip(seq.jpegs, seq.inputs)):
+        g = cv2.imdecode(np.frombuffer(jpg, np.uint8), cv2.IMREAD_GRAYSCALE)
+        out = trk.process(FrameIn(t_ns=t_ns, frame_counter=k, gray=g, az_shaft_rad=az, el_shaft_rad=el,
+                                  az_rate_rad_s=azr, el_rate_rad_s=elr, hfov_rad=hfov, prior=predict_track(ts, t_ns)))
+        tr = seq.truth[k]
+        if out.found:
+            e = _err(out, tr)
+            assert e <= 1.0, (k, e, out.reason)
+            errs.append(e)
+        if tr.in_frame and tr.hidden_fraction <= 0.5 and tr.size_px >= 4:
+            vis += 1
+            hit += bool(out.found and _err(out, tr) <= 2.0)
+    assert vis >= 190 and hit >= 0.99 * vis, (hit, vis, trk.counts)
+    assert math.sqrt(sum(e * e for e in errs) / len(errs)) <= 0.5
+    assert trk.counts.get("split", 0) >= 5, trk.counts     # the birds did merge into the target's blob
 
 
 def _look_and_frame(seed=13, span=16.0):

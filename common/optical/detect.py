@@ -98,6 +98,7 @@ class Blob:
     bbox: tuple               # (x0, y0, x1, y1) end exclusive
     bg_range_dn: float = 0.0  # background's spread around the blob (a cloud edge: large)
     sharpness: float = 1.0    # steepest residual step between neighbours / peak (soft cloud gaps: low)
+    seed_px: tuple = ()       # one pixel of its thresholded outline (window coordinates)
 
 
 @dataclass(slots=True)
@@ -150,6 +151,27 @@ def _hist_sigma(res: np.ndarray) -> tuple:
     p50 = float(np.searchsorted(c, 0.50 * n))
     p84 = float(np.searchsorted(c, 0.8413 * n))
     return p50, max(p84 - p50, 0.7)
+
+
+def _joined(res: FrameResult, thr_lo: dict, a: Blob, b: Blob, x0: int, y0: int) -> bool:
+    """Are blobs a and b (same polarity) one object at the support level: 8-connected through residual
+    pixels above the hysteresis level (thr_lo: polarity -> level, k_sigma_low sigmas above the median)
+    inside their joint box?"""
+    r = res.residual.get(a.polarity)
+    if r is None or a.polarity != b.polarity or not a.seed_px or not b.seed_px:
+        return False
+    img = r[0]
+    bx0 = max(min(a.bbox[0], b.bbox[0]) - x0 - 1, 0)
+    by0 = max(min(a.bbox[1], b.bbox[1]) - y0 - 1, 0)
+    bx1 = min(max(a.bbox[2], b.bbox[2]) - x0 + 1, img.shape[1])
+    by1 = min(max(a.bbox[3], b.bbox[3]) - y0 + 1, img.shape[0])
+    (ax, ay), (qx, qy) = a.seed_px, b.seed_px
+    if not (bx0 <= ax < bx1 and by0 <= ay < by1 and bx0 <= qx < bx1 and by0 <= qy < by1):
+        return False
+    low = (img[by0:by1, bx0:bx1] > thr_lo[a.polarity]).astype(np.uint8)
+    _, lab = cv2.connectedComponents(low, connectivity=8)
+    la = lab[ay - by0, ax - bx0]
+    return bool(la != 0 and la == lab[qy - by0, qx - bx0])
 
 
 class Detector:
@@ -214,6 +236,7 @@ class Detector:
         refresh = second or self._n % p.noise_every == 1 or p.noise_every == 1
         pols = ((1,) if p.polarity == "dark" else (-1,) if p.polarity == "bright" else (1, -1))
         blobs = []
+        lows = {}
         # extend the small image by odd reflection (2 edge - mirror) so a sky
         # gradient stays a ramp across the border and the closing keeps it
         b = k // 2 + 1
@@ -236,6 +259,7 @@ class Detector:
             out.support_dn = p.k_sigma_low * sigma
             thr = med + max(p.k_sigma * sigma, p.min_contrast_dn)
             thr_lo = med + p.k_sigma_low * sigma
+            lows[pol] = thr_lo
             _, mask = cv2.threshold(res, thr, 255, cv2.THRESH_BINARY)
             # external contours: far cheaper than labelling on a sparse mask
             contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
@@ -295,9 +319,13 @@ class Detector:
                     x_px=x0 + cx, y_px=y0 + cy, size_px=size, area_px=a, support_px=nsup,
                     peak_dn=peak, snr=peak / sigma, fill=nsup / float((sx1 - sx0 + 1) * (sy1 - sy0 + 1)),
                     elongation=math.sqrt(l1 / l2), polarity=pol, near_saturation=near_sat,
-                    at_edge=bool(at_edge), bbox=bb, bg_range_dn=bg_rng, sharpness=sharp))
+                    at_edge=bool(at_edge), bbox=bb, bg_range_dn=bg_rng, sharpness=sharp,
+                    seed_px=(int(cnt[0, 0, 0]), int(cnt[0, 0, 1]))))
         # fragments of one object (a thin tail or wing tip split off by the
         # threshold) belong to the larger blob next to them, not a candidate
+        # (joined to it at the support level: a separate object beside it,
+        # a bird closing in, stays a blob of its own, or the lock would not
+        # know something is there until it has merged into the target)
         blobs.sort(key=lambda b: -b.support_px)
         kept: list = []
         for b in blobs:
@@ -306,7 +334,8 @@ class Detector:
                 x0b, y0b, x1b, y1b = big.bbox
                 inside = x0b <= b.x_px <= x1b and y0b <= b.y_px <= y1b and b.support_px <= big.support_px
                 if inside or (x0b - gap <= b.x_px <= x1b + gap and y0b - gap <= b.y_px <= y1b + gap
-                              and b.support_px < 0.25 * big.support_px):
+                              and b.support_px < 0.25 * big.support_px
+                              and _joined(out, lows, big, b, x0, y0)):
                     break
             else:
                 kept.append(b)

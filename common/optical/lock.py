@@ -668,11 +668,12 @@ class OpticalTracker:
                     and (not math.isfinite(self._app_range_m)
                          or abs(self._range_m / self._app_range_m - 1.0) <= 0.05))
 
-    def _company(self, b, blobs) -> bool:
+    def _company(self, b, blobs, sticky: bool = True) -> bool:
         """Cheap first look: is the blob larger than the target's look, or is
         another blob within attach_margin_px of it? (Else the robust tests
-        below have nothing to find and are skipped.)"""
-        if self._t_merge_ns and (self._t_now_ns - self._t_merge_ns) * 1e-9 <= 1.0:
+        below have nothing to find and are skipped.) sticky: also true for a
+        second after a merge."""
+        if sticky and self._t_merge_ns and (self._t_now_ns - self._t_merge_ns) * 1e-9 <= 1.0:
             return True     # a merge seen in the last second: keep looking closely
         app, mg = self._app, self.params.attach_margin_px
         ph, pw = app.patch.shape[0] - 6, app.patch.shape[1] - 6     # the look's box (appearance_of pads 3 px)
@@ -681,6 +682,26 @@ class OpticalTracker:
             return True
         return any(o is not b and o.polarity == self._pol and o.bbox[0] - mg <= x1 and x0 - mg <= o.bbox[2]
                    and o.bbox[1] - mg <= y1 and y0 - mg <= o.bbox[3] for o in blobs)
+
+    def _own_outline(self, b, fr) -> bool:
+        """The attach test's unexplained pixels are the target's own outline
+        changed since its look (its attitude turned while merges kept the look
+        from being refreshed), not something attached: nothing is beside the
+        blob now (only the second after a merge made the test run), the blob
+        no larger than the look (a turn changes the outline, not the area:
+        what joins the blob adds its own, attach_min_px or 5 %), and the
+        look, matched on the path, sits on the blob's centroid to within
+        pull_near_px, whole (what joins a blob pulls its centroid off the
+        target's look). Without it a stale look refuses the clean target
+        every frame, and each refusal keeps the test running."""
+        p = self.params
+        if self._company(b, fr[0].blobs, sticky=False) or not math.isfinite(fr[2].pred_x_px) \
+                or b.support_px > self._app.support_px + max(p.attach_min_px, 0.05 * self._app.support_px):
+            return False
+        m = match_appearance_robust(fr[0], self._app, self._pol, fr[2].pred_x_px, fr[2].pred_y_px, fr[3],
+                                    self._extent_px(fr[1]))
+        return bool(m is not None and m[2] <= p.split_refresh_mismatch and m[3] <= p.split_refresh_excluded
+                    and math.hypot(m[0] - b.x_px, m[1] - b.y_px) <= p.pull_near_px)
 
     def _pulled(self, b) -> bool:
         """A blob that passed every test but whose centroid is more than
@@ -705,7 +726,7 @@ class OpticalTracker:
                                max(2.0, self.params.attach_search * self._app.size_px), self._extent_px(fr[1]),
                                (b.bbox[0] - self.params.attach_margin_px, b.bbox[1] - self.params.attach_margin_px,
                                 b.bbox[2] + self.params.attach_margin_px, b.bbox[3] + self.params.attach_margin_px))
-            if n >= self.params.attach_min_px:
+            if n >= self.params.attach_min_px and not self._own_outline(b, fr):
                 self._pull = True
                 return True
         if thin:
