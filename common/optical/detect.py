@@ -154,11 +154,16 @@ def _hist_sigma(res: np.ndarray) -> tuple:
 
 
 def _joined(res: FrameResult, thr_lo: dict, a: Blob, b: Blob, x0: int, y0: int) -> bool:
-    """Are blobs a and b (same polarity) one object at the support level: 8-connected through residual
-    pixels above the hysteresis level (thr_lo: polarity -> level, k_sigma_low sigmas above the median)
-    inside their joint box?"""
+    """Are blobs a and b (same polarity) one object: their boxes overlap (b inside a's outline extent:
+    a tail or wing tip of a small target the JPEG leaves a lighter pixel before), or they are
+    8-connected through residual pixels above the hysteresis level (thr_lo: polarity -> level,
+    k_sigma_low sigmas above the median) inside their joint box? Sky between them: two objects."""
+    if a.polarity != b.polarity:
+        return False
+    if a.bbox[0] < b.bbox[2] and b.bbox[0] < a.bbox[2] and a.bbox[1] < b.bbox[3] and b.bbox[1] < a.bbox[3]:
+        return True
     r = res.residual.get(a.polarity)
-    if r is None or a.polarity != b.polarity or not a.seed_px or not b.seed_px:
+    if r is None or not a.seed_px or not b.seed_px:
         return False
     img = r[0]
     bx0 = max(min(a.bbox[0], b.bbox[0]) - x0 - 1, 0)
