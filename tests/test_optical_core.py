@@ -235,13 +235,15 @@ def test_birds_crossing_a_large_target_at_tight_zoom_never_bias_the_lock():
     """GIVEN the optical benchmark's `large` sequence, seed 1 (640x360, the
     target ~50 px of silhouette at tight zoom, birds crossing it) WHEN the
     tracker runs THEN every visible frame has a detection within 2 px and
-    none is more than 1 px off (centroid RMS <= 0.5 px). Before: a bird
-    closing in was swallowed by the detector as a fragment of the target,
-    so the lock took the merged blob (2.7 px off) as clean and its look
-    from it; every later frame was a split 2-2.7 px off (1.53 px RMS); with
-    the bird seen, the merges came earlier and the look, not refreshed
-    through them, no longer explained the turned target's outline: refused
-    as `merged` every frame, which kept the attach test running."""
+    none is more than 1 px off (centroid RMS <= 0.5 px). With the renderer
+    before its motion-blur fix, a bird closing in was swallowed by the
+    detector as a fragment of the target, the lock took the merged blob
+    (2.7 px off) as clean and its look from it, and every later frame was a
+    split 2-2.7 px off (1.53 px RMS). With the bird seen as a blob of its
+    own but a stale look taken for something attached (the second after a
+    merge re-armed by each refusal) the same sequence gives 77 % recall and
+    a frame on a bird: this test guards the detector's fragment rule and
+    the lock's stale-look escape together."""
     from bench.bench_optical import counter_mask, make_sequence
     seq = make_sequence("large", 1, 200, 640, 360)
     trk = OpticalTracker(CameraModel(640, 360), detector=DetectorParams(mask_rects=counter_mask()))

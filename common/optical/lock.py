@@ -299,6 +299,7 @@ class OpticalTracker:
         self._t_now_ns = 0
         self._f_now = NAN            # this frame's focal length (px)
         self._t_merge_ns = 0         # when a blob was last found merged (or split)
+        self._own_match = None       # _own_outline's robust match of this blob (reused by _pulled)
         self._sole = False           # this frame's only candidate is alone in the prior's gate (sole_*)
         self._prior_prev = None      # (t_ns, az_el) of the previous frame's track prior
         self._pred_sigma = NAN       # this frame's predictor miss RMS per axis (rad)
@@ -698,8 +699,8 @@ class OpticalTracker:
         if self._company(b, fr[0].blobs, sticky=False) or not math.isfinite(fr[2].pred_x_px) \
                 or b.support_px > self._app.support_px + max(p.attach_min_px, 0.05 * self._app.support_px):
             return False
-        m = match_appearance_robust(fr[0], self._app, self._pol, fr[2].pred_x_px, fr[2].pred_y_px, fr[3],
-                                    self._extent_px(fr[1]))
+        m = self._own_match = match_appearance_robust(fr[0], self._app, self._pol, fr[2].pred_x_px,
+                                                      fr[2].pred_y_px, fr[3], self._extent_px(fr[1]))
         return bool(m is not None and m[2] <= p.split_refresh_mismatch and m[3] <= p.split_refresh_excluded
                     and math.hypot(m[0] - b.x_px, m[1] - b.y_px) <= p.pull_near_px)
 
@@ -726,6 +727,7 @@ class OpticalTracker:
                                max(2.0, self.params.attach_search * self._app.size_px), self._extent_px(fr[1]),
                                (b.bbox[0] - self.params.attach_margin_px, b.bbox[1] - self.params.attach_margin_px,
                                 b.bbox[2] + self.params.attach_margin_px, b.bbox[3] + self.params.attach_margin_px))
+            self._own_match = None
             if n >= self.params.attach_min_px and not self._own_outline(b, fr):
                 self._pull = True
                 return True
@@ -743,8 +745,9 @@ class OpticalTracker:
             # nothing about the blob
             return False
         if robust:
-            m = match_appearance_robust(fr[0], self._app, self._pol, fr[2].pred_x_px, fr[2].pred_y_px, fr[3],
-                                        self._extent_px(fr[1]))
+            # the same call as _own_outline's (when it got that far): its answer
+            m = self._own_match or match_appearance_robust(fr[0], self._app, self._pol, fr[2].pred_x_px,
+                                                           fr[2].pred_y_px, fr[3], self._extent_px(fr[1]))
         else:
             m = match_appearance(fr[0], self._app, self._pol, fr[2].pred_x_px, fr[2].pred_y_px, fr[3])
             m = None if m is None else (m[0], m[1], m[2], 0.0, 0)
