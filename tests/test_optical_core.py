@@ -534,6 +534,41 @@ def test_after_a_second_aircraft_crosses_the_clean_target_is_not_refused_as_pull
     assert vis >= 150 and hit >= 0.98 * vis, (hit, vis)
 
 
+@pytest.mark.parametrize("seed", [1, 2])
+def test_a_bird_beside_the_target_as_a_blob_of_its_own_neither_refuses_it_nor_pulls_it(seed):
+    """GIVEN the optical benchmark's birds sequence (640x360, seeds 1 and 2:
+    birds cross near the target, some frames a separate blob a few pixels
+    beside it, some merged with it) WHEN the tracker runs THEN the target is
+    found within 2 px in at least 99 % of the frames it is visible, never
+    nearer a bird than the target (beyond 1 px), and the centroid error is
+    at most 0.5 px RMS. Before, the bird's own blob inside the attach
+    test's margin made the clean target "merged" (97.0 / 97.5 %), and on
+    seed 2 the lock, its look gone stale over those frames, then took the
+    merged bird + target blob as clean: 20 frames 1.3-2.1 px off toward
+    the bird (0.62 px RMS)."""
+    from bench.bench_optical import counter_mask, make_sequence
+    seq = make_sequence("birds", seed, 200, 640, 360)
+    trk = OpticalTracker(CameraModel(640, 360), detector=DetectorParams(mask_rects=counter_mask()))
+    vis = hit = 0
+    errs = []
+    for k, (jpg, (t_ns, az, el, azr, elr, hfov, ts)) in enumerate(zip(seq.jpegs, seq.inputs)):
+        g = cv2.imdecode(np.frombuffer(jpg, np.uint8), cv2.IMREAD_GRAYSCALE)
+        out = trk.process(FrameIn(t_ns=t_ns, frame_counter=k, gray=g, az_shaft_rad=az, el_shaft_rad=el,
+                                  az_rate_rad_s=azr, el_rate_rad_s=elr, hfov_rad=hfov, prior=predict_track(ts, t_ns)))
+        tr = seq.truth[k]
+        if out.found:
+            e = _err(out, tr)
+            errs.append(e)
+            d = tr.distractors_uv_px
+            assert not d or e <= 1.0 or e <= min(math.hypot(out.centroid_x_px - d[2 * i], out.centroid_y_px - d[2 * i + 1])
+                                                 for i in range(len(d) // 2)), (k, e, out.reason)
+        if tr.in_frame and tr.hidden_fraction <= 0.5 and tr.size_px >= 4:
+            vis += 1
+            hit += bool(out.found and _err(out, tr) <= 2.0)
+    assert vis >= 150 and hit >= 0.99 * vis, (hit, vis)
+    assert math.sqrt(sum(e * e for e in errs) / len(errs)) <= 0.5
+
+
 def test_one_compact_blob_alone_at_the_track_prior_takes_the_lock_on_its_first_frame():
     """GIVEN a track prior and, in its gate, only the aircraft (compact, of
     the size its wingspan has at the track's range) WHEN the first frame

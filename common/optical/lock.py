@@ -48,8 +48,9 @@ extreme elongation (cloud edges), polarity other than the lock's.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
+import cv2
 import numpy as np
 
 from common.camera import CameraModel, direction_from_offset, offset_of_direction
@@ -241,6 +242,56 @@ def _dir_of(az_el: tuple) -> tuple:
     return ce * math.sin(az_el[0]), ce * math.cos(az_el[0]), math.sin(az_el[1])
 
 
+def _without_separate(res, b, polarity: int, box: tuple, min_support_px: int = 8):
+    """The frame's residual with what does not touch the blob left out: the
+    support-level (k_sigma_low) connected components inside `box` (full-frame,
+    end exclusive) of the other blobs the detector kept, with no pixel inside
+    the blob's own box, are set to the median (a bird beside the target, a
+    blob of its own, is not attached to it, and its pixels must not make the
+    target "merged"). What reaches into the blob's box stays (a bird
+    touching it), and so does what is no kept blob (a fragment the detector
+    swallowed: a bird's wing beside a large target). -> res itself when nothing is left out, else a
+    shallow copy with that residual window copied."""
+    r = res.residual.get(polarity)
+    if r is None or not res.roi:
+        return res
+    img, med = r
+    x0, y0 = res.roi[0], res.roi[1]
+    H, W = img.shape
+    wx0, wy0 = max(box[0] - x0, 0), max(box[1] - y0, 0)
+    wx1, wy1 = min(box[2] - x0, W), min(box[3] - y0, H)
+    if wx1 - wx0 < 2 or wy1 - wy0 < 2:
+        return res
+    sub = img[wy0:wy1, wx0:wx1]
+    on = (sub.astype(np.float32) - med > res.support_dn).astype(np.uint8)
+    n, lab = cv2.connectedComponents(on, connectivity=8)
+    if n <= 2:
+        return res
+    bx0, by0 = max(b.bbox[0] - x0 - wx0, 0), max(b.bbox[1] - y0 - wy0, 0)
+    bx1, by1 = b.bbox[2] - x0 - wx0, b.bbox[3] - y0 - wy0
+    own = np.unique(lab[by0:by1, bx0:bx1]) if bx1 > bx0 and by1 > by0 else np.zeros(1, lab.dtype)
+    # only the components of the other blobs the detector kept (a fragment it
+    # swallowed, a bird's wing beside a large target, is no blob of its own)
+    others = set()
+    for o in res.blobs:
+        if o is b or o.polarity != polarity or o.support_px < min_support_px:
+            continue        # (a noise speck at the threshold is no bird: left as it is)
+        ox0, oy0 = max(o.bbox[0] - x0 - wx0, 0), max(o.bbox[1] - y0 - wy0, 0)
+        ox1, oy1 = min(o.bbox[2] - x0 - wx0, lab.shape[1]), min(o.bbox[3] - y0 - wy0, lab.shape[0])
+        if ox1 > ox0 and oy1 > oy0:
+            others.update(int(v) for v in np.unique(lab[oy0:oy1, ox0:ox1]))
+    others.discard(0)
+    others.difference_update(int(v) for v in own)
+    if not others:
+        return res
+    sep = np.isin(lab, list(others))
+    if not sep.any():
+        return res
+    img2 = img.copy()
+    img2[wy0:wy1, wx0:wx1][sep] = int(med)
+    return replace(res, residual={**res.residual, polarity: (img2, med)})
+
+
 class _Tentative:
     __slots__ = ("key", "size", "n", "t_ns", "pol", "first_key", "t_first_ns", "cand", "vel")
 
@@ -299,6 +350,7 @@ class OpticalTracker:
         self._t_now_ns = 0
         self._f_now = NAN            # this frame's focal length (px)
         self._t_merge_ns = 0         # when a blob was last found merged (or split)
+        self._t_beside_ns = 0        # when a blob of its own was last left out beside it
         self._own_match = None       # _own_outline's robust match of this blob (reused by _pulled)
         self._sole = False           # this frame's only candidate is alone in the prior's gate (sole_*)
         self._prior_prev = None      # (t_ns, az_el) of the previous frame's track prior
@@ -500,7 +552,12 @@ class OpticalTracker:
             # beside it), is partly hidden (going into or coming out of a
             # cloud), and the target coming out must match its whole look
             b0 = choice[1]
-            app = appearance_of(res, b0, f_px)
+            # (a separate blob beside it, a bird within the look's pad, is
+            # left out: the look is the target's own)
+            mg = max(p.attach_margin_px, 4)
+            app = appearance_of(_without_separate(res, b0, b0.polarity, (b0.bbox[0] - mg, b0.bbox[1] - mg,
+                                                                        b0.bbox[2] + mg, b0.bbox[3] + mg),
+                                                  p.attach_min_px), b0, f_px)
             if app is not None:
                 self._app = app
                 self._app_range_m = self._range_m
@@ -676,6 +733,8 @@ class OpticalTracker:
         second after a merge."""
         if sticky and self._t_merge_ns and (self._t_now_ns - self._t_merge_ns) * 1e-9 <= 1.0:
             return True     # a merge seen in the last second: keep looking closely
+        if sticky and self._t_beside_ns and (self._t_now_ns - self._t_beside_ns) * 1e-9 <= self.params.split_max_s:
+            return True     # a blob beside it a moment ago (_without_separate)
         app, mg = self._app, self.params.attach_margin_px
         ph, pw = app.patch.shape[0] - 6, app.patch.shape[1] - 6     # the look's box (appearance_of pads 3 px)
         x0, y0, x1, y1 = b.bbox
@@ -723,10 +782,20 @@ class OpticalTracker:
             # something darker than the target's own look touches it (a bird
             # closing in, an aircraft crossing): no placement of the look
             # near the blob explains all of it
-            n = unexplained_px(fr[0], self._app, self._pol, b.x_px, b.y_px,
-                               max(2.0, self.params.attach_search * self._app.size_px), self._extent_px(fr[1]),
-                               (b.bbox[0] - self.params.attach_margin_px, b.bbox[1] - self.params.attach_margin_px,
-                                b.bbox[2] + self.params.attach_margin_px, b.bbox[3] + self.params.attach_margin_px))
+            mg = self.params.attach_margin_px
+            box = (b.bbox[0] - mg, b.bbox[1] - mg, b.bbox[2] + mg, b.bbox[3] + mg)
+            # a blob of its own beside it is not attached, if the blob is no
+            # larger than the look (what joined it adds its own pixels: a
+            # bird half joined, half a blob of its own, pulls the centroid)
+            own = b.support_px <= self._app.support_px + max(self.params.attach_min_px, 0.05 * self._app.support_px) \
+                and b.size_px <= self._app.size_px + 2.0
+            res_own = _without_separate(fr[0], b, self._pol, box, self.params.attach_min_px) if own else fr[0]
+            if res_own is not fr[0]:
+                # something beside it now: keep looking closely for split_max_s
+                # (it may join the blob next frame without jumping its size)
+                self._t_beside_ns = self._t_now_ns
+            n = unexplained_px(res_own, self._app, self._pol, b.x_px, b.y_px,
+                               max(2.0, self.params.attach_search * self._app.size_px), self._extent_px(fr[1]), box)
             self._own_match = None
             if n >= self.params.attach_min_px and not self._own_outline(b, fr):
                 self._pull = True
