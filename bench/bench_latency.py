@@ -232,6 +232,21 @@ def run(mode: str, n: int, rate_hz: float, verbose: bool = True,
                         if None not in stamps:
                             for h, a, b in zip(HOPS, stamps, stamps[1:]):
                                 hops[h].append((b - a) / 1e6)
+                if len(lat_ms) < n:
+                    # where the missing frames stopped, and when (a contiguous run of
+                    # them is one stall: a process or a link that stopped for a while)
+                    stage = {"decoded": 0, "tracked": 0, "pointed": 0, "commanded": 0}
+                    missing = []
+                    for fid in range(n):
+                        rx = rx_by_frame.get(fid & 0xFFFF)
+                        got = (rx is not None, rx in first_track, rx in first_setpoint, rx in first_line)
+                        for k, g in zip(stage, got):
+                            stage[k] += g
+                        if not got[3]:
+                            missing.append(fid)
+                    print(f"    incomplete: of {n} frames {', '.join(f'{v} {k}' for k, v in stage.items())}; "
+                          f"the missing ones from frame {missing[0]} to {missing[-1]} "
+                          f"({(missing[-1] - missing[0]) / rate_hz:.2f} s)", flush=True)
             stop_reader.set()
             if verbose:
                 for h in HOPS:
