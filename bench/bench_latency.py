@@ -33,6 +33,7 @@ Run: tracker bench latency [--mode ingest|chain|sources] [--frames N] [--rate-hz
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import statistics
 import subprocess
@@ -67,15 +68,32 @@ def _report(name, lat_ms):
 
 _T0 = time.time()
 
+# the target circles at 20 m/s on a 300 m radius about a point 340 m north
+# and 40 m east of the site: a smooth path for as long as the bench runs (a
+# path that jumped back to its start would be refused by the estimator's gate
+# until the track is lost, lost_after_s, and every frame of that stretch
+# would go missing from the chain)
+_CIRCLE_R_M = 300.0
+_CIRCLE_SPEED_MPS = 20.0
+
+
+def _target_now() -> tuple[float, float, float, float, float]:
+    """(now as UNIX s, north m, east m, north velocity m/s, east velocity m/s)."""
+    now = time.time()
+    a = _CIRCLE_SPEED_MPS / _CIRCLE_R_M * (now - _T0)
+    north_m = 340.0 - _CIRCLE_R_M * math.cos(a)
+    east_m = 40.0 + _CIRCLE_R_M * math.sin(a)
+    return (now, north_m, east_m,
+            _CIRCLE_SPEED_MPS * math.sin(a), _CIRCLE_SPEED_MPS * math.cos(a))
+
 
 def _gps_frame(i: int) -> bytes:
-    """A fix now, of a target flying north at 20 m/s, 40 m east of the site."""
-    now = time.time()
+    """A fix now of the circling target."""
+    now, north_m, east_m, vn, ve = _target_now()
     itow = int((now + 18 - 315964800) * 1000) % 604_800_000
-    north_m = 20.0 * (now - _T0) % 2000.0
     return encode_v2(beacon_id=1, frame_id=i & 0xFFFF, timestamp_ms=int((now - _T0) * 1000),
-                     itow_ms=itow, lat_deg=47.0 + north_m / 111_195.0, lon_deg=8.0 + 40.0 / 75_840.0,
-                     alt_hae_m=600.0, alt_msl_m=552.0, vel_ned_mps=(20.0, 0.0, 0.0))
+                     itow_ms=itow, lat_deg=47.0 + north_m / 111_195.0, lon_deg=8.0 + east_m / 75_840.0,
+                     alt_hae_m=600.0, alt_msl_m=552.0, vel_ned_mps=(vn, ve, 0.0))
 
 
 # the chain's stages, each measured from the previous stage's timestamp
@@ -282,12 +300,11 @@ _BOOT0 = time.monotonic() - 1000.0
 
 def _gpi_frame(w) -> tuple[bytes, int]:
     """A GLOBAL_POSITION_INT now of the same target (the autopilot's boot clock), and its boot ms."""
-    now = time.time()
-    north_m = 20.0 * (now - _T0) % 2000.0
+    _, north_m, east_m, vn, ve = _target_now()
     boot_ms = int((time.monotonic() - _BOOT0) * 1000)
-    lat, lon = 47.0 + north_m / 111_195.0, 8.0 + 40.0 / 75_840.0
+    lat, lon = 47.0 + north_m / 111_195.0, 8.0 + east_m / 75_840.0
     return w.msg("global_position_int", boot_ms, round(lat * 1e7), round(lon * 1e7), 552_000, 52_000,
-                 2000, 0, 0, 0), boot_ms
+                 round(vn * 100), round(ve * 100), 0, 0), boot_ms
 
 
 def run_sources(n: int, rate_hz: float, blocks: int = 4) -> dict:
