@@ -391,24 +391,30 @@ def _compile_codec(cls) -> None:
         if not name.isidentifier():
             raise TypeError(f"{cls.__name__}.{name}: not an identifier")
     body = ", ".join(f"{n!r}: self.{n}" for n in names)
+    def field_checks(not_fast: str) -> list[str]:
+        # each field read from d and checked into v<i>; a value the straight-line
+        # checks do not take runs `not_fast` (the generic path decides)
+        out = []
+        for i, (name, kind) in enumerate(cls._SPEC):
+            out.append(f"        x = d[{name!r}]")
+            lines = _FAST_CHECK.get(kind)
+            if lines is None:
+                out.append(f"        x = _check({kind!r}, {name!r}, x)")
+            else:
+                out.extend("        " + ln.replace("return None", not_fast) for ln in lines)
+            out.append(f"        v{i} = x")
+        return out
+
+    fill = ["    o = _new(_cls)"] + [f"    o.{name} = v{i}" for i, name in enumerate(names)] + ["    return o"]
     src = [f"def to_dict(self):",
            f"    return {{{body}, '_v': {cls.SCHEMA_VERSION!r}}}",
            "",
            "def _fast_from_dict(d):",
-           "    try:"]
-    for i, (name, kind) in enumerate(cls._SPEC):
-        src.append(f"        x = d[{name!r}]")
-        lines = _FAST_CHECK.get(kind)
-        if lines is None:
-            src.append(f"        x = _check({kind!r}, {name!r}, x)")
-        else:
-            src.extend("        " + ln for ln in lines)
-        src.append(f"        v{i} = x")
-    src += ["    except KeyError:",
-            "        return None",
-            "    o = _new(_cls)"]
-    src += [f"    o.{name} = v{i}" for i, name in enumerate(names)]
-    src.append("    return o")
+           "    try:",
+           *field_checks("return None"),
+           "    except KeyError:",
+           "        return None",
+           *fill]
     # Message.decode with Message.from_dict's first step and _fast_from_dict's
     # checks inline: one function per message a subscriber receives (on the
     # control chain every first touch after a wake-up costs); the generic path
@@ -424,20 +430,11 @@ def _compile_codec(cls) -> None:
             "    v = d.get('_v')",
             f"    if type(v) is not int or v != {cls.SCHEMA_VERSION!r}:",
             "        return _cls._generic_from_dict(d)",
-            "    try:"]
-    for i, (name, kind) in enumerate(cls._SPEC):
-        src.append(f"        x = d[{name!r}]")
-        lines = _FAST_CHECK.get(kind)
-        if lines is None:
-            src.append(f"        x = _check({kind!r}, {name!r}, x)")
-        else:
-            src.extend("        " + ln.replace("return None", "raise _NotFast") for ln in lines)
-        src.append(f"        v{i} = x")
-    src += ["    except (KeyError, _NotFast):",
+            "    try:",
+            *field_checks("raise _NotFast"),
+            "    except (KeyError, _NotFast):",
             "        return _cls._generic_from_dict(d)",
-            "    o = _new(_cls)"]
-    src += [f"    o.{name} = v{i}" for i, name in enumerate(names)]
-    src += ["    return o"]
+            *fill]
     ns = {"_isfinite": math.isfinite, "_INF": math.inf, "_NINF": -math.inf, "_check": _check,
           "_new": object.__new__, "_cls": cls, "_unpackb": msgpack.unpackb, "_DecodeError": DecodeError,
           "_NotFast": _NotFast}
