@@ -65,6 +65,8 @@ NAN = math.nan
 STATES = ("searching", "tracking", "coasting", "lost")
 PSF_PX = 3.0              # what blur and the thresholds add to a blob's size (px), about
 PSF_SQRT_AREA_PX = 1.5    # ... and to the square root of its area
+PATH_RATE_SPAN_S = 0.3    # a carried split's rate: the line through the path's positions this recent ...
+PATH_RATE_MIN_S = 0.1     # ... spanning at least this long (a split's 0.1-0.4 px over one frame is several px/s)
 
 
 @declared
@@ -356,6 +358,8 @@ class OpticalTracker:
         self._prior_prev = None      # (t_ns, az_el) of the previous frame's track prior
         self._pred_sigma = NAN       # this frame's predictor miss RMS per axis (rad)
         self._prior_rate = (0.0, 0.0)  # the track prior's angular rate (tangent, rad/s): a new lock's path
+        self._t_clean_ns = 0         # the last clean (lock-updating) detection's time
+        self._path_hist: list = []   # (t_ns, az_el) of the last PATH_RATE_SPAN_S of clean detections and carried splits
 
     def _count(self, what: str) -> None:
         self.counts[what] = self.counts.get(what, 0) + 1
@@ -891,10 +895,45 @@ class OpticalTracker:
             # a close match of nearly all of the target's look: its position
             # (not its rate, size, offset or look) carries the path on
             # through a long merge (a bird or an aircraft crossing slowly)
+            self._carry_rate(ae, self._t_now_ns)
             self._last = ae
             self._t_last_ns = self._t_now_ns
             self.state = "tracking"
         return cand
+
+    def _remember_path(self, ae: tuple, t_ns: int) -> None:
+        """A clean detection's or a carried split's position, kept for
+        PATH_RATE_SPAN_S (_carry_rate's baseline)."""
+        h = self._path_hist
+        h.append((t_ns, ae))
+        while h and (t_ns - h[0][0]) * 1e-9 > PATH_RATE_SPAN_S:
+            h.pop(0)
+
+    def _carry_rate(self, ae: tuple, t_ns: int) -> None:
+        """A split that carries the position on also carries the path's
+        rate once the merge is long: the target's own angular rate changes
+        meanwhile (the `large` sequence at 1280x720: 20 frames and more of
+        splits on the rate of the last clean frame put the path 0.7 px a
+        frame behind, and the split's search, a pixel around it, then found
+        no minimum: `merged` to the loss of the lock). The rate is then the
+        least-squares line through the carried positions of the last
+        PATH_RATE_SPAN_S (4 or more, over PATH_RATE_MIN_S or more), not
+        frame to frame: a split's position is off by 0.1-0.4 px, several
+        px/s over one frame. While a clean detection is in that span its
+        rate stays (a bird crossing a small target biases the splits toward
+        it: their line there put the path 0.5 px off and lost 4 frames of
+        640x360 birds seed 1)."""
+        self._remember_path(ae, t_ns)
+        h = self._path_hist
+        if (t_ns - self._t_clean_ns) * 1e-9 < PATH_RATE_SPAN_S:
+            return      # a clean detection still in the span: its rate (0.05 px a frame) is the better
+        if len(h) < 4 or (h[-1][0] - h[0][0]) * 1e-9 < PATH_RATE_MIN_S:
+            return
+        ts = np.array([(tt - t_ns) * 1e-9 for tt, _ in h])
+        xy = np.array([_tangent(a, ae) for _, a in h])
+        tc = ts - ts.mean()
+        k = tc @ (xy - xy.mean(axis=0)) / float(tc @ tc)
+        self._rate = (float(k[0]), float(k[1]))
 
     # -- decisions -----------------------------------------------------------------
     def _age_state(self, t_ns: int) -> None:
@@ -1054,6 +1093,8 @@ class OpticalTracker:
         if prior is None:
             self._rate = tent.vel
         self._last = c[2]
+        self._path_hist = [(t, c[2])]
+        self._t_clean_ns = t
         self._bias = self._key(c[2], prior) if prior is not None else None
         self._t_last_ns = t
         self._count("lock_acquired")
@@ -1096,6 +1137,8 @@ class OpticalTracker:
             mr = (meas_rate[0] / dt, meas_rate[1] / dt)
             self._rate = (0.6 * self._rate[0] + 0.4 * mr[0], 0.6 * self._rate[1] + 0.4 * mr[1])
         self._last = ae
+        self._remember_path(ae, t)
+        self._t_clean_ns = t
         if prior is not None:
             k = self._key(ae, prior)
             if self._bias is None:
