@@ -107,7 +107,7 @@ class LockParams:
         "detections to take the lock when one compact blob of the expected size is alone in the track prior's gate", "int", live=True)
     sole_max_elongation: float = param(2.5, 1.0, 100.0, "",
         "a sole blob more elongated than this (a bird's wings) waits for acquire_frames", live=True)
-    sole_size_ratio: float = param(1.5, 1.0, 20.0, "",
+    sole_size_ratio: float = param(1.8, 1.0, 20.0, "",
         "a sole blob's size vs the wingspan at the track's range, either way", live=True)
     reacquire_frames: int = param(2, 1, 50, "frames",
         "consistent detections to retake it in the remembered gate", "int", live=True)
