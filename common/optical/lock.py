@@ -264,6 +264,12 @@ def _without_separate(res, b, polarity: int, box: tuple, min_support_px: int = 8
     wx1, wy1 = min(box[2] - x0, W), min(box[3] - y0, H)
     if wx1 - wx0 < 2 or wy1 - wy0 < 2:
         return res
+    # the other kept blobs whose box reaches into the window (none: nothing
+    # to leave out, and the labelling below is not needed)
+    near = [o for o in res.blobs if o is not b and o.polarity == polarity and o.support_px >= min_support_px
+            and o.bbox[2] > x0 + wx0 and o.bbox[0] < x0 + wx1 and o.bbox[3] > y0 + wy0 and o.bbox[1] < y0 + wy1]
+    if not near:
+        return res
     sub = img[wy0:wy1, wx0:wx1]
     on = (sub.astype(np.float32) - med > res.support_dn).astype(np.uint8)
     n, lab = cv2.connectedComponents(on, connectivity=8)
@@ -275,9 +281,7 @@ def _without_separate(res, b, polarity: int, box: tuple, min_support_px: int = 8
     # only the components of the other blobs the detector kept (a fragment it
     # swallowed, a bird's wing beside a large target, is no blob of its own)
     others = set()
-    for o in res.blobs:
-        if o is b or o.polarity != polarity or o.support_px < min_support_px:
-            continue        # (a noise speck at the threshold is no bird: left as it is)
+    for o in near:          # (a noise speck at the threshold, under min_support_px, is no bird: left as it is)
         ox0, oy0 = max(o.bbox[0] - x0 - wx0, 0), max(o.bbox[1] - y0 - wy0, 0)
         ox1, oy1 = min(o.bbox[2] - x0 - wx0, lab.shape[1]), min(o.bbox[3] - y0 - wy0, lab.shape[0])
         if ox1 > ox0 and oy1 > oy0:
@@ -353,7 +357,7 @@ class OpticalTracker:
         self._f_now = NAN            # this frame's focal length (px)
         self._t_merge_ns = 0         # when a blob was last found merged (or split)
         self._t_beside_ns = 0        # when a blob of its own was last left out beside it
-        self._own_match = None       # _own_outline's robust match of this blob (reused by _pulled)
+        self._robust_memo = None     # (res, look, key, answer) of this frame's last robust match (_robust_match)
         self._sole = False           # this frame's only candidate is alone in the prior's gate (sole_*)
         self._prior_prev = None      # (t_ns, az_el) of the previous frame's track prior
         self._pred_sigma = NAN       # this frame's predictor miss RMS per axis (rad)
@@ -762,10 +766,21 @@ class OpticalTracker:
         if self._company(b, fr[0].blobs, sticky=False) or not math.isfinite(fr[2].pred_x_px) \
                 or b.support_px > self._app.support_px + max(p.attach_min_px, 0.05 * self._app.support_px):
             return False
-        m = self._own_match = match_appearance_robust(fr[0], self._app, self._pol, fr[2].pred_x_px,
-                                                      fr[2].pred_y_px, fr[3], self._extent_px(fr[1]))
+        m = self._robust_match(fr[0], fr[2].pred_x_px, fr[2].pred_y_px, fr[3], self._extent_px(fr[1]))
         return bool(m is not None and m[2] <= p.split_refresh_mismatch and m[3] <= p.split_refresh_excluded
                     and math.hypot(m[0] - b.x_px, m[1] - b.y_px) <= p.pull_near_px)
+
+    def _robust_match(self, res, u_px: float, v_px: float, radius_px: float, extent_px: float):
+        """detect.match_appearance_robust of the target's look in `res`, its
+        answer kept for the frame: the pull test, the stale-look escape and
+        the split that follows a pull (`merged`) ask the same question."""
+        key = (self._t_now_ns, self._pol, u_px, v_px, radius_px, extent_px)
+        memo = self._robust_memo
+        if memo is not None and memo[0] is res and memo[1] is self._app and memo[2] == key:
+            return memo[3]
+        m = match_appearance_robust(res, self._app, self._pol, u_px, v_px, radius_px, extent_px)
+        self._robust_memo = (res, self._app, key, m)
+        return m
 
     def _pulled(self, b) -> bool:
         """A blob that passed every test but whose centroid is more than
@@ -800,7 +815,6 @@ class OpticalTracker:
                 self._t_beside_ns = self._t_now_ns
             n = unexplained_px(res_own, self._app, self._pol, b.x_px, b.y_px,
                                max(2.0, self.params.attach_search * self._app.size_px), self._extent_px(fr[1]), box)
-            self._own_match = None
             if n >= self.params.attach_min_px and not self._own_outline(b, fr):
                 self._pull = True
                 return True
@@ -818,9 +832,8 @@ class OpticalTracker:
             # nothing about the blob
             return False
         if robust:
-            # the same call as _own_outline's (when it got that far): its answer
-            m = self._own_match or match_appearance_robust(fr[0], self._app, self._pol, fr[2].pred_x_px,
-                                                           fr[2].pred_y_px, fr[3], self._extent_px(fr[1]))
+            # (the same call as _own_outline's when it got that far: its answer)
+            m = self._robust_match(fr[0], fr[2].pred_x_px, fr[2].pred_y_px, fr[3], self._extent_px(fr[1]))
         else:
             m = match_appearance(fr[0], self._app, self._pol, fr[2].pred_x_px, fr[2].pred_y_px, fr[3])
             m = None if m is None else (m[0], m[1], m[2], 0.0, 0)
@@ -867,8 +880,8 @@ class OpticalTracker:
         # prediction (it does not update the lock), so it cannot walk onto the bird
         # (3 predicted sigmas, at least split_radius_px, at most a quarter of
         # the target: a match a bird pulled away from the path is refused)
-        m = match_appearance_robust(res, app, self._pol, u, v, self._split_radius_px(f_px, g_px),
-                                    self._extent_px(f_px))
+        # (after a pull test on this frame's blob, the same call: its answer)
+        m = self._robust_match(res, u, v, self._split_radius_px(f_px, g_px), self._extent_px(f_px))
         if m is None or not m[2] <= min(p.split_max_mismatch, p.split_max_hidden) or not m[3] <= p.split_max_excluded:
             # (a worse match: the target more than about half hidden, the
             # mismatch about the hidden share; the look's centroid is not
