@@ -266,6 +266,40 @@ def test_birds_crossing_a_large_target_at_tight_zoom_never_bias_the_lock():
     assert trk.counts.get("split", 0) >= 5, trk.counts     # the birds did merge into the target's blob
 
 
+@pytest.mark.parametrize("seed", [1, 2])
+def test_a_large_target_at_1280x720_is_followed_through_long_merges_with_birds(seed):
+    """GIVEN the optical benchmark's `large` sequence at 1280x720 (the
+    target ~100 px of silhouette at tight zoom, birds crossing it and merged
+    with its blob for 20-40 frames at a time), seeds 1 and 2 WHEN the
+    tracker runs THEN it is found within 1 px in at least 99 % of the
+    frames it is visible, the first ones included, and at most 0.5 px RMS.
+    Before, the splits carried the position but not the rate through a
+    long merge: the path fell 0.7 px a frame behind as the target's own
+    rate changed, the split's 1 px search found no minimum and the lock was
+    lost (seed 1: 72 %, then retaken on a blob merged with a bird, 5.6 px
+    off, 1.97 px RMS; seed 2: 91 %); and its lone blob at the track prior,
+    a crossing aircraft seen side-on (104 px against a 165 px span), was
+    refused as too small for a one-frame lock (3 frames acquiring)."""
+    from bench.bench_optical import counter_mask, make_sequence
+    seq = make_sequence("large", seed, 100, 1280, 720)
+    trk = OpticalTracker(CameraModel(1280, 720), detector=DetectorParams(mask_rects=counter_mask()))
+    vis = hit = 0
+    errs = []
+    for k, (jpg, (t_ns, az, el, azr, elr, hfov, ts)) in enumerate(zip(seq.jpegs, seq.inputs)):
+        g = cv2.imdecode(np.frombuffer(jpg, np.uint8), cv2.IMREAD_GRAYSCALE)
+        out = trk.process(FrameIn(t_ns=t_ns, frame_counter=k, gray=g, az_shaft_rad=az, el_shaft_rad=el,
+                                  az_rate_rad_s=azr, el_rate_rad_s=elr, hfov_rad=hfov, prior=predict_track(ts, t_ns)))
+        tr = seq.truth[k]
+        if out.found:
+            errs.append(_err(out, tr))
+        if tr.in_frame and tr.hidden_fraction <= 0.5 and tr.size_px >= 4:
+            vis += 1
+            hit += bool(out.found and _err(out, tr) <= 1.0)
+    assert vis >= 95 and hit >= 0.99 * vis, (hit, vis, trk.counts)
+    assert math.sqrt(sum(e * e for e in errs) / len(errs)) <= 0.5
+    assert trk.counts.get("split", 0) >= 20, trk.counts     # the birds did merge into the target's blob
+
+
 def _look_and_frame(seed=13, span=16.0):
     """A rendered target, its detector result and its look (appearance)."""
     sc = _Scene(seed=seed, span_px=span)
