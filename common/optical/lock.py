@@ -65,6 +65,8 @@ NAN = math.nan
 STATES = ("searching", "tracking", "coasting", "lost")
 PSF_PX = 3.0              # what blur and the thresholds add to a blob's size (px), about
 PSF_SQRT_AREA_PX = 1.5    # ... and to the square root of its area
+PATH_RATE_SPAN_S = 0.3    # a carried split's rate: the line through the path's positions this recent ...
+PATH_RATE_MIN_S = 0.1     # ... spanning at least this long (a split's 0.1-0.4 px over one frame is several px/s)
 
 
 @declared
@@ -105,7 +107,7 @@ class LockParams:
         "detections to take the lock when one compact blob of the expected size is alone in the track prior's gate", "int", live=True)
     sole_max_elongation: float = param(2.5, 1.0, 100.0, "",
         "a sole blob more elongated than this (a bird's wings) waits for acquire_frames", live=True)
-    sole_size_ratio: float = param(1.5, 1.0, 20.0, "",
+    sole_size_ratio: float = param(1.8, 1.0, 20.0, "",
         "a sole blob's size vs the wingspan at the track's range, either way", live=True)
     reacquire_frames: int = param(2, 1, 50, "frames",
         "consistent detections to retake it in the remembered gate", "int", live=True)
@@ -262,6 +264,12 @@ def _without_separate(res, b, polarity: int, box: tuple, min_support_px: int = 8
     wx1, wy1 = min(box[2] - x0, W), min(box[3] - y0, H)
     if wx1 - wx0 < 2 or wy1 - wy0 < 2:
         return res
+    # the other kept blobs whose box reaches into the window (none: nothing
+    # to leave out, and the labelling below is not needed)
+    near = [o for o in res.blobs if o is not b and o.polarity == polarity and o.support_px >= min_support_px
+            and o.bbox[2] > x0 + wx0 and o.bbox[0] < x0 + wx1 and o.bbox[3] > y0 + wy0 and o.bbox[1] < y0 + wy1]
+    if not near:
+        return res
     sub = img[wy0:wy1, wx0:wx1]
     on = (sub.astype(np.float32) - med > res.support_dn).astype(np.uint8)
     n, lab = cv2.connectedComponents(on, connectivity=8)
@@ -273,9 +281,7 @@ def _without_separate(res, b, polarity: int, box: tuple, min_support_px: int = 8
     # only the components of the other blobs the detector kept (a fragment it
     # swallowed, a bird's wing beside a large target, is no blob of its own)
     others = set()
-    for o in res.blobs:
-        if o is b or o.polarity != polarity or o.support_px < min_support_px:
-            continue        # (a noise speck at the threshold is no bird: left as it is)
+    for o in near:          # (a noise speck at the threshold, under min_support_px, is no bird: left as it is)
         ox0, oy0 = max(o.bbox[0] - x0 - wx0, 0), max(o.bbox[1] - y0 - wy0, 0)
         ox1, oy1 = min(o.bbox[2] - x0 - wx0, lab.shape[1]), min(o.bbox[3] - y0 - wy0, lab.shape[0])
         if ox1 > ox0 and oy1 > oy0:
@@ -351,11 +357,13 @@ class OpticalTracker:
         self._f_now = NAN            # this frame's focal length (px)
         self._t_merge_ns = 0         # when a blob was last found merged (or split)
         self._t_beside_ns = 0        # when a blob of its own was last left out beside it
-        self._own_match = None       # _own_outline's robust match of this blob (reused by _pulled)
+        self._robust_memo = None     # (res, look, key, answer) of this frame's last robust match (_robust_match)
         self._sole = False           # this frame's only candidate is alone in the prior's gate (sole_*)
         self._prior_prev = None      # (t_ns, az_el) of the previous frame's track prior
         self._pred_sigma = NAN       # this frame's predictor miss RMS per axis (rad)
         self._prior_rate = (0.0, 0.0)  # the track prior's angular rate (tangent, rad/s): a new lock's path
+        self._t_clean_ns = 0         # the last clean (lock-updating) detection's time
+        self._path_hist: list = []   # (t_ns, az_el) of the last PATH_RATE_SPAN_S of clean detections and carried splits
 
     def _count(self, what: str) -> None:
         self.counts[what] = self.counts.get(what, 0) + 1
@@ -758,10 +766,21 @@ class OpticalTracker:
         if self._company(b, fr[0].blobs, sticky=False) or not math.isfinite(fr[2].pred_x_px) \
                 or b.support_px > self._app.support_px + max(p.attach_min_px, 0.05 * self._app.support_px):
             return False
-        m = self._own_match = match_appearance_robust(fr[0], self._app, self._pol, fr[2].pred_x_px,
-                                                      fr[2].pred_y_px, fr[3], self._extent_px(fr[1]))
+        m = self._robust_match(fr[0], fr[2].pred_x_px, fr[2].pred_y_px, fr[3], self._extent_px(fr[1]))
         return bool(m is not None and m[2] <= p.split_refresh_mismatch and m[3] <= p.split_refresh_excluded
                     and math.hypot(m[0] - b.x_px, m[1] - b.y_px) <= p.pull_near_px)
+
+    def _robust_match(self, res, u_px: float, v_px: float, radius_px: float, extent_px: float):
+        """detect.match_appearance_robust of the target's look in `res`, its
+        answer kept for the frame: the pull test, the stale-look escape and
+        the split that follows a pull (`merged`) ask the same question."""
+        key = (self._t_now_ns, self._pol, u_px, v_px, radius_px, extent_px)
+        memo = self._robust_memo
+        if memo is not None and memo[0] is res and memo[1] is self._app and memo[2] == key:
+            return memo[3]
+        m = match_appearance_robust(res, self._app, self._pol, u_px, v_px, radius_px, extent_px)
+        self._robust_memo = (res, self._app, key, m)
+        return m
 
     def _pulled(self, b) -> bool:
         """A blob that passed every test but whose centroid is more than
@@ -796,7 +815,6 @@ class OpticalTracker:
                 self._t_beside_ns = self._t_now_ns
             n = unexplained_px(res_own, self._app, self._pol, b.x_px, b.y_px,
                                max(2.0, self.params.attach_search * self._app.size_px), self._extent_px(fr[1]), box)
-            self._own_match = None
             if n >= self.params.attach_min_px and not self._own_outline(b, fr):
                 self._pull = True
                 return True
@@ -814,9 +832,8 @@ class OpticalTracker:
             # nothing about the blob
             return False
         if robust:
-            # the same call as _own_outline's (when it got that far): its answer
-            m = self._own_match or match_appearance_robust(fr[0], self._app, self._pol, fr[2].pred_x_px,
-                                                           fr[2].pred_y_px, fr[3], self._extent_px(fr[1]))
+            # (the same call as _own_outline's when it got that far: its answer)
+            m = self._robust_match(fr[0], fr[2].pred_x_px, fr[2].pred_y_px, fr[3], self._extent_px(fr[1]))
         else:
             m = match_appearance(fr[0], self._app, self._pol, fr[2].pred_x_px, fr[2].pred_y_px, fr[3])
             m = None if m is None else (m[0], m[1], m[2], 0.0, 0)
@@ -863,8 +880,8 @@ class OpticalTracker:
         # prediction (it does not update the lock), so it cannot walk onto the bird
         # (3 predicted sigmas, at least split_radius_px, at most a quarter of
         # the target: a match a bird pulled away from the path is refused)
-        m = match_appearance_robust(res, app, self._pol, u, v, self._split_radius_px(f_px, g_px),
-                                    self._extent_px(f_px))
+        # (after a pull test on this frame's blob, the same call: its answer)
+        m = self._robust_match(res, u, v, self._split_radius_px(f_px, g_px), self._extent_px(f_px))
         if m is None or not m[2] <= min(p.split_max_mismatch, p.split_max_hidden) or not m[3] <= p.split_max_excluded:
             # (a worse match: the target more than about half hidden, the
             # mismatch about the hidden share; the look's centroid is not
@@ -891,10 +908,45 @@ class OpticalTracker:
             # a close match of nearly all of the target's look: its position
             # (not its rate, size, offset or look) carries the path on
             # through a long merge (a bird or an aircraft crossing slowly)
+            self._carry_rate(ae, self._t_now_ns)
             self._last = ae
             self._t_last_ns = self._t_now_ns
             self.state = "tracking"
         return cand
+
+    def _remember_path(self, ae: tuple, t_ns: int) -> None:
+        """A clean detection's or a carried split's position, kept for
+        PATH_RATE_SPAN_S (_carry_rate's baseline)."""
+        h = self._path_hist
+        h.append((t_ns, ae))
+        while h and (t_ns - h[0][0]) * 1e-9 > PATH_RATE_SPAN_S:
+            h.pop(0)
+
+    def _carry_rate(self, ae: tuple, t_ns: int) -> None:
+        """A split that carries the position on also carries the path's
+        rate once the merge is long: the target's own angular rate changes
+        meanwhile (the `large` sequence at 1280x720: 20 frames and more of
+        splits on the rate of the last clean frame put the path 0.7 px a
+        frame behind, and the split's search, a pixel around it, then found
+        no minimum: `merged` to the loss of the lock). The rate is then the
+        least-squares line through the carried positions of the last
+        PATH_RATE_SPAN_S (4 or more, over PATH_RATE_MIN_S or more), not
+        frame to frame: a split's position is off by 0.1-0.4 px, several
+        px/s over one frame. While a clean detection is in that span its
+        rate stays (a bird crossing a small target biases the splits toward
+        it: their line there put the path 0.5 px off and lost 4 frames of
+        640x360 birds seed 1)."""
+        self._remember_path(ae, t_ns)
+        h = self._path_hist
+        if (t_ns - self._t_clean_ns) * 1e-9 < PATH_RATE_SPAN_S:
+            return      # a clean detection still in the span: its rate (0.05 px a frame) is the better
+        if len(h) < 4 or (h[-1][0] - h[0][0]) * 1e-9 < PATH_RATE_MIN_S:
+            return
+        ts = np.array([(tt - t_ns) * 1e-9 for tt, _ in h])
+        xy = np.array([_tangent(a, ae) for _, a in h])
+        tc = ts - ts.mean()
+        k = tc @ (xy - xy.mean(axis=0)) / float(tc @ tc)
+        self._rate = (float(k[0]), float(k[1]))
 
     # -- decisions -----------------------------------------------------------------
     def _age_state(self, t_ns: int) -> None:
@@ -1054,6 +1106,8 @@ class OpticalTracker:
         if prior is None:
             self._rate = tent.vel
         self._last = c[2]
+        self._path_hist = [(t, c[2])]
+        self._t_clean_ns = t
         self._bias = self._key(c[2], prior) if prior is not None else None
         self._t_last_ns = t
         self._count("lock_acquired")
@@ -1096,6 +1150,8 @@ class OpticalTracker:
             mr = (meas_rate[0] / dt, meas_rate[1] / dt)
             self._rate = (0.6 * self._rate[0] + 0.4 * mr[0], 0.6 * self._rate[1] + 0.4 * mr[1])
         self._last = ae
+        self._remember_path(ae, t)
+        self._t_clean_ns = t
         if prior is not None:
             k = self._key(ae, prior)
             if self._bias is None:
