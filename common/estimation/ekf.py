@@ -153,6 +153,8 @@ class EstimatorParams:
         "while a prediction turns (accel_horizon_s to turn_horizon_s after the last fix, a steady turn) its covariance grows with the process noise times this: the turn explains the acceleration the constant-velocity noise stands for, so the fixes after a gap do not pull the track off what it had learnt", live=True)
     outage_memory_s: float = param(30.0, 0.0, 600.0, "s",
         "a fix up to this long after the previous accepted one (and more than lost_after_s) is gated against the prediction and fused, keeping velocity and acceleration, instead of restarting the track; 0 = always restart", live=True)  # outages (issue 27): memory across gaps longer than lost_after_s
+    reacquire_cov_fixes: int = param(2, 0, 100, "fixes",
+        "after a reacquisition (outage_memory_s) the position covariance returns to the anchor's before the gap once this many fixes with a velocity are fused: they correct the prediction; the fixes after them share their slowly varying GPS error and cannot tell the track more than the fixes before the gap did; 0 = off", "int", live=True)  # outages (issue 27): docs/estimation-and-pointing.md "Memory across an outage"
 
     def __post_init__(self) -> None:
         if not self.lost_after_s > self.coast_after_s:
@@ -389,6 +391,10 @@ class TrackFilter:
         self._acc = (0.0, 0.0)  # horizontal acceleration estimate (e, n), m/s^2 (accel_tau_s > 0)
         self._wbar = NAN       # slow average of the turn rate, rad/s (turn_steady_tau_s)
         self._n_acc = 0        # accepted fixes since (re)initialisation
+        # a reacquisition under way (reacquire_cov_fixes): the anchor's covariance before
+        # the gap and the fixes with a velocity fused since (None, 0: none under way)
+        self._gap_P = None
+        self._gap_n = 0
         self._last_id = None
         # history of processed fixes: [t_sample, fix, snapshot_before, accepted]
         self._hist: deque = deque()
@@ -427,6 +433,7 @@ class TrackFilter:
         self._wrel = p.turn_steady_rel
         self._tq = p.turn_q_scale
         self._memory_s = p.outage_memory_s if p.outage_memory_s > p.lost_after_s else 0.0
+        self._rcf = p.reacquire_cov_fixes
 
     # -- public API --------------------------------------------------------
     @property
@@ -749,11 +756,11 @@ class TrackFilter:
 
     def _snapshot(self):
         return (self._has, self._t, self._x, self._P, self._ref_v, self._n_acc, self._last_id,
-                self._acc, self._wbar)
+                self._acc, self._wbar, self._gap_P, self._gap_n)
 
     def _restore(self, s) -> None:
         (self._has, self._t, self._x, self._P, self._ref_v, self._n_acc, self._last_id,
-         self._acc, self._wbar) = s
+         self._acc, self._wbar, self._gap_P, self._gap_n) = s
 
     def _insert_and_refilter(self, fix, t_now_s):
         hist = self._hist
@@ -785,7 +792,7 @@ class TrackFilter:
 
         Returns (accepted, gate, value, limit, d2, r_pos, snapshot_before, reinit)."""
         snap = (self._has, self._t, self._x, self._P, self._ref_v, self._n_acc, self._last_id,
-                self._acc, self._wbar)
+                self._acc, self._wbar, self._gap_P, self._gap_n)
         t = fix.t_sample_s
         ze, zn, zu = fix.pos_enu_m
         vel = fix.vel_enu_mps
@@ -849,6 +856,12 @@ class TrackFilter:
             # from it, one fix short of init_fixes
             res = self._fuse(fix, t, r, rh, rv, rvh, rvv, snap, True)
             if res[0] and not res[1]:
+                if self._rcf > 0 and vel is not None:
+                    # a reacquisition: after reacquire_cov_fixes fixes the position
+                    # covariance returns to the anchor's before the gap (_reacquiring)
+                    self._gap_P = snap[3]
+                    self._gap_n = 0
+                    self._reacquiring()
                 return (True, "", gap, self._lost, res[4], r, snap, False)
             self._init_from(fix, rh, rv, rvh if vel is not None else 0.0,
                             rvv if vel is not None else 0.0)
@@ -982,6 +995,8 @@ class TrackFilter:
             self._x = (x0, x1, x2, x3, x4, x5)
             self._P = (q0, q1, q2, q3, q4, q5, q6, q7, q8)
             self._ref_v = vel
+            if self._gap_P is not None and not after_outage:
+                self._reacquiring()
             if atau > 0.0 and dt > 1e-3:
                 # acceleration from successive fused velocities, low-passed (tau = accel_tau_s)
                 g = dt / (atau + dt)
@@ -1004,6 +1019,36 @@ class TrackFilter:
         self._last_id = fix.fix_id
         return (True, "", NAN, NAN, d2, r, snap, False)
 
+    def _reacquiring(self) -> None:
+        """One more fix with a velocity fused after a reacquisition; at
+        reacquire_cov_fixes of them the position variance of each axis returns
+        to the anchor's before the gap (where it is larger now), its
+        position-velocity covariance scaled with it (the same correlation: the
+        covariance stays positive definite), the velocity variance kept.
+
+        Why: the GPS error is mostly a slowly varying offset (~2 m, 60-90 s
+        correlation), not the white noise the fixes' variance stands for. The
+        fixes before the gap had been averaged into the track; after a gap the
+        covariance grown over it lets the first fixes correct the prediction,
+        but fused as independent they would pull the track onto the GPS offset
+        of the moment within a second (what the track without the gap had not
+        taken up): on the radio-outage benchmark's figure-8 (seed 4) the height
+        1.7 m and the horizontal position 1 m off the track without the outage
+        for the 10 s after, +0.49 deg of excess RMS (docs/tracking-benchmark.md
+        section 4b)."""
+        self._gap_n += 1
+        if self._gap_n < self._rcf:
+            return
+        P0 = self._gap_P
+        self._gap_P = None
+        P = list(self._P)
+        for i in (0, 3, 6):
+            if P0[i] < P[i]:
+                sc = math.sqrt(P0[i] / P[i])
+                P[i] = P0[i]
+                P[i + 1] *= sc
+        self._P = tuple(P)
+
     def _reject_or_reinit(self, fix, gate, value, limit, d2, r, snap, rh, rv, rvh, rvv):
         if self._n_acc < self._ninit:
             # still initialising: the earlier fixes are as suspect as this one;
@@ -1014,6 +1059,8 @@ class TrackFilter:
 
     def _init_from(self, fix, rh, rv, rvh, rvv) -> None:
         self._acc = (0.0, 0.0)
+        self._gap_P = None
+        self._gap_n = 0
         self._wbar = NAN
         ze, zn, zu = fix.pos_enu_m
         vel = fix.vel_enu_mps
