@@ -118,6 +118,117 @@ def res_pos(f, t):
     return f.state_at(t).pos_enu_m
 
 
+# -- after a reacquisition: the fixes share their slowly varying GPS error -------------------
+
+H_ACC, V_ACC = 2.7, 5.5     # the suite's L1 receiver at HDOP 0.9 (the GPS error is mostly its offset)
+
+
+def offset_fix(t, traj, fid, offset=(0.0, 0.0, 0.0)):
+    """A noise-free fix of traj with the GPS's slowly varying offset (m, e n u)."""
+    p, v = traj(t)
+    return FixInput(t, tuple(p[i] + offset[i] for i in range(3)), v, h_acc_m=H_ACC, v_acc_m=V_ACC,
+                    s_acc_mps=0.1, fix_id=fid, gps_time_known=True)
+
+
+def fly(f, traj, t0, t1, offset=(0.0, 0.0, 0.0), fid0=0):
+    for i in range(int(round((t1 - t0) / 0.1)) + 1):
+        t = t0 + 0.1 * i
+        f.update_fix(offset_fix(t, traj, fid0 + i, offset), t + 0.05)
+
+
+def after_outage_with_offset(params, offset=(0.0, 0.0, 3.0), traj=line):
+    """30 s of fixes, the radio silent 5.5 s (lost after 5 s), then fixes whose GPS offset
+    has moved by `offset` in the meantime. Returns the filter, the anchor's covariance
+    before the gap and the time of the first fix after it."""
+    f = TrackFilter(params)
+    fly(f, traj, 0.0, 30.0)
+    p_before = f.state_at(30.0).var_axes
+    t_back = 35.5
+    assert f.predict_to(t_back - 0.01).status == "lost"
+    return f, p_before, t_back
+
+
+def test_after_a_reacquisition_the_track_keeps_what_it_had_averaged_not_the_offset_of_the_moment():
+    # GIVEN a track that has averaged 30 s of fixes, a 5.5 s outage, and fixes after it whose
+    # GPS offset has moved 3 m in height (the slowly varying error, not white noise)
+    f, p_before, t_back = after_outage_with_offset(EstimatorParams())
+    off = (0.0, 0.0, 3.0)
+    res = f.update_fix(offset_fix(t_back, line, "back", off), t_back + 0.05)
+    assert res.accepted and any(e.kind == "reacquired" for e in res.events)
+    # the first fix, against the prediction grown over the gap, moves the height part way
+    up_first = f.state_at(t_back).pos_enu_m[2] - line(t_back)[0][2]
+    assert 0.5 < up_first < 2.0
+    # WHEN the fixes go on for 10 s with that offset
+    f.update_fix(offset_fix(t_back + 0.1, line, "back2", off), t_back + 0.15)
+    # THEN after the second fix (reacquire_cov_fixes = 2) the position covariance is the one
+    # the track had before the gap (the velocity's is the fixes')
+    var = f.state_at(t_back + 0.1).var_axes
+    for i in (0, 3, 6):
+        assert var[i] == pytest.approx(p_before[i], rel=1e-12)
+    fly(f, line, t_back + 0.2, t_back + 10.0, off, 100)
+    # AND the 10 s of fixes that share the offset pull the height only as slowly as they
+    # did before the gap: about half of the 3 m after 10 s (without the return: 2.9 m, below)
+    up = f.state_at(t_back + 10.0).pos_enu_m[2] - line(t_back + 10.0)[0][2]
+    assert up < 1.7
+    assert f.status == "tracking"
+
+
+def test_without_the_covariance_return_the_fixes_after_the_gap_pull_the_track_onto_their_offset():
+    # GIVEN the same outage with reacquire_cov_fixes = 0 (the behaviour before)
+    f, p_before, t_back = after_outage_with_offset(EstimatorParams(reacquire_cov_fixes=0))
+    off = (0.0, 0.0, 3.0)
+    # WHEN the fixes come back with the moved offset
+    fly(f, line, t_back, t_back + 10.0, off, 100)
+    # THEN the track has taken up nearly all of it (the fixes fused as if their errors were
+    # independent), its covariance still above where it was before the gap (the track has
+    # restarted its averaging)
+    up = f.state_at(t_back + 10.0).pos_enu_m[2] - line(t_back + 10.0)[0][2]
+    assert up > 2.6
+    assert f.state_at(t_back + 10.0).var_axes[6] > p_before[6]
+
+
+def dogleg(t):
+    """The line, but 8 m further north from 30 s on (it side-stepped during the outage)."""
+    (e, n, u), v = line(t)
+    return (e, n + (8.0 if t > 30.05 else 0.0), u), v
+
+
+def test_the_first_fixes_after_the_gap_still_correct_the_prediction():
+    """The price of the return: what the two fixes leave of a prediction error (what a fix
+    cannot tell from its own GPS offset, of about its h_acc) is taken up only at the rate
+    the track takes up any offset."""
+    # GIVEN the outage, during which the target moved 8 m off the straight-line prediction
+    f, _, t_back = after_outage_with_offset(EstimatorParams(), traj=dogleg)
+    # WHEN the fixes come back (no GPS offset moved) and go on for 10 s
+    fly(f, dogleg, t_back, t_back + 0.1, fid0=100)
+    n_after_two = f.state_at(t_back + 0.1).pos_enu_m[1] - dogleg(t_back + 0.1)[0][1]
+    fly(f, dogleg, t_back + 0.2, t_back + 10.0, fid0=200)
+    # THEN the two reacquisition fixes take the track most of the way (8 m -> 1.6 m: the
+    # covariance grown over the gap against the fix's h_acc), and the rest is taken up
+    # while it tracks (1.0 m after 10 s; without the return 0.04 m)
+    assert abs(n_after_two) < 2.0
+    n_err = f.state_at(t_back + 10.0).pos_enu_m[1] - dogleg(t_back + 10.0)[0][1]
+    assert abs(n_err) < 0.7 * abs(n_after_two)
+
+
+def test_a_late_fix_across_a_reacquisition_refilters_to_the_in_order_result():
+    # GIVEN the reacquisition fixes, once in order and once with the third arriving late
+    fixes_after = [offset_fix(35.5 + 0.1 * i, line, 100 + i, (0.0, 0.0, 3.0)) for i in range(20)]
+    ref, _, _ = after_outage_with_offset(EstimatorParams())
+    late, _, _ = after_outage_with_offset(EstimatorParams())
+    for fx in fixes_after:
+        ref.update_fix(fx, fx.t_sample_s + 0.05)
+    order = list(fixes_after)
+    held = order.pop(2)
+    order.insert(4, held)
+    for fx in order:
+        late.update_fix(fx, fx.t_sample_s + 0.3)
+    # THEN the re-filtered track is the in-order one (the reacquisition is in the snapshots)
+    t = fixes_after[-1].t_sample_s
+    assert late.state_at(t).pos_enu_m == pytest.approx(ref.state_at(t).pos_enu_m, abs=1e-9)
+    assert late.state_at(t).var_axes == pytest.approx(ref.state_at(t).var_axes, abs=1e-12)
+
+
 # -- pointing: following a lost track's prediction -------------------------------------------
 
 
