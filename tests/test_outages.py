@@ -211,6 +211,26 @@ def test_the_first_fixes_after_the_gap_still_correct_the_prediction():
     assert abs(n_err) < 0.7 * abs(n_after_two)
 
 
+def test_a_fix_that_agrees_only_marginally_leaves_the_covariance_to_the_fixes():
+    # GIVEN the outage, during which the target side-stepped 25 m off the straight-line
+    # prediction: the first fix agrees (d2 below the gate, 14.16) but only marginally
+    far = lambda t: (lambda p, v: ((p[0], p[1] + (25.0 if t > 30.05 else 0.0), p[2]), v))(*line(t))  # noqa: E731
+    f, p_before, t_back = after_outage_with_offset(EstimatorParams(), traj=far)
+    res = f.update_fix(offset_fix(t_back, far, "back"), t_back + 0.05)
+    assert res.accepted and not res.reinitialised
+    assert EstimatorParams().reacquire_cov_d2_max < res.d2 < EstimatorParams().mahalanobis_d2_max
+    # WHEN the fixes go on
+    fly(f, far, t_back + 0.1, t_back + 2.0, fid0=100)
+    # THEN the covariance was not returned (the prediction was off, the fixes take it up):
+    # the track is within 1 m of the side-stepped line two seconds later ...
+    assert f.state_at(t_back + 2.0).var_axes[3] > 2.0 * p_before[3]
+    assert abs(f.state_at(t_back + 2.0).pos_enu_m[1] - far(t_back + 2.0)[0][1]) < 1.0
+    # ... where a return after any agreement would have left it metres off
+    g, _, _ = after_outage_with_offset(EstimatorParams(reacquire_cov_d2_max=1e4), traj=far)
+    fly(g, far, t_back, t_back + 2.0, fid0=100)
+    assert abs(g.state_at(t_back + 2.0).pos_enu_m[1] - far(t_back + 2.0)[0][1]) > 2.0
+
+
 def test_a_late_fix_across_a_reacquisition_refilters_to_the_in_order_result():
     # GIVEN the reacquisition fixes, once in order and once with the third arriving late
     fixes_after = [offset_fix(35.5 + 0.1 * i, line, 100 + i, (0.0, 0.0, 3.0)) for i in range(20)]

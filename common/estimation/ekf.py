@@ -155,6 +155,8 @@ class EstimatorParams:
         "a fix up to this long after the previous accepted one (and more than lost_after_s) is gated against the prediction and fused, keeping velocity and acceleration, instead of restarting the track; 0 = always restart", live=True)  # outages (issue 27): memory across gaps longer than lost_after_s
     reacquire_cov_fixes: int = param(2, 0, 100, "fixes",
         "after a reacquisition (outage_memory_s) the position covariance returns to the anchor's before the gap once this many fixes with a velocity are fused: they correct the prediction; the fixes after them share their slowly varying GPS error and cannot tell the track more than the fixes before the gap did; 0 = off", "int", live=True)  # outages (issue 27): docs/estimation-and-pointing.md "Memory across an outage"
+    reacquire_cov_d2_max: float = param(7.81, 0.0, 1e4, "",
+        "the covariance returns (reacquire_cov_fixes) only if the reacquiring fix agreed with the prediction within this d^2 (7.81: chi-squared 3 dof, 95 %): one that agreed only marginally says the prediction was off, and the fixes after it must take that up", live=True)
 
     def __post_init__(self) -> None:
         if not self.lost_after_s > self.coast_after_s:
@@ -434,6 +436,7 @@ class TrackFilter:
         self._tq = p.turn_q_scale
         self._memory_s = p.outage_memory_s if p.outage_memory_s > p.lost_after_s else 0.0
         self._rcf = p.reacquire_cov_fixes
+        self._rcd2 = p.reacquire_cov_d2_max
 
     # -- public API --------------------------------------------------------
     @property
@@ -856,7 +859,7 @@ class TrackFilter:
             # from it, one fix short of init_fixes
             res = self._fuse(fix, t, r, rh, rv, rvh, rvv, snap, True)
             if res[0] and not res[1]:
-                if self._rcf > 0 and vel is not None:
+                if self._rcf > 0 and vel is not None and res[4] <= self._rcd2:
                     # a reacquisition: after reacquire_cov_fixes fixes the position
                     # covariance returns to the anchor's before the gap (_reacquiring)
                     self._gap_P = snap[3]
