@@ -138,7 +138,8 @@ ORIGINAL_ESTIMATOR_VALUES = dict(
     accel_tau_s=0.0, accel_horizon_s=2.0,   # constant velocity: no manoeuvre-aware mean
     outage_memory_s=0.0,                     # a fix after lost_after_s restarts the track
     turn_horizon_s=0.0,                      # and its prediction goes straight on
-    turn_steady_tau_s=3.0, turn_steady_rel=0.2, turn_q_scale=1.0)   # (no turn: these do nothing)
+    turn_steady_tau_s=3.0, turn_steady_rel=0.2, turn_q_scale=1.0,   # (no turn: these do nothing)
+    reacquire_cov_fixes=0, reacquire_cov_d2_max=7.81)   # (no reacquisition: these do nothing)
 ORIGINAL_ESTIMATOR = EstimatorParams(**ORIGINAL_ESTIMATOR_VALUES)
 
 ORIGINAL_WN_RAD_S = 6.0
