@@ -62,7 +62,11 @@ outage_memory_s) after the previous accepted one is gated against the
 prediction over the gap and, if it agrees, fused as an ordinary update
 (velocity and acceleration kept, ``tracking`` at once, event
 ``reacquired``); if it disagrees the track restarts from it one fix short
-of init_fixes (``tracking`` from the second fix). Beyond outage_memory_s
+of init_fixes (``tracking`` from the second fix). After a reacquisition whose
+fix agreed within reacquire_cov_d2_max, once reacquire_cov_fixes fixes with a
+velocity are fused, the position covariance returns to the anchor's before
+the gap (`_reacquiring`: the fixes share their slowly varying GPS error).
+Beyond outage_memory_s
 (or with it 0) the fix re-initialises the track; so does a gate rejection
 while initialising (a bad first fix must not lock the track out).
 
