@@ -66,6 +66,14 @@ from common.optical.lock import FrameIn, OpticalTracker
 from common.optical.prior import predict_track
 
 COINCIDENT_PX = 1.0     # a detection this close to the target is on it (2x the centroid RMS target)
+# the merged-detection measurement (the tracking benchmark's fast path models it:
+# bench/tracking/optical.py OpticalScene.birds_p / second_p): a detection on the
+# target is "pulled" when its error's component toward the nearest distractor
+# exceeds PULL_SIGMAS times its own reported sigma; a distractor is "within the
+# merge distance" when its centre is within the target's half size + MERGE_PAD_PX
+# of the target's centroid (the fast path's merge distance)
+PULL_SIGMAS = 3.0
+MERGE_PAD_PX = 2.0
 KINDS = ("sizes", "clouds", "sun", "birds", "second", "blur", "large")
 SIZE_EDGES = [3, 4, 6, 10, 16, 25, 40, 64, 100, 160, 260]
 SNR_EDGES = [0, 15, 30, 60, 120, 1e9]
@@ -217,10 +225,36 @@ def decode_floor(seq: Sequence, flag=cv2.IMREAD_COLOR) -> list:
     return ts
 
 
+def distractor_pull(tr, o) -> tuple:
+    """(separation px, pull px): the nearest distractor's centre from the target's
+    truth centroid, and the detection's error component toward it (NaN, NaN:
+    no distractor in the frame, or no truth centroid; pull NaN: nothing found)."""
+    dd = tr.distractors_uv_px
+    if not dd or not math.isfinite(tr.centroid_u_px):
+        return math.nan, math.nan
+    sep, dx, dy = min((math.hypot(dd[2 * i] - tr.centroid_u_px, dd[2 * i + 1] - tr.centroid_v_px),
+                       dd[2 * i] - tr.centroid_u_px, dd[2 * i + 1] - tr.centroid_v_px)
+                      for i in range(len(dd) // 2))
+    if not o.found or not sep > 0:
+        return sep, math.nan
+    return sep, ((o.centroid_x_px - tr.centroid_u_px) * dx + (o.centroid_y_px - tr.centroid_v_px) * dy) / sep
+
+
 def score(seq: Sequence, outs: list) -> dict:
     s = dict(vis=0, hit=0, false=0, distractor=0, coincident=0, frames=len(outs), err=[], nx=[],
-             occl_frames=0, occl_locked=0)
+             occl_frames=0, occl_locked=0, near=0, near_found=0, pulled=0, pulled_near=0, pull_max_px=0.0,
+             pull_max_size=0.0)
     for tr, o in zip(seq.truth, outs):
+        sep, pull = distractor_pull(tr, o)
+        near = _visible(tr) and sep <= 0.5 * tr.size_px + MERGE_PAD_PX
+        s["near"] += near
+        s["near_found"] += near and o.found
+        if o.found and pull == pull:
+            if pull > PULL_SIGMAS * o.sigma_px:
+                s["pulled"] += 1
+                s["pulled_near"] += near
+            s["pull_max_px"] = max(s["pull_max_px"], pull)
+            s["pull_max_size"] = max(s["pull_max_size"], pull / max(tr.size_px, 1.0))
         vis = _visible(tr) and tr.size_px >= 4
         f_px = CameraModel(seq.width, seq.height).focal_px(tr.fov_h_rad)
         if vis:
@@ -287,7 +321,8 @@ def run_cv_tracker(name: str, seq: Sequence, max_frames: int = 10**9):
 
 DUMP_FIELDS = ("frame", "visible", "truth_u_px", "truth_v_px", "truth_size_px", "hidden", "blur_px",
                "found", "x_px", "y_px", "err_px", "size_px", "snr", "sigma_px", "reason", "lock_state",
-               "pred_x_px", "pred_y_px", "gate_px", "n_candidates", "rejected")
+               "pred_x_px", "pred_y_px", "gate_px", "n_candidates", "distr_sep_px", "distr_pull_px",
+               "rejected")
 
 
 def dump_sequence(path: Path, seq: Sequence, outs: list) -> None:
@@ -297,10 +332,11 @@ def dump_sequence(path: Path, seq: Sequence, outs: list) -> None:
         err = math.hypot(o.centroid_x_px - tr.centroid_u_px, o.centroid_y_px - tr.centroid_v_px) \
             if o.found and math.isfinite(tr.centroid_u_px) else math.nan
         rej = " ".join(f"{k_}:{v}" for k_, v in sorted(o.rejected.items()))
+        sep, pull = distractor_pull(tr, o)
         vals = (k, int(_visible(tr) and tr.size_px >= 4), tr.centroid_u_px, tr.centroid_v_px, tr.size_px,
                 tr.hidden_fraction, tr.motion_blur_px, int(o.found), o.centroid_x_px, o.centroid_y_px, err,
                 o.size_px, o.snr, o.sigma_px, o.reason, o.lock_state, o.pred_x_px, o.pred_y_px, o.gate_px,
-                o.n_candidates, rej)
+                o.n_candidates, sep, pull, rej)
         rows.append(",".join(f"{v:.3f}" if isinstance(v, float) else str(v) for v in vals))
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text("\n".join(rows) + "\n")
@@ -623,6 +659,7 @@ def main(args) -> int:
     used_model = ErrorModel.load()
     lat_p50: dict = {}
     tot = dict(frames=0, false=0, distractor=0, coincident=0)
+    merged: dict = {}       # kind -> the merged-detection measurement (score's near/pulled)
     for (w, h) in sizes:
         n = args.frames if w <= 640 else max(40, args.frames // 2)
         print(f"\n== {w}x{h}, {n} frames per sequence, seeds {seeds} ==")
@@ -653,6 +690,12 @@ def main(args) -> int:
                 tot["false"] += s["false"]
                 tot["distractor"] += s["distractor"]
                 tot["coincident"] += s["coincident"]
+                m = merged.setdefault(kind, dict(frames=0, near=0, near_found=0, pulled=0, pulled_near=0,
+                                                 pull_max_px=0.0, pull_max_size=0.0))
+                for k_ in ("frames", "near", "near_found", "pulled", "pulled_near"):
+                    m[k_] += s[k_]
+                m["pull_max_px"] = max(m["pull_max_px"], s["pull_max_px"])
+                m["pull_max_size"] = max(m["pull_max_size"], s["pull_max_size"])
                 for tr, o in zip(seq.truth, outs):
                     if _visible(tr) and tr.size_px >= 3:
                         hit = bool(o.found and math.hypot(o.centroid_x_px - tr.centroid_u_px,
@@ -695,6 +738,13 @@ def main(args) -> int:
     print(f"\ntotal: {tot['frames']} frames, false detections {tot['false']} "
           f"({tot['false'] / max(tot['frames'], 1):.3%}), frames on a distractor {tot['distractor']} "
           f"(and {tot['coincident']} nearer a distractor's centre but within {COINCIDENT_PX:g} px of the target's)")
+    for kind, m in merged.items():
+        if kind in ("birds", "second", "large"):
+            print(f"merged detections, {kind}: pulled toward a distractor by > {PULL_SIGMAS:g} sigma in "
+                  f"{m['pulled']} of {m['frames']} frames ({m['pulled_near']} of the {m['near']} frames with a "
+                  f"distractor within the target's half size + {MERGE_PAD_PX:g} px, {m['near_found']} of them "
+                  f"found); largest pull toward one {m['pull_max_px']:.2f} px "
+                  f"({m['pull_max_size']:.3f} of the target's size)")
     if args.write_model:
         calib_rows = [r[1:] for r in all_rows if r[0] in calib]
         model = fit_model(calib_rows, recall_rows, round(tot["false"] / max(tot["frames"], 1), 5),

@@ -309,6 +309,42 @@ def test_optical_cloud_hides_the_target_and_the_lock_comes_back():
     assert ch.locked[ch.t_s > 28.0].all()   # and took it again after the cloud
 
 
+def test_optical_merged_detections_are_pulled_as_measured_and_stay_on_the_target():
+    from bench.tracking import optical as O
+    from bench.tracking.configs import optical
+    # GIVEN the circle with birds beside the target in half the frames, pulling the
+    # detection by up to 0.72 px, and the same with a 20 px pull
+    sc = _short(duration_s=12.0)
+    _, ch = _run_optical(sc, optical(), scene=O.OpticalScene(birds_p=0.5))
+    _, ch_far = _run_optical(sc, optical(), scene=O.OpticalScene(birds_p=0.5, birds_pull_px=20.0))
+    _, ch_none = _run_optical(sc, optical(), scene=O.OpticalScene())
+    # THEN about half the detections are merged, none counted on a distractor (a bird's
+    # pull leaves the detection on the target), and they are fused
+    c = ch.counters
+    assert 0.4 * c["detections"] < c["merged"] < 0.6 * c["detections"]
+    assert c["distractor"] == 0 and c["merged_fused"] > 0
+    assert ch_none.counters["merged"] == 0 and "merged_max_err_px" not in ch_none.counters
+    # and the pull is what moves them off the target: a 20 px pull takes them further
+    assert ch_far.counters["merged_max_err_px"] > c["merged_max_err_px"] + 5.0
+
+
+def test_optical_second_aircraft_pulls_only_within_its_near_distance():
+    from bench.tracking import optical as O
+    from bench.tracking.configs import optical
+    # GIVEN a second aircraft crossing through the target's image at t = 8 s
+    sc = _short(duration_s=12.0)
+    scene = O.OpticalScene(second_t_s=8.0, second_miss_deg=0.02)
+    _, ch = _run_optical(sc, optical(), scene=scene)
+    _, ch_all = _run_optical(sc, optical(), scene=replace(scene, second_p=1.0))
+    # THEN only frames near the crossing are pulled (within 2 target sizes at 2 deg/s:
+    # a few seconds of the 12 s), about the measured share of them (65 of 191), and at
+    # most one is nearer the other aircraft than the target by more than 1 px
+    n_all = ch_all.counters["merged"] + ch_all.counters["distractor"]
+    assert 0 < n_all < 0.4 * ch_all.counters["detections"]
+    assert 0.15 * n_all < ch.counters["merged"] + ch.counters["distractor"] < 0.6 * n_all
+    assert ch_all.counters["distractor"] <= 1
+
+
 def test_optical_error_model_reads_the_optical_services_file(tmp_path):
     import json
     from bench.tracking import optical as O

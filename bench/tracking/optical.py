@@ -5,7 +5,7 @@
          sees where the gimbal really points)
       ─▶ camera (frames at frame_rate_hz, capture at the tick): the true target's offset
          from the TRUE boresight in camera axes, at the zoom camera's FOV; in frame?
-         hidden by a cloud? glare? a bird or a second aircraft taken instead?
+         hidden by a cloud? glare? the detection pulled toward a bird or a second aircraft?
       ─▶ detector error model (centroid sigma vs size and blur, misses, false detections;
          its reported sigma is its calibrated sigma)
       ─▶ the detection reports the ENCODER angles interpolated at its stamped capture time
@@ -162,21 +162,42 @@ def load_error_model(path: Path = ERROR_MODEL_PATH) -> ErrorModel:
 # -- the camera and the scene ------------------------------------------------------------------
 
 
+# The real detector's merged detections (OpticalScene): `tracker bench optical --kinds
+# birds,second,large --sizes 640x360 --seeds 0,1,2,3 --trackers ""` at commit 1079c52
+MERGED_BIRDS_P = 19.0 / 1600.0          # birds + large: frames pulled > 3 sigma toward a bird
+MERGED_BIRDS_PULL_PX = 0.72             # the largest such pull (12 px and 50 px targets alike)
+MERGED_SECOND_NEAR_SIZES = 2.0          # the second aircraft within 2 target sizes ...
+MERGED_SECOND_P = 65.0 / 191.0          # ... pulls the detection > 3 sigma toward it in 65 of 191 frames
+MERGED_SECOND_PULL_PX = 1.60            # the largest such pull (12 px targets)
+ON_DISTRACTOR_PX = 1.0                  # bench_optical.COINCIDENT_PX: within this of the target it is on it
+
+
 @dataclass(frozen=True)
 class OpticalScene:
     """What the camera sees besides the target, and the video timing.
 
     clouds: ((start_s, duration_s), ...) windows when a cloud hides the target;
     sun_az_deg / sun_el_deg / sun_radius_deg: the sun and its glare (None: no sun);
-    birds_p: per frame, probability that a bird crosses the target's blob and the
-    detector reports the merged blob (between the two: up to half the merge
-    distance, the target's half size + 2 px, off the target); the default rate in
-    the suite is the real detector's measured one (7 of 800 frames of the optical
-    benchmark's birds sequences). Second aircraft: crosses the target's image at
-    second_t_s, second_rate_deg_s across, second_miss_deg below it; only when its
-    image is within the merge distance of the target's is the merged blob reported
-    (with probability second_p per frame): the real detector's lock never took a
-    distractor apart from the target."""
+    merged detections: a bird or a second aircraft beside or across the target's
+    blob pulls the detection toward it (the detection stays on the target: the
+    real detector's lock never took a distractor apart from the target, 0 frames
+    on a distractor of 2400 in `tracker bench optical`). The rates and pulls
+    below are `tracker bench optical --kinds birds,second,large --sizes 640x360
+    --seeds 0,1,2,3 --trackers ""` at commit 1079c52 (its "merged detections"
+    lines: frames whose error's component toward the nearest distractor exceeds
+    3 times the detection's own sigma, MERGED_*):
+    birds_p: per frame, the probability that a bird pulls the detection, by up
+    to birds_pull_px (in a 640 px wide image; uniform, any direction): birds and
+    large 19 of 1600 frames, the largest pull 0.72 px on both the 12 px and the
+    50 px targets (the pull does not grow with the target's size). Second
+    aircraft: crosses the target's image at second_t_s, second_rate_deg_s
+    across, second_miss_deg below it; while its image is within
+    second_near_sizes target sizes of the target's, with probability second_p
+    per frame the detection is pulled toward it by up to second_pull_px: second
+    65 of the 191 frames within 2 target sizes, the largest pull 1.60 px (12 px
+    targets). A pulled detection is counted "merged"; "distractor" only when it
+    is nearer the distractor than the target and more than 1 px off the target
+    (the optical benchmark's "on a distractor")."""
 
     frame_rate_hz: float = 25.0
     image_width_px: int = 640           # the calibration's (and tracker sim's) 640x360
@@ -189,10 +210,13 @@ class OpticalScene:
     sun_el_deg: float | None = None
     sun_radius_deg: float = 3.0
     birds_p: float = 0.0
+    birds_pull_px: float = MERGED_BIRDS_PULL_PX
     second_t_s: float | None = None
     second_rate_deg_s: float = 2.0
     second_miss_deg: float = 0.3
-    second_p: float = 0.3
+    second_p: float = MERGED_SECOND_P
+    second_near_sizes: float = MERGED_SECOND_NEAR_SIZES
+    second_pull_px: float = MERGED_SECOND_PULL_PX
     # "model": the detector's error model; "real": the renderer (common/models/camera_render.py)
     # draws each frame at real_width_px x real_height_px, JPEG round trip, and the optical
     # service's own cores (common/optical: detector + lock) decide
@@ -257,7 +281,8 @@ def run_chain_optical(sc, cfg, stream, fit: str, truth_pos: np.ndarray, scene: O
     rng_scene = rng_stream(sc.seed, "optical.scene")
     counters = {"fixes_in": 0, "fixes_invalid": 0, "fixes_accepted": 0, "fixes_rejected": 0,
                 "frames": 0, "in_frame": 0, "hidden": 0, "detections": 0, "false": 0,
-                "distractor": 0, "distractor_fused": 0, "false_fused": 0, "bearings_fused": 0,
+                "distractor": 0, "distractor_fused": 0, "merged": 0, "merged_fused": 0,
+                "false_fused": 0, "bearings_fused": 0,
                 "bearings_rejected": 0}
     el_true = np.empty(n)
     az_true = np.empty(n)
@@ -339,25 +364,26 @@ def run_chain_optical(sc, cfg, stream, fit: str, truth_pos: np.ndarray, scene: O
                     pm = max(pm, err.p_miss_glare)
                 if u_draw[0] >= pm:
                     det = (ox + gx * sig, oy + gy * sig, sig, "target")
-            # distractors, as the real detector meets them (docs/optical.md, "Figures"):
-            # it never takes a distractor apart from the target (its lock follows the
-            # prior and refuses size jumps), but when one crosses the target's blob the
-            # two merge and the detection sits between them (8 of 4800 frames)
-            merge_px = size_px / 2.0 + 2.0
+            # merged detections, as the real detector gives them (OpticalScene): a
+            # distractor beside or across the target's blob pulls the detection toward it
             if scene.second_t_s is not None and det is not None:
                 sx = math.radians(scene.second_rate_deg_s * (t - scene.second_t_s))
                 sy = -math.radians(scene.second_miss_deg)
-                sep_px = math.hypot(sx, sy) / px_rad
-                if sep_px <= merge_px and u_draw[1] < scene.second_p:
-                    det = (det[0] + sx / 2.0, det[1] + sy / 2.0, sig, "distractor")
+                sep = math.hypot(sx, sy)
+                if sep <= scene.second_near_sizes * size_px * px_rad and u_draw[1] < scene.second_p:
+                    pull = rng_scene.uniform(0.0, scene.second_pull_px) * px_rad
+                    dx, dy = det[0] + pull * sx / sep, det[1] + pull * sy / sep
+                    e_t = math.hypot(dx - ox, dy - oy)
+                    on_it = e_t > ON_DISTRACTOR_PX * px_rad and math.hypot(dx - ox - sx, dy - oy - sy) < e_t
+                    det = (dx, dy, sig, "distractor" if on_it else "merged")
             if scene.birds_p > 0.0 and det is not None and u_draw[2] < scene.birds_p:
                 ang = rng_scene.uniform(0.0, 2.0 * math.pi)
-                half = rng_scene.uniform(0.0, merge_px / 2.0) * px_rad
-                det = (det[0] + half * math.cos(ang), det[1] + half * math.sin(ang), sig, "distractor")
-            if det is not None and det[3] == "distractor":
-                counters["distractor_max_err_px"] = max(
-                    counters.get("distractor_max_err_px", 0),
-                    int(math.ceil(math.hypot(det[0] - ox, det[1] - oy) / px_rad)))
+                pull = rng_scene.uniform(0.0, scene.birds_pull_px) * px_rad
+                det = (det[0] + pull * math.cos(ang), det[1] + pull * math.sin(ang), sig, "merged")
+            if det is not None and det[3] in ("distractor", "merged"):
+                k_max = det[3] + "_max_err_px"
+                counters[k_max] = max(counters.get(k_max, 0.0),
+                                      round(math.hypot(det[0] - ox, det[1] - oy) / px_rad, 2))
             if u_draw[3] < err.p_false:
                 bx, by = rng_scene.uniform(-0.5, 0.5, 2)
                 det = (bx * hfov, by * vfov, err.sigma_at(size_px) * px_rad, "false")
@@ -415,10 +441,8 @@ def run_chain_optical(sc, cfg, stream, fit: str, truth_pos: np.ndarray, scene: O
             res = kf.update_bearing(br, t_arr)
             if res.accepted:
                 counters["bearings_fused"] += 1
-                if det[3] == "distractor":
-                    counters["distractor_fused"] += 1
-                elif det[3] == "false":
-                    counters["false_fused"] += 1
+                if det[3] in ("distractor", "merged", "false"):
+                    counters[det[3] + "_fused"] += 1
             else:
                 counters["bearings_rejected"] += 1
             locked_zoom.on_detection(t_arr, True, tracking, det[0], det[1])

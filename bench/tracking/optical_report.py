@@ -86,7 +86,8 @@ def run(args) -> int:
     p("| scenario | fit | GPS-only ° | l1l5 ref ° | **optical** ° | target ° | optical / GPS-only | "
       "in frame, GPS-only table %: l1l5 / optical (worst seed) | in frame at commanded zoom % "
       "(worst seed) | floor: perfect estimate, same zoom % (worst seed) | "
-      "apparent size vs GPS-only rule: achieved (hindsight bound) | locked % | distractor bearings fused (merged blobs) |")
+      "apparent size vs GPS-only rule: achieved (hindsight bound) | locked % | bearings fused: on a distractor; "
+      "merged (pulled toward one, on the target) |")
     p("|" + "---|" * 13)
     targets = []
     for spec in specs:
@@ -130,8 +131,8 @@ def run(args) -> int:
               f"({_f(100 * o['in_fov_perfect_min'], 1) if 'in_fov_perfect_min' in o else '—'}) | "
               f"{_f(o['apparent_ratio'])}x ({_f(o.get('apparent_ratio_hindsight'))}x) | "
               f"{_f(100 * o['locked_frac'], 1)} | {o.get('n_distractor_fused', 0)} of "
-              f"{o.get('n_distractor', 0)}" +
-              (f" merged, <= {o['distractor_max_err_px']} px off" if o.get("distractor_max_err_px") else "") +
+              f"{o.get('n_distractor', 0)}; {o.get('n_merged_fused', 0)} of {o.get('n_merged', 0)} merged" +
+              (f", <= {o['merged_max_err_px']:.1f} px off" if o.get("merged_max_err_px") else "") +
               f" (+{o.get('n_false_fused', 0)} of {o.get('n_false', 0)} false) |")
     p()
     p("## The locked zoom's size against its bounds (every scenario)")
@@ -194,10 +195,11 @@ def run(args) -> int:
             if o:
                 targets.append((o.get("n_distractor_fused", 0) == 0,
                                 f"{spec.name}/{fit}: no distractor bearing fused "
-                                f"({o.get('n_distractor_fused', 0)}" +
-                                (f": merged blobs, the detection <= {o['distractor_max_err_px']} px "
-                                 "off the target, as the real detector reports them" if
-                                 o.get("distractor_max_err_px") else "") + ")"))
+                                f"({o.get('n_distractor_fused', 0)} of {o.get('n_distractor', 0)} detections "
+                                "nearer a distractor than the target" +
+                                (f"; {o.get('n_merged_fused', 0)} merged detections fused, on the target, "
+                                 f"<= {o['merged_max_err_px']:.1f} px off it, as the real detector gives them"
+                                 if o.get("n_merged") else "") + ")"))
     if jit:
         p("## Sensitivity: capture-time stamp jitter, detection latency, frame rate (circle)")
         p()

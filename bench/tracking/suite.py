@@ -79,11 +79,12 @@ OPTICAL_EXTRA = (
     ScenarioSpec("sun", base="hover", note="hover with the sun behind the target (glare)",
                  sun_on_target=True, scene=O.OpticalScene(sun_radius_deg=3.0)),
     ScenarioSpec("birds", 60.0, dynamic=True, base="circle",
-                 note="the circle; birds cross the target's blob: the merged blob reported in 7 of 800 frames (the real detector's rate)",
-                 scene=O.OpticalScene(birds_p=7.0 / 800.0)),
+                 note="the circle; birds cross the target's blob: the detection pulled toward one in 19 of "
+                      "1600 frames, by <= 0.72 px (the real detector's, measured)",
+                 scene=O.OpticalScene(birds_p=O.MERGED_BIRDS_P)),
     ScenarioSpec("second_aircraft", base="flyby", dynamic=True,
                  note="the flyby; a second aircraft crosses through the target's image at t = 20 s",
-                 scene=O.OpticalScene(second_t_s=20.0, second_miss_deg=0.02, second_p=1.0)),
+                 scene=O.OpticalScene(second_t_s=20.0, second_miss_deg=0.02)),
 )
 OPTICAL_SUITE = SUITE + OPTICAL_EXTRA
 SUITE_BY_NAME.update({s.name: s for s in OPTICAL_EXTRA})
@@ -417,12 +418,14 @@ def aggregate(results: list[dict]) -> dict:
         if all("occl_below_gps_s" in r for r in rs):
             a["occl_below_gps_s_min"] = float(np.min([r["occl_below_gps_s"] for r in rs]))
             a["occl_below_gps_s_mean"] = float(np.mean([r["occl_below_gps_s"] for r in rs]))
-        for k in ("distractor", "distractor_fused", "false", "false_fused", "bearings_fused",
+        for k in ("distractor", "distractor_fused", "merged", "merged_fused", "false", "false_fused",
+                  "bearings_fused",
                   "bearings_rejected", "bearing_bias_resets", "real_found", "real_on_target",
                   "real_off_target"):
             if all(k in r.get("counters", {}) for r in rs):
                 a["n_" + k] = int(sum(r["counters"][k] for r in rs))
-        if any("distractor_max_err_px" in r.get("counters", {}) for r in rs):
-            a["distractor_max_err_px"] = int(max(r["counters"].get("distractor_max_err_px", 0) for r in rs))
+        for k in ("distractor_max_err_px", "merged_max_err_px"):
+            if any(k in r.get("counters", {}) for r in rs):
+                a[k] = float(max(r["counters"].get(k, 0) for r in rs))
         out[key] = a
     return out
