@@ -42,7 +42,8 @@ from common.estimation.fixes import FixConverter
 from common.pointing.law import PointingLaw, TrackSample
 from common.pointing.mount import MountModel, TravelLimits
 from common.pointing.safety_gate import SafetyGate
-from common.zoom import LockedZoom, LockedZoomParams, ZoomScheduler
+from common.zoom import (DEFAULT_20X_FOV_TABLE, LockedZoom, LockedZoomParams, ZoomScheduler,
+                         uncertainty_ceiling_pos)
 
 from bench.tracking import composer as C
 
@@ -306,6 +307,7 @@ def run_chain_optical(sc, cfg, stream, fit: str, truth_pos: np.ndarray, scene: O
     fi = 0
     seq = 0
     last_range = math.nan
+    last_sigma = math.nan
     from_state = TrackSample.from_track_state
     prev_cmd = (el0_rad, az0_rad)
     prev_bore = None
@@ -422,6 +424,7 @@ def run_chain_optical(sc, cfg, stream, fit: str, truth_pos: np.ndarray, scene: O
             if sp is not None:
                 gate.on_setpoint(tf, sp)
                 last_range = sp.slant_range_m
+                last_sigma = sp.sigma_rad
                 out.gate_tick(tf)
         # detections that arrived since the last tick (estimator and zoom service)
         while pending and pending[0][0] <= t:
@@ -461,6 +464,7 @@ def run_chain_optical(sc, cfg, stream, fit: str, truth_pos: np.ndarray, scene: O
         if sp is not None:
             gate.on_setpoint(t, sp)
             last_range = sp.slant_range_m
+            last_sigma = sp.sigma_rad
         # downstream: the gate and the zoom (with the locked floor), and the shadow zoom
         if not out.started:
             gate.on_feedback(t, el0_rad, az0_rad)
@@ -469,8 +473,13 @@ def run_chain_optical(sc, cfg, stream, fit: str, truth_pos: np.ndarray, scene: O
         prev_cmd = out.cur
         if k % C.ZOOM_EVERY == 0:
             floor = locked_zoom.floor_pos(t, last_range)
-            # far away (table at or near the tele end) the measured error may widen it
-            ceiling = locked_zoom.ceiling_pos(t, last_range, out.zoom.table.zoom_for_range(last_range))
+            # as the zoom service: the track uncertainty's ceiling (the setpoint's
+            # sigma_rad), and while locked the measured error's, the lower of the two
+            ceiling = (uncertainty_ceiling_pos(DEFAULT_20X_FOV_TABLE, last_sigma, last_range, C.TARGET_SPAN_M)
+                       if math.isfinite(last_range) else None)
+            wide = locked_zoom.ceiling_pos(t, last_range, out.zoom.table.zoom_for_range(last_range))
+            if wide is not None and (ceiling is None or wide < ceiling):
+                ceiling = wide
             dz = out.zoom.update(t, last_range, floor, ceiling)
             if dz.send:
                 out.cam.command(t + C.VISCA_DELAY_S, dz.target_pos)
