@@ -228,6 +228,7 @@ class OpticalScene:
     detector: str = "model"
     real_width_px: int = 320
     real_height_px: int = 180
+    real_birds: int = 0         # the real detector's frames: this many random bird crossings over the run
 
     def key(self) -> dict:
         return asdict(self)
@@ -294,7 +295,7 @@ def run_chain_optical(sc, cfg, stream, fit: str, truth_pos: np.ndarray, scene: O
     frame_every = max(1, int(round(C.TICK_HZ / scene.frame_rate_hz)))
     real = _RealDetector(sc, scene, mount) if scene.detector == "real" else None
     if real is not None:
-        counters.update(real_frames=0, real_found=0, real_on_target=0, real_off_target=0)
+        counters.update(real_frames=0, real_found=0, real_on_target=0, real_off_target=0, real_merged=0)
     sun = None
     if scene.sun_az_deg is not None:
         sa, se = math.radians(scene.sun_az_deg), math.radians(scene.sun_el_deg)
@@ -503,7 +504,8 @@ class _RealDetector:
         from common.models.camera_render import CameraRenderer, OpticalConfig
         from common.optical.lock import OpticalTracker
         self.cfg = OpticalConfig(width_px=scene.real_width_px, height_px=scene.real_height_px,
-                                 fps=scene.frame_rate_hz, cloud_count=0, wingspan_m=scene.target_span_m)
+                                 fps=scene.frame_rate_hz, cloud_count=0, wingspan_m=scene.target_span_m,
+                                 birds=scene.real_birds, bird_window_s=max(float(sc.duration_s), 1.0))
         self.camera = self.cfg.camera()
         self.renderer = CameraRenderer(self.cfg, self.camera, mount, seed=sc.seed)
         self.tracker = OpticalTracker(self.camera, mount)
@@ -543,7 +545,17 @@ class _RealDetector:
               math.hypot(fo.centroid_x_px - truth.centroid_u_px,
                          fo.centroid_y_px - truth.centroid_v_px) <= max(3.0, 0.5 * truth.size_px))
         counters["real_on_target" if on else "real_off_target"] += 1
-        return (fo.offset_x_rad, fo.offset_y_rad, fo.sigma_x_rad, "target" if on else "distractor",
+        kind = "target" if on else "distractor"
+        if on and truth.distractors_uv_px:
+            # pulled toward a distractor beyond its own error: merged (bench_optical's measure)
+            from bench.bench_optical import PULL_SIGMAS, distractor_pull
+            _, pull = distractor_pull(truth, fo)
+            if pull > PULL_SIGMAS * fo.sigma_px:
+                kind = "merged"
+                counters["real_merged"] += 1
+                counters["real_merged_max_pull_px"] = max(counters.get("real_merged_max_pull_px", 0.0),
+                                                          round(pull, 2))
+        return (fo.offset_x_rad, fo.offset_y_rad, fo.sigma_x_rad, kind,
                 fo.el_shaft_rad, fo.az_shaft_rad, fo.sigma_x_rad, fo.sigma_y_rad,
                 fo.lock_state == "tracking")
 

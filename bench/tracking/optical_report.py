@@ -46,6 +46,11 @@ ORACLE = optical(name="optical[oracle bias]", label="oracle: the exact GPS-track
 REAL = optical(name="optical[real detector]", label="real detector on rendered 320x180 frames, 12.5 fps",
                detector="real", frame_rate_hz=12.5)
 REAL_MODEL = "optical[12.5fps]"
+# the real detector with birds in its frames: random crossings (the renderer's, docs/simulators.md),
+# what the fast path's merged-detection model stands in for
+REAL_BIRDS = optical(name="optical[real detector, birds]",
+                     label="real detector, 20 random bird crossings in 60 s", detector="real",
+                     frame_rate_hz=12.5, real_birds=20)
 
 
 def run(args) -> int:
@@ -65,7 +70,7 @@ def run(args) -> int:
     ref = U.aggregate(U.run([ours()], l1l5, args.seeds, fits, jobs=args.jobs, label="l1l5 reference",
                             gps_floor=False, fresh=args.fresh)) if l1l5 else {}
     jit_specs = tuple(s for s in specs if s.name == "circle")
-    jit = U.aggregate(U.run(jitter_configs() + [REAL], jit_specs, args.seeds, fits, jobs=args.jobs,
+    jit = U.aggregate(U.run(jitter_configs() + [REAL, REAL_BIRDS], jit_specs, args.seeds, fits, jobs=args.jobs,
                             label="jitter, real detector", gps_floor=False,
                             fresh=args.fresh)) if jit_specs else {}
     em = O.load_error_model()
@@ -238,6 +243,20 @@ def run(args) -> int:
             targets.append((b.get("n_real_off_target", 0) == 0,
                             f"circle/{fit}: real detector: no frame found off the target "
                             f"({b.get('n_real_off_target', 0)})"))
+        for fit in fits:
+            c = jit.get(("circle", REAL_BIRDS.name, fit))
+            if not c:
+                continue
+            p(f"| {fit}, with birds ({REAL_BIRDS.label}) | — | {_f(c['rms_deg'])} | — | — | "
+              f"{c.get('n_real_found', 0)} / {c.get('n_real_on_target', 0)} / {c.get('n_real_off_target', 0)}; "
+              f"merged (pulled > 3 sigma toward a bird) {c.get('n_real_merged', 0)}, <= "
+              f"{c.get('real_merged_max_pull_px', 0.0):.2f} px in a {O.OpticalScene().real_width_px} px wide frame, fused "
+              f"{c.get('n_merged_fused', 0)}; off target fused {c.get('n_distractor_fused', 0)} | "
+              f"— / {_f(100 * c['in_fov'], 1)} |")
+            targets.append((c.get("n_distractor_fused", 0) == 0,
+                            f"circle/{fit}: real detector with birds: no bearing off the target fused "
+                            f"({c.get('n_distractor_fused', 0)} of {c.get('n_real_off_target', 0)} off; "
+                            f"{c.get('n_real_merged', 0)} merged frames)"))
         p()
     p("## Summary for the README (fast fit)")
     p()

@@ -421,10 +421,10 @@ def aggregate(results: list[dict]) -> dict:
         for k in ("distractor", "distractor_fused", "merged", "merged_fused", "false", "false_fused",
                   "bearings_fused",
                   "bearings_rejected", "bearing_bias_resets", "real_found", "real_on_target",
-                  "real_off_target"):
+                  "real_off_target", "real_merged"):
             if all(k in r.get("counters", {}) for r in rs):
                 a["n_" + k] = int(sum(r["counters"][k] for r in rs))
-        for k in ("distractor_max_err_px", "merged_max_err_px"):
+        for k in ("distractor_max_err_px", "merged_max_err_px", "real_merged_max_pull_px"):
             if any(k in r.get("counters", {}) for r in rs):
                 a[k] = float(max(r["counters"].get(k, 0) for r in rs))
         out[key] = a
