@@ -531,7 +531,7 @@ class LockedZoomParams:
         "tracked detections before the floor applies", "int", live=True)
     peak_margin: float = param(1.1, 0.0, 10.0, "",
         "the frame's half height also covers peak_margin x the envelope of the offsets seen (0: RMS only)", live=True)
-    peak_decay_s: float = param(4.0, 0.1, 60.0, "s",
+    peak_decay_s: float = param(2.0, 0.1, 60.0, "s",
         "the offsets' envelope rises at once and decays with this time constant", live=True)
     lead_s: float = param(0.3, 0.0, 10.0, "s",
         "the envelope also takes each offset extrapolated this far along its rate (the error's growth while the lens moves)", live=True)
