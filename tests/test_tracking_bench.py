@@ -345,6 +345,25 @@ def test_optical_second_aircraft_pulls_only_within_its_near_distance():
     assert ch_all.counters["distractor"] <= 1
 
 
+def test_optical_real_detector_with_birds_stays_on_the_target():
+    pytest.importorskip("cv2")
+    from bench.tracking import optical as O
+    from bench.tracking.configs import optical
+    # GIVEN the circle seen by the real detector on rendered frames, with and without
+    # random birds crossing near the line of sight
+    sc = _short(duration_s=12.0)
+    scene = O.OpticalScene(detector="real", frame_rate_hz=12.5)
+    _, ch = _run_optical(sc, optical(), scene=replace(scene, real_birds=8))
+    _, ch0 = _run_optical(sc, optical(), scene=scene)
+    c = ch.counters
+    # THEN it finds the target in most frames and never off it; the frames a bird pulls
+    # (> 3 sigma toward it) are counted apart from the clean ones, and only with birds
+    assert c["real_found"] > 0.6 * c["real_frames"]
+    assert c["real_off_target"] == 0 and c["distractor_fused"] == 0
+    assert c["real_merged"] == c["merged"] > 0
+    assert ch0.counters["real_merged"] == 0 and ch0.counters["real_off_target"] == 0
+
+
 def test_optical_error_model_reads_the_optical_services_file(tmp_path):
     import json
     from bench.tracking import optical as O
