@@ -165,6 +165,8 @@ class LockParams:
         "a blob with less support than this x the locked area is partly hidden: it does not refresh the target's look", live=True)
     clean_max_bg_ratio: float = param(0.5, 0.0, 100.0, "",
         "a blob whose background spread is above this x its contrast (a cloud's edge beside it) does not refresh the target's look", live=True)
+    look_growth_max: float = param(1.1, 1.0, 10.0, "",
+        "a blob whose support is above this x the target's look (+ 4 px; range- and zoom-scaled) does not refresh the look: something joined it", live=True)
     attach_min_px: int = param(8, 1, 1000, "px",
         "pixels darker than the target's look beside it that make a blob 'merged' (something touches the target)", "int", live=True)
     thin_kernel_ratio: float = param(0.3, 0.2, 2.0, "",
@@ -340,7 +342,9 @@ class OpticalTracker:
         self._size_rad = NAN
         self._area_sr = NAN          # (sqrt(area) - PSF_SQRT_AREA_PX) / f, rad
         self._range_m = NAN          # the track range the offset and sizes above are for
-        self._last_support = None    # (support px, track range m or NaN, f_px) of the last accepted blob
+        self._out_of_cloud = set()
+        self._t_cloud_exit_ns = 0      # the lock last retaken out of a cloud by the look
+        self._last_support = None    # (support px, track range m or NaN, f_px, area px) of the last accepted blob
         self._pol = 0
         self._sigma = NAN            # last measurement's 1-sigma (rad)
         self._innov2 = {}            # predictor -> mean square error per axis while locked (rad^2)
@@ -495,8 +499,12 @@ class OpticalTracker:
         n_near = 0   # objects inside the gate, whatever their tests said
         big = []     # blobs refused as too large for the remembered target
         ctx = (az_s, el_s, mount, hfov, have_shafts, pred, gate, exp_size, size_ratio)
+        self._out_of_cloud = set()     # ids of blobs taken back from `cloud_edge` by the look
         for b in blobs:
             why, near, c = self._test_blob(b, ctx)
+            if why == "cloud_edge" and self._look_out_of_cloud(res, b, c[0], gate):
+                why, near, c = self._test_blob(b, ctx, look_matched=True)
+                self._out_of_cloud.add(id(b))
             n_near += near
             if why:
                 rej[why] = rej.get(why, 0) + 1
@@ -554,7 +562,8 @@ class OpticalTracker:
                 self._count(out.reason)
         elif self._locked and self.state == "tracking" and roi != "outside" \
                 and not choice[1].support_px < p.clean_support_ratio * self._area_ref_px(f_px) \
-                and not choice[1].bg_range_dn > p.clean_max_bg_ratio * choice[1].peak_dn:
+                and not choice[1].bg_range_dn > p.clean_max_bg_ratio * choice[1].peak_dn \
+                and not self._grown_past_look(choice[1], f_px):
             # the look is refreshed on clean frames only: a blob smaller than
             # the locked area, or on a spread background (a cloud's edge
             # beside it), is partly hidden (going into or coming out of a
@@ -593,6 +602,22 @@ class OpticalTracker:
         self._count("found")
         return out
 
+    def _grown_past_look(self, b, f_px: float) -> bool:
+        """The blob has more support than the target's look (range- and
+        zoom-scaled) by look_growth_max (+ 4 px): something is joining it
+        (a second aircraft closing in over a few frames). Such a blob must
+        not become the look: a look refreshed from it explains what joined,
+        and the attach and pull tests then let the next, more merged blob
+        through (640x360 `second` seed 0: the look grew 55 -> 91 px with the
+        other aircraft in it, then 40 frames of splits 1.2-1.6 px off)."""
+        app = self._app
+        if app is None or not self._app_scale_ok(f_px, locked=False):
+            return False
+        k = f_px / app.f_px
+        if math.isfinite(self._app_range_m) and math.isfinite(self._range_m) and self._range_m > 0:
+            k *= self._app_range_m / self._range_m
+        return b.support_px > self.params.look_growth_max * app.support_px * max(k, 1.0) ** 2 + 4.0
+
     def _sole_of(self, cands, n_near, prior, exp_size) -> bool:
         """One compact candidate of the expected size alone in the track
         prior's gate (sole_* parameters)."""
@@ -603,7 +628,27 @@ class OpticalTracker:
         return bool(b.snr >= p.min_acquire_snr and b.elongation <= p.sole_max_elongation
                     and exp_size / p.sole_size_ratio - 2.0 <= b.size_px <= exp_size * p.sole_size_ratio + 3.0)
 
-    def _test_blob(self, b, ctx, thin: bool = False) -> tuple:
+    def _emerging(self, b, f_px: float) -> bool:
+        """The lock was retaken out of a cloud (_look_out_of_cloud) in the
+        last second and this blob is still partly hidden (support below
+        clean_support_ratio x the locked area): the target growing back to
+        its size. Its visible centroid is not its whole look's (1280x720
+        `clouds` seed 2, 48-36 % hidden: 0.8 px apart), so the pull test
+        does not apply, and it teaches no size."""
+        return bool(self._t_cloud_exit_ns and (self._t_now_ns - self._t_cloud_exit_ns) * 1e-9 <= 1.0
+                    and b.support_px < self.params.clean_support_ratio * self._area_ref_px(f_px))
+
+    def _look_out_of_cloud(self, res, b, dist: float, gate: float) -> bool:
+        """A blob refused as a cloud edge while the lock coasts (the target
+        went behind a cloud: the cloud tests are back on) is the target
+        coming out of it if it is in the gate and the target's stored look
+        matches it there (_looks_like_target: a cloud's notch does not).
+        640x360 `clouds` seed 2: the target 28-39 % hidden out of a cloud
+        edge, 2 frames refused as `cloud_edge` before it was clear of it."""
+        return bool(self._locked and self.state == "coasting" and self._app is not None
+                    and math.isfinite(dist) and dist <= gate and self._looks_like_target(res, b))
+
+    def _test_blob(self, b, ctx, thin: bool = False, look_matched: bool = False) -> tuple:
         """The candidate tests (docs/optical.md) on one blob -> (why refused
         or "", 1 if it is an object inside the gate, (dist, blob, az_el, ox, oy)).
         thin: found by the thin second look inside a larger blob, where the
@@ -628,7 +673,8 @@ class OpticalTracker:
         # cloud tests: not while tracking (its tight gate excludes cloud
         # gaps; a target going behind a cloud edge or motion-blurred is
         # what it must keep)
-        elif not thin and b.bg_range_dn > p.max_bg_range_ratio * b.peak_dn and self.state != "tracking":
+        elif not thin and not look_matched and b.bg_range_dn > p.max_bg_range_ratio * b.peak_dn \
+                and self.state != "tracking":
             why = "cloud_edge"
         elif b.sharpness < p.min_sharpness and self.state != "tracking":
             why = "soft"
@@ -825,6 +871,8 @@ class OpticalTracker:
             return False
         if not self._app_usable(fr[1]) or not math.isfinite(fr[2].pred_x_px):
             return False
+        if not robust and self._emerging(b, fr[1]):
+            return False
         if not robust and math.hypot(b.x_px - fr[2].pred_x_px, b.y_px - fr[2].pred_y_px) > fr[3] + self.params.pull_max_px:
             # the blob (alone, no larger than the look) is farther from the
             # prediction than the look is searched for: the prediction is off
@@ -1004,7 +1052,7 @@ class OpticalTracker:
             if not thin and math.isfinite(area) and b.support_px > area * p.area_jump_max + 6.0:
                 return None, "size_jump"
             if not thin and self._app is not None and math.isfinite(area) \
-                    and b.support_px > p.merge_area_ratio * area + 4.0:
+                    and b.support_px > p.merge_area_ratio * area + 4.0 and not self._core_steady(b, f_px):
                 # grown past its recent clean look: something joined it (its
                 # centroid is pulled); the caller splits it or says "merged"
                 return None, "merged"
@@ -1016,7 +1064,14 @@ class OpticalTracker:
                     e2 = (e[0] * e[0] + e[1] * e[1]) / 2.0     # per axis
                     old = self._innov2.get(name, NAN)
                     self._innov2[name] = e2 if not math.isfinite(old) else 0.9 * old + 0.1 * e2
-            if not self._update_lock(best, t, prior, f_px, teach_size=not thin):
+            # (a blob coming out of a cloud, partly hidden: like a thin
+            # look's, it does not teach the size or area, or the target's
+            # growing back to its size is refused as `merged`)
+            hidden = self._emerging(b, f_px)
+            if id(b) in self._out_of_cloud:
+                self._t_cloud_exit_ns = t
+            if not self._update_lock(best, t, prior, f_px, teach_size=not thin and not hidden
+                                     and id(b) not in self._out_of_cloud):
                 return None, "offset_runaway"
             return best, ""
         # not locked: tentatives (consistent candidates over frames)
@@ -1113,6 +1168,22 @@ class OpticalTracker:
         self._count("lock_acquired")
         return c, ""
 
+    def _core_steady(self, b, f_px: float) -> bool:
+        """The blob's core (its area above k_sigma) is no larger than the
+        last accepted blob's (range- and zoom-scaled, by merge_area_ratio +
+        2 px): its support grew at the low threshold's fringe only, which
+        noise does to a small target (1280x720 `sizes` seeds 0/3, 10 px:
+        support 55 -> 69 px with the core 45 -> 44 px, refused as `merged`).
+        What joins a blob (a bird, an aircraft) adds core pixels; the
+        attach and pull tests still run on it (larger than its look)."""
+        ls = self._last_support
+        if ls is None or len(ls) < 4:
+            return False
+        k = f_px / ls[2]
+        if math.isfinite(ls[1]) and math.isfinite(self._range_m) and self._range_m > 0:
+            k *= ls[1] / self._range_m
+        return b.area_px <= self.params.merge_area_ratio * ls[3] * k * k + 2.0
+
     def _area_ref_px(self, f_px: float) -> float:
         """The support (px) a blob of the locked target should have now: the
         locked area scaled with range and zoom, or, if larger, the last
@@ -1188,7 +1259,7 @@ class OpticalTracker:
             ka = 0.3 if a_sr > self._area_sr else 0.05
             self._size_rad += ks * (s_rad - self._size_rad)
             self._area_sr += ka * (a_sr - self._area_sr)
-        self._last_support = (b.support_px, self._range_m, f_px)
+        self._last_support = (b.support_px, self._range_m, f_px, b.area_px)
         self._t_last_ns = t
         self.state = "tracking"
         return True
