@@ -740,3 +740,77 @@ def test_while_zooming_the_sigma_grows_with_the_offset():
     assert oa.found and ob.found and ob.zooming and not oa.zooming
     assert ob.sigma_x_rad > oa.sigma_x_rad
     assert ob.sigma_x_rad == pytest.approx(math.hypot(oa.sigma_x_rad, 0.05 * abs(ob.offset_x_rad)), rel=0.05)
+
+
+def _run_bench_sequence(kind: str, seed: int, w: int, h: int):
+    """The optical benchmark's sequence run through the lock as the bench
+    does -> (the sequence's truths, the lock's outputs, the tracker)."""
+    from bench.bench_optical import counter_mask, make_sequence
+    seq = make_sequence(kind, seed, 200 if w == 640 else 100, w, h)
+    trk = OpticalTracker(CameraModel(w, h), detector=DetectorParams(mask_rects=counter_mask()))
+    outs = []
+    for k, (jpg, (t_ns, az, el, azr, elr, hfov, ts)) in enumerate(zip(seq.jpegs, seq.inputs)):
+        g = cv2.imdecode(np.frombuffer(jpg, np.uint8), cv2.IMREAD_GRAYSCALE)
+        outs.append(trk.process(FrameIn(t_ns=t_ns, frame_counter=k, gray=g, az_shaft_rad=az, el_shaft_rad=el,
+                                        az_rate_rad_s=azr, el_rate_rad_s=elr, hfov_rad=hfov,
+                                        prior=predict_track(ts, t_ns))))
+    return seq.truth, outs, trk
+
+
+def _recall_and_rms(truths, outs, hit_px: float = 2.0) -> tuple:
+    vis = hit = 0
+    errs = []
+    for tr, out in zip(truths, outs):
+        if out.found:
+            errs.append(_err(out, tr))
+        if tr.in_frame and tr.hidden_fraction <= 0.5 and tr.size_px >= 4:
+            vis += 1
+            hit += bool(out.found and _err(out, tr) <= hit_px)
+    return hit, vis, math.sqrt(sum(e * e for e in errs) / max(len(errs), 1))
+
+
+def test_a_second_aircraft_joining_the_targets_blob_never_becomes_its_look():
+    """GIVEN the optical benchmark's second-aircraft sequence (640x360, seed
+    0: the other aircraft passes over the target and out again, one blob
+    with it for ~10 frames, its support growing 55 -> 91 px) WHEN the
+    tracker runs THEN the centroid error is at most 0.4 px RMS, never 1.5
+    px. Before, each of those blobs became the target's look, the look
+    then explained the other aircraft, the attach and pull tests let the
+    next blob through (0.8-1.4 px off) and 40 frames of splits on that look
+    followed, 1.2-1.6 px off (0.67 px RMS)."""
+    truths, outs, trk = _run_bench_sequence("second", 0, 640, 360)
+    hit, vis, rms = _recall_and_rms(truths, outs)
+    assert vis >= 150 and hit >= 0.98 * vis, (hit, vis)
+    assert rms <= 0.4, rms
+    assert max(_err(o, tr) for tr, o in zip(truths, outs) if o.found) < 1.5
+
+
+@pytest.mark.parametrize("seed", [0, 3])
+def test_a_small_target_whose_support_grows_at_the_fringe_only_is_not_merged(seed):
+    """GIVEN the optical benchmark's size sweep at 1280x720 (seeds 0 and 3:
+    the target shrinking through 10 px and 4 px, alone in the sky) WHEN the
+    tracker runs THEN it is found in every frame it is visible. Before, a
+    frame whose support (above the low threshold) grew by noise at its
+    fringe, 55 -> 69 px with its core 45 -> 44 px, was refused as `merged`
+    (98.99 / 97.98 %)."""
+    truths, outs, trk = _run_bench_sequence("sizes", seed, 1280, 720)
+    hit, vis, rms = _recall_and_rms(truths, outs)
+    assert vis >= 90 and hit == vis, (hit, vis, [k for k, o in enumerate(outs) if not o.found])
+    assert rms <= 0.2, rms
+
+
+@pytest.mark.parametrize("w,h", [(640, 360), (1280, 720)])
+def test_a_target_coming_out_of_a_cloud_edge_is_retaken_on_its_look(w, h):
+    """GIVEN the optical benchmark's clouds sequence, seed 2 (the target out
+    of a full occlusion past a cloud's edge) WHEN the tracker runs THEN it
+    is found in at least 99 % of the frames it is visible, within 2 px,
+    at most 0.3 px RMS, and no frame is a detection away from it. Before,
+    the lock coasting after the occlusion, the target's blob 28-48 % hidden
+    on the cloud's edge was refused as `cloud_edge` (98.9 / 97.4 %); the
+    target's look now takes it back there, its visible centroid not held
+    against the whole look (pulled) while it grows back."""
+    truths, outs, trk = _run_bench_sequence("clouds", 2, w, h)
+    hit, vis, rms = _recall_and_rms(truths, outs)
+    assert hit >= 0.99 * vis, (hit, vis, [k for k, o in enumerate(outs) if not o.found])
+    assert rms <= 0.3, rms
+    assert all(_err(o, tr) <= max(3.0, tr.size_px) for tr, o in zip(truths, outs) if o.found)

@@ -165,8 +165,8 @@ class LockParams:
         "a blob with less support than this x the locked area is partly hidden: it does not refresh the target's look", live=True)
     clean_max_bg_ratio: float = param(0.5, 0.0, 100.0, "",
         "a blob whose background spread is above this x its contrast (a cloud's edge beside it) does not refresh the target's look", live=True)
-    look_growth_max: float = param(1.1, 1.0, 10.0, "",
-        "a blob whose support is above this x the target's look (+ 4 px; range- and zoom-scaled) does not refresh the look: something joined it", live=True)
+    look_growth_max: float = param(1.2, 1.0, 10.0, "",
+        "a blob whose core area is above this x the target's look's (+ 2 px; range- and zoom-scaled) does not refresh the look: something joined it", live=True)
     attach_min_px: int = param(8, 1, 1000, "px",
         "pixels darker than the target's look beside it that make a blob 'merged' (something touches the target)", "int", live=True)
     thin_kernel_ratio: float = param(0.3, 0.2, 2.0, "",
@@ -343,6 +343,7 @@ class OpticalTracker:
         self._area_sr = NAN          # (sqrt(area) - PSF_SQRT_AREA_PX) / f, rad
         self._range_m = NAN          # the track range the offset and sizes above are for
         self._out_of_cloud = set()
+        self._app_area_px, self._t_app_ns = 0, 0    # the look's core area (px), when it was taken
         self._t_cloud_exit_ns = 0      # the lock last retaken out of a cloud by the look
         self._last_support = None    # (support px, track range m or NaN, f_px, area px) of the last accepted blob
         self._pol = 0
@@ -563,7 +564,7 @@ class OpticalTracker:
         elif self._locked and self.state == "tracking" and roi != "outside" \
                 and not choice[1].support_px < p.clean_support_ratio * self._area_ref_px(f_px) \
                 and not choice[1].bg_range_dn > p.clean_max_bg_ratio * choice[1].peak_dn \
-                and not self._grown_past_look(choice[1], f_px):
+                and not self._grown_past_look(choice[1], blobs, f_px):
             # the look is refreshed on clean frames only: a blob smaller than
             # the locked area, or on a spread background (a cloud's edge
             # beside it), is partly hidden (going into or coming out of a
@@ -578,6 +579,8 @@ class OpticalTracker:
             if app is not None:
                 self._app = app
                 self._app_range_m = self._range_m
+                self._app_area_px = b0.area_px
+                self._t_app_ns = t
 
         dist, b, ae, ox, oy = choice
         sig_px = self.error_model.sigma_px(b.size_px, b.snr)
@@ -602,21 +605,30 @@ class OpticalTracker:
         self._count("found")
         return out
 
-    def _grown_past_look(self, b, f_px: float) -> bool:
-        """The blob has more support than the target's look (range- and
-        zoom-scaled) by look_growth_max (+ 4 px): something is joining it
-        (a second aircraft closing in over a few frames). Such a blob must
-        not become the look: a look refreshed from it explains what joined,
-        and the attach and pull tests then let the next, more merged blob
-        through (640x360 `second` seed 0: the look grew 55 -> 91 px with the
-        other aircraft in it, then 40 frames of splits 1.2-1.6 px off)."""
+    def _grown_past_look(self, b, blobs, f_px: float) -> bool:
+        """The blob's core (its area above k_sigma) is larger than the
+        target's look's (range- and zoom-scaled) by look_growth_max (+ 2
+        px): something is joining it (a second aircraft closing in over a
+        few frames). Such a blob must not become the look: a look refreshed
+        from it explains what joined, and the attach and pull tests then let
+        the next, more merged blob through (640x360 `second` seed 0: the
+        look's core grew 42 -> 71 px with the other aircraft in it, then 40
+        frames of splits 1.2-1.6 px off). The core, not the support: a
+        small target's support varies by 30 % frame to frame at the low
+        threshold's fringe. Held for split_max_s at most (a look taken
+        slightly hidden must not stay the look)."""
         app = self._app
-        if app is None or not self._app_scale_ok(f_px, locked=False):
+        if app is None or not self._app_scale_ok(f_px, locked=False) \
+                or (self._t_now_ns - self._t_app_ns) * 1e-9 > self.params.split_max_s \
+                or math.isfinite(self._app_range_m) != math.isfinite(self._range_m) \
+                or not self._something_near(b, blobs):
+            # (only with something near it: a target alone growing fast
+            # with range, 1280x720 `sizes`, refreshes its look every frame)
             return False
         k = f_px / app.f_px
         if math.isfinite(self._app_range_m) and math.isfinite(self._range_m) and self._range_m > 0:
             k *= self._app_range_m / self._range_m
-        return b.support_px > self.params.look_growth_max * app.support_px * max(k, 1.0) ** 2 + 4.0
+        return b.area_px > self.params.look_growth_max * self._app_area_px * max(k, 1.0) ** 2 + 2.0
 
     def _sole_of(self, cands, n_near, prior, exp_size) -> bool:
         """One compact candidate of the expected size alone in the track
@@ -789,11 +801,23 @@ class OpticalTracker:
             return True     # a merge seen in the last second: keep looking closely
         if sticky and self._t_beside_ns and (self._t_now_ns - self._t_beside_ns) * 1e-9 <= self.params.split_max_s:
             return True     # a blob beside it a moment ago (_without_separate)
-        app, mg = self._app, self.params.attach_margin_px
+        app = self._app
         ph, pw = app.patch.shape[0] - 6, app.patch.shape[1] - 6     # the look's box (appearance_of pads 3 px)
         x0, y0, x1, y1 = b.bbox
         if b.support_px > 1.15 * app.support_px + 4 or x1 - x0 > pw + 3 or y1 - y0 > ph + 3:
             return True
+        return self._something_near(b, blobs, sticky=False)
+
+    def _something_near(self, b, blobs, sticky: bool = True) -> bool:
+        """Another blob within attach_margin_px of the blob; sticky: or a
+        merge in the last second, or a blob beside it (_without_separate)
+        within split_max_s."""
+        if sticky and self._t_merge_ns and (self._t_now_ns - self._t_merge_ns) * 1e-9 <= 1.0:
+            return True
+        if sticky and self._t_beside_ns and (self._t_now_ns - self._t_beside_ns) * 1e-9 <= self.params.split_max_s:
+            return True
+        mg = self.params.attach_margin_px
+        x0, y0, x1, y1 = b.bbox
         return any(o is not b and o.polarity == self._pol and o.bbox[0] - mg <= x1 and x0 - mg <= o.bbox[2]
                    and o.bbox[1] - mg <= y1 and y0 - mg <= o.bbox[3] for o in blobs)
 
