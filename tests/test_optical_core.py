@@ -769,6 +769,21 @@ def _recall_and_rms(truths, outs, hit_px: float = 2.0) -> tuple:
     return hit, vis, math.sqrt(sum(e * e for e in errs) / max(len(errs), 1))
 
 
+def test_after_a_second_aircraft_leaves_the_target_a_look_it_spoilt_is_not_kept_by_splits():
+    """GIVEN the optical benchmark's second-aircraft sequence (640x360, seed
+    4) WHEN the tracker runs THEN the centroid error is at most 0.4 px RMS.
+    Before, the look taken from blobs the leaving aircraft was still part
+    of made the clean target, alone again, "pulled" every frame after the
+    crossing, and the splits on that look, 1.0-1.4 px off, ran to the end
+    of the sequence (0.83 px RMS): a blob alone, its core and support no
+    larger than the look's, has nothing that could pull it."""
+    truths, outs, trk = _run_bench_sequence("second", 4, 640, 360)
+    hit, vis, rms = _recall_and_rms(truths, outs)
+    assert vis >= 150 and hit >= 0.99 * vis, (hit, vis)
+    assert rms <= 0.4, rms
+    assert trk.counts.get("stale_look", 0) >= 1, trk.counts
+
+
 def test_a_second_aircraft_joining_the_targets_blob_never_becomes_its_look():
     """GIVEN the optical benchmark's second-aircraft sequence (640x360, seed
     0: the other aircraft passes over the target and out again, one blob

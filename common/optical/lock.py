@@ -66,6 +66,7 @@ STATES = ("searching", "tracking", "coasting", "lost")
 PSF_PX = 3.0              # what blur and the thresholds add to a blob's size (px), about
 PSF_SQRT_AREA_PX = 1.5    # ... and to the square root of its area
 PATH_RATE_SPAN_S = 0.3    # a carried split's rate: the line through the path's positions this recent ...
+ALONE_AREAS_N = 9         # looks taken with nothing near kept for the look-growth guard (their median)
 PATH_RATE_MIN_S = 0.1     # ... spanning at least this long (a split's 0.1-0.4 px over one frame is several px/s)
 
 
@@ -343,7 +344,8 @@ class OpticalTracker:
         self._area_sr = NAN          # (sqrt(area) - PSF_SQRT_AREA_PX) / f, rad
         self._range_m = NAN          # the track range the offset and sizes above are for
         self._out_of_cloud = set()
-        self._app_area_px, self._t_app_ns = 0, 0    # the look's core area (px), when it was taken
+        self._app_area_px = 0          # the look's core area (px)
+        self._alone_areas = []         # (core area px, f_px, range m) of the last looks taken with nothing near
         self._t_cloud_exit_ns = 0      # the lock last retaken out of a cloud by the look
         self._last_support = None    # (support px, track range m or NaN, f_px, area px) of the last accepted blob
         self._pol = 0
@@ -580,7 +582,9 @@ class OpticalTracker:
                 self._app = app
                 self._app_range_m = self._range_m
                 self._app_area_px = b0.area_px
-                self._t_app_ns = t
+                if not self._something_near(b0, blobs):
+                    self._alone_areas.append((b0.area_px, f_px, self._range_m))
+                    del self._alone_areas[:-ALONE_AREAS_N]
 
         dist, b, ae, ox, oy = choice
         sig_px = self.error_model.sigma_px(b.size_px, b.snr)
@@ -606,29 +610,34 @@ class OpticalTracker:
         return out
 
     def _grown_past_look(self, b, blobs, f_px: float) -> bool:
-        """The blob's core (its area above k_sigma) is larger than the
-        target's look's (range- and zoom-scaled) by look_growth_max (+ 2
-        px): something is joining it (a second aircraft closing in over a
-        few frames). Such a blob must not become the look: a look refreshed
-        from it explains what joined, and the attach and pull tests then let
-        the next, more merged blob through (640x360 `second` seed 0: the
-        look's core grew 42 -> 71 px with the other aircraft in it, then 40
-        frames of splits 1.2-1.6 px off). The core, not the support: a
-        small target's support varies by 30 % frame to frame at the low
-        threshold's fringe. Held for split_max_s at most (a look taken
-        slightly hidden must not stay the look)."""
-        app = self._app
-        if app is None or not self._app_scale_ok(f_px, locked=False) \
-                or (self._t_now_ns - self._t_app_ns) * 1e-9 > self.params.split_max_s \
-                or math.isfinite(self._app_range_m) != math.isfinite(self._range_m) \
-                or not self._something_near(b, blobs):
-            # (only with something near it: a target alone growing fast
-            # with range, 1280x720 `sizes`, refreshes its look every frame)
+        """With something near the blob (another blob within the attach
+        margin, a merge in the last second, a blob beside it a moment ago),
+        its core (area above k_sigma) is larger than the core of the last
+        look taken with nothing near (range- and zoom-scaled) by
+        look_growth_max (+ 2 px): something is joining it (a second aircraft
+        closing in or leaving over a few frames). Such a blob must not
+        become the look: a look refreshed from it explains what joined, and
+        the attach and pull tests then let the next, more merged blob
+        through (640x360 `second` seed 0: the look's core grew 42 -> 71 px
+        with the other aircraft in it, then 40 frames of splits 1.2-1.6 px
+        off). The core, not the support: a small target's support varies by
+        30 % frame to frame at the low threshold's fringe. Against the looks
+        with nothing near, not the last look (20 % a frame ratchets), and
+        their median, not the last (its core varies by 20 %: 37-50 px on
+        640x360 `birds` seed 1).
+        Nothing near: the look is refreshed (a target alone growing fast
+        with range, 1280x720 `sizes`)."""
+        if not self._alone_areas or not self._merged_lately():
             return False
-        k = f_px / app.f_px
-        if math.isfinite(self._app_range_m) and math.isfinite(self._range_m) and self._range_m > 0:
-            k *= self._app_range_m / self._range_m
-        return b.area_px > self.params.look_growth_max * self._app_area_px * max(k, 1.0) ** 2 + 2.0
+        scaled = []
+        for area, f0, r0 in self._alone_areas:
+            k = f_px / f0
+            if math.isfinite(r0) and math.isfinite(self._range_m) and self._range_m > 0:
+                k *= r0 / self._range_m
+            elif math.isfinite(r0) != math.isfinite(self._range_m):
+                continue
+            scaled.append(area * k * k)
+        return bool(scaled) and b.area_px > self.params.look_growth_max * float(np.median(scaled)) + 2.0
 
     def _sole_of(self, cands, n_near, prior, exp_size) -> bool:
         """One compact candidate of the expected size alone in the track
@@ -808,6 +817,23 @@ class OpticalTracker:
             return True
         return self._something_near(b, blobs, sticky=False)
 
+    def _merged_lately(self) -> bool:
+        """A merge (`merged`, `size_jump`) in the last second."""
+        return bool(self._t_merge_ns and (self._t_now_ns - self._t_merge_ns) * 1e-9 <= 1.0)
+
+    def _alone_as_its_look(self, b, fr) -> bool:
+        """No other blob within attach_margin_px (now), and the blob's core
+        (area above k_sigma) and support no larger than the look's (scaled;
+        + 2 px, + attach_min_px or 5 %): what pulls a centroid adds pixels
+        or is a blob beside it."""
+        app = self._app
+        k = fr[1] / app.f_px
+        if math.isfinite(self._app_range_m) and math.isfinite(self._range_m) and self._range_m > 0:
+            k *= self._app_range_m / self._range_m
+        return bool(self._app_area_px and not self._something_near(b, fr[0].blobs, sticky=False)
+                    and b.area_px <= self._app_area_px * k * k + 2.0
+                    and b.support_px <= app.support_px * k * k + max(self.params.attach_min_px, 0.05 * app.support_px))
+
     def _something_near(self, b, blobs, sticky: bool = True) -> bool:
         """Another blob within attach_margin_px of the blob; sticky: or a
         merge in the last second, or a blob beside it (_without_separate)
@@ -921,6 +947,13 @@ class OpticalTracker:
         # coming out of the cloud by more than that)
         lim = self.params.pull_max_px if m[4] == 0 or self._extent_px(fr[1]) > 0 else \
             min(self.params.pull_max_px, self.params.pull_near_px)
+        if math.hypot(m[0] - b.x_px, m[1] - b.y_px) > lim and self._alone_as_its_look(b, fr):
+            # nothing beside it and its core no larger than the look's: nothing
+            # can pull it; the look is off (taken from a blob something was
+            # leaving: 640x360 `second` seed 4, every frame after the crossing
+            # refused and split 1.0-1.4 px off on that look, to the end)
+            self._count("stale_look")
+            return False
         if math.hypot(m[0] - b.x_px, m[1] - b.y_px) > lim:
             self._pull = True
             return True
