@@ -167,7 +167,7 @@ class LockParams:
     clean_max_bg_ratio: float = param(0.5, 0.0, 100.0, "",
         "a blob whose background spread is above this x its contrast (a cloud's edge beside it) does not refresh the target's look", live=True)
     look_growth_max: float = param(1.2, 1.0, 10.0, "",
-        "a blob whose core area is above this x the target's look's (+ 2 px; range- and zoom-scaled) does not refresh the look: something joined it", live=True)
+        "after a merge, a blob whose core area is above this x the median core of the looks taken with nothing near (+ 2 px; range- and zoom-scaled) does not refresh the look: something is in it", live=True)
     attach_min_px: int = param(8, 1, 1000, "px",
         "pixels darker than the target's look beside it that make a blob 'merged' (something touches the target)", "int", live=True)
     thin_kernel_ratio: float = param(0.3, 0.2, 2.0, "",

@@ -310,7 +310,7 @@ def run(cfg: OpticalServiceConfig, bus: Bus, *, stop: threading.Event, ctx: Serv
                                        **{f"video_{k}": v for k, v in st.items()
                                           if isinstance(v, int) and not isinstance(v, bool)},
                                        **{f"reason_{k}": v for k, v in reasons.items() if k},
-                                       **{f"lock_{k}": tracker.counts.get(k, 0) for k in ("split", "thin", "thin_look")})
+                                       **{f"lock_{k}": tracker.counts.get(k, 0) for k in ("split", "thin", "thin_look", "stale_look")})
                 status.info.update(
                     lock_state=prev_state[0], source=cfg.video.source, video_state=st["state"],
                     frame_rate_hz=round(n_frames_window / dt, 2), found_rate_hz=round(n_found_window / dt, 2),
