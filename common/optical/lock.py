@@ -166,7 +166,7 @@ class LockParams:
         "a blob with less support than this x the locked area is partly hidden: it does not refresh the target's look", live=True)
     clean_max_bg_ratio: float = param(0.5, 0.0, 100.0, "",
         "a blob whose background spread is above this x its contrast (a cloud's edge beside it) does not refresh the target's look", live=True)
-    look_growth_max: float = param(1.2, 1.0, 10.0, "",
+    look_growth_max: float = param(1.3, 1.0, 10.0, "",
         "after a merge, a blob whose core area is above this x the median core of the looks taken with nothing near (+ 2 px; range- and zoom-scaled) does not refresh the look: something is in it", live=True)
     attach_min_px: int = param(8, 1, 1000, "px",
         "pixels darker than the target's look beside it that make a blob 'merged' (something touches the target)", "int", live=True)
@@ -822,15 +822,24 @@ class OpticalTracker:
         return bool(self._t_merge_ns and (self._t_now_ns - self._t_merge_ns) * 1e-9 <= 1.0)
 
     def _alone_as_its_look(self, b, fr) -> bool:
-        """No other blob within attach_margin_px (now), and the blob's core
-        (area above k_sigma) and support no larger than the look's (scaled;
-        + 2 px, + attach_min_px or 5 %): what pulls a centroid adds pixels
-        or is a blob beside it."""
+        """No other blob within attach_margin_px (now) but one farther
+        (what had merged with the target, seen apart from it: a blob
+        something is still part of has none beside it either; without this
+        the escape let a merged blob through on 640 `second` seed 3, 0.26
+        -> 0.41 px RMS), not on a cloud's edge (background spread at most clean_max_bg_ratio x its contrast:
+        a target partly hidden there has a centroid that is not its look's;
+        640 `clouds` seeds 0/2, 60-84 % hidden, taken 0.5-1.6 px off) and
+        its core (area above k_sigma) and support no larger than the look's
+        (scaled; + 2 px, + attach_min_px or 5 %): what pulls a centroid adds
+        pixels or is a blob beside it."""
         app = self._app
         k = fr[1] / app.f_px
         if math.isfinite(self._app_range_m) and math.isfinite(self._range_m) and self._range_m > 0:
             k *= self._app_range_m / self._range_m
-        return bool(self._app_area_px and not self._something_near(b, fr[0].blobs, sticky=False)
+        blobs = fr[0].blobs
+        return bool(self._app_area_px and not self._something_near(b, blobs, sticky=False)
+                    and any(o is not b and o.polarity == self._pol for o in blobs)
+                    and not b.bg_range_dn > self.params.clean_max_bg_ratio * b.peak_dn
                     and b.area_px <= self._app_area_px * k * k + 2.0
                     and b.support_px <= app.support_px * k * k + max(self.params.attach_min_px, 0.05 * app.support_px))
 
