@@ -66,6 +66,7 @@ STATES = ("searching", "tracking", "coasting", "lost")
 PSF_PX = 3.0              # what blur and the thresholds add to a blob's size (px), about
 PSF_SQRT_AREA_PX = 1.5    # ... and to the square root of its area
 PATH_RATE_SPAN_S = 0.3    # a carried split's rate: the line through the path's positions this recent ...
+ALONE_AREAS_N = 9         # looks taken with nothing near kept for the look-growth guard (their median)
 PATH_RATE_MIN_S = 0.1     # ... spanning at least this long (a split's 0.1-0.4 px over one frame is several px/s)
 
 
@@ -165,6 +166,8 @@ class LockParams:
         "a blob with less support than this x the locked area is partly hidden: it does not refresh the target's look", live=True)
     clean_max_bg_ratio: float = param(0.5, 0.0, 100.0, "",
         "a blob whose background spread is above this x its contrast (a cloud's edge beside it) does not refresh the target's look", live=True)
+    look_growth_max: float = param(1.3, 1.0, 10.0, "",
+        "after a merge, a blob whose core area is above this x the median core of the looks taken with nothing near (+ 2 px; range- and zoom-scaled) does not refresh the look: something is in it", live=True)
     attach_min_px: int = param(8, 1, 1000, "px",
         "pixels darker than the target's look beside it that make a blob 'merged' (something touches the target)", "int", live=True)
     thin_kernel_ratio: float = param(0.3, 0.2, 2.0, "",
@@ -340,7 +343,11 @@ class OpticalTracker:
         self._size_rad = NAN
         self._area_sr = NAN          # (sqrt(area) - PSF_SQRT_AREA_PX) / f, rad
         self._range_m = NAN          # the track range the offset and sizes above are for
-        self._last_support = None    # (support px, track range m or NaN, f_px) of the last accepted blob
+        self._out_of_cloud = set()
+        self._app_area_px = 0          # the look's core area (px)
+        self._alone_areas = []         # (core area px, f_px, range m) of the last looks taken with nothing near
+        self._t_cloud_exit_ns = 0      # the lock last retaken out of a cloud by the look
+        self._last_support = None    # (support px, track range m or NaN, f_px, area px) of the last accepted blob
         self._pol = 0
         self._sigma = NAN            # last measurement's 1-sigma (rad)
         self._innov2 = {}            # predictor -> mean square error per axis while locked (rad^2)
@@ -495,8 +502,12 @@ class OpticalTracker:
         n_near = 0   # objects inside the gate, whatever their tests said
         big = []     # blobs refused as too large for the remembered target
         ctx = (az_s, el_s, mount, hfov, have_shafts, pred, gate, exp_size, size_ratio)
+        self._out_of_cloud = set()     # ids of blobs taken back from `cloud_edge` by the look
         for b in blobs:
             why, near, c = self._test_blob(b, ctx)
+            if why == "cloud_edge" and self._look_out_of_cloud(res, b, c[0], gate):
+                why, near, c = self._test_blob(b, ctx, look_matched=True)
+                self._out_of_cloud.add(id(b))
             n_near += near
             if why:
                 rej[why] = rej.get(why, 0) + 1
@@ -554,7 +565,8 @@ class OpticalTracker:
                 self._count(out.reason)
         elif self._locked and self.state == "tracking" and roi != "outside" \
                 and not choice[1].support_px < p.clean_support_ratio * self._area_ref_px(f_px) \
-                and not choice[1].bg_range_dn > p.clean_max_bg_ratio * choice[1].peak_dn:
+                and not choice[1].bg_range_dn > p.clean_max_bg_ratio * choice[1].peak_dn \
+                and not self._grown_past_look(choice[1], blobs, f_px):
             # the look is refreshed on clean frames only: a blob smaller than
             # the locked area, or on a spread background (a cloud's edge
             # beside it), is partly hidden (going into or coming out of a
@@ -569,6 +581,10 @@ class OpticalTracker:
             if app is not None:
                 self._app = app
                 self._app_range_m = self._range_m
+                self._app_area_px = b0.area_px
+                if not self._something_near(b0, blobs):
+                    self._alone_areas.append((b0.area_px, f_px, self._range_m))
+                    del self._alone_areas[:-ALONE_AREAS_N]
 
         dist, b, ae, ox, oy = choice
         sig_px = self.error_model.sigma_px(b.size_px, b.snr)
@@ -593,6 +609,36 @@ class OpticalTracker:
         self._count("found")
         return out
 
+    def _grown_past_look(self, b, blobs, f_px: float) -> bool:
+        """With something near the blob (another blob within the attach
+        margin, a merge in the last second, a blob beside it a moment ago),
+        its core (area above k_sigma) is larger than the core of the last
+        look taken with nothing near (range- and zoom-scaled) by
+        look_growth_max (+ 2 px): something is joining it (a second aircraft
+        closing in or leaving over a few frames). Such a blob must not
+        become the look: a look refreshed from it explains what joined, and
+        the attach and pull tests then let the next, more merged blob
+        through (640x360 `second` seed 0: the look's core grew 42 -> 71 px
+        with the other aircraft in it, then 40 frames of splits 1.2-1.6 px
+        off). The core, not the support: a small target's support varies by
+        30 % frame to frame at the low threshold's fringe. Against the looks
+        with nothing near, not the last look (20 % a frame ratchets), and
+        their median, not the last (its core varies by 20 %: 37-50 px on
+        640x360 `birds` seed 1).
+        Nothing near: the look is refreshed (a target alone growing fast
+        with range, 1280x720 `sizes`)."""
+        if not self._alone_areas or not self._merged_lately():
+            return False
+        scaled = []
+        for area, f0, r0 in self._alone_areas:
+            k = f_px / f0
+            if math.isfinite(r0) and math.isfinite(self._range_m) and self._range_m > 0:
+                k *= r0 / self._range_m
+            elif math.isfinite(r0) != math.isfinite(self._range_m):
+                continue
+            scaled.append(area * k * k)
+        return bool(scaled) and b.area_px > self.params.look_growth_max * float(np.median(scaled)) + 2.0
+
     def _sole_of(self, cands, n_near, prior, exp_size) -> bool:
         """One compact candidate of the expected size alone in the track
         prior's gate (sole_* parameters)."""
@@ -603,7 +649,27 @@ class OpticalTracker:
         return bool(b.snr >= p.min_acquire_snr and b.elongation <= p.sole_max_elongation
                     and exp_size / p.sole_size_ratio - 2.0 <= b.size_px <= exp_size * p.sole_size_ratio + 3.0)
 
-    def _test_blob(self, b, ctx, thin: bool = False) -> tuple:
+    def _emerging(self, b, f_px: float) -> bool:
+        """The lock was retaken out of a cloud (_look_out_of_cloud) in the
+        last second and this blob is still partly hidden (support below
+        clean_support_ratio x the locked area): the target growing back to
+        its size. Its visible centroid is not its whole look's (1280x720
+        `clouds` seed 2, 48-36 % hidden: 0.8 px apart), so the pull test
+        does not apply, and it teaches no size."""
+        return bool(self._t_cloud_exit_ns and (self._t_now_ns - self._t_cloud_exit_ns) * 1e-9 <= 1.0
+                    and b.support_px < self.params.clean_support_ratio * self._area_ref_px(f_px))
+
+    def _look_out_of_cloud(self, res, b, dist: float, gate: float) -> bool:
+        """A blob refused as a cloud edge while the lock coasts (the target
+        went behind a cloud: the cloud tests are back on) is the target
+        coming out of it if it is in the gate and the target's stored look
+        matches it there (_looks_like_target: a cloud's notch does not).
+        640x360 `clouds` seed 2: the target 28-39 % hidden out of a cloud
+        edge, 2 frames refused as `cloud_edge` before it was clear of it."""
+        return bool(self._locked and self.state == "coasting" and self._app is not None
+                    and math.isfinite(dist) and dist <= gate and self._looks_like_target(res, b))
+
+    def _test_blob(self, b, ctx, thin: bool = False, look_matched: bool = False) -> tuple:
         """The candidate tests (docs/optical.md) on one blob -> (why refused
         or "", 1 if it is an object inside the gate, (dist, blob, az_el, ox, oy)).
         thin: found by the thin second look inside a larger blob, where the
@@ -628,7 +694,8 @@ class OpticalTracker:
         # cloud tests: not while tracking (its tight gate excludes cloud
         # gaps; a target going behind a cloud edge or motion-blurred is
         # what it must keep)
-        elif not thin and b.bg_range_dn > p.max_bg_range_ratio * b.peak_dn and self.state != "tracking":
+        elif not thin and not look_matched and b.bg_range_dn > p.max_bg_range_ratio * b.peak_dn \
+                and self.state != "tracking":
             why = "cloud_edge"
         elif b.sharpness < p.min_sharpness and self.state != "tracking":
             why = "soft"
@@ -743,11 +810,49 @@ class OpticalTracker:
             return True     # a merge seen in the last second: keep looking closely
         if sticky and self._t_beside_ns and (self._t_now_ns - self._t_beside_ns) * 1e-9 <= self.params.split_max_s:
             return True     # a blob beside it a moment ago (_without_separate)
-        app, mg = self._app, self.params.attach_margin_px
+        app = self._app
         ph, pw = app.patch.shape[0] - 6, app.patch.shape[1] - 6     # the look's box (appearance_of pads 3 px)
         x0, y0, x1, y1 = b.bbox
         if b.support_px > 1.15 * app.support_px + 4 or x1 - x0 > pw + 3 or y1 - y0 > ph + 3:
             return True
+        return self._something_near(b, blobs, sticky=False)
+
+    def _merged_lately(self) -> bool:
+        """A merge (`merged`, `size_jump`) in the last second."""
+        return bool(self._t_merge_ns and (self._t_now_ns - self._t_merge_ns) * 1e-9 <= 1.0)
+
+    def _alone_as_its_look(self, b, fr) -> bool:
+        """No other blob within attach_margin_px (now) but one farther
+        (what had merged with the target, seen apart from it: a blob
+        something is still part of has none beside it either; without this
+        the escape let a merged blob through on 640 `second` seed 3, 0.26
+        -> 0.41 px RMS), not on a cloud's edge (background spread at most clean_max_bg_ratio x its contrast:
+        a target partly hidden there has a centroid that is not its look's;
+        640 `clouds` seeds 0/2, 60-84 % hidden, taken 0.5-1.6 px off) and
+        its core (area above k_sigma) and support no larger than the look's
+        (scaled; + 2 px, + attach_min_px or 5 %): what pulls a centroid adds
+        pixels or is a blob beside it."""
+        app = self._app
+        k = fr[1] / app.f_px
+        if math.isfinite(self._app_range_m) and math.isfinite(self._range_m) and self._range_m > 0:
+            k *= self._app_range_m / self._range_m
+        blobs = fr[0].blobs
+        return bool(self._app_area_px and not self._something_near(b, blobs, sticky=False)
+                    and any(o is not b and o.polarity == self._pol for o in blobs)
+                    and not b.bg_range_dn > self.params.clean_max_bg_ratio * b.peak_dn
+                    and b.area_px <= self._app_area_px * k * k + 2.0
+                    and b.support_px <= app.support_px * k * k + max(self.params.attach_min_px, 0.05 * app.support_px))
+
+    def _something_near(self, b, blobs, sticky: bool = True) -> bool:
+        """Another blob within attach_margin_px of the blob; sticky: or a
+        merge in the last second, or a blob beside it (_without_separate)
+        within split_max_s."""
+        if sticky and self._t_merge_ns and (self._t_now_ns - self._t_merge_ns) * 1e-9 <= 1.0:
+            return True
+        if sticky and self._t_beside_ns and (self._t_now_ns - self._t_beside_ns) * 1e-9 <= self.params.split_max_s:
+            return True
+        mg = self.params.attach_margin_px
+        x0, y0, x1, y1 = b.bbox
         return any(o is not b and o.polarity == self._pol and o.bbox[0] - mg <= x1 and x0 - mg <= o.bbox[2]
                    and o.bbox[1] - mg <= y1 and y0 - mg <= o.bbox[3] for o in blobs)
 
@@ -825,6 +930,8 @@ class OpticalTracker:
             return False
         if not self._app_usable(fr[1]) or not math.isfinite(fr[2].pred_x_px):
             return False
+        if not robust and self._emerging(b, fr[1]):
+            return False
         if not robust and math.hypot(b.x_px - fr[2].pred_x_px, b.y_px - fr[2].pred_y_px) > fr[3] + self.params.pull_max_px:
             # the blob (alone, no larger than the look) is farther from the
             # prediction than the look is searched for: the prediction is off
@@ -849,6 +956,13 @@ class OpticalTracker:
         # coming out of the cloud by more than that)
         lim = self.params.pull_max_px if m[4] == 0 or self._extent_px(fr[1]) > 0 else \
             min(self.params.pull_max_px, self.params.pull_near_px)
+        if math.hypot(m[0] - b.x_px, m[1] - b.y_px) > lim and self._alone_as_its_look(b, fr):
+            # nothing beside it and its core no larger than the look's: nothing
+            # can pull it; the look is off (taken from a blob something was
+            # leaving: 640x360 `second` seed 4, every frame after the crossing
+            # refused and split 1.0-1.4 px off on that look, to the end)
+            self._count("stale_look")
+            return False
         if math.hypot(m[0] - b.x_px, m[1] - b.y_px) > lim:
             self._pull = True
             return True
@@ -1004,7 +1118,7 @@ class OpticalTracker:
             if not thin and math.isfinite(area) and b.support_px > area * p.area_jump_max + 6.0:
                 return None, "size_jump"
             if not thin and self._app is not None and math.isfinite(area) \
-                    and b.support_px > p.merge_area_ratio * area + 4.0:
+                    and b.support_px > p.merge_area_ratio * area + 4.0 and not self._core_steady(b, f_px):
                 # grown past its recent clean look: something joined it (its
                 # centroid is pulled); the caller splits it or says "merged"
                 return None, "merged"
@@ -1016,7 +1130,14 @@ class OpticalTracker:
                     e2 = (e[0] * e[0] + e[1] * e[1]) / 2.0     # per axis
                     old = self._innov2.get(name, NAN)
                     self._innov2[name] = e2 if not math.isfinite(old) else 0.9 * old + 0.1 * e2
-            if not self._update_lock(best, t, prior, f_px, teach_size=not thin):
+            # (a blob coming out of a cloud, partly hidden: like a thin
+            # look's, it does not teach the size or area, or the target's
+            # growing back to its size is refused as `merged`)
+            hidden = self._emerging(b, f_px)
+            if id(b) in self._out_of_cloud:
+                self._t_cloud_exit_ns = t
+            if not self._update_lock(best, t, prior, f_px, teach_size=not thin and not hidden
+                                     and id(b) not in self._out_of_cloud):
                 return None, "offset_runaway"
             return best, ""
         # not locked: tentatives (consistent candidates over frames)
@@ -1113,6 +1234,22 @@ class OpticalTracker:
         self._count("lock_acquired")
         return c, ""
 
+    def _core_steady(self, b, f_px: float) -> bool:
+        """The blob's core (its area above k_sigma) is no larger than the
+        last accepted blob's (range- and zoom-scaled, by merge_area_ratio +
+        2 px): its support grew at the low threshold's fringe only, which
+        noise does to a small target (1280x720 `sizes` seeds 0/3, 10 px:
+        support 55 -> 69 px with the core 45 -> 44 px, refused as `merged`).
+        What joins a blob (a bird, an aircraft) adds core pixels; the
+        attach and pull tests still run on it (larger than its look)."""
+        ls = self._last_support
+        if ls is None or len(ls) < 4:
+            return False
+        k = f_px / ls[2]
+        if math.isfinite(ls[1]) and math.isfinite(self._range_m) and self._range_m > 0:
+            k *= ls[1] / self._range_m
+        return b.area_px <= self.params.merge_area_ratio * ls[3] * k * k + 2.0
+
     def _area_ref_px(self, f_px: float) -> float:
         """The support (px) a blob of the locked target should have now: the
         locked area scaled with range and zoom, or, if larger, the last
@@ -1188,7 +1325,7 @@ class OpticalTracker:
             ka = 0.3 if a_sr > self._area_sr else 0.05
             self._size_rad += ks * (s_rad - self._size_rad)
             self._area_sr += ka * (a_sr - self._area_sr)
-        self._last_support = (b.support_px, self._range_m, f_px)
+        self._last_support = (b.support_px, self._range_m, f_px, b.area_px)
         self._t_last_ns = t
         self.state = "tracking"
         return True
