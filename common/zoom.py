@@ -60,19 +60,35 @@ def apparent_fraction(slant_range_m: float, target_span_m: float, hfov_rad: floa
 
 
 UNCERTAINTY_K_SIGMA = 2.0   # the frame's half height covers this many sigma of a growing uncertainty
+# Setpoint modes in which no fix has come for a while: the track coasts, or a lost
+# track's prediction is followed (common/pointing/law.py).
+COAST_MODES = ("coasting", "predicting")
+# While coasting / predicting, the pointing error the track covariance does not hold,
+# 1-sigma (m), added in quadrature to the setpoint's sigma: the GPS bias (unobservable
+# GPS-only, so the covariance lacks it; 2.1 m horizontal, 4.1 m vertical 1-sigma on the
+# suite's receiver, CEP 2.5 m) and the boresight's own lag. Radio outages (issue 27):
+# docs/zoom.md "Uncertainty ceiling".
+COAST_UNMODELLED_M = 4.0
 
 
 def uncertainty_ceiling_pos(fov_table: "ZoomFovTable", sigma_rad: float, slant_range_m: float,
                             target_span_m: float = 2.0, k_sigma: float = UNCERTAINTY_K_SIGMA,
-                            aspect: float = 16.0 / 9.0) -> float | None:
+                            aspect: float = 16.0 / 9.0, mode: str = "",
+                            coast_unmodelled_m: float = COAST_UNMODELLED_M) -> float | None:
     """The most zoomed-in position whose frame still covers a pointing uncertainty:
-    half the vertical FOV >= k_sigma x sigma_rad + half the target's angular span.
+    half the vertical FOV >= k_sigma x sigma + half the target's angular span, with
+    sigma = sigma_rad, or, while the setpoint's `mode` is one of COAST_MODES,
+    hypot(sigma_rad, coast_unmodelled_m / slant_range_m).
 
     sigma_rad: the track's position 1-sigma seen from the pivot (a setpoint's
     `sigma_rad`; it grows while a track coasts or a lost one's prediction is
-    followed). None when sigma_rad or the range is not finite (no ceiling)."""
+    followed). None when sigma_rad or the range is not finite (no ceiling).
+    mode: the setpoint's mode; outside COAST_MODES (tracking) the ceiling is
+    sigma_rad's alone, as before."""
     if not (sigma_rad >= 0.0 and slant_range_m > 0.0) or math.isinf(sigma_rad):
         return None
+    if mode in COAST_MODES and coast_unmodelled_m > 0.0:
+        sigma_rad = math.hypot(sigma_rad, coast_unmodelled_m / slant_range_m)
     half_v = k_sigma * sigma_rad + math.atan(target_span_m / 2.0 / slant_range_m)
     if half_v >= math.pi / 2 * 0.99:
         return float(fov_table.zoom_pos[0])

@@ -264,6 +264,7 @@ def run_chain(sc, cfg: TrackerConfig, stream: FixStream | None, truth_pos=None,
     out = _Downstream(n, gate, el0_rad, az0_rad, cfg.zoom_uncertainty)
     last_range = math.nan
     last_sigma = math.nan
+    last_mode = ""
     counters = {"fixes_in": 0, "fixes_invalid": 0, "fixes_accepted": 0, "fixes_rejected": 0}
 
     if cfg.kind == "gimbal_floor":
@@ -335,6 +336,7 @@ def run_chain(sc, cfg: TrackerConfig, stream: FixStream | None, truth_pos=None,
                 gate.on_setpoint(tf, sp)
                 last_range = sp.slant_range_m
                 last_sigma = sp.sigma_rad
+                last_mode = sp.mode
                 out.gate_tick(tf)
         # the 200 Hz tick: a published prediction every 10 ms, else a plain tick
         if k % ESTIMATOR_EVERY == 0 and kf.has_state:
@@ -347,7 +349,8 @@ def run_chain(sc, cfg: TrackerConfig, stream: FixStream | None, truth_pos=None,
             gate.on_setpoint(t, sp)
             last_range = sp.slant_range_m
             last_sigma = sp.sigma_rad
-        out.end_tick(k, t, last_range, last_sigma)
+            last_mode = sp.mode
+        out.end_tick(k, t, last_range, last_sigma, last_mode)
     counters.update(kf.counters)
     return ChainResult(t_ticks, out.cmd_el, out.cmd_az, out.zpos, counters)
 
@@ -379,15 +382,17 @@ class _Downstream:
             self.cur = (c.el_rad, c.az_rad)
             self.started = True
 
-    def end_tick(self, k: int, t: float, range_m: float, sigma_rad: float = math.nan) -> None:
+    def end_tick(self, k: int, t: float, range_m: float, sigma_rad: float = math.nan,
+                 mode: str = "") -> None:
         """The tick's gate output and zoom step (range_m: the slant range now;
-        sigma_rad: the setpoint's track uncertainty, the zoom's ceiling)."""
+        sigma_rad, mode: the setpoint's track uncertainty and mode, the zoom's ceiling)."""
         if not self.started:
             self.gate.on_feedback(t, self.el0_rad, self.az0_rad)
         self.gate_tick(t)
         self.cmd_el[k], self.cmd_az[k] = self.cur
         if k % ZOOM_EVERY == 0:
-            ceiling = (uncertainty_ceiling_pos(DEFAULT_20X_FOV_TABLE, sigma_rad, range_m, TARGET_SPAN_M)
+            ceiling = (uncertainty_ceiling_pos(DEFAULT_20X_FOV_TABLE, sigma_rad, range_m, TARGET_SPAN_M,
+                                               mode=mode)
                        if self.zoom_uncertainty else None)
             d = self.zoom.update(t, range_m, None, ceiling)
             if d.send:

@@ -411,7 +411,8 @@ def run(cfg: ZoomConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceContext
                                  if was_locked else "zoom back to the range table")
                     # a growing track uncertainty (coasting, a followed prediction:
                     # the setpoint's sigma_rad) caps the zoom so the frame still covers it
-                    ceiling = (uncertainty_ceiling_pos(cfg.fov, sp.sigma_rad, cur_range, cfg.target_span_m)
+                    ceiling = (uncertainty_ceiling_pos(cfg.fov, sp.sigma_rad, cur_range, cfg.target_span_m,
+                                                       mode=sp.mode)
                                if sp is not None and math.isfinite(cur_range) else None)
                     # locked, far away: the measured error may also widen beyond the table
                     wide = (locked_zoom.ceiling_pos(t, cur_range, sched.table.zoom_for_range(cur_range))
