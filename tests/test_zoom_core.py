@@ -523,3 +523,47 @@ def test_locked_zoom_follows_a_growing_error_at_once_near():
     assert DEFAULT_20X_FOV_TABLE.fov_for_position(need) > math.radians(4.5)
     assert pos[id(follow)] <= need + 1
     assert pos[id(floor_only)] > need + 1000
+
+
+def test_zoom_backs_off_for_the_gps_bias_as_soon_as_the_track_coasts():
+    """Radio outages (issue 27): the track covariance lacks the GPS bias, so while the
+    track coasts (or a lost track's prediction is followed) the uncertainty ceiling
+    adds COAST_UNMODELLED_M to the setpoint's sigma; while tracking it does not."""
+    from common.zoom import (COAST_UNMODELLED_M, DEFAULT_20X_FOV_TABLE, ZoomScheduler,
+                             ZoomSchedulerParams, apparent_size_anchor_table, uncertainty_ceiling_pos)
+    table = apparent_size_anchor_table(DEFAULT_20X_FOV_TABLE, target_span_m=2.0, frame_fraction=0.1)
+    rng_m, sigma_rad, span_m = 105.0, math.radians(0.1), 2.0
+    fov = DEFAULT_20X_FOV_TABLE
+
+    def run(modes_by_time, t_end_s):
+        s = ZoomScheduler(ZoomSchedulerParams(anchors=table.as_pairs()))
+        s.reset(table.zoom_for_range(rng_m), 0.0)
+        sent = []
+        for k in range(int(t_end_s * 50)):          # the zoom service's 50 Hz loop, simulated time
+            t = k / 50.0
+            mode = [m for t0, m in modes_by_time if t >= t0][-1]
+            ceil = uncertainty_ceiling_pos(fov, sigma_rad, rng_m, span_m, mode=mode)
+            d = s.update(t, rng_m, None, ceil)
+            if d.send:
+                sent.append((t, d.target_pos))
+        return s, sent
+
+    # GIVEN a track at 105 m whose covariance says 0.1 deg (the table's frame covers it)
+    table_pos = table.zoom_for_range(rng_m)
+    assert uncertainty_ceiling_pos(fov, sigma_rad, rng_m, span_m, mode="tracking") > table_pos
+    # WHEN it keeps tracking for 3 s: THEN the zoom stays on the range table (nothing sent)
+    s, sent = run([(0.0, "tracking")], 3.0)
+    assert sent == [] and s.last_sent_pos == pytest.approx(table_pos, abs=1)
+    for mode in ("coasting", "predicting"):
+        # WHEN the track coasts (or a lost one's prediction is followed) from t = 1 s, sigma unchanged
+        s, sent = run([(0.0, "tracking"), (1.0, mode)], 3.0)
+        # THEN within 0.1 s a zoom-out goes to the camera, to a frame whose half height
+        # covers 2 sigma of hypot(sigma, COAST_UNMODELLED_M / range) plus half the span
+        assert sent and 1.0 <= sent[0][0] <= 1.1
+        half_v = math.atan(math.tan(fov.fov_for_position(sent[0][1]) / 2.0) * 9.0 / 16.0)
+        need = 2.0 * math.hypot(sigma_rad, COAST_UNMODELLED_M / rng_m) + math.atan(span_m / 2.0 / rng_m)
+        assert half_v >= need - 1e-3
+        assert sent[0][1] < table_pos - 1000       # well wider than the table's frame
+    # and with coast_unmodelled_m = 0 the ceiling is sigma's alone, as before
+    assert (uncertainty_ceiling_pos(fov, sigma_rad, rng_m, span_m, mode="coasting", coast_unmodelled_m=0.0)
+            == uncertainty_ceiling_pos(fov, sigma_rad, rng_m, span_m, mode="tracking"))
