@@ -309,6 +309,7 @@ def run_chain_optical(sc, cfg, stream, fit: str, truth_pos: np.ndarray, scene: O
     seq = 0
     last_range = math.nan
     last_sigma = math.nan
+    last_mode = ""
     from_state = TrackSample.from_track_state
     prev_cmd = (el0_rad, az0_rad)
     prev_bore = None
@@ -426,6 +427,7 @@ def run_chain_optical(sc, cfg, stream, fit: str, truth_pos: np.ndarray, scene: O
                 gate.on_setpoint(tf, sp)
                 last_range = sp.slant_range_m
                 last_sigma = sp.sigma_rad
+                last_mode = sp.mode
                 out.gate_tick(tf)
         # detections that arrived since the last tick (estimator and zoom service)
         while pending and pending[0][0] <= t:
@@ -466,6 +468,7 @@ def run_chain_optical(sc, cfg, stream, fit: str, truth_pos: np.ndarray, scene: O
             gate.on_setpoint(t, sp)
             last_range = sp.slant_range_m
             last_sigma = sp.sigma_rad
+            last_mode = sp.mode
         # downstream: the gate and the zoom (with the locked floor), and the shadow zoom
         if not out.started:
             gate.on_feedback(t, el0_rad, az0_rad)
@@ -475,8 +478,9 @@ def run_chain_optical(sc, cfg, stream, fit: str, truth_pos: np.ndarray, scene: O
         if k % C.ZOOM_EVERY == 0:
             floor = locked_zoom.floor_pos(t, last_range)
             # as the zoom service: the track uncertainty's ceiling (the setpoint's
-            # sigma_rad), and while locked the measured error's, the lower of the two
-            ceiling = (uncertainty_ceiling_pos(DEFAULT_20X_FOV_TABLE, last_sigma, last_range, C.TARGET_SPAN_M)
+            # sigma_rad, widened while it coasts: its mode), and while locked the measured error's, the lower of the two
+            ceiling = (uncertainty_ceiling_pos(DEFAULT_20X_FOV_TABLE, last_sigma, last_range, C.TARGET_SPAN_M,
+                                               mode=last_mode)
                        if math.isfinite(last_range) else None)
             wide = locked_zoom.ceiling_pos(t, last_range, out.zoom.table.zoom_for_range(last_range))
             if wide is not None and (ceiling is None or wide < ceiling):

@@ -64,6 +64,9 @@ Config ([zoom] table; docs/zoom.md):
                             scheduler (live parameters; manual_zoom_pos >= 0 fixes the zoom)
     widen_interval_s = 0.1  a zoom-out to a ceiling (the frame must widen now) may follow the
                             last command this soon (live; tightening keeps max_rate_hz)
+    coast_unmodelled_m = 4.0
+                            while coasting / following a lost track's prediction the uncertainty
+                            ceiling adds this position error (the unobservable GPS bias; 0 = off)
     optical = true          tighten while the camera is locked (optical/detection)
     locked = {...}          LockedZoomParams: k_sigma, err_tau_s, err_floor_rad, span_margin,
                             target_span_m, aspect, lock_timeout_s, min_detections, peak_margin,
@@ -98,7 +101,7 @@ from common.camera import CameraModel
 from common.models.camera_zoom import MAKI_ULTRA_20X, ZoomLens
 from common.runtime import PacedLoop, ServiceContext, ServiceSpec
 from common.serialport import SerialLink
-from common.zoom import (DEFAULT_20X_FOV_TABLE,
+from common.zoom import (COAST_UNMODELLED_M, DEFAULT_20X_FOV_TABLE,
                          LockedZoom, LockedZoomParams, ZoomAnchorTable, ZoomFovTable,
                          uncertainty_ceiling_pos,
                          ZoomScheduler, ZoomSchedulerParams, apparent_size_anchor_table)
@@ -141,6 +144,11 @@ class ZoomConfig:
     threshold_pos: float = 128.0
     widen_interval_s: float = 0.1
     manual_zoom_pos: int = -1
+    coast_unmodelled_m: float = param(COAST_UNMODELLED_M, 0.0, 1000.0, "m",
+                                      "while the setpoint coasts or follows a lost track's prediction, the "
+                                      "uncertainty ceiling adds this much position error the track's covariance "
+                                      "leaves out (the GPS bias GPS-only tracking cannot observe); 0 = the "
+                                      "covariance's alone")
     # zoom while the camera is locked (optical/detection)
     optical: bool = True
     locked: LockedZoomParams = field(default_factory=LockedZoomParams)
@@ -412,7 +420,7 @@ def run(cfg: ZoomConfig, bus: Bus, *, stop: threading.Event, ctx: ServiceContext
                     # a growing track uncertainty (coasting, a followed prediction:
                     # the setpoint's sigma_rad) caps the zoom so the frame still covers it
                     ceiling = (uncertainty_ceiling_pos(cfg.fov, sp.sigma_rad, cur_range, cfg.target_span_m,
-                                                       mode=sp.mode)
+                                                       mode=sp.mode, coast_unmodelled_m=cfg.coast_unmodelled_m)
                                if sp is not None and math.isfinite(cur_range) else None)
                     # locked, far away: the measured error may also widen beyond the table
                     wide = (locked_zoom.ceiling_pos(t, cur_range, sched.table.zoom_for_range(cur_range))
