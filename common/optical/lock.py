@@ -352,6 +352,7 @@ class OpticalTracker:
         self._sigma = NAN            # last measurement's 1-sigma (rad)
         self._innov2 = {}            # predictor -> mean square error per axis while locked (rad^2)
         self._pred_opt = self._pred_prior = None
+        self._which = None           # the predictor this frame gates on: "opt" | "prior" | None
         self._bias_hist: list = []
         self._t_last_ns = 0
         self._tent: list = []
@@ -452,6 +453,7 @@ class OpticalTracker:
             which, pred, rate_sigma = "prior", self._pred_prior, p.bias_rate_sigma_rad_s
         elif self._pred_opt is not None:
             which, pred = "opt", self._pred_opt
+        self._which = which
         if pred is not None:
             i2 = self._innov2.get(which, NAN)
             sig = math.sqrt((self._sigma if math.isfinite(self._sigma) else 2.0 / f_px) ** 2
@@ -817,6 +819,24 @@ class OpticalTracker:
             return True
         return self._something_near(b, blobs, sticky=False)
 
+    def _crossing_disagrees(self, cands: list, best, f_px: float) -> bool:
+        """After a merge (a bird crossing the target), the path predictor may
+        carry a pulled detection's motion onto the bird as they separate: the
+        chosen candidate must also be the track predictor's (the track plus
+        the learned offset, which the image does not move), and near it.
+        Disagreement: no detection (never a guess between the two)."""
+        pr = self._pred_prior
+        if not (self._which == "opt" and pr is not None and self._merged_lately()):
+            return False
+        d_best = math.hypot(*_tangent(best[2], pr))
+        if any(math.hypot(*_tangent(c[2], pr)) < d_best for c in cands if c is not best):
+            return True
+        i2 = self._innov2.get("prior", NAN)
+        near = 0.5 * (self._size_rad + PSF_PX / f_px)
+        if math.isfinite(i2):
+            near = max(near, self.params.gate_sigma * math.sqrt(2.0 * i2))
+        return d_best > near
+
     def _merged_lately(self) -> bool:
         """A merge (`merged`, `size_jump`) in the last second."""
         return bool(self._t_merge_ns and (self._t_now_ns - self._t_merge_ns) * 1e-9 <= 1.0)
@@ -1124,6 +1144,8 @@ class OpticalTracker:
                 return None, "merged"
             if self._pulled(b):
                 return None, "merged"
+            if self._crossing_disagrees(cands, best, f_px):
+                return None, "ambiguous"
             for name, pr in (("opt", self._pred_opt), ("prior", self._pred_prior)):
                 if pr is not None:
                     e = _tangent(best[2], pr)
