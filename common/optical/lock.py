@@ -353,6 +353,7 @@ class OpticalTracker:
         self._innov2 = {}            # predictor -> mean square error per axis while locked (rad^2)
         self._pred_opt = self._pred_prior = None
         self._which = None           # the predictor this frame gates on: "opt" | "prior" | None
+        self._t_rival_ns = 0         # when a second candidate was last in the gate while locked
         self._bias_hist: list = []
         self._t_last_ns = 0
         self._tent: list = []
@@ -824,9 +825,12 @@ class OpticalTracker:
         carry a pulled detection's motion onto the bird as they separate: the
         chosen candidate must also be the track predictor's (the track plus
         the learned offset, which the image does not move), and near it.
-        Disagreement: no detection (never a guess between the two)."""
+        Disagreement: no detection (never a guess between the two). Only in
+        a crossing: a merge and a second candidate in the gate in the last
+        second (a target growing as it nears merges alone: not a crossing)."""
         pr = self._pred_prior
-        if not (self._which == "opt" and pr is not None and self._merged_lately()):
+        rival = self._t_rival_ns and (self._t_now_ns - self._t_rival_ns) * 1e-9 <= 1.0
+        if not (self._which == "opt" and pr is not None and rival and self._merged_lately()):
             return False
         d_best = math.hypot(*_tangent(best[2], pr))
         if any(math.hypot(*_tangent(c[2], pr)) < d_best for c in cands if c is not best):
@@ -1126,6 +1130,7 @@ class OpticalTracker:
             cands.sort(key=lambda c: c[0])
             best = cands[0]
             if len(cands) > 1:
+                self._t_rival_ns = t
                 d1, d2 = best[0], cands[1][0]
                 if not d2 >= p.ambiguity_ratio * max(d1, 1.0 / f_px):
                     return None, "ambiguous"
