@@ -364,6 +364,30 @@ def test_optical_real_detector_with_birds_stays_on_the_target():
     assert ch0.counters["real_merged"] == 0 and ch0.counters["real_off_target"] == 0
 
 
+def test_optical_real_detector_never_follows_a_target_sized_bird_out_of_a_crossing():
+    """GIVEN the tracking benchmark's real detector with 20 random bird
+    crossings (REAL_BIRDS), circle seed 2001, fast fit: at t = 6.3-6.6 s a bird
+    of the aircraft's own size (33-35 px) crosses it, one detection is pulled
+    9 px toward the bird, the path predictor carries that motion, and as the
+    two separate the bird was the path's nearer blob (7 px vs 19 px) while the
+    track's predictor (track + learned offset) had the aircraft at 5 px and the
+    bird at 21 px. WHEN it runs THEN no found detection is off the target.
+    Before (main 3d91339): the lock followed the bird from 6.56 s, 55 frames
+    off the target (on birds), 519 found; after: 0 off, 611 found."""
+    pytest.importorskip("cv2")
+    from bench.tracking import optical as O
+    from bench.tracking.optical_report import REAL_BIRDS
+    spec = next(s for s in U.OPTICAL_SUITE if s.name == "circle")
+    sc = C.with_seed_fit(spec.load(), seed=2001)
+    t = np.arange(C.n_ticks(sc)) / C.TICK_HZ
+    pos, _ = C.truth_at(sc, t)
+    ch = O.run_chain_optical(sc, REAL_BIRDS, C.source_stream(sc, REAL_BIRDS), "fast", pos,
+                             U._scene(spec, sc, pos, REAL_BIRDS), O.load_error_model())
+    c = ch.counters
+    assert c["real_off_target"] == 0, c
+    assert c["real_found"] > 0.75 * c["real_frames"], c
+
+
 def test_optical_error_model_reads_the_optical_services_file(tmp_path):
     import json
     from bench.tracking import optical as O
