@@ -337,8 +337,8 @@ def test_a_track_back_after_a_followed_prediction_is_reacquired_without_overshoo
 
 
 def test_a_long_coast_is_reacquired_a_short_one_is_not():
-    # GIVEN a law following a track
-    law = PointingLaw(PointingParams(reacquire_coast_s=1.0))
+    # GIVEN a law following a track (re-seeding a long coast however near the target it is)
+    law = PointingLaw(PointingParams(reacquire_coast_s=1.0, reacquire_coast_min_error_rad=0.0))
     drive(law, line, 0.0, 5.0)
     # WHEN it coasts 0.8 s (fix age up to 0.8 s) and the track is back
     drive(law, line, 5.0, 5.8, "coasting", t_fix=5.0)
@@ -349,6 +349,29 @@ def test_a_long_coast_is_reacquired_a_short_one_is_not():
     drive(law, line, 6.0, 8.0, "coasting", t_fix=6.0)
     assert law.reacquisitions == 0                 # not while coasting
     sps = drive(law, line, 8.005, 8.5)
+    # THEN it is re-seeded at the first tracking sample
+    assert law.reacquisitions == 1 and "reacquired" in sps[0].notes
+
+
+def test_a_long_coast_is_reseeded_only_when_the_output_is_off_the_target():
+    # GIVEN a law following a track (the default: a long coast is re-seeded only
+    # when the output is more than 1 deg off the returning track)
+    law = PointingLaw(PointingParams(reacquire_coast_s=1.0))
+    drive(law, line, 0.0, 5.0)
+    # WHEN it coasts 2 s on a prediction that stays on the target and the track is back
+    drive(law, line, 5.0, 7.0, "coasting", t_fix=5.0)
+    sps = drive(law, line, 7.005, 7.5)
+    # THEN nothing is re-seeded: the tracking bandwidth has nothing to take up, and
+    # the re-seed's 12 rad/s would only pass the returning fixes' jumps on as jerk
+    assert law.reacquisitions == 0 and not any("reacquired" in sp.notes for sp in sps)
+
+    # WHEN it coasts 2 s on a prediction climbing away 30 m (~5.5 deg at ~306 m) and
+    # the returning fixes put the track back on the line
+    def drifting(t):
+        p, v = line(t)
+        return (p[0], p[1], p[2] + 15.0 * (t - 7.5)), v
+    drive(law, drifting, 7.5, 9.5, "coasting", t_fix=7.5)
+    sps = drive(law, line, 9.505, 10.0)
     # THEN it is re-seeded at the first tracking sample
     assert law.reacquisitions == 1 and "reacquired" in sps[0].notes
 

@@ -156,7 +156,8 @@ def original_pointing_values(lead_s: float) -> dict:
         min_range_m=1.0,
         # it holds when the track is lost and resumes from the hold at its tracking bandwidth
         reacquire_reseed=False, reacquire_wn_rad_s=12.0, reacquire_rate_el_rad_s=1.8,
-        reacquire_rate_az_rad_s=2.7, reacquire_coast_s=1.0, follow_lost_s=0.0)
+        reacquire_rate_az_rad_s=2.7, reacquire_coast_s=1.0, reacquire_coast_min_error_rad=0.0,
+        follow_lost_s=0.0)
 
 
 def original_pointing(lead_s: float) -> PointingParams:

@@ -116,6 +116,10 @@ class PointingParams:
         "peak azimuth rate of a reacquisition (keep below the gate's slew limit)", live=True)
     reacquire_coast_s: float = param(1.0, 0.0, 60.0, "s",
         "a coast longer than this (fix age) is re-seeded when the track is tracking again", live=True)
+    reacquire_coast_min_error_rad: float = param(math.radians(1.0), 0.0, math.pi, "rad",
+        "a long coast is re-seeded only if the output is then further than this from the target "
+        "(closer, the tracking bandwidth takes it up without the reacquisition's jerk); 0 = always",
+        live=True)
     follow_lost_s: float = param(10.0, 0.0, 60.0, "s",
         "follow a lost track's prediction while its last fix is at most this old (mode predicting), "
         "then hold; 0 = hold as soon as lost", live=True)
@@ -338,7 +342,8 @@ class PointingLaw:
                    lim.el_min_rad, lim.el_max_rad, lim.az_min_rad, lim.az_max_rad,
                    bool(p.rate_feedforward), p.gimbal_lag_s, self._mount.camera_offset)
         self._k_out = (bool(p.reacquire_reseed), p.reacquire_coast_s, p.follow_lost_s,
-                       p.reacquire_wn_rad_s, p.reacquire_rate_el_rad_s, p.reacquire_rate_az_rad_s)
+                       p.reacquire_wn_rad_s, p.reacquire_rate_el_rad_s, p.reacquire_rate_az_rad_s,
+                       p.reacquire_coast_min_error_rad)
 
     def set_params(self, params: PointingParams) -> None:
         self.params = params
@@ -586,7 +591,10 @@ class PointingLaw:
             if not self._reseed_due and s.fix_age_s + age > self._k_out[1] and not self._external:
                 self._reseed_due = 2    # a long coast: re-seed when it is tracking again
         if st != "predicting" and (self._reseed_due == 1 or (self._reseed_due == 2 and st == "tracking")):
-            if self._k_out[0]:
+            # after a long coast only if the output is off the target: near it, the
+            # re-seed's bandwidth would only pass the returning fixes' jump on as jerk
+            if self._k_out[0] and (self._reseed_due == 1 or math.hypot(
+                    el_c - cel.x, (az_t - caz.x) * math.cos(el_c)) > self._k_out[6]):
                 self._reseed(t, el_c, az_t, el_rate_t if ff else 0.0, az_rate_t if ff else 0.0)
                 notes += ("reacquired",)
             self._reseed_due = 0
