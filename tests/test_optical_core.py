@@ -244,25 +244,11 @@ def test_birds_crossing_a_large_target_at_tight_zoom_never_bias_the_lock():
     merge re-armed by each refusal) the same sequence gives 77 % recall and
     a frame on a bird: this test guards the detector's fragment rule and
     the lock's stale-look escape together."""
-    from bench.bench_optical import counter_mask, make_sequence
-    seq = make_sequence("large", 1, 200, 640, 360)
-    trk = OpticalTracker(CameraModel(640, 360), detector=DetectorParams(mask_rects=counter_mask()))
-    vis = hit = 0
-    errs = []
-    for k, (jpg, (t_ns, az, el, azr, elr, hfov, ts)) in enumerate(zip(seq.jpegs, seq.inputs)):
-        g = cv2.imdecode(np.frombuffer(jpg, np.uint8), cv2.IMREAD_GRAYSCALE)
-        out = trk.process(FrameIn(t_ns=t_ns, frame_counter=k, gray=g, az_shaft_rad=az, el_shaft_rad=el,
-                                  az_rate_rad_s=azr, el_rate_rad_s=elr, hfov_rad=hfov, prior=predict_track(ts, t_ns)))
-        tr = seq.truth[k]
-        if out.found:
-            e = _err(out, tr)
-            assert e <= 1.0, (k, e, out.reason)
-            errs.append(e)
-        if tr.in_frame and tr.hidden_fraction <= 0.5 and tr.size_px >= 4:
-            vis += 1
-            hit += bool(out.found and _err(out, tr) <= 2.0)
+    truths, outs, trk = _run_bench_sequence("large", 1, 640, 360)
+    hit, vis, rms = _recall_and_rms(truths, outs, hit_px=2.0)
+    _assert_every_detection_within(truths, outs, 1.0)
     assert vis >= 190 and hit >= 0.99 * vis, (hit, vis, trk.counts)
-    assert math.sqrt(sum(e * e for e in errs) / len(errs)) <= 0.5
+    assert rms <= 0.5, rms
     assert trk.counts.get("split", 0) >= 5, trk.counts     # the birds did merge into the target's blob
 
 
@@ -280,23 +266,10 @@ def test_a_large_target_at_1280x720_is_followed_through_long_merges_with_birds(s
     off, 1.97 px RMS; seed 2: 91 %); and its lone blob at the track prior,
     a crossing aircraft seen side-on (104 px against a 165 px span), was
     refused as too small for a one-frame lock (3 frames acquiring)."""
-    from bench.bench_optical import counter_mask, make_sequence
-    seq = make_sequence("large", seed, 100, 1280, 720)
-    trk = OpticalTracker(CameraModel(1280, 720), detector=DetectorParams(mask_rects=counter_mask()))
-    vis = hit = 0
-    errs = []
-    for k, (jpg, (t_ns, az, el, azr, elr, hfov, ts)) in enumerate(zip(seq.jpegs, seq.inputs)):
-        g = cv2.imdecode(np.frombuffer(jpg, np.uint8), cv2.IMREAD_GRAYSCALE)
-        out = trk.process(FrameIn(t_ns=t_ns, frame_counter=k, gray=g, az_shaft_rad=az, el_shaft_rad=el,
-                                  az_rate_rad_s=azr, el_rate_rad_s=elr, hfov_rad=hfov, prior=predict_track(ts, t_ns)))
-        tr = seq.truth[k]
-        if out.found:
-            errs.append(_err(out, tr))
-        if tr.in_frame and tr.hidden_fraction <= 0.5 and tr.size_px >= 4:
-            vis += 1
-            hit += bool(out.found and _err(out, tr) <= 1.0)
+    truths, outs, trk = _run_bench_sequence("large", seed, 1280, 720)
+    hit, vis, rms = _recall_and_rms(truths, outs, hit_px=1.0)
     assert vis >= 95 and hit >= 0.99 * vis, (hit, vis, trk.counts)
-    assert math.sqrt(sum(e * e for e in errs) / len(errs)) <= 0.5
+    assert rms <= 0.5, rms
     assert trk.counts.get("split", 0) >= 20, trk.counts     # the birds did merge into the target's blob
 
 
@@ -548,23 +521,9 @@ def test_after_a_second_aircraft_crosses_the_clean_target_is_not_refused_as_pull
     look match that leaves out most of the look, the other aircraft's
     pixels near, says nothing about a pull: before, 16 clean frames after
     the crossing were refused as `merged`, 91 %)."""
-    from bench.bench_optical import counter_mask, make_sequence
-    seq = make_sequence("second", 0, 200, 640, 360)
-    trk = OpticalTracker(CameraModel(640, 360), detector=DetectorParams(mask_rects=counter_mask()))
-    vis = hit = 0
-    for k, (jpg, (t_ns, az, el, azr, elr, hfov, ts)) in enumerate(zip(seq.jpegs, seq.inputs)):
-        g = cv2.imdecode(np.frombuffer(jpg, np.uint8), cv2.IMREAD_GRAYSCALE)
-        out = trk.process(FrameIn(t_ns=t_ns, frame_counter=k, gray=g, az_shaft_rad=az, el_shaft_rad=el,
-                                  az_rate_rad_s=azr, el_rate_rad_s=elr, hfov_rad=hfov, prior=predict_track(ts, t_ns)))
-        tr = seq.truth[k]
-        if out.found:
-            e = _err(out, tr)
-            d = tr.distractors_uv_px
-            assert not d or e <= 1.0 or e <= min(math.hypot(out.centroid_x_px - d[2 * i], out.centroid_y_px - d[2 * i + 1])
-                                                 for i in range(len(d) // 2)), (k, e, out.reason)
-        if tr.in_frame and tr.hidden_fraction <= 0.5 and tr.size_px >= 4:
-            vis += 1
-            hit += bool(out.found and _err(out, tr) <= 2.0)
+    truths, outs, trk = _run_bench_sequence("second", 0, 640, 360)
+    hit, vis, rms = _recall_and_rms(truths, outs, hit_px=2.0)
+    _assert_never_nearer_a_distractor(truths, outs)
     assert vis >= 150 and hit >= 0.98 * vis, (hit, vis)
 
 
@@ -580,27 +539,11 @@ def test_a_bird_beside_the_target_as_a_blob_of_its_own_neither_refuses_it_nor_pu
     seed 2 the lock, its look gone stale over those frames, then took the
     merged bird + target blob as clean: 20 frames 1.3-2.1 px off toward
     the bird (0.62 px RMS)."""
-    from bench.bench_optical import counter_mask, make_sequence
-    seq = make_sequence("birds", seed, 200, 640, 360)
-    trk = OpticalTracker(CameraModel(640, 360), detector=DetectorParams(mask_rects=counter_mask()))
-    vis = hit = 0
-    errs = []
-    for k, (jpg, (t_ns, az, el, azr, elr, hfov, ts)) in enumerate(zip(seq.jpegs, seq.inputs)):
-        g = cv2.imdecode(np.frombuffer(jpg, np.uint8), cv2.IMREAD_GRAYSCALE)
-        out = trk.process(FrameIn(t_ns=t_ns, frame_counter=k, gray=g, az_shaft_rad=az, el_shaft_rad=el,
-                                  az_rate_rad_s=azr, el_rate_rad_s=elr, hfov_rad=hfov, prior=predict_track(ts, t_ns)))
-        tr = seq.truth[k]
-        if out.found:
-            e = _err(out, tr)
-            errs.append(e)
-            d = tr.distractors_uv_px
-            assert not d or e <= 1.0 or e <= min(math.hypot(out.centroid_x_px - d[2 * i], out.centroid_y_px - d[2 * i + 1])
-                                                 for i in range(len(d) // 2)), (k, e, out.reason)
-        if tr.in_frame and tr.hidden_fraction <= 0.5 and tr.size_px >= 4:
-            vis += 1
-            hit += bool(out.found and _err(out, tr) <= 2.0)
+    truths, outs, trk = _run_bench_sequence("birds", seed, 640, 360)
+    hit, vis, rms = _recall_and_rms(truths, outs, hit_px=2.0)
+    _assert_never_nearer_a_distractor(truths, outs)
     assert vis >= 150 and hit >= 0.99 * vis, (hit, vis)
-    assert math.sqrt(sum(e * e for e in errs) / len(errs)) <= 0.5
+    assert rms <= 0.5, rms
 
 
 def test_one_compact_blob_alone_at_the_track_prior_takes_the_lock_on_its_first_frame():
@@ -767,6 +710,23 @@ def _recall_and_rms(truths, outs, hit_px: float = 2.0) -> tuple:
             vis += 1
             hit += bool(out.found and _err(out, tr) <= hit_px)
     return hit, vis, math.sqrt(sum(e * e for e in errs) / max(len(errs), 1))
+
+
+def _assert_never_nearer_a_distractor(truths, outs) -> None:
+    """No detection more than 1 px off the target and nearer a distractor's centre."""
+    for k, (tr, out) in enumerate(zip(truths, outs)):
+        if out.found:
+            e = _err(out, tr)
+            d = tr.distractors_uv_px
+            assert not d or e <= 1.0 or e <= min(math.hypot(out.centroid_x_px - d[2 * i], out.centroid_y_px - d[2 * i + 1])
+                                                 for i in range(len(d) // 2)), (k, e, out.reason)
+
+
+def _assert_every_detection_within(truths, outs, max_err_px: float) -> None:
+    for k, (tr, out) in enumerate(zip(truths, outs)):
+        if out.found:
+            e = _err(out, tr)
+            assert e <= max_err_px, (k, e, out.reason)
 
 
 def test_after_a_second_aircraft_leaves_the_target_a_look_it_spoilt_is_not_kept_by_splits():
