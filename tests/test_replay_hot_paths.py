@@ -152,7 +152,8 @@ class ReferenceLaw(PointingLaw):
             if not self._reseed_due and s.fix_age_s + age > p.reacquire_coast_s and not self._external:
                 self._reseed_due = 2
         if st != "predicting" and (self._reseed_due == 1 or (self._reseed_due == 2 and st == "tracking")):
-            if p.reacquire_reseed:
+            off_rad = math.hypot(el_c - cel.x, (az_t - caz.x) * math.cos(el_c))
+            if p.reacquire_reseed and (self._reseed_due == 1 or off_rad > p.reacquire_coast_min_error_rad):
                 self._reseed(t, el_c, az_t, el_rate_t if p.rate_feedforward else 0.0,
                              az_rate_t if p.rate_feedforward else 0.0)
                 notes.append("reacquired")
@@ -206,7 +207,8 @@ def _random_setup(rng: random.Random):
         staleness_s=rng.uniform(0.05, 1.0), follow_initialising=rng.random() < 0.5,
         rate_feedforward=rng.random() < 0.7, gimbal_lag_s=rng.choice([0.0, rng.uniform(0.0, 0.3)]),
         min_range_m=rng.uniform(0.01, 20.0), reacquire_reseed=rng.random() < 0.7,
-        reacquire_coast_s=rng.uniform(0.0, 3.0), reacquire_wn_rad_s=rng.uniform(1.0, 30.0),
+        reacquire_coast_s=rng.uniform(0.0, 3.0), reacquire_coast_min_error_rad=rng.choice([0.0, rng.uniform(0.0, 0.1)]),
+        reacquire_wn_rad_s=rng.uniform(1.0, 30.0),
         reacquire_rate_el_rad_s=rng.uniform(0.1, 3.0), reacquire_rate_az_rad_s=rng.uniform(0.1, 4.0), follow_lost_s=rng.choice([0.0, rng.uniform(0.0, 12.0)]))
     if rng.random() < 0.7:
         mp = MountParams(az_offset_rad=rng.uniform(-math.pi, math.pi), el_offset_rad=rng.uniform(-0.5, 0.5),
