@@ -109,9 +109,14 @@ def test_kill9_each_service_restarts_and_tracking_recovers(system):
         # tracking recovers: commands again derived from fixes received after the kill
         assert wait_until(lambda: fresh_following_since(t_kill), 60), (name, up.output()[-3000:])
 
+    # enough commands for the age statistic below, however quickly the restarts went
+    # (the loop above takes longer on a busy machine and collects more on its way)
+    def n_derived():
+        with lock:
+            return sum(1 for m in cmds if m.setpoint_seq > 0)
+    assert wait_until(lambda: n_derived() > 1000, 60), n_derived()
     with lock:
         derived = [m for m in cmds if m.setpoint_seq > 0]
-    assert len(derived) > 1000
     # each command's setpoint age as the gate sees it: from the setpoint's arrival (here, a
     # subscriber of the same router, as at the gimbal) to the command
     ages = [(m.t_pub_ns - sp_rx_ns[key]) * 1e-9 for m in derived
