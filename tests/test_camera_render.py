@@ -163,13 +163,20 @@ def test_birds_and_a_second_aircraft_are_in_the_frame_and_in_the_truth():
     assert "bird" not in tr2.distractor_kinds
 
 
-def test_motion_blur_follows_the_gimbal_rate_and_keeps_the_centroid():
+def _blur_scene():
+    """A noiseless, cloudless 20 ms exposure of a target 150 m north, 40 m up, the
+    gimbal on it: (camera, hfov, config, renderer, position, el shaft, az shaft)."""
     cam = CameraModel()
     hfov = math.radians(10.0)
     cfg = OpticalConfig(noise_sigma=0.0, cloud_count=0, exposure_s=0.02)
     r = CameraRenderer(cfg, seed=5)
     pos = np.array([0.0, 150.0, 40.0])
     el_s, az_s = MountModel().direction_to_shafts(tuple(pos))
+    return cam, hfov, cfg, r, pos, el_s, az_s
+
+
+def test_motion_blur_follows_the_gimbal_rate_and_keeps_the_centroid():
+    cam, hfov, cfg, r, pos, el_s, az_s = _blur_scene()
     _, still = r.render(1.0, el_s, az_s, pos, LEVEL_EAST, hfov)
     img, moving = r.render(1.0, el_s, az_s, pos, LEVEL_EAST, hfov, az_rate_rad_s=0.5)
     # azimuth rate 0.5 rad/s at this elevation, over 20 ms: ~ f * 0.01 * cos(el) px
@@ -188,12 +195,7 @@ def test_motion_blur_is_centred_on_the_truth_centroid_in_every_direction(directi
     target's coverage centroid is measured in the image THEN it is where the
     still one is, to within 0.1 px (an exposure centred on the capture time:
     the blur kernel's line rasterisation sat up to 0.67 px off its centre)."""
-    cam = CameraModel()
-    hfov = math.radians(10.0)
-    cfg = OpticalConfig(noise_sigma=0.0, cloud_count=0, exposure_s=0.02)
-    r = CameraRenderer(cfg, seed=5)
-    pos = np.array([0.0, 150.0, 40.0])
-    el_s, az_s = MountModel().direction_to_shafts(tuple(pos))
+    cam, hfov, cfg, r, pos, el_s, az_s = _blur_scene()
     rate = blur_px / (cam.focal_px(hfov) * cfg.exposure_s)     # rad/s for that smear
     a = math.radians(direction_deg)
     img0, still = r.render(1.0, el_s, az_s, pos, LEVEL_EAST, hfov)
